@@ -1,0 +1,118 @@
+"""`ctr solve`: one forward solve, or a batch of them."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from .batch import iter_columns, number, read_rows, run_batch
+from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, floats, loads_from_args,
+                  print_json)
+from .discretisation import METHODS
+from .errors import InputError
+from .loads import Loads
+from .models import MODELS
+from .robot_file import load_robot
+from .solve import solve
+
+LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
+                "distributed_force": "distributed_force"}
+
+
+def register(sub):
+    p = sub.add_parser("solve", help="forward solve: shape, tip pose and twist under loads",
+                       description="Solve the robot's equilibrium at q = (alpha, beta) under loads. "
+                                   "Write negative values with '=': --beta=-0.02,-0.05.")
+    p.add_argument("robot", metavar="ROBOT", help="robot file (.toml) or a shipped robot's name")
+    p.add_argument("--alpha", metavar="A1,..,An", help="tube rotations, rad (outermost first)")
+    p.add_argument("--beta", metavar="B1,..,Bn", help="tube translations, m (<= 0)")
+    add_load_options(p)
+    p.add_argument("--model", default="multi", choices=list(MODELS))
+    p.add_argument("--method", default="shooting", choices=list(METHODS))
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the robot in 3D")
+    p.add_argument("--batch", metavar="IN.csv", help="solve every row of IN.csv")
+    p.add_argument("--out", metavar="OUT.csv", help="batch output (required with --batch)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    robot = load_robot(args.robot)
+    loads = loads_from_args(args)
+    if args.batch:
+        if not args.out:
+            raise InputError("--out", "a batch needs --out OUT.csv")
+        return _batch(robot, loads, args)
+    if args.alpha is None or args.beta is None:
+        raise InputError("--alpha/--beta", f"give --alpha and --beta ({robot.n} values each), "
+                                           "or --batch IN.csv --out OUT.csv")
+    alpha = floats(args.alpha, "--alpha")
+    beta = floats(args.beta, "--beta")
+    sol = solve(robot, alpha, beta, loads, model=args.model, method=args.method,
+                raise_on_failure=False)
+    if not sol.converged:
+        report = {"converged": False, "model": sol.model, "error": sol.solver.message,
+                  "solver": sol.to_dict()["solver"]}
+        if args.json:
+            print_json(report)
+        print(f"not converged: {sol.solver.message}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    if args.plot:
+        from .plotting import plot_robot
+        plot_robot(sol, args.plot, loads)
+    if args.json:
+        print_json(sol.to_dict())
+    else:
+        _print_text(sol)
+    return EXIT_OK
+
+
+def _print_text(sol):
+    tip = 1e3 * sol.tip_position
+    print(f"{sol.model} model, converged in {sol.solver.iterations} iterations "
+          f"({sol.solver.method}, {1e3 * sol.solver.seconds:.1f} ms)")
+    print(f"tip position  {tip[0]:.4f} {tip[1]:.4f} {tip[2]:.4f} mm")
+    print("tip tangent   " + " ".join(f"{v:.6f}" for v in sol.tip_tangent))
+    for name, tb, tt in zip(sol.tube_names, sol.twist_base, sol.twist_tip):
+        print(f"tube {name:>10}: twist at base {np.degrees(tb):9.3f} deg, "
+              f"at its end {np.degrees(tt):9.3f} deg")
+
+
+def _row_loads(row: dict, default: Loads) -> Loads:
+    values = {}
+    for name in ("tip_force", "tip_moment", "distributed_force"):
+        base = getattr(default, name)
+        values[name] = tuple(number(row, f"{name}_{c}", default=b) if f"{name}_{c}" in row else b
+                             for c, b in zip("xyz", base))
+    return Loads(values["tip_force"], values["tip_moment"], values["distributed_force"],
+                 default.distributed_moment, default.point_forces, default.tip_frame)
+
+
+def _batch(robot, loads, args) -> int:
+    header, rows = read_rows(args.batch)
+    needed = list(iter_columns("alpha", robot.n)) + list(iter_columns("beta", robot.n))
+    missing = [c for c in needed if c not in header]
+    if missing:
+        raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)} "
+                                    f"(needs {', '.join(needed)})")
+    fields = header + [c for c in ("x", "y", "z", "converged", "iterations", "error")
+                       if c not in header]
+
+    def evaluate(row, previous):
+        alpha = [number(row, c) for c in iter_columns("alpha", robot.n)]
+        beta = [number(row, c) for c in iter_columns("beta", robot.n)]
+        sol = solve(robot, alpha, beta, _row_loads(row, loads), model=args.model,
+                    method=args.method, guess=previous, raise_on_failure=False)
+        out = {**row, "converged": sol.converged, "iterations": sol.solver.iterations,
+               "error": "" if sol.converged else sol.solver.message}
+        if sol.converged:
+            out.update(zip("xyz", (f"{v:.12g}" for v in sol.tip_position)))
+            return out, sol
+        return out, previous
+
+    counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="solve")
+    print(f"{counts['converged']} converged, {counts['failed']} failed, "
+          f"{counts['skipped']} already done; wrote {args.out}", file=sys.stderr)
+    return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED

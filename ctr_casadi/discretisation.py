@@ -1,0 +1,198 @@
+"""Discretisations of the split-boundary BVP, as swappable strategies.
+
+A strategy turns the continuous problem, handed to it as a `Problem` (right-hand
+side per segment, segment lengths, the state at the base as a function of the base
+unknowns ``z``, the jumps and conditions at each segment end, the tip conditions)
+into a square nonlinear system ``g(w) = 0``. Every strategy puts ``z`` first in
+``w``. Segment boundaries sit on every discontinuity: the strategies integrate up to
+a jump and never across it.
+
+- `Shooting`: an explicit RK4 integrator with sub-steps. ``condensed=True`` (single
+  shooting) keeps only ``z`` as unknowns, the small system a Newton iteration likes;
+  ``condensed=False`` is direct multiple shooting, with the state at the start of every
+  shooting interval an unknown and continuity constraints between intervals.
+- `Collocation`: orthogonal collocation on each interval (Legendre or Radau points of
+  a chosen degree), the state at every collocation point an unknown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import casadi as ca
+
+from .errors import InputError
+
+
+@dataclass(frozen=True)
+class Problem:
+    """What a strategy needs; every callable works on CasADi SX."""
+
+    nx: int
+    nz: int
+    lengths: list  # per segment, its arc length (expression of the parameters)
+    rhs: list[Callable]  # per segment, x -> dx/ds
+    x0: Callable  # z -> x(0)
+    after: list[Callable]  # per segment, x -> (x after the jumps at its end, [conditions])
+    tip: Callable  # x(L) -> tip conditions
+
+
+@dataclass(frozen=True)
+class Transcription:
+    w: ca.SX
+    g: ca.SX
+    w_guess: ca.SX  # a guess of w as an expression of z (forward simulation)
+    node_s: list  # arc length of each output node
+    node_x: list  # state at each output node
+    node_segment: list[int]  # segment of each output node
+
+
+def rk4(f, x, h):
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+@dataclass(frozen=True)
+class Shooting:
+    """Shooting with RK4: ``intervals`` shooting intervals per segment, ``substeps``
+    RK4 steps per interval (error O(h^4))."""
+
+    intervals: int = 4
+    """Shooting intervals per segment (the nodes of multiple shooting)."""
+    substeps: int = 6
+    """RK4 steps per shooting interval."""
+    condensed: bool = True
+    """True: single shooting (unknowns z only). False: direct multiple shooting."""
+
+    name = "shooting"
+
+    def __post_init__(self):
+        _positive_int(self, "intervals", "substeps")
+
+    def transcribe(self, prob: Problem, z: ca.SX) -> Transcription:
+        w, g, guess = [z], [], [z]
+        x = sim = prob.x0(z)
+        s = 0
+        nodes_s, nodes_x, nodes_k = [s], [x], [0]
+        for k, (length, f) in enumerate(zip(prob.lengths, prob.rhs)):
+            h = length / (self.intervals * self.substeps)
+            for j in range(self.intervals):
+                if not self.condensed and (k, j) != (0, 0):
+                    node = ca.SX.sym(f"x_{k}_{j}", prob.nx)
+                    w.append(node)
+                    guess.append(sim)
+                    g.append(node - x)  # continuity
+                    x = node
+                for _ in range(self.substeps):
+                    x = rk4(f, x, h)
+                    if not self.condensed:
+                        sim = rk4(f, sim, h)
+                    s = s + h
+                    nodes_s.append(s)
+                    nodes_x.append(x)
+                    nodes_k.append(k)
+            x, conditions = prob.after[k](x)
+            if not self.condensed:
+                sim, _ = prob.after[k](sim)
+            g += conditions
+        g.append(prob.tip(x))
+        return Transcription(ca.vertcat(*w), ca.vertcat(*g), ca.vertcat(*guess),
+                             nodes_s, nodes_x, nodes_k)
+
+
+@dataclass(frozen=True)
+class Collocation:
+    """Orthogonal collocation: ``intervals`` per segment, ``degree`` collocation points
+    each, at the roots of Legendre (order 2 * degree) or Radau (2 * degree - 1) polynomials."""
+
+    intervals: int = 3
+    """Collocation intervals per segment."""
+    degree: int = 4
+    """Collocation points per interval."""
+    scheme: str = "legendre"
+    """'legendre' or 'radau'."""
+
+    name = "collocation"
+
+    def __post_init__(self):
+        _positive_int(self, "intervals", "degree")
+        if self.scheme not in ("legendre", "radau"):
+            raise InputError("collocation.scheme", f"unknown scheme '{self.scheme}'; allowed: "
+                                                   "legendre, radau")
+
+    def coefficients(self):
+        """C[r][j]: derivative of Lagrange basis r at point j; D[r]: basis r at 1."""
+        tau = [0.0] + ca.collocation_points(self.degree, self.scheme)
+        d = self.degree
+        C = [[0.0] * (d + 1) for _ in range(d + 1)]
+        D = [0.0] * (d + 1)
+        for r in range(d + 1):
+            basis = [1.0]
+            for q in range(d + 1):
+                if q != r:
+                    basis = _poly_mul(basis, [-tau[q] / (tau[r] - tau[q]), 1 / (tau[r] - tau[q])])
+            D[r] = sum(c for c in basis)
+            deriv = [i * c for i, c in enumerate(basis)][1:]
+            for j in range(d + 1):
+                C[r][j] = sum(c * tau[j] ** i for i, c in enumerate(deriv))
+        return tau, C, D
+
+    def transcribe(self, prob: Problem, z: ca.SX) -> Transcription:
+        tau, C, D = self.coefficients()
+        d = self.degree
+        w, g, guess = [z], [], [z]
+        x = sim = prob.x0(z)
+        s = 0
+        nodes_s, nodes_x, nodes_k = [s], [x], [0]
+        for k, (length, f) in enumerate(zip(prob.lengths, prob.rhs)):
+            h = length / self.intervals
+            for j in range(self.intervals):
+                xc = [ca.SX.sym(f"xc_{k}_{j}_{r}", prob.nx) for r in range(d)]
+                w += xc
+                guess += [rk4(f, sim, tau[r + 1] * h) for r in range(d)]
+                for col in range(1, d + 1):
+                    slope = C[0][col] * x + sum(C[r][col] * xc[r - 1] for r in range(1, d + 1))
+                    g.append(h * f(xc[col - 1]) - slope)
+                x = D[0] * x + sum(D[r] * xc[r - 1] for r in range(1, d + 1))
+                sim = rk4(f, sim, h)
+                s = s + h
+                nodes_s.append(s)
+                nodes_x.append(x)
+                nodes_k.append(k)
+            x, conditions = prob.after[k](x)
+            sim, _ = prob.after[k](sim)
+            g += conditions
+        g.append(prob.tip(x))
+        return Transcription(ca.vertcat(*w), ca.vertcat(*g), ca.vertcat(*guess),
+                             nodes_s, nodes_x, nodes_k)
+
+
+METHODS = {"shooting": Shooting, "collocation": Collocation}
+
+
+def make_method(method) -> Shooting | Collocation:
+    """A strategy from a name ('shooting', 'collocation') or a strategy object."""
+    if isinstance(method, (Shooting, Collocation)):
+        return method
+    if method not in METHODS:
+        raise InputError("method", f"unknown method '{method}'; allowed: {', '.join(METHODS)}")
+    return METHODS[method]()
+
+
+def _positive_int(obj, *names):
+    for name in names:
+        value = getattr(obj, name)
+        if not isinstance(value, int) or value < 1:
+            raise InputError(f"{obj.name}.{name}", f"must be an integer >= 1, got {value!r}")
+
+
+def _poly_mul(a, b):
+    out = [0.0] * (len(a) + len(b) - 1)
+    for i, x in enumerate(a):
+        for j, y in enumerate(b):
+            out[i + j] += x * y
+    return out

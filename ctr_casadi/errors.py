@@ -1,0 +1,30 @@
+"""Exceptions raised by ctr_casadi.
+
+`InputError` is raised for anything a user can fix in their input: it names the
+field and says what is allowed. The CLI turns it into exit code 2.
+`ConvergenceError` is raised when a solve did not converge; it carries the last
+iterate (a `Solution` with ``converged=False``). The CLI turns it into exit code 1.
+"""
+
+from __future__ import annotations
+
+
+class CTRError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class InputError(CTRError, ValueError):
+    """Invalid input. ``field`` names the offending value (e.g. ``tube[2].length``)."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        self.message = message
+        super().__init__(f"{field}: {message}")
+
+
+class ConvergenceError(CTRError, RuntimeError):
+    """A solve did not converge. ``solution`` holds the last iterate."""
+
+    def __init__(self, message: str, solution=None):
+        self.solution = solution
+        super().__init__(message)

@@ -1,0 +1,97 @@
+"""Where the BVP's right-hand side jumps: the ordered transition points.
+
+Every section end of every tube (``beta_i + cumulative section length``) and every
+point force is an *event*. Events at ``s <= 0`` lie behind the base and only decide
+which section of each tube is at the base; events in ``(0, L]`` cut the robot into
+segments with smooth right-hand sides. The solver integrates each segment exactly
+from one event to the next (never across a jump). The *order* of the events is the
+layout's identity: positions are symbolic functions of ``beta``, section lengths and
+point-force positions, so one graph serves every ``q`` with the same order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass(frozen=True)
+class Event:
+    kind: str  # "section": section `section` of tube `tube` ends; "point": point force `index`
+    tube: int = -1
+    section: int = -1
+    index: int = -1
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Structure of one graph: tubes' section counts, event order, point-force count."""
+
+    structure: tuple[int, ...]
+    events: tuple[Event, ...]
+    """Events in (0, L] in increasing arc length; the last one is the end of the robot."""
+    base_sections: tuple[int, ...]
+    """Per tube, the index of the section at s = 0."""
+    n_point: int
+
+    @property
+    def n(self) -> int:
+        return len(self.structure)
+
+    def active_sections(self) -> list[list[int | None]]:
+        """Per segment, per tube: the section index in that segment, None if the tube ended."""
+        current = list(self.base_sections)
+        out = []
+        for ev in self.events:
+            out.append([c if c < self.structure[i] else None for i, c in enumerate(current)])
+            if ev.kind == "section":
+                current[ev.tube] += 1
+        return out
+
+    def tube_end_segment(self, tube: int) -> int:
+        """Index of the segment at whose end tube ``tube`` ends."""
+        for k, ev in enumerate(self.events):
+            if ev.kind == "section" and ev.tube == tube and ev.section == self.structure[tube] - 1:
+                return k
+        raise AssertionError("every tube ends inside the robot")
+
+
+def event_position(ev: Event, beta, section_lengths, point_s):
+    """Arc length of an event; works on numbers and on CasADi symbols alike."""
+    if ev.kind == "point":
+        return point_s[ev.index]
+    pos = beta[ev.tube]
+    for j in range(ev.section + 1):
+        pos = pos + section_lengths[ev.tube][j]
+    return pos
+
+
+def make_layout(structure, beta, section_lengths, point_s) -> Layout:
+    """The layout for numeric ``beta``, section lengths (per tube) and point positions."""
+    n = len(structure)
+    candidates = []
+    for i in range(n):
+        for j in range(structure[i]):
+            candidates.append(Event("section", tube=i, section=j))
+    candidates += [Event("point", index=k) for k in range(len(point_s))]
+    positions = [float(event_position(e, beta, section_lengths, point_s)) for e in candidates]
+    length = max(positions[:sum(structure)])
+    for k, s in enumerate(point_s):
+        if not 0 < s < length:
+            raise InputError(f"point_force[{k + 1}].s", f"must lie inside the robot, 0 < s < "
+                                                        f"L = {length:.6g} m, got {s}")
+    # Ties keep a fixed order: sections before point forces, outer tubes first. The
+    # robot's last event then is the innermost tube's end (it ends at L).
+    order = sorted(range(len(candidates)), key=lambda k: (positions[k], k))
+    inside = [candidates[k] for k in order if positions[k] > 0]
+    base_sections = []
+    for i in range(n):
+        behind = sum(1 for k, e in enumerate(candidates)
+                     if e.kind == "section" and e.tube == i and positions[k] <= 0)
+        base_sections.append(behind)
+    if np.isclose(length, 0) or not inside:
+        raise InputError("beta", "the robot has no length in front of the base")
+    return Layout(tuple(structure), tuple(inside), tuple(base_sections), len(point_s))

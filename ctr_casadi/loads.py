@@ -1,0 +1,116 @@
+"""External loads and actuation, validated, and their flat numeric packing."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .robot import Robot
+
+
+def _vec3(value, name: str) -> tuple[float, float, float]:
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InputError(name, f"must be three numbers FX,FY,FZ, got {value!r}") from None
+    if len(out) != 3:
+        raise InputError(name, f"must be three numbers, got {len(out)}")
+    if not all(math.isfinite(v) for v in out):
+        raise InputError(name, f"must be finite numbers, got {out}")
+    return out
+
+
+@dataclass(frozen=True)
+class PointForce:
+    """A concentrated force ``force`` (N, base frame) at arc length ``s`` (m, 0 < s < L)."""
+
+    s: float
+    force: tuple[float, float, float]
+
+    def __post_init__(self):
+        if not (math.isfinite(self.s) and self.s > 0):
+            raise InputError("point_force.s", f"must be a finite arc length > 0 m, got {self.s}")
+        object.__setattr__(self, "force", _vec3(self.force, "point_force.force"))
+
+
+@dataclass(frozen=True)
+class Loads:
+    """External loads on the robot. All vectors are in the base (world) frame unless
+    ``tip_frame`` is set, in which case ``tip_force`` and ``tip_moment`` are given in
+    the tip frame R(L) (MODEL.md: body-frame loads are R times their body value)."""
+
+    tip_force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """N, applied at s = L."""
+    tip_moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """N m, applied at s = L."""
+    distributed_force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """N/m along the whole robot (e.g. its weight), base frame."""
+    distributed_moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """N m/m along the whole robot, base frame."""
+    point_forces: tuple[PointForce, ...] = field(default_factory=tuple)
+    """Concentrated forces at given arc lengths."""
+    tip_frame: bool = False
+    """Read ``tip_force`` and ``tip_moment`` in the tip frame instead of the base frame."""
+
+    def __post_init__(self):
+        for name in ("tip_force", "tip_moment", "distributed_force", "distributed_moment"):
+            object.__setattr__(self, name, _vec3(getattr(self, name), name))
+        object.__setattr__(self, "point_forces", tuple(self.point_forces))
+
+    @property
+    def is_zero(self) -> bool:
+        return not np.any(self.vector()[:18]) and not any(any(p.force) for p in self.point_forces)
+
+    def vector(self) -> np.ndarray:
+        """[F_world, M_world, F_tip_frame, M_tip_frame, f, l, (s_k, P_k) per point force]."""
+        zero = (0.0, 0.0, 0.0)
+        tip = [zero, zero, self.tip_force, self.tip_moment] if self.tip_frame else \
+            [self.tip_force, self.tip_moment, zero, zero]
+        parts = [np.ravel(tip), self.distributed_force, self.distributed_moment]
+        parts += [np.r_[p.s, p.force] for p in self.point_forces]
+        return np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
+
+    def scaled(self, factor: float) -> "Loads":
+        """These loads times ``factor`` (for load continuation)."""
+        s = lambda v: tuple(factor * x for x in v)  # noqa: E731
+        return Loads(s(self.tip_force), s(self.tip_moment), s(self.distributed_force),
+                     s(self.distributed_moment),
+                     tuple(PointForce(p.s, s(p.force)) for p in self.point_forces),
+                     self.tip_frame)
+
+
+def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
+    """Validate q = (alpha, beta) against MODEL.md "Actuation"; returns numpy arrays."""
+    n = robot.n
+    arrays = []
+    for name, value in (("alpha", alpha), ("beta", beta)):
+        try:
+            arr = np.asarray(value, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise InputError(name, f"must be {n} numbers, got {value!r}") from None
+        if arr.size != n:
+            raise InputError(name, f"needs {n} values (one per tube, outermost first), "
+                                   f"got {arr.size}")
+        if not np.all(np.isfinite(arr)):
+            raise InputError(name, f"must be finite, got {arr.tolist()}")
+        arrays.append(arr)
+    alpha, beta = arrays
+    for i, b in enumerate(beta, start=1):
+        if b > 0:
+            raise InputError(f"beta[{i}]", f"must be <= 0 (the proximal end of tube {i} lies "
+                                           f"behind the base), got {b}")
+    ends = beta + robot.lengths
+    for i, d in enumerate(ends, start=1):
+        if d <= 0:
+            raise InputError(f"beta[{i}]", f"tube {i} is pulled entirely behind the base "
+                                           f"(distal end at {d:.6g} m); need beta > {-robot.lengths[i - 1]:.6g}")
+    for i in range(1, n):
+        if ends[i] < ends[i - 1] - 1e-12:
+            raise InputError(f"beta[{i + 1}]",
+                             f"distal ends must telescope (inner tubes end at or beyond outer ones): "
+                             f"tube {i + 1} ends at {ends[i]:.6g} m, inside tube {i} which ends at "
+                             f"{ends[i - 1]:.6g} m")
+    return alpha, beta

@@ -1,0 +1,96 @@
+"""The typed result of a forward solve."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SolverStats:
+    method: str
+    """Discretisation and root-finder, e.g. 'shooting/newton'."""
+    iterations: int
+    residual: float
+    """Max-norm of the discretised BVP residual at the returned iterate."""
+    seconds: float
+    message: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class Solution:
+    """A solved (or, with ``converged=False``, attempted) equilibrium. Arrays are numpy;
+    positions in the robot's base frame unless noted."""
+
+    model: str
+    converged: bool
+    alpha: np.ndarray
+    beta: np.ndarray
+    s: np.ndarray
+    """(N,) arc length of the samples, m."""
+    p: np.ndarray
+    """(N, 3) centreline positions."""
+    R: np.ndarray
+    """(N, 3, 3) frames R(s) (columns: frame axes in base coordinates)."""
+    n: np.ndarray
+    """(N, 3) internal force, base frame."""
+    m: np.ndarray
+    """(N, 3) internal moment, base frame."""
+    u: np.ndarray
+    """(N, 3) curvature of the robot frame (u_z = 0 for the Bishop frame)."""
+    theta: np.ndarray
+    """(N, n) twist angle of each tube; NaN where the tube has ended."""
+    u_z: np.ndarray
+    """(N, n) torsion of each tube (1/m); NaN where the tube has ended."""
+    tube_ends: np.ndarray
+    """(n,) distal ends d_i = beta_i + L_i."""
+    twist_base: np.ndarray
+    """(n,) theta_i(0)."""
+    twist_tip: np.ndarray
+    """(n,) theta_i at the tube's distal end."""
+    solver: SolverStats
+    tube_names: tuple[str, ...]
+    base_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    base_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    w: np.ndarray | None = None
+    """The discretised unknowns (for warm starts)."""
+    graph_key: object = None
+
+    @property
+    def tip_position(self) -> np.ndarray:
+        """Tip position in the output (measurement) frame: base pose applied."""
+        return self.base_rotation @ self.p[-1] + self.base_position
+
+    @property
+    def tip_rotation(self) -> np.ndarray:
+        return self.base_rotation @ self.R[-1]
+
+    @property
+    def tip_tangent(self) -> np.ndarray:
+        return self.tip_rotation[:, 2]
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Centreline in the output frame."""
+        return self.p @ self.base_rotation.T + self.base_position
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (MODEL.md units: m, rad, N)."""
+        return {
+            "converged": bool(self.converged),
+            "model": self.model,
+            "alpha": self.alpha.tolist(),
+            "beta": self.beta.tolist(),
+            "tip": {"position": self.tip_position.tolist(),
+                    "rotation": self.tip_rotation.tolist(),
+                    "tangent": self.tip_tangent.tolist()},
+            "length": float(self.tube_ends.max()),
+            "tubes": [{"name": name, "twist_base": float(tb), "twist_tip": float(tt),
+                       "distal_end": float(d)}
+                      for name, tb, tt, d in zip(self.tube_names, self.twist_base,
+                                                 self.twist_tip, self.tube_ends)],
+            "solver": {"method": self.solver.method, "iterations": self.solver.iterations,
+                       "residual": self.solver.residual, "seconds": self.solver.seconds,
+                       "message": self.solver.message},
+        }

@@ -1,0 +1,169 @@
+"""Immutable, validated description of a concentric tube robot.
+
+A robot is a tuple of tubes, outermost first. A tube is a tuple of sections,
+proximal to distal; each section has a length, a precurvature vector
+``(ux, uy)`` in the tube's own frame, a bending stiffness ``kxy = E I`` and a
+torsional stiffness ``kz = G J`` (MODEL.md "A tube"). Everything a solver needs
+is packed into one flat parameter vector (`Robot.params`) so that the same
+symbolic graph serves any robot of the same *structure* (number of tubes and
+sections per tube): design and calibration make those parameters decision
+variables.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import InputError
+
+#: Recoverable strain of superelastic NiTi used for the strain warning and as
+#: the default design limit (Duerig et al.: up to about 8 %; designs often use 6 %).
+NITI_STRAIN_LIMIT = 0.08
+
+#: Parameters stored per section in `Robot.params`, in this order.
+SECTION_PARAMS = ("length", "ux", "uy", "kxy", "kz")
+
+
+class RobotWarning(UserWarning):
+    """A robot that is valid but physically doubtful (e.g. beyond the strain limit)."""
+
+
+@dataclass(frozen=True)
+class Section:
+    """One section of a tube with constant properties."""
+
+    length: float
+    """Arc length of the section (m), > 0."""
+    curvature: tuple[float, float]
+    """Precurvature ``(ux, uy)`` in the tube frame (1/m); ``(0, 0)`` is straight."""
+    bending_stiffness: float
+    """``E I`` (N m^2), > 0."""
+    torsional_stiffness: float
+    """``G J`` (N m^2), > 0."""
+
+
+@dataclass(frozen=True)
+class Tube:
+    """One tube: its sections proximal to distal, and (optionally) its diameters."""
+
+    name: str
+    sections: tuple[Section, ...]
+    outer_diameter: float | None = None
+    """m; used for the nesting check and the strain warning."""
+    inner_diameter: float | None = None
+
+    @property
+    def length(self) -> float:
+        return float(sum(sec.length for sec in self.sections))
+
+    @property
+    def curved_length(self) -> float:
+        """Length of the distal run of curved sections."""
+        total = 0.0
+        for sec in reversed(self.sections):
+            if sec.curvature == (0.0, 0.0):
+                break
+            total += sec.length
+        return total
+
+
+@dataclass(frozen=True)
+class Base:
+    """Pose of the robot's base frame in the measurement (output) frame."""
+
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation: tuple[tuple[float, ...], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+    @property
+    def is_identity(self) -> bool:
+        return np.allclose(self.position, 0) and np.allclose(self.rotation, np.eye(3))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Map points (..., 3) from the robot base frame to the measurement frame."""
+        return np.asarray(points) @ np.asarray(self.rotation).T + np.asarray(self.position)
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A concentric tube robot; tubes listed outermost first."""
+
+    tubes: tuple[Tube, ...]
+    name: str = "robot"
+    base: Base = field(default_factory=Base)
+
+    def __post_init__(self):
+        _check_robot(self)
+
+    @property
+    def n(self) -> int:
+        return len(self.tubes)
+
+    @property
+    def structure(self) -> tuple[int, ...]:
+        """Sections per tube: robots with equal structure share symbolic graphs."""
+        return tuple(len(t.sections) for t in self.tubes)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.array([t.length for t in self.tubes])
+
+    def params(self) -> np.ndarray:
+        """Flat parameter vector: per tube, per section, `SECTION_PARAMS`."""
+        out = []
+        for tube in self.tubes:
+            for sec in tube.sections:
+                out += [sec.length, sec.curvature[0], sec.curvature[1],
+                        sec.bending_stiffness, sec.torsional_stiffness]
+        return np.array(out, dtype=float)
+
+    def with_params(self, values) -> "Robot":
+        """A copy of this robot with its section parameters replaced by ``values``."""
+        values = np.asarray(values, dtype=float).ravel()
+        it = iter(values.reshape(-1, len(SECTION_PARAMS)))
+        tubes = []
+        for tube in self.tubes:
+            secs = []
+            for _ in tube.sections:
+                length, ux, uy, kxy, kz = (float(v) for v in next(it))
+                secs.append(Section(length, (ux, uy), kxy, kz))
+            tubes.append(replace(tube, sections=tuple(secs)))
+        return replace(self, tubes=tuple(tubes))
+
+
+def _check_robot(robot: Robot) -> None:
+    if not robot.tubes:
+        raise InputError("tube", "a robot needs at least one [[tube]] table")
+    for i, tube in enumerate(robot.tubes, start=1):
+        where = f"tube[{i}] ('{tube.name}')"
+        if not tube.sections:
+            raise InputError(f"{where}.section", "a tube needs at least one section")
+        for j, sec in enumerate(tube.sections, start=1):
+            f = f"{where}.section[{j}]"
+            for key in ("length", "bending_stiffness", "torsional_stiffness"):
+                value = getattr(sec, key)
+                if not (math.isfinite(value) and value > 0):
+                    raise InputError(f"{f}.{key}", f"must be a finite number > 0, got {value}")
+            if not all(math.isfinite(c) for c in sec.curvature):
+                raise InputError(f"{f}.curvature", f"must be finite, got {sec.curvature}")
+        od, idia = tube.outer_diameter, tube.inner_diameter
+        if od is not None and idia is not None and not idia < od:
+            raise InputError(f"{where}.inner_diameter",
+                             f"must be smaller than outer_diameter ({od} m), got {idia} m")
+        if od is not None:
+            strain = max(math.hypot(*s.curvature) for s in tube.sections) * od / 2
+            if strain > NITI_STRAIN_LIMIT:
+                warnings.warn(f"{where}: curvature x outer_diameter / 2 = {strain:.3f} exceeds the "
+                              f"NiTi strain limit {NITI_STRAIN_LIMIT}", RobotWarning, stacklevel=3)
+    for i in range(1, robot.n):
+        outer, inner = robot.tubes[i - 1], robot.tubes[i]
+        if outer.inner_diameter is not None and inner.outer_diameter is not None \
+                and not inner.outer_diameter < outer.inner_diameter:
+            raise InputError(
+                f"tube[{i + 1}] ('{inner.name}').outer_diameter",
+                f"{inner.outer_diameter} m does not fit inside tube[{i}] ('{outer.name}') whose "
+                f"inner_diameter is {outer.inner_diameter} m: tubes are listed outermost first "
+                f"and each must nest inside the previous one")

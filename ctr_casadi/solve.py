@@ -1,0 +1,171 @@
+"""Forward solves: the one entry function `solve`.
+
+The discretised BVP ``g(w; par) = 0`` is solved by a Newton root-finder on the same
+residual (CasADi ``rootfinder``); when that fails, IPOPT solves the feasibility
+problem ``min 0 s.t. g = 0`` from the same start; when that fails too, the loads are
+ramped up from zero (continuation). A solve warm-starts from a previous `Solution`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from .discretisation import make_method
+from .errors import ConvergenceError, InputError
+from .graph import Graph, get_graph
+from .layout import make_layout
+from .loads import Loads, check_actuation
+from .result import Solution, SolverStats
+from .robot import Robot
+
+#: Max-norm of the residual accepted as converged (N, N m and state units).
+TOLERANCE = 1e-10
+
+_ROOTFINDERS: dict = {}
+_IPOPT: dict = {}
+
+
+def _rootfinder(graph: Graph) -> ca.Function:
+    if graph.key not in _ROOTFINDERS:
+        _ROOTFINDERS[graph.key] = ca.rootfinder(
+            "forward", "newton", graph.residual,
+            {"abstol": TOLERANCE, "abstolStep": 1e-14, "max_iter": 40, "error_on_fail": False})
+    return _ROOTFINDERS[graph.key]
+
+
+def _ipopt(graph: Graph) -> ca.Function:
+    if graph.key not in _IPOPT:
+        w = ca.MX.sym("w", graph.nw)
+        par = ca.MX.sym("par", graph.par.size)
+        nlp = {"x": w, "p": par, "f": 0, "g": graph.residual(w, par)}
+        _IPOPT[graph.key] = ca.nlpsol("forward_ipopt", "ipopt", nlp, {
+            "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+            "ipopt.tol": 1e-12, "ipopt.constr_viol_tol": TOLERANCE, "ipopt.max_iter": 300,
+            "error_on_fail": False})
+    return _IPOPT[graph.key]
+
+
+def graph_for(robot: Robot, beta, loads: Loads, model: str, method) -> Graph:
+    """The cached graph for this robot structure, transition-point order, model and method."""
+    lengths = [[s.length for s in t.sections] for t in robot.tubes]
+    layout = make_layout(robot.structure, beta, lengths, [p.s for p in loads.point_forces])
+    return get_graph(layout, model, make_method(method))
+
+
+def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str = "multi",
+          method="shooting", guess: Solution | None = None, raise_on_failure: bool = True
+          ) -> Solution:
+    """Solve the quasistatic equilibrium of ``robot`` at ``q = (alpha, beta)`` under ``loads``.
+
+    ``model``: 'multi' (torsionally compliant multi-tube, the default), 'single'
+    (single-tube approximation) or 'rigid' (torsionally rigid). ``method``: 'shooting',
+    'collocation' or a `Shooting`/`Collocation` object. ``guess``: a previous solution to
+    warm-start from. A solve that does not converge raises `ConvergenceError` (carrying
+    the last iterate) unless ``raise_on_failure=False``, which returns it with
+    ``converged=False``.
+    """
+    loads = Loads() if loads is None else loads
+    if not isinstance(loads, Loads):
+        raise InputError("loads", "must be a ctr_casadi.Loads")
+    alpha, beta = check_actuation(robot, alpha, beta)
+    graph = graph_for(robot, beta, loads, model, method)
+    t0 = time.perf_counter()
+    par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+    w0 = _initial_guess(graph, par, guess)
+    w, iters, how = _newton(graph, w0, par)
+    res = _residual(graph, w, par)
+    if not res <= TOLERANCE:
+        w_ip, it_ip = _feasibility(graph, w0, par)
+        iters += it_ip
+        if _residual(graph, w_ip, par) < res:
+            w, res, how = w_ip, _residual(graph, w_ip, par), "ipopt"
+    if not res <= TOLERANCE and not loads.is_zero:
+        w_ct, it_ct = _continuation(robot, alpha, beta, loads, graph)
+        iters += it_ct
+        if w_ct is not None:
+            res_ct = _residual(graph, w_ct, par)
+            if res_ct < res:
+                w, res, how = w_ct, res_ct, "newton+load-continuation"
+    converged = bool(res <= TOLERANCE)
+    stats = SolverStats(
+        method=f"{graph.method.name}/{how}", iterations=int(iters), residual=float(res),
+        seconds=time.perf_counter() - t0,
+        message="" if converged else
+        (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, IPOPT and load "
+         "continuation; try a warm start from a nearby solved q, smaller loads, or more "
+         "intervals (Shooting(intervals=...))"))
+    sol = _solution(robot, graph, w, par, alpha, beta, converged, stats)
+    if not converged and raise_on_failure:
+        raise ConvergenceError(stats.message, sol)
+    return sol
+
+
+def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
+    if guess is not None and guess.graph_key == graph.key and guess.w is not None:
+        return guess.w
+    z = np.zeros(graph.nz)
+    if guess is not None and guess.graph_key is not None and guess.graph_key[1:] == graph.key[1:]:
+        z = guess.w[:graph.nz]  # same model and method, other layout: reuse base unknowns
+    return np.asarray(graph.guess(z, par)).ravel()
+
+
+def _residual(graph: Graph, w, par) -> float:
+    g = np.asarray(graph.residual(w, par)).ravel()
+    return float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
+
+
+def _newton(graph: Graph, w0, par):
+    rf = _rootfinder(graph)
+    w = np.asarray(rf(w0, par)).ravel()
+    stats = rf.stats()
+    return w, stats.get("iter_count", stats.get("n_iter", 0)), "newton"
+
+
+def _feasibility(graph: Graph, w0, par):
+    solver = _ipopt(graph)
+    out = solver(x0=w0, p=par, lbg=0, ubg=0)
+    return np.asarray(out["x"]).ravel(), solver.stats().get("iter_count", 0)
+
+
+def _continuation(robot, alpha, beta, loads, graph, steps=8):
+    """Ramp the loads from 0 to 1 in ``steps``, each Newton solve warm-started."""
+    w = None
+    iters = 0
+    for t in np.linspace(0, 1, steps + 1):
+        par = graph.par.pack(alpha, beta, robot.params(), loads.scaled(t).vector())
+        start = np.asarray(graph.guess(np.zeros(graph.nz), par)).ravel() if w is None else w
+        w, it, _ = _newton(graph, start, par)
+        iters += it
+        if not _residual(graph, w, par) <= TOLERANCE:
+            return None, iters
+    return w, iters
+
+
+def _solution(robot, graph: Graph, w, par, alpha, beta, converged, stats) -> Solution:
+    out = graph.nodes(w=w, par=par)
+    s = np.asarray(out["s"]).ravel()
+    X = np.asarray(out["x"]).T
+    p, R, nf, m = _rod_arrays(graph, X)
+    present = np.asarray(out["present"]).T.astype(bool)
+    theta = np.where(present, np.asarray(out["theta"]).T, np.nan)
+    u_z = np.where(present, np.asarray(out["u_z"]).T, np.nan)
+    full_theta = np.asarray(out["theta"]).T
+    ends = list(graph.tube_end_nodes)
+    return Solution(
+        model=graph.model.name, converged=converged, alpha=alpha, beta=beta, s=s, p=p, R=R,
+        n=nf, m=m, u=np.asarray(out["u"]).T, theta=theta, u_z=u_z,
+        tube_ends=beta + robot.lengths, twist_base=full_theta[0].copy(),
+        twist_tip=np.array([full_theta[k, i] for i, k in enumerate(ends)]),
+        solver=stats, tube_names=tuple(t.name for t in robot.tubes),
+        base_position=np.asarray(robot.base.position, dtype=float),
+        base_rotation=np.asarray(robot.base.rotation, dtype=float), w=w, graph_key=graph.key)
+
+
+def _rod_arrays(graph: Graph, X):
+    off = graph.model.nx - 18
+    p = X[:, off:off + 3]
+    R = X[:, off + 3:off + 12].reshape(-1, 3, 3).transpose(0, 2, 1)  # stored column-major
+    return p, R, X[:, off + 12:off + 15], X[:, off + 15:off + 18]
