@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import casadi as ca
+import numpy as np
 
 from .errors import InputError
 
@@ -32,6 +33,7 @@ class Problem:
     nx: int
     nz: int
     lengths: list  # per segment, its arc length (expression of the parameters)
+    intervals: tuple[int, ...]  # per segment, the number of intervals (from `resolution`)
     rhs: list[Callable]  # per segment, x -> dx/ds
     x0: Callable  # z -> x(0)
     after: list[Callable]  # per segment, x -> (x after the jumps at its end, [conditions])
@@ -58,12 +60,13 @@ def rk4(f, x, h):
 
 @dataclass(frozen=True)
 class Shooting:
-    """Shooting with RK4: ``intervals`` shooting intervals per segment, ``substeps``
-    RK4 steps per interval (error O(h^4))."""
+    """Shooting with RK4 (error O(h^4)). Each segment gets the fewest shooting intervals
+    of ``substeps`` RK4 steps that keeps the step at most ``max_step`` (counts rounded up
+    to 1, 2, 3, 4, 6, 8, 12, ... so that nearby ``q`` share a graph)."""
 
-    intervals: int = 4
-    """Shooting intervals per segment (the nodes of multiple shooting)."""
-    substeps: int = 6
+    max_step: float = 4e-3
+    """Longest RK4 step (m). The default meets 1e-6 m tip accuracy for curvatures up to ~40/m."""
+    substeps: int = 2
     """RK4 steps per shooting interval."""
     condensed: bool = True
     """True: single shooting (unknowns z only). False: direct multiple shooting."""
@@ -71,16 +74,21 @@ class Shooting:
     name = "shooting"
 
     def __post_init__(self):
-        _positive_int(self, "intervals", "substeps")
+        _positive_int(self, "substeps")
+        _positive_float(self, "max_step")
+
+    def resolution(self, lengths) -> tuple[int, ...]:
+        """Shooting intervals per segment for these numeric segment lengths."""
+        return tuple(_rounded_count(ell / (self.max_step * self.substeps)) for ell in lengths)
 
     def transcribe(self, prob: Problem, z: ca.SX) -> Transcription:
         w, g, guess = [z], [], [z]
         x = sim = prob.x0(z)
         s = 0
         nodes_s, nodes_x, nodes_k = [s], [x], [0]
-        for k, (length, f) in enumerate(zip(prob.lengths, prob.rhs)):
-            h = length / (self.intervals * self.substeps)
-            for j in range(self.intervals):
+        for k, (length, f, count) in enumerate(zip(prob.lengths, prob.rhs, prob.intervals)):
+            h = length / (count * self.substeps)
+            for j in range(count):
                 if not self.condensed and (k, j) != (0, 0):
                     node = ca.SX.sym(f"x_{k}_{j}", prob.nx)
                     w.append(node)
@@ -106,11 +114,12 @@ class Shooting:
 
 @dataclass(frozen=True)
 class Collocation:
-    """Orthogonal collocation: ``intervals`` per segment, ``degree`` collocation points
-    each, at the roots of Legendre (order 2 * degree) or Radau (2 * degree - 1) polynomials."""
+    """Orthogonal collocation with ``degree`` points per interval at the roots of Legendre
+    (order 2 * degree) or Radau (order 2 * degree - 1) polynomials; each segment gets the
+    fewest intervals no longer than ``max_interval`` (counts rounded as for `Shooting`)."""
 
-    intervals: int = 3
-    """Collocation intervals per segment."""
+    max_interval: float = 0.03
+    """Longest collocation interval (m)."""
     degree: int = 4
     """Collocation points per interval."""
     scheme: str = "legendre"
@@ -119,10 +128,14 @@ class Collocation:
     name = "collocation"
 
     def __post_init__(self):
-        _positive_int(self, "intervals", "degree")
+        _positive_int(self, "degree")
+        _positive_float(self, "max_interval")
         if self.scheme not in ("legendre", "radau"):
             raise InputError("collocation.scheme", f"unknown scheme '{self.scheme}'; allowed: "
                                                    "legendre, radau")
+
+    def resolution(self, lengths) -> tuple[int, ...]:
+        return tuple(_rounded_count(ell / self.max_interval) for ell in lengths)
 
     def coefficients(self):
         """C[r][j]: derivative of Lagrange basis r at point j; D[r]: basis r at 1."""
@@ -148,9 +161,9 @@ class Collocation:
         x = sim = prob.x0(z)
         s = 0
         nodes_s, nodes_x, nodes_k = [s], [x], [0]
-        for k, (length, f) in enumerate(zip(prob.lengths, prob.rhs)):
-            h = length / self.intervals
-            for j in range(self.intervals):
+        for k, (length, f, count) in enumerate(zip(prob.lengths, prob.rhs, prob.intervals)):
+            h = length / count
+            for j in range(count):
                 xc = [ca.SX.sym(f"xc_{k}_{j}_{r}", prob.nx) for r in range(d)]
                 w += xc
                 guess += [rk4(f, sim, tau[r + 1] * h) for r in range(d)]
@@ -188,6 +201,24 @@ def _positive_int(obj, *names):
         value = getattr(obj, name)
         if not isinstance(value, int) or value < 1:
             raise InputError(f"{obj.name}.{name}", f"must be an integer >= 1, got {value!r}")
+
+
+def _positive_float(obj, *names):
+    for name in names:
+        value = getattr(obj, name)
+        if not (isinstance(value, (int, float)) and value > 0):
+            raise InputError(f"{obj.name}.{name}", f"must be a number > 0, got {value!r}")
+
+
+_COUNTS = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256]
+
+
+def _rounded_count(x: float) -> int:
+    """The smallest count in 1, 2, 3, 4, 6, 8, 12, ... that is >= x."""
+    for c in _COUNTS:
+        if c >= x - 1e-9:
+            return c
+    return int(np.ceil(x))
 
 
 def _poly_mul(a, b):

@@ -66,9 +66,11 @@ class Graph:
     tip: ca.Function  # (w, par) -> (p_tip, R_tip)
     tube_end_nodes: tuple[int, ...]  # per tube, the node at its distal end
 
+    intervals: tuple[int, ...]
+
     @property
     def key(self):
-        return (self.layout, self.model.name, self.method)
+        return (self.layout, self.model.name, self.method, self.intervals)
 
 
 def _load_dict(load):
@@ -78,8 +80,9 @@ def _load_dict(load):
 
 
 @lru_cache(maxsize=64)
-def get_graph(layout: Layout, model_name: str, method) -> Graph:
-    """Build (once per key) the graph of ``model_name`` on ``layout`` discretised by ``method``."""
+def get_graph(layout: Layout, model_name: str, method, intervals: tuple[int, ...]) -> Graph:
+    """Build (once per key) the graph of ``model_name`` on ``layout`` discretised by ``method``
+    with ``intervals`` per segment."""
     n = layout.n
     model = make_model(model_name, n)
     pl = ParLayout(n, sum(layout.structure), layout.n_point)
@@ -133,7 +136,7 @@ def get_graph(layout: Layout, model_name: str, method) -> Graph:
         return apply
 
     prob = Problem(
-        nx=model.nx, nz=model.nz, lengths=lengths,
+        nx=model.nx, nz=model.nz, lengths=lengths, intervals=intervals,
         rhs=[(lambda xx, fn=fn: fn(xx, par)) for fn in rhs_fns],
         x0=lambda zz: model.initial(zz, alpha, transmission),
         after=[after(k) for k in range(len(lengths))],
@@ -169,4 +172,4 @@ def get_graph(layout: Layout, model_name: str, method) -> Graph:
         last_node[kseg] = idx
     ends = tuple(last_node[layout.tube_end_segment(i)] for i in range(n))
     return Graph(layout, model, method, pl, w.numel(), model.nz, residual, residual_jacobian,
-                 guess, nodes, tip, ends)
+                 guess, nodes, tip, ends, intervals)

@@ -107,11 +107,11 @@ class Multi:
                 + _ROD_NAMES)
 
     def initial(self, z, alpha, transmission):
-        """Eq. 19: theta_i(0) = alpha_i - tau_i(0) * int_{beta_i}^0 ds / kz_i (= alpha - beta u_z);
+        """Eq. 19: theta_i(0) = alpha_i + tau_i(0) * int_{beta_i}^0 ds / kz_i (= alpha - beta u_z);
         m(0) = (mb_x, mb_y, sum tau_i) since R(0) = I (eq. 10)."""
         n = self.n
         tau = z[:n]
-        theta = ca.vertcat(*[alpha[i] - tau[i] * transmission[i] for i in range(n)])
+        theta = ca.vertcat(*[alpha[i] + tau[i] * transmission[i] for i in range(n)])
         m0 = ca.vertcat(z[n], z[n + 1], ca.sum1(tau))
         return ca.vertcat(theta, tau, _pack_rod(ca.DM.zeros(3), ca.DM.eye(3), z[n + 2:n + 5], m0))
 
@@ -212,7 +212,7 @@ class Single:
     def initial(self, z, alpha, transmission):
         n = self.n
         tau = z[:n]
-        theta = ca.vertcat(*[alpha[i] - tau[i] * transmission[i] for i in range(n)])
+        theta = ca.vertcat(*[alpha[i] + tau[i] * transmission[i] for i in range(n)])
         mbu = ca.vertcat(z[n], z[n + 1], ca.sum1(tau))
         return ca.vertcat(theta, tau, mbu,
                           _pack_rod(ca.DM.zeros(3), ca.DM.eye(3), z[n + 2:n + 5], z[n + 5:n + 8]))

@@ -1,7 +1,7 @@
 """Forward solves: the one entry function `solve`.
 
 The discretised BVP ``g(w; par) = 0`` is solved by a Newton root-finder on the same
-residual (CasADi ``rootfinder``); when that fails, IPOPT solves the feasibility
+residual (dense or sparse LU, backtracking line search); when that fails, IPOPT solves the feasibility
 problem ``min 0 s.t. g = 0`` from the same start; when that fails too, the loads are
 ramped up from zero (continuation). A solve warm-starts from a previous `Solution`.
 """
@@ -16,7 +16,7 @@ import numpy as np
 from .discretisation import make_method
 from .errors import ConvergenceError, InputError
 from .graph import Graph, get_graph
-from .layout import make_layout
+from .layout import event_position, make_layout
 from .loads import Loads, check_actuation
 from .result import Solution, SolverStats
 from .robot import Robot
@@ -24,16 +24,7 @@ from .robot import Robot
 #: Max-norm of the residual accepted as converged (N, N m and state units).
 TOLERANCE = 1e-10
 
-_ROOTFINDERS: dict = {}
 _IPOPT: dict = {}
-
-
-def _rootfinder(graph: Graph) -> ca.Function:
-    if graph.key not in _ROOTFINDERS:
-        _ROOTFINDERS[graph.key] = ca.rootfinder(
-            "forward", "newton", graph.residual,
-            {"abstol": TOLERANCE, "abstolStep": 1e-14, "max_iter": 40, "error_on_fail": False})
-    return _ROOTFINDERS[graph.key]
 
 
 def _ipopt(graph: Graph) -> ca.Function:
@@ -51,8 +42,12 @@ def _ipopt(graph: Graph) -> ca.Function:
 def graph_for(robot: Robot, beta, loads: Loads, model: str, method) -> Graph:
     """The cached graph for this robot structure, transition-point order, model and method."""
     lengths = [[s.length for s in t.sections] for t in robot.tubes]
-    layout = make_layout(robot.structure, beta, lengths, [p.s for p in loads.point_forces])
-    return get_graph(layout, model, make_method(method))
+    point_s = [p.s for p in loads.point_forces]
+    layout = make_layout(robot.structure, beta, lengths, point_s)
+    positions = [event_position(e, beta, lengths, point_s) for e in layout.events]
+    seg = np.diff(np.r_[0.0, positions])
+    method = make_method(method)
+    return get_graph(layout, model, method, method.resolution(seg))
 
 
 def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str = "multi",
@@ -107,7 +102,7 @@ def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
     if guess is not None and guess.graph_key == graph.key and guess.w is not None:
         return guess.w
     z = np.zeros(graph.nz)
-    if guess is not None and guess.graph_key is not None and guess.graph_key[1:] == graph.key[1:]:
+    if guess is not None and guess.graph_key is not None and guess.graph_key[1:3] == graph.key[1:3]:
         z = guess.w[:graph.nz]  # same model and method, other layout: reuse base unknowns
     return np.asarray(graph.guess(z, par)).ravel()
 
@@ -117,11 +112,42 @@ def _residual(graph: Graph, w, par) -> float:
     return float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
 
 
-def _newton(graph: Graph, w0, par):
-    rf = _rootfinder(graph)
-    w = np.asarray(rf(w0, par)).ravel()
-    stats = rf.stats()
-    return w, stats.get("iter_count", stats.get("n_iter", 0)), "newton"
+def _newton(graph: Graph, w0, par, max_iter: int = 40):
+    """Damped Newton on g(w) = 0 with a backtracking line search on |g|."""
+    w = np.asarray(w0, dtype=float).copy()
+    g = np.asarray(graph.residual(w, par)).ravel()
+    norm = np.linalg.norm(g) if np.all(np.isfinite(g)) else np.inf
+    for it in range(max_iter):
+        if np.max(np.abs(g)) <= TOLERANCE:
+            return w, it, "newton"
+        _, jac = graph.residual_jacobian(w, par)
+        try:
+            step = -linear_solve(jac, g)
+        except (np.linalg.LinAlgError, RuntimeError):
+            break
+        t = 1.0
+        while t > 1e-4:
+            trial = w + t * step
+            g_trial = np.asarray(graph.residual(trial, par)).ravel()
+            n_trial = np.linalg.norm(g_trial)
+            if np.isfinite(n_trial) and n_trial <= (1 - 1e-4 * t) * norm:
+                break
+            t /= 2
+        else:
+            break
+        w, g, norm = trial, g_trial, n_trial
+    return w, max_iter, "newton"
+
+
+def linear_solve(jac: ca.DM, rhs: np.ndarray) -> np.ndarray:
+    """Solve jac x = rhs: dense LU for small systems, sparse LU (SuperLU) for large ones."""
+    if jac.size1() <= 300:
+        return np.linalg.solve(jac.full(), rhs)
+    from scipy.sparse import csc_matrix
+    from scipy.sparse.linalg import splu
+    rows, cols = jac.sparsity().get_triplet()
+    mat = csc_matrix((np.array(jac.nonzeros()), (rows, cols)), shape=jac.shape)
+    return splu(mat).solve(rhs)
 
 
 def _feasibility(graph: Graph, w0, par):
@@ -145,20 +171,20 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8):
 
 
 def _solution(robot, graph: Graph, w, par, alpha, beta, converged, stats) -> Solution:
-    out = graph.nodes(w=w, par=par)
-    s = np.asarray(out["s"]).ravel()
-    X = np.asarray(out["x"]).T
+    out = {k: np.asarray(v) for k, v in graph.nodes(w=w, par=par).items()}
+    s = out["s"].ravel()
+    full_theta = out["theta"].T
+    twist_tip = np.array([full_theta[k, i] for i, k in enumerate(graph.tube_end_nodes)])
+    # Zero-length segments (tied transition points) repeat a node: keep its first copy.
+    keep = np.r_[True, np.diff(s) > 0]
+    X = out["x"].T[keep]
     p, R, nf, m = _rod_arrays(graph, X)
-    present = np.asarray(out["present"]).T.astype(bool)
-    theta = np.where(present, np.asarray(out["theta"]).T, np.nan)
-    u_z = np.where(present, np.asarray(out["u_z"]).T, np.nan)
-    full_theta = np.asarray(out["theta"]).T
-    ends = list(graph.tube_end_nodes)
+    present = out["present"].T[keep].astype(bool)
     return Solution(
-        model=graph.model.name, converged=converged, alpha=alpha, beta=beta, s=s, p=p, R=R,
-        n=nf, m=m, u=np.asarray(out["u"]).T, theta=theta, u_z=u_z,
-        tube_ends=beta + robot.lengths, twist_base=full_theta[0].copy(),
-        twist_tip=np.array([full_theta[k, i] for i, k in enumerate(ends)]),
+        model=graph.model.name, converged=converged, alpha=alpha, beta=beta, s=s[keep], p=p, R=R,
+        n=nf, m=m, u=out["u"].T[keep], theta=np.where(present, full_theta[keep], np.nan),
+        u_z=np.where(present, out["u_z"].T[keep], np.nan),
+        tube_ends=beta + robot.lengths, twist_base=full_theta[0].copy(), twist_tip=twist_tip,
         solver=stats, tube_names=tuple(t.name for t in robot.tubes),
         base_position=np.asarray(robot.base.position, dtype=float),
         base_rotation=np.asarray(robot.base.rotation, dtype=float), w=w, graph_key=graph.key)

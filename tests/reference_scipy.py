@@ -103,7 +103,16 @@ def _inv_kz_behind_base(tube, beta):
 def solve_reference(tubes, alpha, beta, *, model="multi", tip_force=(0, 0, 0), tip_moment=(0, 0, 0),
                     dist_force=(0, 0, 0), dist_moment=(0, 0, 0), point_forces=(), guess=None,
                     rtol=1e-11, atol=1e-13):
-    """Shooting solution of the CTR boundary value problem (MODEL.md). See module docstring."""
+    """Shooting solution of the CTR boundary value problem (MODEL.md).
+
+    model: "multi" (torsionally compliant), "rigid" (theta_i = alpha_i) or "single"
+    (single-tube approximation built on the unloaded multi solution).  Loads are in the
+    base frame; point_forces = [(s_k, (Px, Py, Pz)), ...].  Returns p_tip, R_tip,
+    theta_base, theta_tip, converged, z (base unknowns: multi [tau_1..tau_n, mb_x, mb_y,
+    n(0)], rigid/single [n(0), m(0)]), s, p (dense centreline), residual (scaled) and,
+    for "multi", _u0_pieces (piecewise dense u0xy(s), used by "single").
+    converged is False e.g. past a snap, where the straight-robot guess (or `guess`)
+    does not lead to a solution branch."""
     nt = len(tubes)
     alpha, beta = np.asarray(alpha, float), np.asarray(beta, float)
     F, M = np.asarray(tip_force, float), np.asarray(tip_moment, float)

@@ -62,6 +62,17 @@ def test_unloaded_precurved_tube_bends_toward_minus_y(alpha):
     np.testing.assert_allclose(r["theta_tip"], [alpha], atol=1e-12)
 
 
+def test_distributed_axial_moment_twists_outer_tube():
+    """l = (0, 0, lz) on a straight tube: tau(s) = lz (L - s), so theta(L) = lz L^2 / (2 kz)
+    (checks that (R^T l)_z is taken off tau' and that sum tau = mb_z)."""
+    lz, kz = 0.02, EI / 1.3
+    r = solve_reference([straight(kz=kz)], [0.1], [0.0], dist_moment=(0.0, 0.0, lz))
+    assert r["converged"]
+    assert r["theta_tip"][0] == pytest.approx(0.1 + lz * L ** 2 / (2 * kz), rel=1e-10)
+    np.testing.assert_allclose(r["z"][0], lz * L, rtol=1e-10)  # tau(0) = m_z(0)
+    np.testing.assert_allclose(r["p_tip"], [0, 0, L], atol=1e-14)
+
+
 def _backward_pendulum(psi_L, Ls, c):
     sol = solve_ivp(lambda s, y: [y[1], c * np.sin(y[0])], (Ls, 0.0), [psi_L, 0.0],
                     method="DOP853", rtol=1e-12, atol=1e-14)

@@ -1,0 +1,41 @@
+"""Shared fixtures: robot builders and the bridge to the independent scipy reference."""
+
+import numpy as np
+import pytest
+
+from ctr_casadi import Robot, Section, Tube
+
+
+def straight_tube(length=0.2, kxy=0.02, kz=None):
+    return Robot(tubes=(Tube("t", (Section(length, (0.0, 0.0), kxy, kz or kxy / 1.3),)),))
+
+
+def curved_tubes(specs):
+    """Robot from [(length, curved_length, (ux, uy), kxy, kz), ...] outermost first."""
+    tubes = []
+    for i, (length, curved, u, kxy, kz) in enumerate(specs):
+        secs = []
+        if length > curved:
+            secs.append(Section(length - curved, (0.0, 0.0), kxy, kz))
+        if curved > 0:
+            secs.append(Section(curved, tuple(u), kxy, kz))
+        tubes.append(Tube(f"t{i + 1}", tuple(secs)))
+    return Robot(tubes=tuple(tubes))
+
+
+def to_reference(robot):
+    """The robot in the plain format of tests/reference_scipy.py."""
+    return [[{"length": s.length, "ux": s.curvature[0], "uy": s.curvature[1],
+              "kxy": s.bending_stiffness, "kz": s.torsional_stiffness} for s in t.sections]
+            for t in robot.tubes]
+
+
+def reference_kwargs(loads):
+    return dict(tip_force=loads.tip_force, tip_moment=loads.tip_moment,
+                dist_force=loads.distributed_force, dist_moment=loads.distributed_moment,
+                point_forces=[(p.s, p.force) for p in loads.point_forces])
+
+
+@pytest.fixture(scope="session")
+def rng():
+    return np.random.default_rng(12345)
