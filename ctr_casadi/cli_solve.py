@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 
 import numpy as np
 
@@ -13,6 +14,7 @@ from .discretisation import METHODS
 from .errors import InputError
 from .loads import Loads
 from .models import MODELS
+from .robot import RobotWarning
 from .robot_file import load_robot
 from .solve import solve
 
@@ -39,7 +41,9 @@ def register(sub):
 
 
 def run(args) -> int:
-    robot = load_robot(args.robot)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", RobotWarning)  # every run, not once per process
+        robot = load_robot(args.robot)
     loads = loads_from_args(args)
     if args.batch:
         if not args.out:
@@ -101,6 +105,9 @@ def _batch(robot, loads, args) -> int:
                        if c not in header]
 
     def evaluate(row, previous):
+        if row.get(None):
+            raise InputError("row", f"has {len(row[None])} more cell(s) than the header of "
+                                    f"'{args.batch}' (a decimal comma?); one value per column")
         alpha = [number(row, c) for c in iter_columns("alpha", robot.n)]
         beta = [number(row, c) for c in iter_columns("beta", robot.n)]
         sol = solve(robot, alpha, beta, _row_loads(row, loads), model=args.model,
@@ -113,6 +120,7 @@ def _batch(robot, loads, args) -> int:
         return out, previous
 
     counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="solve")
-    print(f"{counts['converged']} converged, {counts['failed']} failed, "
-          f"{counts['skipped']} already done; wrote {args.out}", file=sys.stderr)
+    kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
+    print(f"{counts['rows']} rows: {counts['converged']} converged, {counts['failed']} failed"
+          f"{kept}; wrote {args.out}", file=sys.stderr)
     return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED

@@ -72,6 +72,7 @@ class Shooting:
     """True: single shooting (unknowns z only). False: direct multiple shooting."""
 
     name = "shooting"
+    resolution_field = "max_step"
 
     def __post_init__(self):
         _positive_int(self, "substeps")
@@ -126,6 +127,7 @@ class Collocation:
     """'legendre' or 'radau'."""
 
     name = "collocation"
+    resolution_field = "max_interval"
 
     def __post_init__(self):
         _positive_int(self, "degree")

@@ -64,6 +64,7 @@ class Graph:
     guess: ca.Function  # (z, par) -> w
     nodes: ca.Function  # (w, par) -> (s, X, u, uz, present)
     tip: ca.Function  # (w, par) -> (p_tip, R_tip)
+    order: ca.Function  # (par) -> margins >= 0 while q keeps this layout's event order
     tube_end_nodes: tuple[int, ...]  # per tube, the node at its distal end
 
     intervals: tuple[int, ...]
@@ -166,10 +167,16 @@ def get_graph(layout: Layout, model_name: str, method, intervals: tuple[int, ...
         ["w", "par"], ["s", "x", "u", "theta", "u_z", "present"])
     p_tip, R_tip, _, _ = model.rod(tr.node_x[-1])
     tip = ca.Function(f"tip_{tag}", [w, par], [p_tip, R_tip], ["w", "par"], ["p", "R"])
+    # The layout holds while every segment length is >= 0 and events behind the base stay there.
+    behind = []
+    for i, b in enumerate(layout.base_sections):
+        for j in range(b):
+            behind.append(-(beta[i] + sum(sec_len[i][:j + 1])))
+    order = ca.Function(f"order_{tag}", [par], [ca.vertcat(*lengths, *behind)], ["par"], ["margin"])
     # The node at each tube's distal end: the last node of its end segment.
     last_node = {}
     for idx, kseg in enumerate(tr.node_segment):
         last_node[kseg] = idx
     ends = tuple(last_node[layout.tube_end_segment(i)] for i in range(n))
     return Graph(layout, model, method, pl, w.numel(), model.nz, residual, residual_jacobian,
-                 guess, nodes, tip, ends, intervals)
+                 guess, nodes, tip, order, ends, intervals)

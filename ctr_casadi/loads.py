@@ -31,8 +31,13 @@ class PointForce:
     force: tuple[float, float, float]
 
     def __post_init__(self):
-        if not (math.isfinite(self.s) and self.s > 0):
-            raise InputError("point_force.s", f"must be a finite arc length > 0 m, got {self.s}")
+        try:
+            s = float(self.s)
+        except (TypeError, ValueError):
+            s = math.nan
+        if isinstance(self.s, bool) or not (math.isfinite(s) and s > 0):
+            raise InputError("point_force.s", f"must be a finite arc length > 0 m, got {self.s!r}")
+        object.__setattr__(self, "s", s)
         object.__setattr__(self, "force", _vec3(self.force, "point_force.force"))
 
 
@@ -58,7 +63,15 @@ class Loads:
     def __post_init__(self):
         for name in ("tip_force", "tip_moment", "distributed_force", "distributed_moment"):
             object.__setattr__(self, name, _vec3(getattr(self, name), name))
-        object.__setattr__(self, "point_forces", tuple(self.point_forces))
+        try:
+            points = tuple(self.point_forces)
+        except TypeError:
+            raise InputError("point_forces", f"must be a sequence of PointForce, got "
+                                             f"{self.point_forces!r}") from None
+        for k, p in enumerate(points, start=1):
+            if not isinstance(p, PointForce):
+                raise InputError(f"point_forces[{k}]", f"must be a PointForce(s, force), got {p!r}")
+        object.__setattr__(self, "point_forces", points)
 
     @property
     def is_zero(self) -> bool:

@@ -68,7 +68,9 @@ class Solution:
 
     @property
     def tip_tangent(self) -> np.ndarray:
-        return self.tip_rotation[:, 2]
+        """Unit tip tangent (third column of R(L), normalised against integrator drift)."""
+        t = self.tip_rotation[:, 2]
+        return t / np.linalg.norm(t)
 
     @property
     def positions(self) -> np.ndarray:

@@ -45,6 +45,10 @@ class Section:
     torsional_stiffness: float
     """``G J`` (N m^2), > 0."""
 
+    def __post_init__(self):
+        if isinstance(self.curvature, (list, np.ndarray)):  # keep it hashable and comparable
+            object.__setattr__(self, "curvature", tuple(np.asarray(self.curvature).tolist()))
+
 
 @dataclass(frozen=True)
 class Tube:
@@ -134,30 +138,62 @@ class Robot:
         return replace(self, tubes=tuple(tubes))
 
 
+def _real(value) -> float | None:
+    """``value`` as a float, or None if it is not a real number (bools are not numbers)."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        return None
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
 def _check_robot(robot: Robot) -> None:
-    if not robot.tubes:
-        raise InputError("tube", "a robot needs at least one [[tube]] table")
+    if not isinstance(robot.tubes, tuple) or not robot.tubes:
+        raise InputError("tube", "a robot needs a tuple of at least one Tube (outermost first)")
     for i, tube in enumerate(robot.tubes, start=1):
+        if not isinstance(tube, Tube):
+            raise InputError(f"tube[{i}]", f"must be a ctr_casadi.Tube, got {type(tube).__name__}")
         where = f"tube[{i}] ('{tube.name}')"
-        if not tube.sections:
-            raise InputError(f"{where}.section", "a tube needs at least one section")
+        if not isinstance(tube.sections, tuple) or not tube.sections:
+            raise InputError(f"{where}.section", "a tube needs a tuple of at least one Section")
         for j, sec in enumerate(tube.sections, start=1):
             f = f"{where}.section[{j}]"
+            if not isinstance(sec, Section):
+                raise InputError(f, f"must be a ctr_casadi.Section, got {type(sec).__name__}")
             for key in ("length", "bending_stiffness", "torsional_stiffness"):
-                value = getattr(sec, key)
-                if not (math.isfinite(value) and value > 0):
-                    raise InputError(f"{f}.{key}", f"must be a finite number > 0, got {value}")
-            if not all(math.isfinite(c) for c in sec.curvature):
-                raise InputError(f"{f}.curvature", f"must be finite, got {sec.curvature}")
+                value = _real(getattr(sec, key))
+                if value is None or not (math.isfinite(value) and value > 0):
+                    raise InputError(f"{f}.{key}",
+                                     f"must be a finite number > 0, got {getattr(sec, key)!r}")
+            u = sec.curvature
+            if not (isinstance(u, (tuple, list)) and len(u) == 2
+                    and all(_real(c) is not None and math.isfinite(_real(c)) for c in u)):
+                raise InputError(f"{f}.curvature", f"must be two finite numbers (ux, uy) in 1/m, "
+                                                   f"got {u!r}")
         od, idia = tube.outer_diameter, tube.inner_diameter
+        for key, value in (("outer_diameter", od), ("inner_diameter", idia)):
+            if value is not None:
+                v = _real(value)
+                if v is None or not math.isfinite(v) or v < 0 or (key == "outer_diameter" and v == 0):
+                    raise InputError(f"{where}.{key}", f"must be a finite number > 0 m (or None), "
+                                                       f"got {value!r}")
         if od is not None and idia is not None and not idia < od:
             raise InputError(f"{where}.inner_diameter",
                              f"must be smaller than outer_diameter ({od} m), got {idia} m")
         if od is not None:
-            strain = max(math.hypot(*s.curvature) for s in tube.sections) * od / 2
+            kappa, j = max((math.hypot(*s.curvature), j) for j, s in enumerate(tube.sections, 1))
+            strain = kappa * od / 2
             if strain > NITI_STRAIN_LIMIT:
-                warnings.warn(f"{where}: curvature x outer_diameter / 2 = {strain:.3f} exceeds the "
-                              f"NiTi strain limit {NITI_STRAIN_LIMIT}", RobotWarning, stacklevel=3)
+                field_ = f"{where}.curvature" if len(tube.sections) <= 2 else \
+                    f"{where}.section[{j}].curvature"
+                warnings.warn(
+                    f"{field_}: bending strain curvature x outer_diameter / 2 = "
+                    f"{kappa:.4g} /m x {od:.4g} m / 2 = {strain:.3f} ({100 * strain:.1f} %) exceeds "
+                    f"the NiTi recoverable strain limit {NITI_STRAIN_LIMIT} "
+                    f"({100 * NITI_STRAIN_LIMIT:.0f} %): such a tube sets permanently when "
+                    f"straightened; allowed: curvature <= {2 * NITI_STRAIN_LIMIT / od:.4g} /m "
+                    f"(solving anyway)", RobotWarning, stacklevel=3)
     for i in range(1, robot.n):
         outer, inner = robot.tubes[i - 1], robot.tubes[i]
         if outer.inner_diameter is not None and inner.outer_diameter is not None \
@@ -166,4 +202,5 @@ def _check_robot(robot: Robot) -> None:
                 f"tube[{i + 1}] ('{inner.name}').outer_diameter",
                 f"{inner.outer_diameter} m does not fit inside tube[{i}] ('{outer.name}') whose "
                 f"inner_diameter is {outer.inner_diameter} m: tubes are listed outermost first "
-                f"and each must nest inside the previous one")
+                f"and each must nest inside the previous one (outer_diameter < "
+                f"{outer.inner_diameter} m)")

@@ -44,7 +44,14 @@ def load_robot(source: str | Path) -> Robot:
     if not path.is_file():
         raise InputError("ROBOT", f"no robot file '{source}' (give a .toml path or one of the "
                                   f"shipped robots: {', '.join(shipped_robots())})")
-    return parse_robot(path.read_text(), name=path.stem)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError("ROBOT", f"'{source}' is not UTF-8 text (TOML files are UTF-8): "
+                                  f"{exc.reason} at byte {exc.start}") from None
+    except OSError as exc:
+        raise InputError("ROBOT", f"cannot read '{source}': {exc.strerror or exc}") from None
+    return parse_robot(text, name=path.stem)
 
 
 def parse_robot(text: str, *, name: str = "robot") -> Robot:

@@ -2,13 +2,15 @@
 
 The discretised BVP ``g(w; par) = 0`` is solved by a Newton root-finder on the same
 residual (dense or sparse LU, backtracking line search); when that fails, IPOPT solves the feasibility
-problem ``min 0 s.t. g = 0`` from the same start; when that fails too, the loads are
-ramped up from zero (continuation). A solve warm-starts from a previous `Solution`.
+problem ``min 0 s.t. g = 0`` from the same start; when that fails too, the solve follows
+the path from the unloaded, aligned robot to the requested rotations and loads
+(continuation). A solve warm-starts from a previous `Solution`.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -39,14 +41,23 @@ def _ipopt(graph: Graph) -> ca.Function:
     return _IPOPT[graph.key]
 
 
-def graph_for(robot: Robot, beta, loads: Loads, model: str, method) -> Graph:
-    """The cached graph for this robot structure, transition-point order, model and method."""
+def graph_for(robot: Robot, beta, loads: Loads, model: str, method, previous=None) -> Graph:
+    """The cached graph for this robot structure, transition-point order, model and method.
+
+    ``previous`` (a graph key, e.g. of a warm-start solution) is reused when it has the
+    same layout and its resolution is still within 1.5x of the requested step: nearby
+    ``q`` then share one graph (batches, IK, planning) instead of re-rounding the counts."""
     lengths = [[s.length for s in t.sections] for t in robot.tubes]
     point_s = [p.s for p in loads.point_forces]
     layout = make_layout(robot.structure, beta, lengths, point_s)
     positions = [event_position(e, beta, lengths, point_s) for e in layout.events]
     seg = np.diff(np.r_[0.0, positions])
     method = make_method(method)
+    if previous is not None and previous[:3] == (layout, model, method):
+        relaxed = replace(method, **{method.resolution_field: 1.5 * getattr(
+            method, method.resolution_field)}).resolution(seg)
+        if all(old >= new for old, new in zip(previous[3], relaxed)):
+            return get_graph(layout, model, method, previous[3])
     return get_graph(layout, model, method, method.resolution(seg))
 
 
@@ -66,7 +77,8 @@ def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str =
     if not isinstance(loads, Loads):
         raise InputError("loads", "must be a ctr_casadi.Loads")
     alpha, beta = check_actuation(robot, alpha, beta)
-    graph = graph_for(robot, beta, loads, model, method)
+    graph = graph_for(robot, beta, loads, model, method,
+                      previous=None if guess is None else guess.graph_key)
     t0 = time.perf_counter()
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
     w0 = _initial_guess(graph, par, guess)
@@ -77,21 +89,21 @@ def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str =
         iters += it_ip
         if _residual(graph, w_ip, par) < res:
             w, res, how = w_ip, _residual(graph, w_ip, par), "ipopt"
-    if not res <= TOLERANCE and not loads.is_zero:
+    if not res <= TOLERANCE:
         w_ct, it_ct = _continuation(robot, alpha, beta, loads, graph)
         iters += it_ct
         if w_ct is not None:
             res_ct = _residual(graph, w_ct, par)
             if res_ct < res:
-                w, res, how = w_ct, res_ct, "newton+load-continuation"
+                w, res, how = w_ct, res_ct, "newton+continuation"
     converged = bool(res <= TOLERANCE)
     stats = SolverStats(
         method=f"{graph.method.name}/{how}", iterations=int(iters), residual=float(res),
         seconds=time.perf_counter() - t0,
         message="" if converged else
         (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, IPOPT and load "
-         "continuation; try a warm start from a nearby solved q, smaller loads, or more "
-         "intervals (Shooting(intervals=...))"))
+         "continuation; try a warm start from a nearby solved q, smaller loads, or a finer "
+         "discretisation (Shooting(max_step=...))"))
     sol = _solution(robot, graph, w, par, alpha, beta, converged, stats)
     if not converged and raise_on_failure:
         raise ConvergenceError(stats.message, sol)
@@ -157,11 +169,15 @@ def _feasibility(graph: Graph, w0, par):
 
 
 def _continuation(robot, alpha, beta, loads, graph, steps=8):
-    """Ramp the loads from 0 to 1 in ``steps``, each Newton solve warm-started."""
+    """Follow the path from the unloaded robot with all tubes aligned (alpha_i = alpha_1, a
+    configuration with a unique, stable equilibrium) to the requested alpha and loads, in
+    ``steps`` Newton solves, each warm-started from the last."""
     w = None
     iters = 0
+    aligned = np.full_like(alpha, alpha[0])
     for t in np.linspace(0, 1, steps + 1):
-        par = graph.par.pack(alpha, beta, robot.params(), loads.scaled(t).vector())
+        par = graph.par.pack(aligned + t * (alpha - aligned), beta, robot.params(),
+                             loads.scaled(t).vector())
         start = np.asarray(graph.guess(np.zeros(graph.nz), par)).ravel() if w is None else w
         w, it, _ = _newton(graph, start, par)
         iters += it

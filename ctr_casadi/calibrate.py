@@ -1,0 +1,620 @@
+"""Validation against measured tips, and calibration on the same graph.
+
+Validation (`validate`) solves every configuration of a `Dataset` in time order, each
+warm-started from the previous one (the physical history: near a snapping region the
+branch a real robot is on depends on where it came from), and compares the model's tip
+(the robot's ``base`` pose applied) with the measured one.
+
+Calibration (`calibrate`) is a nonlinear least-squares fit of the tip positions over a
+training set of configurations, by Levenberg-Marquardt (Gauss-Newton with Marquardt
+damping). The Jacobian of every residual comes from the implicit-function-theorem
+sensitivities of the forward solutions (`sensitivity.tip_sensitivity`: CasADi AD of the
+discretised BVP) chained onto the fitted parameters, whose map to the robot's parameter
+vector is itself a CasADi expression differentiated by AD: no finite differences.
+
+Fitted parameter groups (``groups``):
+
+``base``
+    the 6 rigid degrees of freedom of the robot base in the measurement frame
+    (a small rotation vector, left-multiplied, and the translation); written as ``[base]``.
+``curvature``
+    per tube, the precurvature vector ``(ux, uy)`` of each curved section. When ``base``
+    is fitted too, the direction of the outer tube's first curved section is held (only
+    its magnitude is fitted): a common rotation of every tube about z is the base's
+    rotation about z (a gauge freedom).
+``stiffness``
+    bending stiffness ratios ``kxy_i / kxy_1`` of tubes 2..n (each tube's sections
+    scaled together; ``kz`` scales with ``kxy``). Unloaded shapes depend on ratios only.
+``poisson``
+    one Poisson ratio ``nu`` for every tube, ``kz = kxy / (1 + nu)``.
+``offsets``
+    actuator zero offsets per tube: ``alpha`` (rad) and ``beta`` (m). An alpha offset of
+    tube i is exactly a rotation of all its precurvature vectors by that angle (the model
+    depends on ``Rz(theta_i) uhat_i`` only), so it is written into the robot file that way;
+    it is not fitted for tubes whose curvature vectors are fitted (it would be the same
+    freedom twice), nor for the outer tube when ``base`` is fitted. A beta offset of tube i
+    moves the tube distally by ``b_i`` and is written as a change of the length of its
+    proximal section (its proximal end, and so the transmission length behind the base,
+    stays where the data put it). Beta offsets are fitted only for tubes whose beta varies
+    in the training data: for a tube held at one beta, the offset is a tube-length change.
+
+The standard errors are those of the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` with
+``sigma^2 = SSR / (m - p)``; they assume independent residuals, which model error (correlated
+along the trajectory) violates: read them as lower bounds.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+
+import casadi as ca
+import numpy as np
+from tqdm import tqdm
+
+from .data import Dataset
+from .errors import InputError
+from .loads import Loads
+from .robot import SECTION_PARAMS, Base, Robot
+from .sensitivity import tip_sensitivity
+from .solve import solve
+
+FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets")
+NP = len(SECTION_PARAMS)
+
+
+# --------------------------------------------------------------------------- rotations
+
+def hat(v) -> np.ndarray:
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]], dtype=float)
+
+
+def rotation_from_vector(phi) -> np.ndarray:
+    """Rodrigues: exp(hat(phi))."""
+    phi = np.asarray(phi, dtype=float)
+    angle = float(np.linalg.norm(phi))
+    K = hat(phi)
+    if angle < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(angle) / angle * K + (1 - math.cos(angle)) / angle ** 2 * K @ K
+
+
+def rotation_vector(R) -> np.ndarray:
+    """log of a rotation matrix as an axis-angle vector."""
+    R = np.asarray(R, dtype=float)
+    cos = np.clip((np.trace(R) - 1) / 2, -1, 1)
+    angle = math.acos(cos)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
+    if angle < 1e-9:
+        return w
+    if math.pi - angle < 1e-6:  # near pi: from the symmetric part
+        axis = np.sqrt(np.clip((np.diag(R) + 1) / 2, 0, None))
+        k = int(np.argmax(axis))
+        axis = (R[:, k] + R[k, :]) / 2 / max(axis[k], 1e-12)
+        axis[k] = np.sqrt(max((R[k, k] + 1) / 2, 0))
+        return angle * axis / np.linalg.norm(axis)
+    return angle / math.sin(angle) * w
+
+
+# --------------------------------------------------------------------------- errors
+
+def error_stats(values) -> dict:
+    """mean, median, rms and max of ``values`` (NaN ignored)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"mean": math.nan, "median": math.nan, "rms": math.nan, "max": math.nan}
+    return {"mean": float(v.mean()), "median": float(np.median(v)),
+            "rms": float(np.sqrt(np.mean(v ** 2))), "max": float(v.max())}
+
+
+def angle_deg(a, b) -> np.ndarray:
+    """Angle (deg) between unit vectors, row by row."""
+    a, b = np.asarray(a), np.asarray(b)
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1)))
+
+
+# --------------------------------------------------------------------------- forward solves
+
+def _row_error(data: Dataset, k: int, exc: InputError) -> InputError:
+    return InputError(f"{data.source} line {data.lines[k]}",
+                      f"configuration rejected by the robot ({exc.field}: {exc.message})")
+
+
+def solve_rows(robot: Robot, data: Dataset, *, model: str = "multi", method="shooting",
+               guesses=None, first_guess=None, progress: bool = True, desc: str = "solve"):
+    """Solve every configuration of ``data`` for ``robot``, in order.
+
+    Each solve warm-starts from ``guesses[k]`` when given (the same configuration solved
+    for nearby parameters), else from the previous row's solution (the physical history;
+    the first row from ``first_guess``). A failed warm start is retried cold. Returns the
+    list of solutions (``converged`` tells).
+    """
+    if data.n != robot.n:
+        raise InputError("--data", f"'{data.source}' has {data.n} tubes per configuration, the "
+                                   f"robot '{robot.name}' has {robot.n}")
+    sols, prev = [], first_guess
+    for k in tqdm(range(len(data)), desc=desc, unit="row", disable=None if progress else True,
+                  leave=False):
+        guess = guesses[k] if guesses is not None and guesses[k] is not None else prev
+        try:
+            sol = solve(robot, data.alpha[k], data.beta[k], model=model, method=method,
+                        guess=guess, raise_on_failure=False)
+            if not sol.converged and prev is not None and guess is not prev:
+                sol = solve(robot, data.alpha[k], data.beta[k], model=model, method=method,
+                            guess=prev, raise_on_failure=False)
+            if not sol.converged and guess is not None:
+                sol = solve(robot, data.alpha[k], data.beta[k], model=model, method=method,
+                            raise_on_failure=False)
+        except InputError as exc:
+            raise _row_error(data, k, exc) from None
+        sols.append(sol)
+        if sol.converged:
+            prev = sol
+    return sols
+
+
+def tips_of(robot: Robot, data: Dataset, sols) -> tuple[np.ndarray, np.ndarray]:
+    """Model tip positions and tangents in the measurement frame, (N, 3) each."""
+    Rb = np.asarray(robot.base.rotation)
+    tb = np.asarray(robot.base.position)
+    p = np.array([s.p[-1] for s in sols]) + np.outer(data.axial_shift, [0, 0, 1])
+    t = np.array([s.R[-1][:, 2] for s in sols])
+    return p @ Rb.T + tb, t @ Rb.T
+
+
+@dataclass(frozen=True, eq=False)
+class ValidationResult:
+    """Model against measurement, row by row (SI: m, deg)."""
+
+    robot: Robot
+    data: Dataset
+    predicted: np.ndarray
+    """(N, 3) model tips, measurement frame, NaN where the solve failed."""
+    predicted_tangent: np.ndarray
+    converged: np.ndarray
+    tip_error: np.ndarray
+    """(N,) |model tip - measured tip|, m (NaN where the solve failed)."""
+    tangent_error: np.ndarray | None
+    """(N,) angle between model and measured tip tangents, deg (None without tangents)."""
+    seconds: float
+    solutions: list = field(repr=False, default_factory=list)
+
+    def summary(self) -> dict:
+        out = {"robot": self.robot.name, "data": self.data.source, "rows": int(len(self.data)),
+               "failed": int((~self.converged).sum()),
+               "tip_error": error_stats(self.tip_error)}
+        out["tangent_error_deg"] = None if self.tangent_error is None else \
+            error_stats(self.tangent_error)
+        out["seconds"] = self.seconds
+        return out
+
+
+def validate(robot: Robot, data: Dataset, *, model: str = "multi", method="shooting",
+             first_guess=None, progress: bool = True, desc: str = "validate") -> ValidationResult:
+    """Solve every row of ``data`` in time order (warm-started) and compare tips."""
+    t0 = time.perf_counter()
+    sols = solve_rows(robot, data, model=model, method=method, first_guess=first_guess,
+                      progress=progress, desc=desc)
+    pred, tang = tips_of(robot, data, sols)
+    ok = np.array([s.converged for s in sols])
+    pred[~ok] = np.nan
+    tang[~ok] = np.nan
+    err = np.linalg.norm(pred - data.tip, axis=1)
+    terr = None if data.tangent is None else angle_deg(tang, data.tangent)
+    if terr is not None:
+        terr[~ok] = np.nan
+    return ValidationResult(robot, data, pred, tang, ok, err, terr, time.perf_counter() - t0,
+                            sols)
+
+
+# --------------------------------------------------------------------------- parametrisation
+
+@dataclass(frozen=True)
+class FitParameter:
+    name: str
+    group: str
+    unit: str
+    """SI unit of ``value``."""
+    display: tuple[str, float]
+    """(unit, factor) for human-readable output: value * factor in unit."""
+
+
+def parse_fit(text) -> tuple[str, ...]:
+    """'base,curvature,...' (or a list) -> validated group names, in canonical order."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    items = [s.strip() for s in items if s.strip()]
+    aliases = {"poisson_ratio": "poisson", "stiffness_ratios": "stiffness", "offset": "offsets"}
+    out = []
+    for item in items:
+        item = aliases.get(item, item)
+        if item not in FIT_GROUPS:
+            raise InputError("--fit", f"unknown parameter group '{item}'; allowed: "
+                                      f"{', '.join(FIT_GROUPS)}")
+        out.append(item)
+    if not out:
+        raise InputError("--fit", f"give at least one of {', '.join(FIT_GROUPS)}")
+    return tuple(g for g in FIT_GROUPS if g in out)
+
+
+class Parametrisation:
+    """The fitted vector ``x = [base (6), rest]`` and its map onto a `Robot`.
+
+    The base part is a left-multiplied small rotation (re-anchored after every accepted
+    step, so it is 0 at the current iterate) and the translation (m). The rest maps onto
+    ``Robot.params()`` by a CasADi expression (so its Jacobian is AD, exact).
+    """
+
+    def __init__(self, robot: Robot, groups, data: Dataset):
+        self.robot0 = robot
+        self.groups = tuple(groups)
+        self.notes: list[str] = []
+        self.params: list[FitParameter] = []
+        x0: list[float] = []
+        nominal = robot.params().reshape(-1, NP)
+        if "base" in self.groups:
+            for c in "xyz":
+                self.params.append(FitParameter(f"base.rotation.{c}", "base", "rad",
+                                                ("deg", 180 / math.pi)))
+                x0.append(0.0)
+            for j, c in enumerate("xyz"):
+                self.params.append(FitParameter(f"base.position.{c}", "base", "m", ("mm", 1e3)))
+                x0.append(float(robot.base.position[j]))
+        self.n_base = len(x0)
+        syms: list[ca.SX] = []
+
+        def new(name, group, unit, display, value):
+            self.params.append(FitParameter(name, group, unit, display))
+            x0.append(float(value))
+            s = ca.SX.sym(name.replace(".", "_").replace("'", ""))
+            syms.append(s)
+            return s
+
+        # Section parameters as expressions, starting from the nominal numbers.
+        secs = [[[ca.SX(float(v)) for v in nominal[k]] for k in self._section_indices(i)]
+                for i in range(robot.n)]
+        curved = [[j for j, sec in enumerate(t.sections) if sec.curvature != (0.0, 0.0)]
+                  for t in robot.tubes]
+        if "curvature" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                for j in curved[i]:
+                    ux, uy = tube.sections[j].curvature
+                    label = f"curvature.{tube.name}.{j + 1}"
+                    if i == 0 and j == curved[0][0] and "base" in self.groups:
+                        mag = math.hypot(ux, uy)
+                        k = new(f"{label}.magnitude", "curvature", "1/m", ("1/m", 1.0), mag)
+                        secs[i][j][1] = k * (ux / mag)
+                        secs[i][j][2] = k * (uy / mag)
+                        self.notes.append(f"the direction of {tube.name}'s curvature (section "
+                                          f"{j + 1}) is held: with the base fitted, a common "
+                                          "rotation of all tubes about z is the base's")
+                    else:
+                        secs[i][j][1] = new(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux)
+                        secs[i][j][2] = new(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy)
+        if "stiffness" in self.groups:
+            k1 = robot.tubes[0].sections[0].bending_stiffness
+            for i in range(1, robot.n):
+                tube = robot.tubes[i]
+                ratio0 = tube.sections[0].bending_stiffness / k1
+                r = new(f"stiffness_ratio.{tube.name}", "stiffness", "1", ("", 1.0), ratio0)
+                for sec in secs[i]:
+                    sec[3] = sec[3] * (r / ratio0)
+                    sec[4] = sec[4] * (r / ratio0)
+        if "poisson" in self.groups:
+            ratios = [s.bending_stiffness / s.torsional_stiffness - 1
+                      for t in robot.tubes for s in t.sections]
+            nu = new("poisson_ratio", "poisson", "1", ("", 1.0), float(np.mean(ratios)))
+            for tube_secs in secs:
+                for sec in tube_secs:
+                    sec[4] = sec[3] / (1 + nu)
+        if "offsets" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                if "curvature" in self.groups and curved[i]:
+                    self.notes.append(f"alpha offset of {tube.name} not fitted: it is the "
+                                      "direction of its fitted curvature vector(s)")
+                elif i == 0 and "base" in self.groups:
+                    self.notes.append(f"alpha offset of {tube.name} not fitted: with the base "
+                                      "fitted it is the base's rotation about z")
+                elif curved[i]:
+                    a = new(f"alpha_offset.{tube.name}", "offsets", "rad",
+                            ("deg", 180 / math.pi), 0.0)
+                    c, s = ca.cos(a), ca.sin(a)
+                    for j in curved[i]:
+                        ux, uy = secs[i][j][1], secs[i][j][2]
+                        secs[i][j][1] = c * ux - s * uy
+                        secs[i][j][2] = s * ux + c * uy
+            for i, tube in enumerate(robot.tubes):
+                column = data.beta[:, i]
+                if np.ptp(column) <= 1e-9:
+                    self.notes.append(f"beta offset of {tube.name} not fitted: its beta is "
+                                      f"constant ({column[0]:.6g} m) in the training data, so an "
+                                      "offset is a change of the tube's length")
+                    continue
+                b = new(f"beta_offset.{tube.name}", "offsets", "m", ("mm", 1e3), 0.0)
+                secs[i][0][0] = secs[i][0][0] + b
+        self.x0 = np.array(x0, dtype=float)
+        theta = ca.vertcat(*syms) if syms else ca.SX(0, 1)
+        vec = ca.vertcat(*[v for tube_secs in secs for sec in tube_secs for v in sec])
+        self._map = ca.Function("fit_params", [theta], [vec, ca.jacobian(vec, theta)])
+        if not self.params:
+            raise InputError("--fit", "nothing to fit")
+
+    def _section_indices(self, i):
+        start = sum(len(t.sections) for t in self.robot0.tubes[:i])
+        return range(start, start + len(self.robot0.tubes[i].sections))
+
+    @property
+    def size(self) -> int:
+        return len(self.params)
+
+    def robot_params(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """(Robot.params() vector, its Jacobian w.r.t. the non-base part of x)."""
+        vec, jac = self._map(np.asarray(x[self.n_base:], dtype=float))
+        return np.asarray(vec).ravel(), np.asarray(jac)
+
+    def robot(self, x, base_rotation: np.ndarray) -> Robot:
+        """The robot at ``x``; the base rotation is ``exp(x_rot) base_rotation``."""
+        vec, _ = self.robot_params(x)
+        robot = self.robot0.with_params(vec)
+        if self.n_base:
+            rot = rotation_from_vector(x[:3]) @ base_rotation
+            u, _, vt = np.linalg.svd(rot)  # re-orthonormalise
+            rot = u @ vt
+            robot = replace(robot, base=Base(tuple(float(v) for v in x[3:6]),
+                                             tuple(tuple(float(v) for v in r) for r in rot)))
+        return robot
+
+
+# --------------------------------------------------------------------------- calibration
+
+@dataclass(frozen=True, eq=False)
+class CalibrationResult:
+    robot: Robot
+    """The calibrated robot (offsets folded in, see the module docstring)."""
+    parameters: list
+    """Per fitted parameter: dict(name, group, unit, value, initial, std_error, display)."""
+    groups: tuple[str, ...]
+    notes: list
+    train: ValidationResult
+    test: ValidationResult | None
+    history: list
+    """Per accepted LM iteration: dict(iteration, cost, tip_rms, tip_mean, lambda, seconds)."""
+    sigma: float
+    """Residual standard deviation per coordinate (m; of the loss's residual for soft-l1)."""
+    seconds: float
+    fit_rows: int
+    split: str
+    loss: str = "l2"
+
+    def to_dict(self) -> dict:
+        return {"robot": self.robot.name, "groups": list(self.groups), "split": self.split,
+                "fit_rows": self.fit_rows, "loss": self.loss, "parameters": self.parameters, "notes": self.notes,
+                "sigma": self.sigma, "train": self.train.summary(),
+                "test": None if self.test is None else self.test.summary(),
+                "iterations": len(self.history) - 1, "history": self.history,
+                "seconds": self.seconds}
+
+
+LOSSES = ("l2", "soft-l1")
+
+
+def _residuals(robot: Robot, data: Dataset, sols, tangent_weight: float):
+    pred, tang = tips_of(robot, data, sols)
+    r = [(pred - data.tip).ravel()]
+    if tangent_weight and data.tangent is not None:
+        r.append(tangent_weight * (tang - data.tangent).ravel())
+    return np.concatenate(r)
+
+
+def _robust(r, J, loss: str, scale: float):
+    """The least-squares form of ``loss`` on each 3-vector block of ``r``: 'l2' leaves it;
+    'soft-l1' maps a block e to rho = e (|e|^2 + scale^2)^(-1/4), so that |rho|^2 is about
+    |e| for |e| >> scale (the sum then is the sum of the tip errors, whose mean is what a
+    user reads), with the exact Jacobian of that map."""
+    if loss == "l2":
+        return r, J
+    e = r.reshape(-1, 3)
+    q = np.sum(e ** 2, axis=1) + scale ** 2
+    f = q ** -0.25
+    rho = (e * f[:, None]).ravel()
+    if J is None:
+        return rho, None
+    Jb = J.reshape(e.shape[0], 3, -1)
+    proj = np.einsum("ki,kj->kij", e, e) / (2 * q)[:, None, None]
+    M = (np.eye(3)[None] - proj) * f[:, None, None]
+    return rho, np.einsum("kij,kjp->kip", M, Jb).reshape(J.shape)
+
+
+def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangent_weight: float,
+              loads: Loads, progress: bool):
+    """d residual / d x, (3N [+ 3N], p), by IFT/AD sensitivities and the chain rule."""
+    n = robot.n
+    _, dparams = par.robot_params(x)
+    Rb = np.asarray(robot.base.rotation)
+    N = len(sols)
+    use_t = bool(tangent_weight) and data.tangent is not None
+    Jp = np.zeros((N, 3, par.size))
+    Jt = np.zeros((N, 3, par.size))
+    k0 = 2 * n
+    for k, sol in enumerate(tqdm(sols, desc="sensitivities", unit="row", leave=False,
+                                 disable=None if progress else True)):
+        sens = tip_sensitivity(robot, sol, loads)
+        S = sens.position[:, k0:k0 + dparams.shape[0]]
+        W = sens.rotation[:, k0:k0 + dparams.shape[0]]
+        p_base = sol.p[-1] + np.array([0, 0, data.axial_shift[k]])
+        t_base = sol.R[-1][:, 2]
+        if par.n_base:
+            Jp[k, :, 0:3] = -hat(Rb @ p_base)
+            Jp[k, :, 3:6] = np.eye(3)
+            Jt[k, :, 0:3] = -hat(Rb @ t_base)
+        if dparams.shape[1]:
+            Jp[k, :, par.n_base:] = Rb @ S @ dparams
+            Jt[k, :, par.n_base:] = Rb @ np.cross(W @ dparams, t_base, axis=0)
+    J = [Jp.reshape(3 * N, -1)]
+    if use_t:
+        J.append(tangent_weight * Jt.reshape(3 * N, -1))
+    return np.vstack(J)
+
+
+def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = None,
+              model: str = "multi", method="shooting", tangent_weight: float = 0.0,
+              loss: str = "l2", loss_scale: float = 1e-3, max_iter: int = 30,
+              tol: float = 1e-6, progress: bool = True, log=None, name: str | None = None,
+              split: str = "") -> CalibrationResult:
+    """Fit ``groups`` of ``robot`` to the measured tips of ``train`` (Levenberg-Marquardt,
+    AD sensitivities); validate the result on ``train`` and ``test``.
+
+    ``tangent_weight`` (m per rad) adds the tip tangents to the residual. ``loss``: 'l2'
+    (least squares of the tip position errors) or 'soft-l1' (about the sum of the tip errors,
+    less pulled by the rows no quasistatic model reproduces; ``loss_scale``, m, is where
+    it turns from quadratic to linear). ``log`` takes one line of progress text (default:
+    stderr when ``progress``).
+    """
+    t_start = time.perf_counter()
+    groups = parse_fit(groups)
+    if log is None:
+        log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 0:
+        raise InputError("--max-iter", f"must be an integer >= 0, got {max_iter!r}")
+    if not (isinstance(tangent_weight, (int, float)) and math.isfinite(tangent_weight)
+            and tangent_weight >= 0):
+        raise InputError("--tangent-weight", f"must be a number >= 0, got {tangent_weight!r}")
+    if loss not in LOSSES:
+        raise InputError("--loss", f"unknown loss '{loss}'; allowed: {', '.join(LOSSES)}")
+    if not (isinstance(loss_scale, (int, float)) and loss_scale > 0):
+        raise InputError("--loss-scale", f"must be a number > 0 (m), got {loss_scale!r}")
+    if len(train) == 0:
+        raise InputError("--data", "no training configurations")
+    par = Parametrisation(robot, groups, train)
+    loads = Loads()
+    x = par.x0.copy()
+    base_rot = np.asarray(robot.base.rotation, dtype=float)
+    current = par.robot(x, base_rot)
+    sols = solve_rows(current, train, model=model, method=method, progress=progress,
+                      desc="initial solves")
+    ok = np.array([s.converged for s in sols])
+    fit_data = train
+    if not ok.all():
+        log(f"dropping {int((~ok).sum())} training rows whose solve failed at the start "
+            f"(lines {', '.join(str(v) for v in train.lines[~ok][:10])})")
+        fit_data = train.subset(ok)
+        sols = [s for s, o in zip(sols, ok) if o]
+    N = len(fit_data)
+    if 3 * N <= par.size:
+        raise InputError("--data", f"{N} configurations cannot determine {par.size} parameters")
+
+    def objective(rob, sol_list, with_jacobian):
+        r = _residuals(rob, fit_data, sol_list, tangent_weight)
+        J = _jacobian(par, x_eval[0], rob, fit_data, sol_list, tangent_weight, loads,
+                      progress) if with_jacobian else None
+        rho, Jrho = _robust(r, J, loss, loss_scale)
+        return r, rho, Jrho
+
+    x_eval = [x]
+    r, rho, J = objective(current, sols, True)
+    cost = float(rho @ rho)
+    m = rho.size
+    history = [{"iteration": 0, "cost": cost, "tip_rms": _tip_rms(r, N),
+                "tip_mean": _tip_mean(r, N), "lambda": None,
+                "seconds": time.perf_counter() - t_start}]
+    log(f"calibrate: {par.size} parameters, {N} configurations, loss {loss}; initial tip "
+        f"error mean {1e3 * _tip_mean(r, N):.3f} mm, RMS {1e3 * _tip_rms(r, N):.3f} mm")
+    lam = 1e-3
+    for it in range(1, max_iter + 1):
+        A = J.T @ J
+        g = J.T @ rho
+        D = np.diag(np.maximum(np.diag(A), 1e-12 * max(float(np.max(np.diag(A))), 1e-300)))
+        accepted = False
+        while lam < 1e10:
+            try:
+                step = -np.linalg.solve(A + lam * D, g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            x_new = x + step
+            predicted = -(2 * g @ step + step @ A @ step)
+            try:
+                trial = par.robot(x_new, base_rot)
+                trial_sols = solve_rows(trial, fit_data, model=model, method=method,
+                                        guesses=sols, progress=progress, desc=f"iteration {it}")
+                good = all(s.converged for s in trial_sols)
+            except InputError:
+                good = False  # e.g. a step that breaks the tubes' telescoping
+            if good:
+                r_new, rho_new, _ = objective(trial, trial_sols, False)
+                cost_new = float(rho_new @ rho_new)
+                if cost_new < cost:
+                    accepted = True
+                    break
+            lam *= 4
+        if not accepted:
+            log(f"iteration {it}: no decrease (lambda {lam:.1e}); stopping")
+            break
+        rel = (cost - cost_new) / cost
+        ratio = (cost - cost_new) / predicted if predicted > 0 else 0.0
+        if par.n_base:  # re-anchor the base rotation: its increment is 0 at the iterate
+            base_rot = np.asarray(trial.base.rotation)
+            x_new = x_new.copy()
+            x_new[:3] = 0
+        x, current, sols, cost = x_new, trial, trial_sols, cost_new
+        x_eval[0] = x
+        lam = max(lam / (3 if ratio > 0.25 else 1), 1e-9)
+        small = np.max(np.abs(step) / np.maximum(np.abs(x), 1e-3)) < 1e-3
+        done = rel < tol and small
+        r, rho, J = objective(current, sols, True)
+        history.append({"iteration": it, "cost": cost, "tip_rms": _tip_rms(r, N),
+                        "tip_mean": _tip_mean(r, N), "lambda": lam,
+                        "seconds": time.perf_counter() - t_start})
+        log(f"iteration {it}: tip error mean {1e3 * _tip_mean(r, N):.4f} mm, RMS "
+            f"{1e3 * _tip_rms(r, N):.4f} mm; relative decrease {rel:.2e}, lambda {lam:.1e}")
+        if done:
+            break
+    dof = max(m - par.size, 1)
+    sigma2 = cost / dof
+    cov = sigma2 * np.linalg.pinv(J.T @ J)
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    final = current if name is None else replace(current, name=name)
+    parameters = []
+    rv_final = rotation_vector(final.base.rotation)
+    rv_initial = rotation_vector(robot.base.rotation)
+    for k, p in enumerate(par.params):
+        value, initial = float(x[k]), float(par.x0[k])
+        if p.name.startswith("base.rotation"):
+            c = "xyz".index(p.name[-1])
+            value, initial = float(rv_final[c]), float(rv_initial[c])
+        parameters.append({"name": p.name, "group": p.group, "unit": p.unit, "value": value,
+                           "initial": initial, "std_error": float(se[k]),
+                           "display_unit": p.display[0], "display_factor": p.display[1]})
+    log("validating the calibrated robot (time order, warm-started)")
+    train_val = validate(final, train, model=model, method=method, progress=progress,
+                         desc="train")
+    test_val = None
+    if test is not None and len(test):
+        last = next((s for s in reversed(train_val.solutions) if s.converged), None)
+        test_val = validate(final, test, model=model, method=method, first_guess=last,
+                            progress=progress, desc="held-out")
+    return CalibrationResult(final, parameters, groups, par.notes, train_val, test_val, history,
+                             math.sqrt(sigma2), time.perf_counter() - t_start, N, split,
+                             loss)
+
+
+def _tip_mean(r, N):
+    return float(np.mean(np.linalg.norm(r[:3 * N].reshape(-1, 3), axis=1)))
+
+
+def _tip_rms(r, N):
+    return math.sqrt(float(np.mean(r[:3 * N] ** 2)) * 3)
+
+
+def format_parameters(parameters) -> list[str]:
+    """Human-readable lines: name, value +- standard error (display units), initial."""
+    lines = []
+    for p in parameters:
+        f = p["display_factor"]
+        unit = p["display_unit"]
+        lines.append(f"  {p['name']:<34} {p['value'] * f:12.5g} +- {p['std_error'] * f:<10.3g}"
+                     f"{unit:<4} (initial {p['initial'] * f:.5g})")
+    return lines

@@ -1,0 +1,250 @@
+"""`ctr validate` (model against measured tips) and `ctr calibrate` (fit the robot to them)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import __version__
+from .calibrate import (FIT_GROUPS, LOSSES, calibrate, error_stats, format_parameters,
+                        validate)
+from .cli import EXIT_NOT_CONVERGED, EXIT_OK, print_json
+from .data import FORMATS, Dataset, load_dataset
+from .discretisation import METHODS
+from .errors import InputError
+from .models import MODELS
+from .robot_file import load_robot, robot_to_toml
+
+
+def _data_options(p):
+    p.add_argument("robot", metavar="ROBOT", help="robot file (.toml) or a shipped robot's name")
+    p.add_argument("--data", metavar="FILE", required=True, help="measured configurations")
+    p.add_argument("--format", default="csv", choices=FORMATS,
+                   help="ha-dupont: the Ha & Dupont tracker file (mm, its column map); csv: "
+                        "header alpha_1..n, beta_1..n, x, y, z [, tx, ty, tz] in SI (default)")
+    p.add_argument("--rows", metavar="A:B", help="only data rows A..B-1 (0-based, time order)")
+    p.add_argument("--every", metavar="K", type=_positive_int("--every"), default=1,
+                   help="only every K-th row (after --rows), for speed")
+    p.add_argument("--model", default="multi", choices=list(MODELS))
+    p.add_argument("--method", default="shooting", choices=list(METHODS))
+    p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
+
+
+def register(sub):
+    p = sub.add_parser(
+        "validate", help="compare the model's tips with measured ones",
+        description="Solve every configuration of FILE in time order (each warm-started from "
+                    "the previous one) and report the tip position error (mm in the text, m in "
+                    "JSON under tip_error) and the tip tangent error (deg).")
+    _data_options(p)
+    p.add_argument("--plot", metavar="FILE.png", help="figure: error distribution, "
+                                                      "measured vs predicted tips")
+    p.set_defaults(run=run_validate)
+
+    p = sub.add_parser(
+        "calibrate", help="fit robot parameters to measured tips (Levenberg-Marquardt, AD)",
+        description="Nonlinear least squares over the training part of FILE (a contiguous time "
+                    "split: the first --train-fraction of the rows; the rest is held out) with "
+                    "AD sensitivities of the forward solutions. Writes the calibrated robot.")
+    _data_options(p)
+    p.add_argument("--fit", metavar="PARAMS", required=True,
+                   help=f"comma-separated groups: {', '.join(FIT_GROUPS)}")
+    p.add_argument("--out", metavar="CALIBRATED.toml", required=True,
+                   help="the calibrated robot file to write")
+    p.add_argument("--name", help="robot name in the written file (default: the file's stem)")
+    p.add_argument("--train-fraction", type=_fraction, default=0.7,
+                   help="first fraction of the rows used for training (default 0.7)")
+    p.add_argument("--fit-every", metavar="K", type=_positive_int("--fit-every"), default=1,
+                   help="fit on every K-th training row only (errors use every training row)")
+    p.add_argument("--tangent-weight", metavar="M_PER_RAD", type=_nonnegative, default=0.0,
+                   help="weight (m per rad) of the tip tangents in the fit (default 0: "
+                        "positions only)")
+    p.add_argument("--loss", default="l2", choices=LOSSES,
+                   help="l2 (least squares, default) or soft-l1 (about the sum of the tip "
+                        "errors: robust to rows no quasistatic model reproduces)")
+    p.add_argument("--loss-scale", metavar="M", type=_positive("--loss-scale"), default=1e-3,
+                   help="soft-l1: error (m) where the loss turns linear (default 0.001)")
+    p.add_argument("--max-iter", type=_positive_int("--max-iter"), default=30)
+    p.add_argument("--plot", metavar="FILE.png", help="figure of the held-out validation")
+    p.set_defaults(run=run_calibrate)
+
+
+def _positive_int(option):  # noqa: ARG001 (the option is named by argparse)
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got '{text}'") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+        return value
+    return parse
+
+
+def _positive(option):  # noqa: ARG001
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number > 0, got '{text}'") from None
+        if not value > 0 or value == float("inf"):
+            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+        return value
+    return parse
+
+
+def _fraction(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1), got '{text}'") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
+    return value
+
+
+def _nonnegative(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got '{text}'") from None
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _rows(text: str | None, size: int) -> slice:
+    if text is None:
+        return slice(None)
+    try:
+        a, b = text.split(":")
+        return slice(int(a) if a.strip() else None, int(b) if b.strip() else None)
+    except ValueError:
+        raise InputError("--rows", f"must be A:B (0-based data rows, B excluded), got '{text}'") \
+            from None
+
+
+def _load(args) -> Dataset:
+    data = load_dataset(args.data, args.format)
+    data = data.subset(_rows(args.rows, len(data)))
+    if len(data) == 0:
+        raise InputError("--rows", f"selects no rows of '{args.data}' ({args.rows})")
+    return data.every(args.every)
+
+
+def _mm(stats: dict) -> str:
+    return (f"mean {1e3 * stats['mean']:.3f} mm, median {1e3 * stats['median']:.3f} mm, "
+            f"RMS {1e3 * stats['rms']:.3f} mm, max {1e3 * stats['max']:.3f} mm")
+
+
+def _deg(stats: dict | None) -> str:
+    if stats is None:
+        return "(no tangents in the data)"
+    return (f"mean {stats['mean']:.3f} deg, median {stats['median']:.3f} deg, "
+            f"RMS {stats['rms']:.3f} deg, max {stats['max']:.3f} deg")
+
+
+def _print_validation(label: str, summary: dict):
+    print(f"{label}: {summary['rows']} configurations ({summary['failed']} failed)")
+    print(f"  tip position error  {_mm(summary['tip_error'])}")
+    print(f"  tip tangent error   {_deg(summary['tangent_error_deg'])}")
+
+
+def run_validate(args) -> int:
+    robot = load_robot(args.robot)
+    data = _load(args)
+    result = validate(robot, data, model=args.model, method=args.method)
+    summary = result.summary()
+    summary["model"] = args.model
+    if args.plot:
+        from .validation_plots import plot_validation
+        plot_validation(result, args.plot)
+    if args.json:
+        print_json(summary)
+    else:
+        _print_validation(f"{robot.name} on {data.source}", summary)
+        print(f"  {summary['seconds']:.1f} s")
+    if summary["failed"]:
+        print(f"not converged: {summary['failed']} configurations (lines "
+              f"{', '.join(str(v) for v in data.lines[~result.converged][:10])}); the errors "
+              "are over the others", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK
+
+
+def run_calibrate(args) -> int:
+    robot = load_robot(args.robot)
+    out = Path(args.out)
+    if out.suffix != ".toml":
+        raise InputError("--out", f"must be a .toml robot file, got '{args.out}'")
+    data = _load(args)
+    if len(data) < 2:
+        raise InputError("--data", "needs at least 2 configurations (a training and a held-out "
+                                   "part)")
+    train, test = data.split(args.train_fraction)
+    fit_rows = train.every(args.fit_every)
+    split = (f"contiguous time split of {len(data)} rows: data rows {train.rows[0]}-"
+             f"{train.rows[-1]} train (fitted on every {args.fit_every}: {len(fit_rows)} rows), "
+             f"rows {test.rows[0]}-{test.rows[-1]} held out ({len(test)} rows)")
+    name = args.name or out.stem
+    result = calibrate(robot, fit_rows, args.fit, test=test, model=args.model,
+                       method=args.method, tangent_weight=args.tangent_weight, loss=args.loss,
+                       loss_scale=args.loss_scale, max_iter=args.max_iter, name=name,
+                       split=split)
+    # The reported training error is over every training row, not only the fitted ones.
+    if args.fit_every > 1:
+        train_val = validate(result.robot, train, model=args.model, method=args.method,
+                             desc="train (all rows)")
+        result = _with_train(result, train_val)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(_header(args, robot, result) + robot_to_toml(result.robot) + "\n")
+    if args.plot and result.test is not None:
+        from .validation_plots import plot_validation
+        plot_validation(result.test, args.plot, title=f"{name}: held-out rows")
+    if args.json:
+        report = result.to_dict()
+        report["out"] = str(out)
+        print_json(report)
+    else:
+        print(f"calibrated {robot.name} -> {out} ({result.seconds:.0f} s, "
+              f"{len(result.history) - 1} iterations, loss {result.loss})")
+        print(f"split: {split}")
+        print("fitted values +- standard errors (Gauss-Newton covariance):")
+        print("\n".join(format_parameters(result.parameters)))
+        for note in result.notes:
+            print(f"  note: {note}")
+        _print_validation("train", result.train.summary())
+        if result.test is not None:
+            _print_validation("held-out", result.test.summary())
+    return EXIT_OK
+
+
+def _with_train(result, train_val):
+    from dataclasses import replace
+    return replace(result, train=train_val)
+
+
+def _header(args, robot, result) -> str:
+    lines = [
+        f"# Calibrated by `ctr calibrate` (ctr_casadi {__version__}) from the robot "
+        f"'{robot.name}'",
+        f"# data: {Path(args.data).name} (--format {args.format}); {result.split}",
+        f"# fitted: {', '.join(result.groups)}; loss {result.loss}"
+        + (f" (scale {args.loss_scale:g} m)" if result.loss != "l2" else "")
+        + f"; tangent weight {args.tangent_weight:g} m/rad; model {args.model}, "
+          f"method {args.method}",
+        "# Actuator offsets are folded into the tubes: an alpha offset as a rotation of the",
+        "# tube's precurvature vectors, a beta offset as a change of its proximal section's length.",
+    ]
+    for label, val in (("train", result.train), ("held-out", result.test)):
+        if val is not None:
+            s = val.summary()
+            lines.append(f"# {label} tip error: {_mm(s['tip_error'])}")
+    lines.append("# fitted values +- standard errors (display units):")
+    lines += ["#" + line[1:] for line in format_parameters(result.parameters)]
+    lines += [f"# note: {n}" for n in result.notes]
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["register", "error_stats"]

@@ -1,0 +1,182 @@
+"""Tip-force constrained planning along waypoints on a surface, as one NLP.
+
+At waypoint ``k`` the tip touches the surface and the surface pushes on the robot along
+the unit ``normal`` (from the surface toward the robot) with magnitude ``f_k`` in
+``[force_min, force_max]``: the tip load is ``f_k * normal``, ``f_k`` a decision
+variable. The variables of all waypoints (BVP unknowns ``w_k``, actuation ``q_k`` and
+``f_k``) form one IPOPT problem on the forward model's graphs, with the tip at each
+waypoint, joint limits and each graph's event order as constraints. The objective keeps
+consecutive actuations close (smooth motion):
+``sum_k |alpha_{k+1} - alpha_k|^2 + |(beta_{k+1} - beta_k) / L|^2``, plus ``1e-6`` times
+the distance to the sequential IK answers that start it (to pick one among equals).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .errors import InputError
+from .ik import IKResult, inverse_kinematics, joint_bounds
+from .loads import Loads
+from .robot import Robot
+from .solve import graph_for, solve
+
+PLAN_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    converged: bool
+    alpha: np.ndarray
+    """(K, n)"""
+    beta: np.ndarray
+    forces: np.ndarray
+    """(K,) force magnitudes f_k (N)."""
+    tip_forces: np.ndarray
+    """(K, 3) force on the robot at each waypoint, f_k * normal (output frame)."""
+    waypoints: np.ndarray
+    tip_positions: np.ndarray
+    """(K, 3) tips re-solved by the forward model with those forces."""
+    errors: np.ndarray
+    solutions: tuple
+    seconds: float
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        return {"converged": self.converged, "seconds": self.seconds, "message": self.message,
+                "waypoints": [
+                    {"target": wp.tolist(), "alpha": a.tolist(), "beta": b.tolist(),
+                     "force": float(f), "tip_force": tf.tolist(),
+                     "tip": {"position": p.tolist()}, "error": float(e)}
+                    for wp, a, b, f, tf, p, e in zip(self.waypoints, self.alpha, self.beta,
+                                                     self.forces, self.tip_forces,
+                                                     self.tip_positions, self.errors)]}
+
+
+def _check_plan_input(waypoints, normal, force_min, force_max):
+    waypoints = np.asarray(waypoints, dtype=float)
+    if waypoints.ndim != 2 or waypoints.shape[1] != 3 or len(waypoints) == 0:
+        raise InputError("--waypoints", "needs rows of x,y,z (m)")
+    if not np.all(np.isfinite(waypoints)):
+        raise InputError("--waypoints", "must be finite numbers")
+    normal = np.asarray(normal, dtype=float).ravel()
+    if normal.size != 3 or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) == 0:
+        raise InputError("--normal", "must be three finite numbers, not all zero")
+    if not (np.isfinite(force_min) and np.isfinite(force_max) and 0 <= force_min <= force_max):
+        raise InputError("--force-min/--force-max",
+                         f"need 0 <= force_min <= force_max, got {force_min}, {force_max}")
+    return waypoints, normal / np.linalg.norm(normal)
+
+
+def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
+         loads: Loads | None = None, q0=None, model: str = "multi", method="shooting",
+         beta_min=None, beta_max=None) -> PlanResult:
+    """Plan actuations and contact forces through ``waypoints`` (output frame, m)."""
+    t0 = time.perf_counter()
+    loads = Loads() if loads is None else loads
+    waypoints, normal = _check_plan_input(waypoints, normal, force_min, force_max)
+    Rb = np.asarray(robot.base.rotation)
+    normal_b = Rb.T @ normal
+    f_mid = 0.5 * (force_min + force_max)
+    lo, hi = joint_bounds(robot, beta_min, beta_max)
+
+    def with_force(f):
+        return Loads(tuple(np.asarray(loads.tip_force) + f * normal_b), loads.tip_moment,
+                     loads.distributed_force, loads.distributed_moment, loads.point_forces, False)
+
+    if loads.tip_frame:
+        raise InputError("--tip-frame", "planning takes base-frame loads only")
+    # Sequential IK at the mid force: the start (and the tie-breaker) of the joint NLP.
+    starts: list[IKResult] = []
+    q_prev = q0
+    for k, wp in enumerate(waypoints):
+        res = inverse_kinematics(robot, wp, loads=with_force(f_mid), q0=q_prev, model=model,
+                                 method=method, beta_min=beta_min, beta_max=beta_max)
+        if not res.converged:
+            raise InputError(f"waypoint[{k + 1}]", f"not reachable with a tip force of {f_mid} N "
+                                                   f"along the normal: {res.message}")
+        starts.append(res)
+        q_prev = (res.alpha, res.beta)
+
+    n = robot.n
+    x, x0, lbx, ubx, g, lbg, ubg = [], [], [], [], [], [], []
+    qs, fs = [], []
+    length = robot.lengths[-1]
+    for k, res in enumerate(starts):
+        graph = graph_for(robot, res.beta, with_force(f_mid), model, method,
+                          previous=res.solution.graph_key)
+        w = ca.SX.sym(f"w{k}", graph.nw)
+        alpha = ca.SX.sym(f"alpha{k}", n)
+        beta = ca.SX.sym(f"beta{k}", n)
+        f = ca.SX.sym(f"f{k}")
+        load_vec = ca.DM(loads.vector())
+        load_vec[0:3] = 0
+        load_sym = ca.vertcat(ca.DM(loads.tip_force) + f * ca.DM(normal_b), load_vec[3:])
+        par = ca.vertcat(alpha, beta, ca.DM(robot.params()), load_sym)
+        p_tip, _ = graph.tip(w, par)
+        wp_b = Rb.T @ (waypoints[k] - np.asarray(robot.base.position))
+        g += [graph.residual(w, par), p_tip - wp_b]
+        lbg += [0] * (graph.nw + 3)
+        ubg += [0] * (graph.nw + 3)
+        margins = graph.order(par)
+        ends = beta + robot.lengths
+        g += [margins, ends[1:] - ends[:-1]] if n > 1 else [margins]
+        count = margins.numel() + n - 1
+        lbg += [0] * count
+        ubg += [np.inf] * count
+        x += [w, alpha, beta, f]
+        x0 += [res.solution.w, res.alpha, res.beta, [f_mid]]
+        lbx += [-np.inf * np.ones(graph.nw), -np.inf * np.ones(n), lo, [force_min]]
+        ubx += [np.inf * np.ones(graph.nw), np.inf * np.ones(n), hi, [force_max]]
+        qs.append((alpha, beta))
+        fs.append(f)
+    obj = 0
+    for (a0, b0), (a1, b1) in zip(qs[:-1], qs[1:]):
+        obj += ca.sumsqr(a1 - a0) + ca.sumsqr((b1 - b0) / length)
+    for (a, b), res in zip(qs, starts):
+        obj += 1e-6 * (ca.sumsqr(a - res.alpha) + ca.sumsqr((b - res.beta) / length))
+    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g)}
+    solver = ca.nlpsol("plan", "ipopt", nlp, {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
+        "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-11, "error_on_fail": False,
+        "show_eval_warnings": False, "ipopt.hessian_approximation": "exact"})
+    out = solver(x0=np.concatenate([np.ravel(v) for v in x0]), lbx=np.concatenate(lbx),
+                 ubx=np.concatenate(ubx), lbg=np.array(lbg, float), ubg=np.array(ubg, float))
+    sol_x = np.asarray(out["x"]).ravel()
+    alphas, betas, forces = [], [], []
+    offset = 0
+    for k, res in enumerate(starts):
+        nw = x0[4 * k].size
+        alphas.append(sol_x[offset + nw:offset + nw + n])
+        betas.append(sol_x[offset + nw + n:offset + nw + 2 * n])
+        forces.append(sol_x[offset + nw + 2 * n])
+        offset += nw + 2 * n + 1
+    ipopt_ok = bool(solver.stats().get("success", False))
+    if not ipopt_ok:  # keep the sequential IK answers: feasible, only less smooth
+        alphas = [r.alpha for r in starts]
+        betas = [r.beta for r in starts]
+        forces = [f_mid] * len(starts)
+    sols, tips = [], []
+    for a, b, f, res in zip(alphas, betas, forces, starts):
+        s = solve(robot, a, b, with_force(float(f)), model=model, method=method,
+                  guess=res.solution, raise_on_failure=False)
+        sols.append(s)
+        tips.append(s.tip_position)
+    tips = np.array(tips)
+    errors = np.linalg.norm(tips - waypoints, axis=1)
+    forces = np.clip(np.array(forces, dtype=float), force_min, force_max)
+    ok = bool(all(s.converged for s in sols) and np.all(errors <= 10 * PLAN_TOLERANCE))
+    message = "" if ipopt_ok else "joint NLP did not converge; returned the sequential IK plan"
+    if not ok:
+        message = (message + "; " if message else "") + \
+            f"waypoints missed by up to {errors.max():.3g} m"
+    return PlanResult(ok, np.array(alphas), np.array(betas), forces,
+                      forces[:, None] * normal[None, :], waypoints, tips, errors, tuple(sols),
+                      time.perf_counter() - t0, message)
+
+
+__all__ = ["PlanResult", "plan"]

@@ -1,0 +1,90 @@
+"""Derivatives of a solution from the graph, by the implicit function theorem.
+
+At a solution ``g(w, par) = 0`` the discretised unknowns move with the parameters as
+``dw/dpar = -(dg/dw)^-1 dg/dpar`` (CasADi AD for both Jacobians, no finite
+differences), so any output ``y(w, par)`` has ``dy/dpar = y_par + y_w dw/dpar``. The
+parameter vector holds ``alpha, beta``, every section parameter and every load
+(`graph.ParLayout`), so the same function gives the kinematic Jacobian, the tip
+compliance and the sensitivities a calibration needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .graph import Graph
+from .loads import Loads
+from .result import Solution
+from .robot import Robot
+from .solve import graph_for, linear_solve
+
+_SENS: dict = {}
+
+
+def _sensitivity_function(graph: Graph) -> ca.Function:
+    if graph.key not in _SENS:
+        w = ca.SX.sym("w", graph.nw)
+        par = ca.SX.sym("par", graph.par.size)
+        g = graph.residual(w, par)
+        p, R = graph.tip(w, par)
+        y = ca.vertcat(p, ca.reshape(R, 9, 1))
+        _SENS[graph.key] = ca.Function(
+            "tip_sensitivity", [w, par],
+            [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w), ca.jacobian(y, par)],
+            ["w", "par"], ["g_w", "g_par", "y_w", "y_par"])
+    return _SENS[graph.key]
+
+
+@dataclass(frozen=True)
+class TipSensitivity:
+    """d(tip)/d(par) at a solution, in the robot's base frame."""
+
+    position: np.ndarray
+    """(3, npar) d p(L) / d par."""
+    rotation: np.ndarray
+    """(3, npar) small-rotation (base-frame axis-angle) of R(L) per unit par."""
+    graph: Graph
+
+    def columns(self, start: int, stop: int) -> np.ndarray:
+        """(6, stop - start) rows [position; rotation] for parameters start..stop."""
+        return np.vstack([self.position[:, start:stop], self.rotation[:, start:stop]])
+
+
+def tip_sensitivity(robot: Robot, sol: Solution, loads: Loads | None = None) -> TipSensitivity:
+    """IFT sensitivities of the tip pose of ``sol`` (solved for ``robot`` under ``loads``)."""
+    loads = Loads() if loads is None else loads
+    graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2])
+    par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
+    out = _sensitivity_function(graph)(w=sol.w, par=par)
+    g_w, g_par = out["g_w"], np.asarray(out["g_par"].full())
+    dw = -np.column_stack([linear_solve(g_w, g_par[:, j]) for j in range(g_par.shape[1])]) \
+        if g_w.size1() > 300 else -np.linalg.solve(g_w.full(), g_par)
+    dy = np.asarray(out["y_par"].full()) + np.asarray(out["y_w"].full()) @ dw
+    dR = dy[3:].reshape(3, 3, -1, order="F")  # column-major R entries
+    R = sol.R[-1]
+    rot = np.empty((3, dy.shape[1]))
+    for j in range(dy.shape[1]):
+        W = dR[:, :, j] @ R.T  # = hat(d phi)
+        rot[:, j] = [W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]
+    rot /= 2
+    return TipSensitivity(dy[:3], rot, graph)
+
+
+def jacobian_and_compliance(robot: Robot, sol: Solution, loads: Loads | None = None) -> dict:
+    """The kinematic Jacobian d tip / d q (6 x 2n: rows position then rotation, columns
+    alpha_1..n then beta_1..n) and the tip compliance d tip pose / d tip wrench (6 x 6:
+    columns base-frame tip force then tip moment), both in the output frame."""
+    sens = tip_sensitivity(robot, sol, loads)
+    n = robot.n
+    k = 2 * n + len(robot.params())
+    Rb = np.asarray(robot.base.rotation)
+    to_out = np.kron(np.eye(2), Rb)
+    jac = to_out @ sens.columns(0, 2 * n)
+    comp = to_out @ sens.columns(k, k + 6) @ np.kron(np.eye(2), Rb.T)
+    return {"jacobian": jac, "compliance": comp}
+
+
+__all__ = ["TipSensitivity", "tip_sensitivity", "jacobian_and_compliance"]

@@ -1,0 +1,97 @@
+"""Figures of a validation: error distribution and measured against predicted tips."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_validation(result, path, *, title: str | None = None) -> Path:
+    """One figure of a `ValidationResult`: tip-error histogram, error along the rows,
+    and the measured and predicted tips in two projections (mm)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    err = 1e3 * result.tip_error
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
+    ax = axes[0, 0]
+    finite = err[np.isfinite(err)]
+    ax.hist(finite, bins=40, color="tab:blue", alpha=0.8)
+    for value, style, label in ((np.mean(finite), "-", "mean"),
+                                (np.median(finite), "--", "median")):
+        ax.axvline(value, color="k", ls=style, lw=1, label=f"{label} {value:.2f} mm")
+    ax.set_xlabel("tip position error (mm)")
+    ax.set_ylabel("configurations")
+    ax.legend()
+    ax = axes[0, 1]
+    ax.plot(result.data.rows, err, ".", ms=3)
+    ax.set_xlabel("data row (time order)")
+    ax.set_ylabel("tip position error (mm)")
+    meas = 1e3 * result.data.tip
+    pred = 1e3 * result.predicted
+    for ax, (i, j) in zip(axes[1], ((0, 1), (0, 2))):
+        ax.plot(meas[:, i], meas[:, j], ".", ms=3, color="k", label="measured")
+        ax.plot(pred[:, i], pred[:, j], ".", ms=3, color="tab:red", alpha=0.7, label="model")
+        for a, b in zip(meas, pred):
+            ax.plot([a[i], b[i]], [a[j], b[j]], "-", color="tab:gray", lw=0.4, alpha=0.5)
+        ax.set_xlabel(f"{'xyz'[i]} (mm)")
+        ax.set_ylabel(f"{'xyz'[j]} (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(loc="best")
+    fig.suptitle(title or f"{result.robot.name} on {Path(result.data.source).name}: "
+                          f"{len(result.data)} configurations")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_error_distributions(named_errors: dict, path, *, title: str = "") -> Path:
+    """Cumulative distributions of tip errors (m), one curve per name."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for name, err in named_errors.items():
+        e = np.sort(1e3 * np.asarray(err)[np.isfinite(err)])
+        axes[0].plot(e, np.arange(1, e.size + 1) / e.size, label=f"{name} (mean {e.mean():.2f})")
+        axes[1].hist(e, bins=np.linspace(0, 16, 65), histtype="step", lw=1.5, label=name)
+    axes[0].set_xlabel("tip position error (mm)")
+    axes[0].set_ylabel("fraction of configurations")
+    axes[0].grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("tip position error (mm)")
+    axes[1].set_ylabel("configurations")
+    axes[1].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_tips_3d(result, path, *, title: str = "") -> Path:
+    """Measured and predicted tips in 3D (mm), joined by error segments."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(8, 7))
+    ax = fig.add_subplot(projection="3d")
+    meas = 1e3 * result.data.tip
+    pred = 1e3 * result.predicted
+    ax.scatter(*meas.T, s=4, c="k", label="measured")
+    ax.scatter(*pred.T, s=4, c="tab:red", label="model")
+    for a, b in zip(meas, pred):
+        ax.plot(*np.c_[a, b], color="tab:gray", lw=0.4, alpha=0.5)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

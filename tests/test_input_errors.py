@@ -1,0 +1,479 @@
+"""Issue 7: bad input gives exit code 2 and a message naming the field (no traceback); failed
+solves say so (exit 1, ``converged: false``, nothing result-like written); batches write every
+row in order, mark bad rows and resume without recomputing finished rows.
+
+Every CLI case runs ``ctr_casadi.cli.main`` in-process (`run_cli`); one runs ``python -m
+ctr_casadi.cli`` in a subprocess for the real exit code."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import tomllib
+from unittest import mock
+
+import numpy as np
+import pytest
+
+import ctr_casadi.cli_solve
+from ctr_casadi import (ConvergenceError, InputError, Loads, PointForce, Robot, Section, Tube,
+                        load_robot, parse_robot, solve)
+from robot_text import Raw, TWO_TUBE, robot_toml, run_cli, two_tube
+
+Q = ["--alpha=0,0", "--beta=-0.1,-0.1"]
+
+
+def write(tmp_path, text, name="robot.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def assert_input_error(code, out, err, *fields):
+    assert code == 2, (code, out, err)
+    assert "Traceback" not in out + err
+    for field in fields:
+        assert field in err, (field, err)
+
+
+# --- robot files -------------------------------------------------------------------------
+
+BAD_FILES = {
+    # id: (changes to TWO_TUBE, fields the message must name)
+    "missing field": ({"2.youngs_modulus": None}, ["tube[2]", "youngs_modulus", "missing"]),
+    "missing length": ({"1.length": None}, ["tube[1]", "length", "missing"]),
+    "missing poisson": ({"1.poisson_ratio": None}, ["tube[1]", "poisson_ratio"]),
+    "non-numeric": ({"2.length": "abc"}, ["tube[2]", "length", "must be a number"]),
+    "non-numeric diameter": ({"1.outer_diameter": "2mm"}, ["tube[1]", "outer_diameter"]),
+    "boolean": ({"2.youngs_modulus": True}, ["tube[2]", "youngs_modulus"]),
+    "list for number": ({"1.curved_length": [0.1]}, ["tube[1]", "curved_length"]),
+    "nan": ({"2.length": float("nan")}, ["tube[2]", "length", "finite"]),
+    "inf": ({"1.youngs_modulus": float("inf")}, ["tube[1]", "youngs_modulus", "finite"]),
+    "-inf curvature": ({"2.curvature": float("-inf")}, ["tube[2]", "curvature", "finite"]),
+    "nan in curvature vector": ({"2.curvature": [float("nan"), 0.0]}, ["tube[2]", "curvature"]),
+    "curvature of 3": ({"2.curvature": [1.0, 2.0, 3.0]}, ["tube[2]", "curvature", "2"]),
+    "nan diameter": ({"2.inner_diameter": float("nan")}, ["tube[2]", "inner_diameter"]),
+    "id = od": ({"2.inner_diameter": 1.4e-3}, ["tube[2]", "inner_diameter", "outer_diameter"]),
+    "id > od": ({"1.inner_diameter": 2.5e-3}, ["tube[1]", "inner_diameter", "outer_diameter"]),
+    "no nesting": ({"2.outer_diameter": 1.7e-3}, ["tube[2]", "outer_diameter", "tube[1]",
+                                                  "inner_diameter"]),
+    "touching": ({"2.outer_diameter": 1.6e-3}, ["tube[2]", "outer_diameter", "tube[1]"]),
+    "zero length": ({"2.length": 0.0}, ["tube[2]", "length", "> 0"]),
+    "negative length": ({"1.length": -0.2}, ["tube[1]", "length", "> 0"]),
+    "negative curved_length": ({"1.curved_length": -0.01}, ["tube[1]", "curved_length"]),
+    "curved > length": ({"2.curved_length": 0.5}, ["tube[2]", "curved_length", "length"]),
+    "negative modulus": ({"1.youngs_modulus": -5e9}, ["tube[1]", "youngs_modulus"]),
+    "poisson out of range": ({"2.poisson_ratio": 0.7}, ["tube[2]", "poisson_ratio"]),
+    "unknown tube key": ({"2.curvatur": 12.0}, ["tube[2]", "curvatur", "unknown"]),
+    "string name ok but bad od": ({"1.outer_diameter": 0.0}, ["tube[1]", "outer_diameter"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_FILES))
+def test_bad_robot_file(case, tmp_path, capsys):
+    changes, fields = BAD_FILES[case]
+    path = write(tmp_path, robot_toml(two_tube(**changes)))
+    assert_input_error(*run_cli(["solve", path, *Q], capsys), *fields)
+
+
+def test_unknown_top_level_key(tmp_path, capsys):
+    path = write(tmp_path, robot_toml(TWO_TUBE, top={"nmae": "typo"}))
+    assert_input_error(*run_cli(["solve", path, *Q], capsys), "nmae", "unknown")
+
+
+def test_unknown_section_key(tmp_path, capsys):
+    tubes = [dict(name="t", bending_stiffness=0.01, poisson_ratio=0.3,
+                  section=[dict(length=0.1, curvature=[0.0, 0.0]),
+                           dict(length=0.05, curvature=[5.0, 0.0], curved_length=0.05)])]
+    path = write(tmp_path, robot_toml(tubes))
+    assert_input_error(*run_cli(["solve", path, "--alpha=0", "--beta=0"], capsys),
+                       "tube[1]", "section[2]", "curved_length", "unknown")
+
+
+def test_bad_section_length(tmp_path, capsys):
+    tubes = [dict(name="t", bending_stiffness=0.01, poisson_ratio=0.3,
+                  section=[dict(length=0.1, curvature=[0.0, 0.0]),
+                           dict(length=-0.05, curvature=[5.0, 0.0])])]
+    path = write(tmp_path, robot_toml(tubes))
+    assert_input_error(*run_cli(["solve", path, "--alpha=0", "--beta=0"], capsys),
+                       "tube[1]", "section[2]", "length")
+
+
+def test_no_tubes(tmp_path, capsys):
+    path = write(tmp_path, 'name = "empty"\n')
+    assert_input_error(*run_cli(["solve", path, "--alpha=0", "--beta=0"], capsys), "tube")
+
+
+def test_tube_not_a_table(tmp_path, capsys):
+    path = write(tmp_path, "tube = [1, 2]\n")
+    assert_input_error(*run_cli(["solve", path, "--alpha=0", "--beta=0"], capsys), "tube[1]")
+
+
+def test_malformed_toml_names_the_line(tmp_path, capsys):
+    text = robot_toml(two_tube(**{"2.length": Raw("0.30 0.2")}))
+    line = text.splitlines().index("length = 0.30 0.2") + 1
+    with pytest.raises(tomllib.TOMLDecodeError, match=f"line {line}"):
+        tomllib.loads(text)  # the standard library's message carries the line
+    code, out, err = run_cli(["solve", write(tmp_path, text), *Q], capsys)
+    assert_input_error(code, out, err, "TOML", f"line {line}")
+
+
+def test_malformed_toml_unclosed_table(tmp_path, capsys):
+    text = robot_toml(TWO_TUBE).replace("[[tube]]", "[[tube]", 1)
+    code, out, err = run_cli(["solve", write(tmp_path, text), *Q], capsys)
+    assert_input_error(code, out, err, "TOML", "line 2")
+
+
+def test_robot_file_not_utf8(tmp_path, capsys):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(robot_toml(TWO_TUBE).replace('"outer"', '"\xe4u\xdfer"').encode("latin-1"))
+    assert_input_error(*run_cli(["solve", path, *Q], capsys), str(path))
+
+
+@pytest.mark.parametrize("name", ["no_such_robot.toml", "no_such_robot"])
+def test_missing_robot_file(name, tmp_path, capsys):
+    path = tmp_path / name
+    assert_input_error(*run_cli(["solve", path, *Q], capsys), "ROBOT", name)
+
+
+def test_robot_file_is_a_directory(tmp_path, capsys):
+    d = tmp_path / "dir.toml"
+    d.mkdir()
+    assert_input_error(*run_cli(["solve", d, *Q], capsys), "ROBOT")
+
+
+def test_parse_robot_api_raises_input_error():
+    with pytest.raises(InputError) as info:
+        parse_robot(robot_toml(two_tube(**{"2.inner_diameter": 2e-3})))
+    assert info.value.field.startswith("tube[2]") and info.value.field.endswith("inner_diameter")
+
+
+# --- the command line ---------------------------------------------------------------------
+
+BAD_ARGS = {
+    "unknown option": (["--bogus"], ["--bogus"]),
+    "unknown option value": (["--tip-forces=1,0,0"], ["--tip-forces"]),
+    "bad model": (["--model", "elastic"], ["--model", "elastic"]),
+    "nan tip force": (["--tip-force=nan,0,0"], ["--tip-force", "finite"]),
+    "inf tip moment": (["--tip-moment=0,inf,0"], ["--tip-moment", "finite"]),
+    "nan distributed force": (["--distributed-force=0,0,nan"], ["--distributed-force"]),
+    "non-numeric force": (["--tip-force=1N,0,0"], ["--tip-force"]),
+    "2 force components": (["--tip-force=1,0"], ["--tip-force", "3"]),
+    "nan point force": (["--point-force=0.1,nan,0,0"], ["--point-force"]),
+    "nan point position": (["--point-force=nan,1,0,0"], ["--point-force"]),
+    "point force beyond tip": (["--point-force=0.5,1,0,0"], ["point_force", "0.5"]),
+    "point force behind base": (["--point-force=-0.05,1,0,0"], ["point_force"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_ARGS))
+def test_bad_cli_option(case, capsys):
+    extra, fields = BAD_ARGS[case]
+    assert_input_error(*run_cli(["solve", "two_tube", *Q, *extra], capsys), *fields)
+
+
+BAD_Q = {
+    "3 alphas for 2 tubes": (["--alpha=0,0,0", "--beta=-0.1,-0.1"], ["alpha", "2", "3"]),
+    "1 beta for 2 tubes": (["--alpha=0,0", "--beta=-0.1"], ["beta", "2", "1"]),
+    "non-numeric alpha": (["--alpha=0,x", "--beta=-0.1,-0.1"], ["--alpha"]),
+    "nan beta": (["--alpha=0,0", "--beta=nan,-0.1"], ["--beta", "finite"]),
+    "empty alpha": (["--alpha=", "--beta=-0.1,-0.1"], ["--alpha"]),
+    "beta > 0": (["--alpha=0,0", "--beta=0.01,-0.1"], ["beta[1]", "<= 0"]),
+    "beta_2 > 0": (["--alpha=0,0", "--beta=-0.1,0.02"], ["beta[2]", "<= 0"]),
+    "no telescoping": (["--alpha=0,0", "--beta=-0.05,-0.2"], ["beta[2]", "telescope"]),
+    "tube 2 behind base": (["--alpha=0,0", "--beta=-0.1,-0.3"], ["beta[2]", "behind the base"]),
+    "tube 1 behind base": (["--alpha=0,0", "--beta=-0.25,-0.1"], ["beta[1]", "behind the base"]),
+    "missing beta": (["--alpha=0,0"], ["--beta"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_Q))
+def test_bad_actuation(case, capsys):
+    args, fields = BAD_Q[case]
+    assert_input_error(*run_cli(["solve", "two_tube", *args], capsys), *fields)
+
+
+def test_bad_actuation_api():
+    robot = load_robot("two_tube")
+    with pytest.raises(InputError, match=r"beta\[2\]"):
+        solve(robot, [0, 0], [-0.05, -0.2])
+    with pytest.raises(InputError, match="alpha"):
+        solve(robot, [0, 0, 0], [-0.1, -0.1])
+    with pytest.raises(InputError, match="tip_force"):
+        Loads(tip_force=(float("nan"), 0, 0))
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: Loads(tip_force=(float("nan"), 0, 0)), "tip_force"),
+    (lambda: Loads(distributed_moment=(0, 0)), "distributed_moment"),
+    (lambda: Loads(tip_moment="abc"), "tip_moment"),
+    (lambda: Loads(point_forces=[5]), "point_forces[1]"),
+    (lambda: PointForce("a", (1, 0, 0)), "point_force.s"),
+    (lambda: PointForce(float("inf"), (1, 0, 0)), "point_force.s"),
+    (lambda: PointForce(0.1, (1, float("nan"), 0)), "point_force.force"),
+    (lambda: Robot(tubes=(Tube("t", (Section("long", (0.0, 0.0), 0.01, 0.01),)),)),
+     "section[1].length"),
+    (lambda: Robot(tubes=(Tube("t", (Section(0.1, (0.0, 0.0, 1.0), 0.01, 0.01),)),)),
+     "section[1].curvature"),
+    (lambda: Robot(tubes=(Tube("t", (Section(0.1, (0.0, 0.0), float("nan"), 0.01),)),)),
+     "section[1].bending_stiffness"),
+    (lambda: Robot(tubes=(Tube("t", (Section(0.1, (0.0, 0.0), 0.01, 0.01),), 1e-3, 2e-3),)),
+     "tube[1] ('t').inner_diameter"),
+    (lambda: Robot(tubes=()), "tube"),
+])
+def test_bad_api_values(make, field):
+    with pytest.raises(InputError) as info:
+        make()
+    assert info.value.field.endswith(field) or info.value.field == field, info.value
+
+
+def test_batch_option_errors(tmp_path, capsys):
+    assert_input_error(*run_cli(["solve", "two_tube", "--batch", tmp_path / "in.csv"], capsys),
+                       "--out")
+    assert_input_error(*run_cli(["solve", "two_tube", "--batch", tmp_path / "in.csv", "--out",
+                                 tmp_path / "out.csv"], capsys), "--batch", "in.csv")
+    (tmp_path / "cols.csv").write_text("alpha_1,beta_1\n0,0\n")
+    assert_input_error(*run_cli(["solve", "two_tube", "--batch", tmp_path / "cols.csv", "--out",
+                                 tmp_path / "out.csv"], capsys), "alpha_2", "beta_2")
+
+
+def test_strain_beyond_limit_warns_and_solves(tmp_path, capsys):
+    # 120 /m x 1.4 mm / 2 = 8.4 % > 8 %: a warning naming the tube and the strain; still solves
+    path = write(tmp_path, robot_toml(two_tube(**{"2.curvature": 120.0})))
+    code, out, err = run_cli(["solve", path, *Q], capsys)
+    assert code == 0, err
+    assert "warning" in err.lower() and "tube[2]" in err and "0.084" in err, err
+    assert "tip position" in out and "Traceback" not in err
+    code, _, err = run_cli(["solve", path, *Q], capsys)  # again: printed every time
+    assert code == 0 and "0.084" in err
+
+
+def test_subprocess_exit_code_and_no_traceback(tmp_path):
+    path = write(tmp_path, robot_toml(two_tube(**{"2.outer_diameter": 1.7e-3})))
+    proc = subprocess.run([sys.executable, "-m", "ctr_casadi.cli", "solve", str(path), *Q],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
+    assert "tube[2]" in proc.stderr and "outer_diameter" in proc.stderr
+    assert proc.stdout == ""
+    proc = subprocess.run([sys.executable, "-m", "ctr_casadi.cli", "solve", "two_tube", *Q,
+                           "--bogus"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--bogus" in proc.stderr
+    assert "Traceback" not in proc.stdout + proc.stderr
+
+
+# --- failed solves ------------------------------------------------------------------------
+
+#: A 0.1 m NiTi wire (EI ~ 1.4e-3 N m^2) under a 1 MN lateral tip force (F L^2 / EI ~ 7e6):
+#: no equilibrium is anywhere near the straight start, and Newton, IPOPT and load
+#: continuation (8 steps) all fail. A real failure, not a mock.
+WIRE = [dict(name="wire", length=0.1, curved_length=0.0, outer_diameter=1.0e-3,
+             inner_diameter=0.8e-3, youngs_modulus=50e9, poisson_ratio=0.3)]
+HUGE = (1e6, 0.0, 0.0)
+
+
+def test_failed_solve_cli(tmp_path, capsys):
+    path = write(tmp_path, robot_toml(WIRE))
+    plot = tmp_path / "shape.png"
+    code, out, err = run_cli(["solve", path, "--alpha=0", "--beta=0", "--tip-force=1e6,0,0",
+                              "--json", "--plot", plot], capsys)
+    assert code == 1, err
+    assert "Traceback" not in out + err
+    report = json.loads(out)
+    assert report["converged"] is False
+    assert "residual" in report["error"] and "try" in report["error"]
+    assert report["solver"]["iterations"] > 0 and report["solver"]["residual"] > 1e-10
+    assert "tip" not in report  # nothing that looks like a result
+    assert "not converged" in err
+    assert not plot.exists()
+
+
+def test_failed_solve_api(tmp_path):
+    robot = parse_robot(robot_toml(WIRE))
+    sol = solve(robot, [0.0], [0.0], Loads(tip_force=HUGE), raise_on_failure=False)
+    assert sol.converged is False
+    assert sol.solver.residual > 1e-10 and "residual" in sol.solver.message
+    # the raising form (the default) carries the same last iterate
+    with pytest.raises(ConvergenceError) as info:
+        solve(robot, [0.0], [0.0], Loads(tip_force=HUGE))
+    assert info.value.solution is not None and info.value.solution.converged is False
+    assert "residual" in str(info.value)
+
+
+def test_failed_solve_text_output(tmp_path, capsys):
+    """Without --json: nothing on stdout that looks like a tip position, no plot."""
+    path = write(tmp_path, robot_toml(WIRE))
+    code, out, err = run_cli(["solve", path, "--alpha=0", "--beta=0", "--tip-force=1e6,0,0",
+                              "--plot", tmp_path / "p.png"], capsys)
+    assert code == 1 and "not converged" in err and "Traceback" not in out + err
+    assert "tip position" not in out
+    assert not (tmp_path / "p.png").exists()
+
+
+# --- batches ------------------------------------------------------------------------------
+
+BATCH = [  # alpha_1, alpha_2, beta_1, beta_2
+    ("0", "0", "-0.1", "-0.1"),
+    ("0.5", "1.0", "-0.1", "-0.15"),
+    ("0.2", "abc", "-0.1", "-0.1"),     # non-numeric cell
+    ("1.0", "2.0", "-0.05", "-0.1"),
+    ("0", "0", "0.05", "-0.1"),         # beta_1 > 0
+    ("0", "1", "-0.12", "-0.12"),
+]
+
+
+def write_batch(tmp_path, rows=BATCH, name="in.csv"):
+    path = tmp_path / name
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["alpha_1", "alpha_2", "beta_1", "beta_2"])
+        w.writerows(rows)
+    return path
+
+
+def read_out(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def counting_solve(fail_at=None):
+    """A spy on cli_solve.solve; raises KeyboardInterrupt at call number ``fail_at``."""
+    real = ctr_casadi.cli_solve.solve
+    calls = []
+
+    def spy(*args, **kwargs):
+        calls.append(args[2])
+        if fail_at is not None and len(calls) == fail_at:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+    return spy, calls
+
+
+def check_batch_rows(rows):
+    assert [r["alpha_2"] for r in rows] == [r[1] for r in BATCH]  # every row, in order
+    assert [r["converged"] for r in rows] == ["True", "True", "False", "True", "False", "True"]
+    assert "alpha_2" in rows[2]["error"] and "abc" in rows[2]["error"]
+    assert "beta[1]" in rows[4]["error"]
+    for r in rows:
+        assert (r["x"] != "") == (r["converged"] == "True")
+        assert (r["error"] == "") == (r["converged"] == "True")
+
+
+def same_rows(a, b):
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b):
+        assert ra.keys() == rb.keys()
+        for k in ra:
+            if k in ("x", "y", "z") and ra[k]:
+                assert float(ra[k]) == pytest.approx(float(rb[k]), abs=1e-9), k
+            elif k != "iterations":  # a warm start changes the count, not the result
+                assert ra[k] == rb[k], k
+
+
+def test_batch_bad_rows_are_marked_and_the_rest_solved(tmp_path, capsys):
+    src, out = write_batch(tmp_path), tmp_path / "out.csv"
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    assert code == 1, err  # some rows failed; every row is written
+    assert "Traceback" not in err and "2 failed" in err
+    rows = read_out(out)
+    check_batch_rows(rows)
+    sol = solve(load_robot("two_tube"), [1.0, 2.0], [-0.05, -0.1])
+    assert float(rows[3]["x"]) == pytest.approx(sol.tip_position[0], abs=1e-9)
+
+
+def test_batch_all_good_exits_0(tmp_path, capsys):
+    src, out = write_batch(tmp_path, rows=[BATCH[0], BATCH[1]]), tmp_path / "out.csv"
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    assert code == 0, err
+    assert [r["converged"] for r in read_out(out)] == ["True", "True"]
+
+
+def test_batch_row_internal_error_is_marked(tmp_path, capsys):
+    src, out = write_batch(tmp_path), tmp_path / "out.csv"
+    real = ctr_casadi.cli_solve.solve
+
+    def flaky(robot, alpha, *a, **k):
+        if alpha == [0.5, 1.0]:
+            raise ZeroDivisionError("boom\nsecond line of a long message")
+        return real(robot, alpha, *a, **k)
+    with mock.patch.object(ctr_casadi.cli_solve, "solve", flaky):
+        code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    assert code == 1 and "Traceback" not in err
+    rows = read_out(out)
+    assert len(rows) == len(BATCH)
+    assert rows[1]["converged"] == "False"
+    assert rows[1]["error"] == "internal error: ZeroDivisionError: boom second line of a long message"
+    assert rows[3]["converged"] == "True"
+    assert len(out.read_text().splitlines()) == len(BATCH) + 1  # one line per row
+    spy, calls = counting_solve()
+    with mock.patch.object(ctr_casadi.cli_solve, "solve", spy):
+        code, _, _ = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
+                             capsys)
+    assert calls == [] and code == 1
+
+
+def test_batch_row_with_extra_cells(tmp_path, capsys):
+    src, out = tmp_path / "in.csv", tmp_path / "out.csv"
+    src.write_text("alpha_1,alpha_2,beta_1,beta_2\n0,0,-0.1,-0.1\n0,0,5,-0,1,-0.1\n0,1,-0.1,-0.1\n")
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    assert code == 1 and "Traceback" not in err
+    rows = read_out(out)
+    assert [r["converged"] for r in rows] == ["True", "False", "True"]
+    assert "more cell" in rows[1]["error"]
+
+
+def test_resume_refuses_a_damaged_file(tmp_path, capsys):
+    src, out = write_batch(tmp_path), tmp_path / "out.csv"
+    run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    lines = out.read_text().splitlines(keepends=True)
+    out.write_text("".join(lines[:2] + ["garbage\n"] + lines[3:]))
+    code, o, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"], capsys)
+    assert_input_error(code, o, err, "--resume", "line 3")
+
+
+@pytest.mark.parametrize("torn", [False, True])
+def test_batch_resume(tmp_path, capsys, torn):
+    src = write_batch(tmp_path)
+    clean, out = tmp_path / "clean.csv", tmp_path / "out.csv"
+    run_cli(["solve", "two_tube", "--batch", src, "--out", clean], capsys)
+
+    spy, calls = counting_solve(fail_at=3)  # Ctrl-C during row 4 (row 3 fails before solving)
+    with mock.patch.object(ctr_casadi.cli_solve, "solve", spy):
+        code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    assert code == 130 and "resume" in err and "Traceback" not in err
+    assert len(read_out(out)) == 3  # the finished rows are on disk
+    if torn:  # a crash in the middle of writing row 4
+        with out.open("a") as fh:
+            fh.write("1.0,2.0,-0.05,-0.1,0.0123")
+
+    spy, calls = counting_solve()
+    with mock.patch.object(ctr_casadi.cli_solve, "solve", spy):
+        code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
+                               capsys)
+    assert code == 1, err  # rows 3 and 5 failed
+    assert len(calls) == 3  # rows 4, 5, 6 only
+    rows = read_out(out)
+    check_batch_rows(rows)
+    same_rows(rows, read_out(clean))
+
+    spy, calls = counting_solve()  # resuming a finished batch recomputes nothing
+    with mock.patch.object(ctr_casadi.cli_solve, "solve", spy):
+        code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
+                               capsys)
+    assert calls == [] and code == 1  # its rows 3 and 5 still failed
+    same_rows(read_out(out), read_out(clean))
+
+
+def test_resume_refuses_another_batch(tmp_path, capsys):
+    src, out = write_batch(tmp_path), tmp_path / "out.csv"
+    run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    other = write_batch(tmp_path, rows=[("9", "9", "-0.1", "-0.1")] + BATCH[1:], name="other.csv")
+    code, out_, err = run_cli(["solve", "two_tube", "--batch", other, "--out", out, "--resume"],
+                              capsys)
+    assert_input_error(code, out_, err, "--resume")
+    (tmp_path / "junk.csv").write_text("a,b\n1,2\n")
+    code, out_, err = run_cli(["solve", "two_tube", "--batch", src, "--out",
+                               tmp_path / "junk.csv", "--resume"], capsys)
+    assert_input_error(code, out_, err, "--resume", "header")
