@@ -97,9 +97,19 @@ def build_parser() -> Parser:
 
 
 def main(argv=None) -> int:
+    saved = warnings.showwarning
     warnings.showwarning = lambda msg, cat, *a, **k: print(f"warning: {msg}", file=sys.stderr)
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        return _run(argv)
+    finally:
+        warnings.showwarning = saved
+
+
+def _run(argv) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: usage errors exit 2, --help exits 0
+        return int(exc.code or 0)
     try:
         return int(args.run(args) or EXIT_OK)
     except InputError as exc:

@@ -34,6 +34,9 @@ def register(sub):
     p.add_argument("--method", default="shooting", choices=list(METHODS))
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="draw the robot in 3D")
+    p.add_argument("--jacobian", action="store_true",
+                   help="add the kinematic Jacobian d tip / d q and the tip compliance "
+                        "d tip pose / d tip wrench (IFT on the graph) to the JSON")
     p.add_argument("--batch", metavar="IN.csv", help="solve every row of IN.csv")
     p.add_argument("--out", metavar="OUT.csv", help="batch output (required with --batch)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
@@ -67,7 +70,16 @@ def run(args) -> int:
         from .plotting import plot_robot
         plot_robot(sol, args.plot, loads)
     if args.json:
-        print_json(sol.to_dict())
+        report = sol.to_dict()
+        if args.jacobian:
+            from .sensitivity import jacobian_and_compliance
+            report.update(jacobian_and_compliance(robot, sol, loads))
+            report["jacobian_layout"] = {
+                "rows": ["x", "y", "z", "rot_x", "rot_y", "rot_z"],
+                "jacobian_columns": [f"alpha_{i}" for i in range(1, robot.n + 1)]
+                + [f"beta_{i}" for i in range(1, robot.n + 1)],
+                "compliance_columns": ["f_x", "f_y", "f_z", "m_x", "m_y", "m_z"]}
+        print_json(report)
     else:
         _print_text(sol)
     return EXIT_OK

@@ -37,7 +37,7 @@ def _ipopt(graph: Graph) -> ca.Function:
         _IPOPT[graph.key] = ca.nlpsol("forward_ipopt", "ipopt", nlp, {
             "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
             "ipopt.tol": 1e-12, "ipopt.constr_viol_tol": TOLERANCE, "ipopt.max_iter": 300,
-            "error_on_fail": False})
+            "error_on_fail": False, "show_eval_warnings": False})
     return _IPOPT[graph.key]
 
 
@@ -76,6 +76,8 @@ def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str =
     loads = Loads() if loads is None else loads
     if not isinstance(loads, Loads):
         raise InputError("loads", "must be a ctr_casadi.Loads")
+    if guess is not None and not isinstance(guess, Solution):
+        raise InputError("guess", "must be a Solution from a previous solve")
     alpha, beta = check_actuation(robot, alpha, beta)
     graph = graph_for(robot, beta, loads, model, method,
                       previous=None if guess is None else guess.graph_key)

@@ -49,3 +49,17 @@ def test_compliance_matches_finite_differences_and_is_symmetric():
         W = dR @ sol.tip_rotation.T
         dphi = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]) / 2
         np.testing.assert_allclose(comp[3:, j], dphi, rtol=1e-4, atol=1e-6)
+
+
+def test_cli_jacobian_json_matches_api(capsys):
+    from ctr_casadi.cli import main
+    import json
+    code = main(["solve", "three_tube", "--alpha=0.2,1,2", "--beta=-0.04,-0.1,-0.13",
+                 "--tip-force=0.1,-0.05,0.02", "--tip-moment=0.002,0,0.001", "--json",
+                 "--jacobian"])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    sol = solve(ROBOT, *Q, LOADS)
+    expected = jacobian_and_compliance(ROBOT, sol, LOADS)
+    np.testing.assert_allclose(report["jacobian"], expected["jacobian"], atol=1e-10)
+    np.testing.assert_allclose(report["compliance"], expected["compliance"], atol=1e-12)

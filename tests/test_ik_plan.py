@@ -1,0 +1,74 @@
+"""IK and planning round trips: FK (our default solver and the independent scipy one) of the
+returned actuation hits the target; limits and force bounds hold."""
+
+import numpy as np
+import pytest
+
+from ctr_casadi import Loads, load_robot, solve
+from ctr_casadi.cli import main
+from ctr_casadi.ik import inverse_kinematics
+from ctr_casadi.plan import plan
+from conftest import reference_kwargs, to_reference
+from reference_scipy import solve_reference
+
+ROBOT = load_robot("three_tube")
+LOADS = Loads(tip_force=(0.1, 0.0, -0.05), distributed_force=(0.0, -0.3, 0.0))
+
+
+def _check_limits(robot, beta):
+    assert np.all(beta <= 1e-12)
+    ends = beta + robot.lengths
+    assert np.all(ends > 0)
+    assert np.all(np.diff(ends) >= -1e-9)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_ik_of_fk_of_random_q_converges_and_round_trips(seed):
+    rng = np.random.default_rng(seed)
+    alpha = rng.uniform(-np.pi, np.pi, 3)
+    beta = np.array([-0.04, -0.1, -0.13]) + rng.uniform(-0.01, 0.01, 3)
+    target = solve(ROBOT, alpha, beta, LOADS).tip_position
+    res = inverse_kinematics(ROBOT, target, loads=LOADS, q0=(np.zeros(3), beta - 0.01))
+    assert res.converged, res.message
+    _check_limits(ROBOT, res.beta)
+    ref = solve_reference(to_reference(ROBOT), res.alpha, res.beta, model="multi",
+                          guess=None, **reference_kwargs(LOADS))
+    assert ref["converged"]
+    assert np.linalg.norm(ref["p_tip"] - target) < 1e-5
+
+
+def test_ik_with_direction_and_user_bounds():
+    alpha, beta = np.array([0.3, 1.2, -2.0]), np.array([-0.04, -0.1, -0.13])
+    sol = solve(ROBOT, alpha, beta, LOADS)
+    lo = np.array([-0.05, -0.12, -0.14])
+    res = inverse_kinematics(ROBOT, sol.tip_position, direction=sol.tip_tangent, loads=LOADS,
+                             q0=(alpha + 0.1, beta - 0.005), beta_min=lo)
+    assert res.converged, res.message
+    assert res.error < 1e-5 and res.direction_error_deg < 1e-3
+    assert np.all(res.beta >= lo - 1e-9)
+    _check_limits(ROBOT, res.beta)
+
+
+def test_unreachable_target_reports_closest_point_and_exits_nonzero(capsys):
+    res = inverse_kinematics(ROBOT, [0.4, 0.0, 0.1], loads=LOADS, starts=2)
+    assert not res.converged and res.error > 0.05
+    assert np.linalg.norm(res.tip_position - res.target) == pytest.approx(res.error)
+    code = main(["ik", "three_tube", "--target=0.4,0,0.1", "--json"])
+    out = capsys.readouterr()
+    assert code not in (0, 2)
+    assert '"converged": false' in out.out and "Traceback" not in out.err
+
+
+def test_plan_five_waypoints_lands_with_bounded_forces_along_the_normal(tmp_path):
+    normal = np.array([0.0, 0.3, -1.0]) / np.linalg.norm([0.0, 0.3, -1.0])
+    waypoints = [solve(ROBOT, [0, 1.0, 2.0 + 0.1 * k], [-0.05, -0.1, -0.14],
+                       Loads(tip_force=tuple(0.05 * normal))).tip_position for k in range(5)]
+    res = plan(ROBOT, np.array(waypoints), normal, 0.02, 0.1)
+    assert res.converged, res.message
+    assert np.all(res.forces >= 0.02 - 1e-9) and np.all(res.forces <= 0.1 + 1e-9)
+    for k, (a, b, f) in enumerate(zip(res.alpha, res.beta, res.tip_forces)):
+        _check_limits(ROBOT, b)
+        assert np.linalg.norm(np.cross(f, normal)) < 1e-12 and f @ normal > 0
+        ref = solve_reference(to_reference(ROBOT), a, b, model="multi", tip_force=tuple(f))
+        assert ref["converged"]
+        assert np.linalg.norm(ref["p_tip"] - waypoints[k]) < 1e-5
