@@ -37,6 +37,9 @@ def register(sub):
     p.add_argument("--jacobian", action="store_true",
                    help="add the kinematic Jacobian d tip / d q and the tip compliance "
                         "d tip pose / d tip wrench (IFT on the graph) to the JSON")
+    p.add_argument("--stable", action="store_true",
+                   help="follow the actuation path from the aligned, unloaded robot and return "
+                        "the stable equilibrium reached (reports snaps on the way)")
     p.add_argument("--batch", metavar="IN.csv", help="solve every row of IN.csv")
     p.add_argument("--out", metavar="OUT.csv", help="batch output (required with --batch)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
@@ -57,8 +60,14 @@ def run(args) -> int:
                                            "or --batch IN.csv --out OUT.csv")
     alpha = floats(args.alpha, "--alpha")
     beta = floats(args.beta, "--beta")
-    sol = solve(robot, alpha, beta, loads, model=args.model, method=args.method,
-                raise_on_failure=False)
+    path = None
+    if args.stable:
+        from .stability import solve_stable
+        path = solve_stable(robot, alpha, beta, loads, model=args.model, method=args.method)
+        sol = path.solution
+    else:
+        sol = solve(robot, alpha, beta, loads, model=args.model, method=args.method,
+                    raise_on_failure=False)
     if not sol.converged:
         report = {"converged": False, "model": sol.model, "error": sol.solver.message,
                   "solver": sol.to_dict()["solver"]}
@@ -66,11 +75,16 @@ def run(args) -> int:
             print_json(report)
         print(f"not converged: {sol.solver.message}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
+    from .stability import stability
+    stab = path.stability if path else stability(robot, sol, loads)
     if args.plot:
         from .plotting import plot_robot
         plot_robot(sol, args.plot, loads)
     if args.json:
         report = sol.to_dict()
+        report["stability"] = stab.to_dict()
+        if path is not None:
+            report["snaps"] = list(path.snaps)
         if args.jacobian:
             from .sensitivity import jacobian_and_compliance
             report.update(jacobian_and_compliance(robot, sol, loads))
@@ -82,6 +96,15 @@ def run(args) -> int:
         print_json(report)
     else:
         _print_text(sol)
+        print(f"stability: {'stable' if stab.stable else 'UNSTABLE'} (margin {stab.margin:.4g}"
+              + ("" if stab.stable else f", conjugate point at s = {stab.conjugate_point:.4g} m")
+              + ")" + ("" if stab.stable else "; try --stable"))
+        if path is not None:
+            for snap in path.snaps:
+                print(f"snap on the way at t = {snap['t']:.3f}, alpha = {snap['alpha']}")
+    if args.stable and not stab.stable:
+        print("no stable equilibrium reached at the requested q", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     return EXIT_OK
 
 

@@ -66,8 +66,10 @@ class Graph:
     tip: ca.Function  # (w, par) -> (p_tip, R_tip)
     order: ca.Function  # (par) -> margins >= 0 while q keeps this layout's event order
     tube_end_nodes: tuple[int, ...]  # per tube, the node at its distal end
-
     intervals: tuple[int, ...]
+    rhs: tuple[ca.Function, ...]  # per segment, (x, par) -> dx/ds
+    initial: ca.Function  # (z, par) -> x(0)
+    segment_lengths: ca.Function  # (par) -> arc length of each segment
 
     @property
     def key(self):
@@ -179,4 +181,8 @@ def get_graph(layout: Layout, model_name: str, method, intervals: tuple[int, ...
         last_node[kseg] = idx
     ends = tuple(last_node[layout.tube_end_segment(i)] for i in range(n))
     return Graph(layout, model, method, pl, w.numel(), model.nz, residual, residual_jacobian,
-                 guess, nodes, tip, order, ends, intervals)
+                 guess, nodes, tip, order, ends, intervals, tuple(rhs_fns),
+                 ca.Function(f"initial_{tag}", [z, par], [model.initial(z, alpha, transmission)],
+                             ["z", "par"], ["x0"]),
+                 ca.Function(f"segment_lengths_{tag}", [par], [ca.vertcat(*lengths)], ["par"],
+                             ["lengths"]))

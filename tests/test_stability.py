@@ -1,0 +1,85 @@
+"""Stability (Jacobi conjugate-point test) against closed forms."""
+
+import numpy as np
+import pytest
+
+from ctr_casadi import Loads, Robot, Section, Tube, load_robot, solve
+from ctr_casadi.cli import main
+from ctr_casadi.stability import solve_stable, stability
+from conftest import straight_tube
+
+KAPPA, KXY, NU = 10.0, 0.02, 0.3
+C = KAPPA ** 2 * (1 + NU)  # equal tubes: c = kappa1 kappa2 (1 + nu) (MODEL.md)
+
+
+def _pair(L, transmission=0.0):
+    secs = ((Section(transmission, (0.0, 0.0), KXY, KXY / (1 + NU)),) if transmission else ()) \
+        + (Section(L, (KAPPA, 0.0), KXY, KXY / (1 + NU)),)
+    return Robot(tubes=(Tube("outer", secs), Tube("inner", secs)))
+
+
+def _untwisted(robot, beta=(0.0, 0.0)):
+    sol = solve(robot, [0, np.pi], list(beta))
+    assert abs(sol.twist_tip[1] - sol.twist_tip[0] - np.pi) < 1e-9
+    return sol
+
+
+@pytest.mark.parametrize("L_sqrt_c", [0.8, 1.2, 1.5, 1.65, 2.0])
+def test_margin_of_untwisted_pair_is_the_jacobi_field_slope(L_sqrt_c):
+    """psi = pi: h = sin(sqrt(c) s), so the margin is h'(L) = cos(L sqrt(c))."""
+    robot = _pair(L_sqrt_c / np.sqrt(C))
+    st = stability(robot, _untwisted(robot))
+    assert st.margin == pytest.approx(np.cos(L_sqrt_c), abs=1e-6)
+    assert st.stable == (L_sqrt_c < np.pi / 2)
+    if not st.stable:
+        assert st.conjugate_point == pytest.approx(np.pi / 2 / np.sqrt(C), rel=1e-3)
+
+
+def test_boundary_with_transmission_length():
+    """sqrt(c) beta_bar tan(sqrt(c) L) = 1 at the boundary."""
+    beta_bar = 0.03
+    L_star = np.arctan(1 / (np.sqrt(C) * beta_bar)) / np.sqrt(C)
+    margins = []
+    for L in (0.97 * L_star, 1.03 * L_star):
+        robot = _pair(L, transmission=beta_bar)
+        margins.append(stability(robot, _untwisted(robot, (-beta_bar, -beta_bar))).margin)
+    assert margins[0] > 0 > margins[1]
+
+
+def test_done_criterion_two_tube_at_relative_rotation_pi():
+    robot = _pair(2.0 / np.sqrt(C))
+    assert not stability(robot, _untwisted(robot)).stable  # tip twist pi: unstable
+    sol = None
+    for a in np.linspace(0, np.pi, 17):  # follow the stable branch: it twists
+        sol = solve(robot, [0, a], [0, 0], guess=sol)
+    assert abs(sol.twist_tip[1] - sol.twist_tip[0] - np.pi) > 0.5
+    assert stability(robot, sol).stable
+    robot = _pair(1.0 / np.sqrt(C))  # L sqrt(c) = 1: every answer is stable
+    for a in np.linspace(0, 2 * np.pi, 9):
+        assert stability(robot, solve(robot, [0, a], [0, 0])).stable
+
+
+@pytest.mark.parametrize("fraction", [0.9, 1.1])
+def test_straight_tube_buckles_at_the_euler_load(fraction):
+    L, EI = 0.2, 0.02
+    P = fraction * np.pi ** 2 * EI / (4 * L ** 2)
+    robot = straight_tube(L, EI)
+    sol = solve(robot, [0], [0], Loads(tip_force=(0, 0, -P)))
+    st = stability(robot, sol)
+    assert st.stable == (fraction < 1)
+    assert st.margin == pytest.approx(np.cos(np.sqrt(P / EI) * L), abs=1e-5)
+
+
+def test_stable_continuation_avoids_the_unstable_branch(capsys):
+    robot = _pair(2.0 / np.sqrt(C))
+    path = solve_stable(robot, [0, np.pi], [0, 0])
+    assert path.stability.stable
+    assert abs(path.solution.twist_tip[1] - path.solution.twist_tip[0] - np.pi) > 0.5
+
+
+def test_cli_reports_stability(capsys):
+    import json
+    assert main(["solve", "three_tube", "--alpha=0,1,2", "--beta=-0.04,-0.1,-0.13", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["stability"]["stable"] is True
+    assert report["stability"]["method"] == "jacobi-conjugate-point"
