@@ -86,6 +86,12 @@ def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str =
     w0 = _initial_guess(graph, par, guess)
     w, iters, how = _newton(graph, w0, par)
     res = _residual(graph, w, par)
+    if not res <= TOLERANCE and guess is not None:  # the branch may have folded: start cold
+        w0 = _initial_guess(graph, par, None)
+        w_cold, it_cold, _ = _newton(graph, w0, par)
+        iters += it_cold
+        if _residual(graph, w_cold, par) < res:
+            w, res, how = w_cold, _residual(graph, w_cold, par), "newton (cold start)"
     if not res <= TOLERANCE:
         w_ip, it_ip = _feasibility(graph, w0, par)
         iters += it_ip

@@ -83,3 +83,15 @@ def test_cli_reports_stability(capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["stability"]["stable"] is True
     assert report["stability"]["method"] == "jacobi-conjugate-point"
+
+
+def test_snap_map_has_hysteresis_exactly_beyond_the_critical_length():
+    from ctr_casadi.snap import snap_map
+    snappy = snap_map(_pair(2.0 / np.sqrt(C)), [0, 0], step=0.12, sweep_steps=36)
+    assert snappy.hysteresis and len(snappy.folds) == 2
+    assert snappy.snaps_up[0] > np.pi > snappy.snaps_down[0]  # up snaps late, down early
+    assert (~snappy.stable).any() and snappy.stable[0]
+    unstable_tip = snappy.tip_twist[~snappy.stable]
+    assert unstable_tip.min() < np.pi < unstable_tip.max()  # the middle branch is unstable
+    calm = snap_map(_pair(1.2 / np.sqrt(C)), [0, 0], step=0.12, sweep_steps=36)
+    assert not calm.hysteresis and not calm.folds and calm.stable.all()
