@@ -72,3 +72,22 @@ def test_plan_five_waypoints_lands_with_bounded_forces_along_the_normal(tmp_path
         ref = solve_reference(to_reference(ROBOT), a, b, model="multi", tip_force=tuple(f))
         assert ref["converged"]
         assert np.linalg.norm(ref["p_tip"] - waypoints[k]) < 1e-5
+
+
+def test_ik_batch_writes_every_row_and_marks_the_bad_one(tmp_path, capsys):
+    import csv
+    targets = [solve(ROBOT, [0, 1.0, 2.0 + 0.05 * k], [-0.05, -0.1, -0.14]).tip_position
+               for k in range(2)]
+    src = tmp_path / "targets.csv"
+    src.write_text("x,y,z\n" + "\n".join(",".join(map(str, t)) for t in targets[:1])
+                   + "\nnot-a-number,0,0.1\n" + ",".join(map(str, targets[1])) + "\n")
+    out = tmp_path / "out.csv"
+    code = main(["ik", "three_tube", "--batch", str(src), "--out", str(out)])
+    rows = list(csv.DictReader(out.open()))
+    assert code == 1 and len(rows) == 3
+    assert [r["converged"] for r in rows] == ["True", "False", "True"]
+    assert "x" in rows[1]["error"]
+    for r, t in zip((rows[0], rows[2]), targets):
+        q = [float(r[f"{p}_{i}"]) for p in ("alpha", "beta") for i in (1, 2, 3)]
+        tip = solve(ROBOT, q[:3], q[3:]).tip_position
+        assert np.linalg.norm(tip - t) < 1e-5
