@@ -83,3 +83,11 @@ def test_tip_frame_loads_equal_rotated_base_frame_loads():
     world = sol.tip_rotation @ body
     again = solve(robot, alpha, beta, Loads(tip_force=tuple(world)))
     np.testing.assert_allclose(again.tip_position, sol.tip_position, atol=1e-9)
+
+
+def test_shooting_and_collocation_agree():
+    robot, alpha, beta, loads = CASES[2]
+    a = solve(robot, alpha, beta, loads, method="shooting")
+    b = solve(robot, alpha, beta, loads, method="collocation", guess=None)
+    assert np.linalg.norm(a.tip_position - b.tip_position) < 2e-7
+    np.testing.assert_allclose(a.twist_tip, b.twist_tip, atol=1e-6)
