@@ -63,12 +63,17 @@ def plot_robot(sol: Solution, path: str | Path, loads: Loads | None = None, titl
     fig = plt.figure(figsize=(6, 6))
     ax = fig.add_subplot(projection="3d")
     draw_robot(ax, sol, loads)
-    equal_axes(ax, np.vstack([sol.positions, np.zeros((1, 3))]))
+    return _finish(fig, ax, [sol.positions], path, title or f"{sol.model} model, tip at "
+                   + ", ".join(f"{1e3 * v:.2f}" for v in sol.tip_position) + " mm")
+
+
+def _finish(fig, ax, point_sets, path, title):
+    """Equal axes around the base and ``point_sets``, labels, legend; save and close."""
+    equal_axes(ax, np.vstack([np.zeros((1, 3))] + list(point_sets)))
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    ax.set_title(title or f"{sol.model} model, tip at "
-                 + ", ".join(f"{1e3 * v:.2f}" for v in sol.tip_position) + " mm")
+    ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -81,23 +86,14 @@ def plot_plan(result, path: str | Path, loads: Loads | None = None):
     """The robot at each planned waypoint, with the contact force on it as an arrow."""
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    pts = [np.zeros((1, 3))]
+    pts = []
     scale = 0.2 * float(result.solutions[0].tube_ends.max())
     fmax = max(float(np.max(np.abs(result.forces))), 1e-12)
     for k, (sol, tip_force) in enumerate(zip(result.solutions, result.tip_forces)):
-        draw_robot(ax, sol, None, label_tubes=(k == 0), alpha=0.35 + 0.65 * k / max(len(result.solutions) - 1, 1))
+        fade = 0.35 + 0.65 * k / max(len(result.solutions) - 1, 1)
+        draw_robot(ax, sol, None, label_tubes=(k == 0), alpha=fade)
         d = scale * tip_force / fmax
         ax.quiver(*(sol.tip_position - d), *d, color="k", lw=1.5, arrow_length_ratio=0.25)
         pts.append(sol.positions)
     ax.plot(*result.waypoints.T, "kx", ms=8, label="waypoints")
-    equal_axes(ax, np.vstack(pts))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.set_title("planned waypoints, contact force on the robot (arrows)")
-    ax.legend(loc="upper left", fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, pts, path, "planned waypoints, contact force on the robot (arrows)")
