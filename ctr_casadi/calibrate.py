@@ -37,8 +37,15 @@ Fitted parameter groups (``groups``):
     proximal section (its proximal end, and so the transmission length behind the base,
     stays where the data put it). Beta offsets are fitted only for tubes whose beta varies
     in the training data: for a tube held at one beta, the offset is a tube-length change.
+``backlash``
+    the half-width of each tube's rotational play (`actuation.Backlash`: the tube lags its
+    commanded rotation until the command has moved that far back), run over the data's time
+    history; fitted for tubes whose alpha varies, kept >= 0 by projecting the steps. It is
+    not a robot-file property: `ctr calibrate` writes it to ``<stem>.actuation.json``.
 
-The standard errors are those of the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` with
+The fit minimises the squared tip position errors ('l2') or, with ``loss='soft-l1'``, about
+the sum of the tip errors; ``tangent_weight`` adds the tip tangents. The standard errors
+are those of the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` with
 ``sigma^2 = SSR / (m - p)``; they assume independent residuals, which model error (correlated
 along the trajectory) violates: read them as lower bounds.
 """
@@ -54,14 +61,15 @@ import casadi as ca
 import numpy as np
 from tqdm import tqdm
 
+from .actuation import Backlash
 from .data import Dataset
 from .errors import InputError
 from .loads import Loads
 from .robot import SECTION_PARAMS, Base, Robot
 from .sensitivity import tip_sensitivity
-from .solve import solve
+from .solve import graph_for, solve
 
-FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets")
+FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "backlash")
 NP = len(SECTION_PARAMS)
 
 
@@ -124,31 +132,49 @@ def _row_error(data: Dataset, k: int, exc: InputError) -> InputError:
                       f"configuration rejected by the robot ({exc.field}: {exc.message})")
 
 
-def solve_rows(robot: Robot, data: Dataset, *, model: str = "multi", method="shooting",
-               guesses=None, first_guess=None, progress: bool = True, desc: str = "solve"):
+def _own_graph_guess(robot: Robot, beta, guess, model, method):
+    """``guess`` such that the solve lands on the default-resolution graph of ``beta``.
+
+    `solve` keeps a warm start's graph when its resolution is close enough, so a solution's
+    discretisation would depend on the path to it (and `tip_sensitivity`, which rebuilds the
+    graph from the default resolution, would differentiate another discretisation). A guess
+    from another graph is handed over by its base unknowns only, which solves on the
+    default graph."""
+    if guess is None or guess.graph_key is None:
+        return guess
+    key = graph_for(robot, beta, Loads(), model, method).key
+    if guess.graph_key == key:
+        return guess
+    return replace(guess, graph_key=(None,) + tuple(guess.graph_key[1:]))
+
+
+def solve_rows(robot: Robot, data: Dataset, *, alpha=None, model: str = "multi",
+               method="shooting", guesses=None, first_guess=None, progress: bool = True,
+               desc: str = "solve"):
     """Solve every configuration of ``data`` for ``robot``, in order.
 
     Each solve warm-starts from ``guesses[k]`` when given (the same configuration solved
     for nearby parameters), else from the previous row's solution (the physical history;
-    the first row from ``first_guess``). A failed warm start is retried cold. Returns the
-    list of solutions (``converged`` tells).
+    the first row from ``first_guess``). A failed warm start is retried cold. ``alpha``
+    (N, n) replaces the data's rotations (e.g. after a backlash model). Returns the list of
+    solutions (``converged`` tells).
     """
     if data.n != robot.n:
         raise InputError("--data", f"'{data.source}' has {data.n} tubes per configuration, the "
                                    f"robot '{robot.name}' has {robot.n}")
+    alpha = data.alpha if alpha is None else alpha
     sols, prev = [], first_guess
     for k in tqdm(range(len(data)), desc=desc, unit="row", disable=None if progress else True,
                   leave=False):
-        guess = guesses[k] if guesses is not None and guesses[k] is not None else prev
+        first = guesses[k] if guesses is not None and guesses[k] is not None else prev
+        starts = [first] + ([prev] if prev is not None and prev is not first else []) + [None]
         try:
-            sol = solve(robot, data.alpha[k], data.beta[k], model=model, method=method,
-                        guess=guess, raise_on_failure=False)
-            if not sol.converged and prev is not None and guess is not prev:
-                sol = solve(robot, data.alpha[k], data.beta[k], model=model, method=method,
-                            guess=prev, raise_on_failure=False)
-            if not sol.converged and guess is not None:
-                sol = solve(robot, data.alpha[k], data.beta[k], model=model, method=method,
+            for start in starts:  # the warm start, the previous row, then cold
+                sol = solve(robot, alpha[k], data.beta[k], model=model, method=method,
+                            guess=_own_graph_guess(robot, data.beta[k], start, model, method),
                             raise_on_failure=False)
+                if sol.converged:
+                    break
         except InputError as exc:
             raise _row_error(data, k, exc) from None
         sols.append(sol)
@@ -182,10 +208,12 @@ class ValidationResult:
     """(N,) angle between model and measured tip tangents, deg (None without tangents)."""
     seconds: float
     solutions: list = field(repr=False, default_factory=list)
+    backlash: Backlash | None = None
 
     def summary(self) -> dict:
         out = {"robot": self.robot.name, "data": self.data.source, "rows": int(len(self.data)),
                "failed": int((~self.converged).sum()),
+               "backlash": None if self.backlash is None else list(self.backlash.alpha),
                "tip_error": error_stats(self.tip_error)}
         out["tangent_error_deg"] = None if self.tangent_error is None else \
             error_stats(self.tangent_error)
@@ -193,12 +221,16 @@ class ValidationResult:
         return out
 
 
-def validate(robot: Robot, data: Dataset, *, model: str = "multi", method="shooting",
-             first_guess=None, progress: bool = True, desc: str = "validate") -> ValidationResult:
-    """Solve every row of ``data`` in time order (warm-started) and compare tips."""
+def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
+             model: str = "multi", method="shooting", first_guess=None, progress: bool = True,
+             desc: str = "validate") -> ValidationResult:
+    """Solve every row of ``data`` in time order (warm-started) and compare tips.
+    ``backlash``: the tubes' rotational play (`actuation.Backlash`), run over the data's
+    whole time history."""
     t0 = time.perf_counter()
-    sols = solve_rows(robot, data, model=model, method=method, first_guess=first_guess,
-                      progress=progress, desc=desc)
+    alpha = None if backlash is None else backlash.effective_alpha(data)[0]
+    sols = solve_rows(robot, data, alpha=alpha, model=model, method=method,
+                      first_guess=first_guess, progress=progress, desc=desc)
     pred, tang = tips_of(robot, data, sols)
     ok = np.array([s.converged for s in sols])
     pred[~ok] = np.nan
@@ -208,7 +240,7 @@ def validate(robot: Robot, data: Dataset, *, model: str = "multi", method="shoot
     if terr is not None:
         terr[~ok] = np.nan
     return ValidationResult(robot, data, pred, tang, ok, err, terr, time.perf_counter() - t0,
-                            sols)
+                            sols, backlash)
 
 
 # --------------------------------------------------------------------------- parametrisation
@@ -248,7 +280,7 @@ class Parametrisation:
     ``Robot.params()`` by a CasADi expression (so its Jacobian is AD, exact).
     """
 
-    def __init__(self, robot: Robot, groups, data: Dataset):
+    def __init__(self, robot: Robot, groups, data: Dataset, backlash: Backlash | None = None):
         self.robot0 = robot
         self.groups = tuple(groups)
         self.notes: list[str] = []
@@ -335,10 +367,25 @@ class Parametrisation:
                     continue
                 b = new(f"beta_offset.{tube.name}", "offsets", "m", ("mm", 1e3), 0.0)
                 secs[i][0][0] = secs[i][0][0] + b
-        self.x0 = np.array(x0, dtype=float)
+        self.n_map = len(syms)
         theta = ca.vertcat(*syms) if syms else ca.SX(0, 1)
         vec = ca.vertcat(*[v for tube_secs in secs for sec in tube_secs for v in sec])
         self._map = ca.Function("fit_params", [theta], [vec, ca.jacobian(vec, theta)])
+        # Backlash widths act on the actuation, not on Robot.params(): they come last.
+        self.backlash0 = np.zeros(robot.n) if backlash is None else np.array(backlash.alpha)
+        self.backlash_tubes: list[int] = []
+        if "backlash" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                column = np.unwrap(data.alpha[:, i])
+                if np.ptp(column) <= 1e-9:
+                    self.notes.append(f"backlash of {tube.name} not fitted: its alpha is "
+                                      "constant in the training data")
+                    continue
+                self.params.append(FitParameter(f"backlash.{tube.name}", "backlash", "rad",
+                                                ("deg", 180 / math.pi)))
+                x0.append(float(self.backlash0[i]))
+                self.backlash_tubes.append(i)
+        self.x0 = np.array(x0, dtype=float)
         if not self.params:
             raise InputError("--fit", "nothing to fit")
 
@@ -352,8 +399,23 @@ class Parametrisation:
 
     def robot_params(self, x) -> tuple[np.ndarray, np.ndarray]:
         """(Robot.params() vector, its Jacobian w.r.t. the non-base part of x)."""
-        vec, jac = self._map(np.asarray(x[self.n_base:], dtype=float))
+        vec, jac = self._map(np.asarray(x[self.n_base:self.n_base + self.n_map], dtype=float))
         return np.asarray(vec).ravel(), np.asarray(jac)
+
+    def project(self, x) -> np.ndarray:
+        """``x`` with its bounded entries (the backlash widths, >= 0) clipped to the bounds."""
+        x = np.array(x, dtype=float)
+        start = self.n_base + self.n_map
+        x[start:] = np.maximum(x[start:], 0.0)
+        return x
+
+    def backlash(self, x) -> Backlash:
+        """The tubes' backlash at ``x`` (InputError if a width is negative)."""
+        widths = self.backlash0.copy()
+        start = self.n_base + self.n_map
+        for k, i in enumerate(self.backlash_tubes):
+            widths[i] = x[start + k]
+        return Backlash(tuple(widths))
 
     def robot(self, x, base_rotation: np.ndarray) -> Robot:
         """The robot at ``x``; the base rotation is ``exp(x_rot) base_rotation``."""
@@ -388,10 +450,14 @@ class CalibrationResult:
     fit_rows: int
     split: str
     loss: str = "l2"
+    backlash: Backlash | None = None
+    """The fitted (or given) rotational play of the tubes; None without one."""
 
     def to_dict(self) -> dict:
         return {"robot": self.robot.name, "groups": list(self.groups), "split": self.split,
-                "fit_rows": self.fit_rows, "loss": self.loss, "parameters": self.parameters, "notes": self.notes,
+                "fit_rows": self.fit_rows, "loss": self.loss,
+                "backlash": None if self.backlash is None else list(self.backlash.alpha),
+                "parameters": self.parameters, "notes": self.notes,
                 "sigma": self.sigma, "train": self.train.summary(),
                 "test": None if self.test is None else self.test.summary(),
                 "iterations": len(self.history) - 1, "history": self.history,
@@ -429,8 +495,9 @@ def _robust(r, J, loss: str, scale: float):
 
 
 def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangent_weight: float,
-              loads: Loads, progress: bool):
-    """d residual / d x, (3N [+ 3N], p), by IFT/AD sensitivities and the chain rule."""
+              loads: Loads, progress: bool, alpha_width=None):
+    """d residual / d x, (3N [+ 3N], p), by IFT/AD sensitivities and the chain rule.
+    ``alpha_width`` (N, n): d effective alpha / d backlash width per row and tube."""
     n = robot.n
     _, dparams = par.robot_params(x)
     Rb = np.asarray(robot.base.rotation)
@@ -451,8 +518,13 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
             Jp[k, :, 3:6] = np.eye(3)
             Jt[k, :, 0:3] = -hat(Rb @ t_base)
         if dparams.shape[1]:
-            Jp[k, :, par.n_base:] = Rb @ S @ dparams
-            Jt[k, :, par.n_base:] = Rb @ np.cross(W @ dparams, t_base, axis=0)
+            cols = slice(par.n_base, par.n_base + par.n_map)
+            Jp[k, :, cols] = Rb @ S @ dparams
+            Jt[k, :, cols] = Rb @ np.cross(W @ dparams, t_base, axis=0)
+        for c, i in enumerate(par.backlash_tubes):  # d tip / d alpha_i * d alpha_i / d width_i
+            col = par.n_base + par.n_map + c
+            Jp[k, :, col] = Rb @ sens.position[:, i] * alpha_width[k, i]
+            Jt[k, :, col] = Rb @ np.cross(sens.rotation[:, i], t_base) * alpha_width[k, i]
     J = [Jp.reshape(3 * N, -1)]
     if use_t:
         J.append(tangent_weight * Jt.reshape(3 * N, -1))
@@ -461,17 +533,18 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
 
 def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = None,
               model: str = "multi", method="shooting", tangent_weight: float = 0.0,
-              loss: str = "l2", loss_scale: float = 1e-3, max_iter: int = 30,
-              tol: float = 1e-6, progress: bool = True, log=None, name: str | None = None,
-              split: str = "") -> CalibrationResult:
+              loss: str = "l2", loss_scale: float = 1e-3, backlash: Backlash | None = None,
+              max_iter: int = 30, tol: float = 1e-6, progress: bool = True, log=None,
+              name: str | None = None, split: str = "") -> CalibrationResult:
     """Fit ``groups`` of ``robot`` to the measured tips of ``train`` (Levenberg-Marquardt,
     AD sensitivities); validate the result on ``train`` and ``test``.
 
     ``tangent_weight`` (m per rad) adds the tip tangents to the residual. ``loss``: 'l2'
     (least squares of the tip position errors) or 'soft-l1' (about the sum of the tip errors,
     less pulled by the rows no quasistatic model reproduces; ``loss_scale``, m, is where
-    it turns from quadratic to linear). ``log`` takes one line of progress text (default:
-    stderr when ``progress``).
+    it turns from quadratic to linear). ``backlash``: the tubes' rotational play to start
+    from (fitted with the group 'backlash', else held). ``log`` takes one line of progress
+    text (default: stderr when ``progress``).
     """
     t_start = time.perf_counter()
     groups = parse_fit(groups)
@@ -488,13 +561,14 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         raise InputError("--loss-scale", f"must be a number > 0 (m), got {loss_scale!r}")
     if len(train) == 0:
         raise InputError("--data", "no training configurations")
-    par = Parametrisation(robot, groups, train)
+    par = Parametrisation(robot, groups, train, backlash)
     loads = Loads()
     x = par.x0.copy()
     base_rot = np.asarray(robot.base.rotation, dtype=float)
     current = par.robot(x, base_rot)
-    sols = solve_rows(current, train, model=model, method=method, progress=progress,
-                      desc="initial solves")
+    alpha, _ = par.backlash(x).effective_alpha(train)
+    sols = solve_rows(current, train, alpha=alpha, model=model, method=method,
+                      progress=progress, desc="initial solves")
     ok = np.array([s.converged for s in sols])
     fit_data = train
     if not ok.all():
@@ -508,8 +582,11 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
 
     def objective(rob, sol_list, with_jacobian):
         r = _residuals(rob, fit_data, sol_list, tangent_weight)
-        J = _jacobian(par, x_eval[0], rob, fit_data, sol_list, tangent_weight, loads,
-                      progress) if with_jacobian else None
+        J = None
+        if with_jacobian:
+            _, width = par.backlash(x_eval[0]).effective_alpha(fit_data)
+            J = _jacobian(par, x_eval[0], rob, fit_data, sol_list, tangent_weight, loads,
+                          progress, width)
         rho, Jrho = _robust(r, J, loss, loss_scale)
         return r, rho, Jrho
 
@@ -534,12 +611,15 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            x_new = x + step
+            x_new = par.project(x + step)  # backlash widths stay >= 0
+            step = x_new - x
             predicted = -(2 * g @ step + step @ A @ step)
             try:
                 trial = par.robot(x_new, base_rot)
-                trial_sols = solve_rows(trial, fit_data, model=model, method=method,
-                                        guesses=sols, progress=progress, desc=f"iteration {it}")
+                alpha, _ = par.backlash(x_new).effective_alpha(fit_data)
+                trial_sols = solve_rows(trial, fit_data, alpha=alpha, model=model,
+                                        method=method, guesses=sols, progress=progress,
+                                        desc=f"iteration {it}")
                 good = all(s.converged for s in trial_sols)
             except InputError:
                 good = False  # e.g. a step that breaks the tubes' telescoping
@@ -563,7 +643,7 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         x_eval[0] = x
         lam = max(lam / (3 if ratio > 0.25 else 1), 1e-9)
         small = np.max(np.abs(step) / np.maximum(np.abs(x), 1e-3)) < 1e-3
-        done = rel < tol and small
+        done = rel < tol or small  # the cost or the parameters stopped moving
         r, rho, J = objective(current, sols, True)
         history.append({"iteration": it, "cost": cost, "tip_rms": _tip_rms(r, N),
                         "tip_mean": _tip_mean(r, N), "lambda": lam,
@@ -589,16 +669,18 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
                            "initial": initial, "std_error": float(se[k]),
                            "display_unit": p.display[0], "display_factor": p.display[1]})
     log("validating the calibrated robot (time order, warm-started)")
-    train_val = validate(final, train, model=model, method=method, progress=progress,
-                         desc="train")
+    final_backlash = par.backlash(x) if "backlash" in groups or backlash is not None else None
+    train_val = validate(final, train, backlash=final_backlash, model=model, method=method,
+                         progress=progress, desc="train")
     test_val = None
     if test is not None and len(test):
         last = next((s for s in reversed(train_val.solutions) if s.converged), None)
-        test_val = validate(final, test, model=model, method=method, first_guess=last,
+        test_val = validate(final, test, backlash=final_backlash, model=model, method=method,
+                            first_guess=last,
                             progress=progress, desc="held-out")
     return CalibrationResult(final, parameters, groups, par.notes, train_val, test_val, history,
                              math.sqrt(sigma2), time.perf_counter() - t_start, N, split,
-                             loss)
+                             loss, final_backlash)
 
 
 def _tip_mean(r, N):

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 from . import __version__
+from .actuation import SUFFIX, actuation_path, load_actuation, save_actuation
 from .calibrate import (FIT_GROUPS, LOSSES, calibrate, error_stats, format_parameters,
-                        validate)
+                        parse_fit, validate)
 from .cli import EXIT_NOT_CONVERGED, EXIT_OK, print_json
 from .data import FORMATS, Dataset, load_dataset
 from .discretisation import METHODS
@@ -29,6 +31,11 @@ def _data_options(p):
     p.add_argument("--model", default="multi", choices=list(MODELS))
     p.add_argument("--method", default="shooting", choices=list(METHODS))
     p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
+    p.add_argument("--actuation", metavar="FILE.json",
+                   help=f"the tubes' rotational backlash (default: ROBOT's <stem>{SUFFIX} "
+                        "next to the robot file, if there is one)")
+    p.add_argument("--no-actuation", action="store_true",
+                   help="ignore any actuation file: commanded rotations are the tubes' own")
 
 
 def register(sub):
@@ -54,7 +61,8 @@ def register(sub):
                    help="the calibrated robot file to write")
     p.add_argument("--name", help="robot name in the written file (default: the file's stem)")
     p.add_argument("--train-fraction", type=_fraction, default=0.7,
-                   help="first fraction of the rows used for training (default 0.7)")
+                   help="first fraction of the rows used for training (default 0.7; 1: all "
+                        "rows, nothing held out)")
     p.add_argument("--fit-every", metavar="K", type=_positive_int("--fit-every"), default=1,
                    help="fit on every K-th training row only (errors use every training row)")
     p.add_argument("--tangent-weight", metavar="M_PER_RAD", type=_nonnegative, default=0.0,
@@ -98,9 +106,9 @@ def _fraction(text):
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number in (0, 1), got '{text}'") from None
-    if not 0 < value < 1:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got '{text}'") from None
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
     return value
 
 
@@ -114,7 +122,7 @@ def _nonnegative(text):
     return value
 
 
-def _rows(text: str | None, size: int) -> slice:
+def _rows(text: str | None) -> slice:
     if text is None:
         return slice(None)
     try:
@@ -127,7 +135,7 @@ def _rows(text: str | None, size: int) -> slice:
 
 def _load(args) -> Dataset:
     data = load_dataset(args.data, args.format)
-    data = data.subset(_rows(args.rows, len(data)))
+    data = data.subset(_rows(args.rows))
     if len(data) == 0:
         raise InputError("--rows", f"selects no rows of '{args.data}' ({args.rows})")
     return data.every(args.every)
@@ -151,12 +159,32 @@ def _print_validation(label: str, summary: dict):
     print(f"  tip tangent error   {_deg(summary['tangent_error_deg'])}")
 
 
+def _actuation(args):
+    """(Backlash or None, its file) from --actuation, or ROBOT's own actuation file."""
+    if args.no_actuation:
+        if args.actuation:
+            raise InputError("--actuation", "give --actuation or --no-actuation, not both")
+        return None, None
+    path = Path(args.actuation) if args.actuation else actuation_path(args.robot)
+    if path is None:
+        return None, None
+    if not path.is_file():
+        raise InputError("--actuation", f"no such file '{path}'")
+    backlash = load_actuation(path)
+    return backlash, path
+
+
 def run_validate(args) -> int:
     robot = load_robot(args.robot)
+    backlash, backlash_file = _actuation(args)
     data = _load(args)
-    result = validate(robot, data, model=args.model, method=args.method)
+    if backlash is not None and len(backlash.alpha) != robot.n:
+        raise InputError("--actuation", f"'{backlash_file}' has {len(backlash.alpha)} backlash "
+                                        f"values, the robot {robot.n} tubes")
+    result = validate(robot, data, backlash=backlash, model=args.model, method=args.method)
     summary = result.summary()
     summary["model"] = args.model
+    summary["actuation_file"] = None if backlash_file is None else str(backlash_file)
     if args.plot:
         from .validation_plots import plot_validation
         plot_validation(result, args.plot)
@@ -164,6 +192,9 @@ def run_validate(args) -> int:
         print_json(summary)
     else:
         _print_validation(f"{robot.name} on {data.source}", summary)
+        if backlash is not None:
+            print("  rotational backlash (from " + str(backlash_file) + "): "
+                  + ", ".join(f"{math.degrees(v):.2f}" for v in backlash.alpha) + " deg")
         print(f"  {summary['seconds']:.1f} s")
     if summary["failed"]:
         print(f"not converged: {summary['failed']} configurations (lines "
@@ -174,41 +205,59 @@ def run_validate(args) -> int:
 
 
 def run_calibrate(args) -> int:
+    parse_fit(args.fit)  # a bad --fit fails before any work
     robot = load_robot(args.robot)
+    backlash, _ = _actuation(args)
     out = Path(args.out)
     if out.suffix != ".toml":
         raise InputError("--out", f"must be a .toml robot file, got '{args.out}'")
     data = _load(args)
-    if len(data) < 2:
-        raise InputError("--data", "needs at least 2 configurations (a training and a held-out "
-                                   "part)")
-    train, test = data.split(args.train_fraction)
+    if args.train_fraction < 1:
+        if len(data) < 2:
+            raise InputError("--data", "needs at least 2 configurations (a training and a "
+                                       "held-out part)")
+        train, test = data.split(args.train_fraction)
+        held = f"rows {test.rows[0]}-{test.rows[-1]} held out ({len(test)} rows)"
+    else:
+        train, test = data, None
+        held = "nothing held out"
     fit_rows = train.every(args.fit_every)
     split = (f"contiguous time split of {len(data)} rows: data rows {train.rows[0]}-"
              f"{train.rows[-1]} train (fitted on every {args.fit_every}: {len(fit_rows)} rows), "
-             f"rows {test.rows[0]}-{test.rows[-1]} held out ({len(test)} rows)")
+             f"{held}")
     name = args.name or out.stem
     result = calibrate(robot, fit_rows, args.fit, test=test, model=args.model,
                        method=args.method, tangent_weight=args.tangent_weight, loss=args.loss,
-                       loss_scale=args.loss_scale, max_iter=args.max_iter, name=name,
-                       split=split)
+                       loss_scale=args.loss_scale, backlash=backlash, max_iter=args.max_iter,
+                       name=name, split=split)
     # The reported training error is over every training row, not only the fitted ones.
     if args.fit_every > 1:
-        train_val = validate(result.robot, train, model=args.model, method=args.method,
-                             desc="train (all rows)")
+        train_val = validate(result.robot, train, backlash=result.backlash, model=args.model,
+                             method=args.method, desc="train (all rows)")
         result = _with_train(result, train_val)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(_header(args, robot, result) + robot_to_toml(result.robot) + "\n")
+    side = out.with_name(out.stem + SUFFIX)
+    if result.backlash is not None:
+        save_actuation(result.backlash, side,
+                       f"Rotational backlash (play half-width, rad, per tube outermost first) "
+                       f"of the robot '{name}', fitted by ctr calibrate with {out.name}; "
+                       f"ctr validate applies it to the commanded rotations in time order.")
+    elif side.is_file():
+        side.unlink()  # a stale actuation file would silently change validate's results
     if args.plot and result.test is not None:
         from .validation_plots import plot_validation
         plot_validation(result.test, args.plot, title=f"{name}: held-out rows")
     if args.json:
         report = result.to_dict()
         report["out"] = str(out)
+        report["actuation_file"] = str(side) if result.backlash is not None else None
         print_json(report)
     else:
         print(f"calibrated {robot.name} -> {out} ({result.seconds:.0f} s, "
               f"{len(result.history) - 1} iterations, loss {result.loss})")
+        if result.backlash is not None:
+            print(f"rotational backlash -> {side}")
         print(f"split: {split}")
         print("fitted values +- standard errors (Gauss-Newton covariance):")
         print("\n".join(format_parameters(result.parameters)))
@@ -225,22 +274,47 @@ def _with_train(result, train_val):
     return replace(result, train=train_val)
 
 
+def _command(args) -> str:
+    """The ctr calibrate command line that reproduces ``args`` (non-default options only)."""
+    parts = ["ctr calibrate", str(args.robot), "--data", str(args.data), "--format", args.format,
+             "--fit", args.fit, "--out", str(args.out)]
+    defaults = {"rows": None, "every": 1, "model": "multi", "method": "shooting",
+                "train_fraction": 0.7, "fit_every": 1, "tangent_weight": 0.0, "loss": "l2",
+                "loss_scale": 1e-3, "max_iter": 30, "name": None, "actuation": None}
+    for key, default in defaults.items():
+        value = getattr(args, key)
+        if value != default:
+            parts += [f"--{key.replace('_', '-')}", str(value)]
+    if args.no_actuation:
+        parts.append("--no-actuation")
+    return " ".join(parts)
+
+
 def _header(args, robot, result) -> str:
     lines = [
         f"# Calibrated by `ctr calibrate` (ctr_casadi {__version__}) from the robot "
-        f"'{robot.name}'",
+        f"'{robot.name}':",
+        f"#   {_command(args)}",
         f"# data: {Path(args.data).name} (--format {args.format}); {result.split}",
         f"# fitted: {', '.join(result.groups)}; loss {result.loss}"
         + (f" (scale {args.loss_scale:g} m)" if result.loss != "l2" else "")
         + f"; tangent weight {args.tangent_weight:g} m/rad; model {args.model}, "
           f"method {args.method}",
         "# Actuator offsets are folded into the tubes: an alpha offset as a rotation of the",
-        "# tube's precurvature vectors, a beta offset as a change of its proximal section's length.",
+        "# tube's precurvature vectors, a beta offset as a change of its proximal section's",
+        "# length.",
     ]
     for label, val in (("train", result.train), ("held-out", result.test)):
         if val is not None:
             s = val.summary()
             lines.append(f"# {label} tip error: {_mm(s['tip_error'])}")
+    if result.backlash is not None:
+        lines += ["# rotational backlash (play half-width per tube): "
+                  + ", ".join(f"{math.degrees(v):.3f}" for v in result.backlash.alpha)
+                  + " deg,",
+                  f"# stored in {Path(args.out).stem}{SUFFIX} (robot files have no actuation "
+                  "table yet); ctr validate",
+                  "# applies it when that file sits next to this one."]
     lines.append("# fitted values +- standard errors (display units):")
     lines += ["#" + line[1:] for line in format_parameters(result.parameters)]
     lines += [f"# note: {n}" for n in result.notes]

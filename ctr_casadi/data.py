@@ -62,10 +62,19 @@ class Dataset:
     """(N,) shift (m) of the base plane along the robot's base z axis (ha-dupont: t_1)."""
     source: str = ""
     format: str = "csv"
+    history_alpha: np.ndarray = field(default=None, repr=False)
+    """(rows of the file, n) alpha of every data row of the file, in time order: the
+    actuation history that `rows` index into (hysteresis models need all of it, also when
+    this dataset is a subsample)."""
 
     def __post_init__(self):
         if self.axial_shift is None:
             object.__setattr__(self, "axial_shift", np.zeros(len(self.rows)))
+        if self.history_alpha is None:
+            full = np.full((int(self.rows.max()) + 1 if len(self.rows) else 0, self.alpha.shape[1]),
+                           np.nan)
+            full[self.rows] = self.alpha
+            object.__setattr__(self, "history_alpha", full)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -162,7 +171,8 @@ def read_csv(text: str, source: str = "<text>") -> Dataset:
         n += 1
     if n == 0:
         raise InputError(f"{source} line {header_line}",
-                         "the header names no alpha_1 column (needs alpha_1..n, beta_1..n, x, y, z)")
+                         "the header names no alpha_1 column (needs alpha_1..n, beta_1..n, "
+                         "x, y, z)")
     needed = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
         + ["x", "y", "z"]
     missing = [c for c in needed if c not in header]

@@ -25,13 +25,12 @@ from .graph import Graph
 from .loads import Loads, check_actuation
 from .result import Solution
 from .robot import Robot
+from .cache import FunctionCache
 from .solve import graph_for, solve
 
 #: Tip error (m) below which an IK answer counts as reaching its target.
 IK_TOLERANCE = 1e-6
-_NLPS: dict = {}
-SYM = ca.SX
-HESSIAN = "limited-memory"
+_NLPS = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -93,17 +92,17 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool):
     if key in _NLPS:
         return _NLPS[key]
     n, pl = graph.par.n, graph.par
-    w = SYM.sym("w", graph.nw)
-    alpha = SYM.sym("alpha", n)
-    beta = SYM.sym("beta", n)
-    robot_p = SYM.sym("robot", 5 * pl.n_sections)
-    load_p = SYM.sym("loads", pl.size - 2 * n - 5 * pl.n_sections)
-    target = SYM.sym("target", 3)
-    direction = SYM.sym("direction", 3)
-    alpha0 = SYM.sym("alpha0", n)
-    beta0 = SYM.sym("beta0", n)
-    length = SYM.sym("length")
-    lengths = SYM.sym("tube_lengths", n)
+    w = ca.SX.sym("w", graph.nw)
+    alpha = ca.SX.sym("alpha", n)
+    beta = ca.SX.sym("beta", n)
+    robot_p = ca.SX.sym("robot", 5 * pl.n_sections)
+    load_p = ca.SX.sym("loads", pl.size - 2 * n - 5 * pl.n_sections)
+    target = ca.SX.sym("target", 3)
+    direction = ca.SX.sym("direction", 3)
+    alpha0 = ca.SX.sym("alpha0", n)
+    beta0 = ca.SX.sym("beta0", n)
+    length = ca.SX.sym("length")
+    lengths = ca.SX.sym("tube_lengths", n)
     par = ca.vertcat(alpha, beta, robot_p, load_p)
     p_tip, R_tip = graph.tip(w, par)
     regular = ca.sumsqr(alpha - alpha0) + ca.sumsqr((beta - beta0) / length)
@@ -147,7 +146,7 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool):
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 200,
         "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-11, "error_on_fail": False,
         "show_eval_warnings": False,
-        "ipopt.hessian_approximation": HESSIAN})
+        "ipopt.hessian_approximation": "limited-memory"})  # cheap to build, fast here
     _NLPS[key] = (solver, np.array(lbg, dtype=float), np.array(ubg, dtype=float))
     return _NLPS[key]
 

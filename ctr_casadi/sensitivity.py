@@ -15,13 +15,14 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .cache import FunctionCache
 from .graph import Graph
 from .loads import Loads
 from .result import Solution
 from .robot import Robot
 from .solve import graph_for, linear_solve
 
-_SENS: dict = {}
+_SENS = FunctionCache()
 
 
 def _sensitivity_function(graph: Graph) -> ca.Function:
@@ -56,7 +57,8 @@ class TipSensitivity:
 def tip_sensitivity(robot: Robot, sol: Solution, loads: Loads | None = None) -> TipSensitivity:
     """IFT sensitivities of the tip pose of ``sol`` (solved for ``robot`` under ``loads``)."""
     loads = Loads() if loads is None else loads
-    graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2])
+    graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2],
+                      previous=sol.graph_key)  # differentiate the graph that solved it
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
     out = _sensitivity_function(graph)(w=sol.w, par=par)
     g_w, g_par = out["g_w"], np.asarray(out["g_par"].full())

@@ -21,13 +21,14 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .cache import FunctionCache
 from .loads import Loads, check_actuation
 from .robot import Robot
 from .sensitivity import _sensitivity_function
 from .solve import TOLERANCE, graph_for, linear_solve, solve
 from .stability import _snap_target, stability
 
-_TWIST: dict = {}
+_TWIST = FunctionCache()
 
 
 @dataclass(frozen=True)

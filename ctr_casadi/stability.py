@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .cache import FunctionCache
 from .discretisation import Shooting, make_method, rk4
 from .graph import N_LOAD, Graph, _load_dict
 from .loads import Loads
@@ -42,7 +43,7 @@ from .result import Solution
 from .robot import Robot
 from .solve import graph_for
 
-_JACOBI: dict = {}
+_JACOBI = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,7 @@ def stability(robot: Robot, sol: Solution, loads: Loads | None = None) -> Stabil
     # The test shoots from the base: use single shooting on the same layout.
     shooting = method if isinstance(method, Shooting) else Shooting()
     shooting = Shooting(max_step=shooting.max_step, substeps=shooting.substeps, condensed=True)
-    graph = graph_for(robot, sol.beta, loads, sol.model, shooting)
+    graph = graph_for(robot, sol.beta, loads, sol.model, shooting, previous=sol.graph_key)
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
     s, J = _shooting_matrices(graph, sol.w[:graph.nz], par)
     M = J @ np.linalg.inv(J[0])  # M(0) = I; invariant to the units of z and of b
