@@ -88,10 +88,10 @@ def _json_default(o):
 
 
 def build_parser() -> Parser:
-    from . import cli_ik, cli_snap, cli_solve, cli_validate
+    from . import cli_design, cli_ik, cli_snap, cli_solve, cli_validate
     parser = Parser(prog="ctr", description="Concentric tube robot mechanics (ctr_casadi).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    for module in (cli_solve, cli_ik, cli_snap, cli_validate):
+    for module in (cli_solve, cli_ik, cli_snap, cli_validate, cli_design):
         module.register(sub)
     return parser
 

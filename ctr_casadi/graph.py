@@ -12,7 +12,7 @@ for every robot of the same structure. Graphs are cached per key.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import casadi as ca
@@ -70,6 +70,10 @@ class Graph:
     rhs: tuple[ca.Function, ...]  # per segment, (x, par) -> dx/ds
     initial: ca.Function  # (z, par) -> x(0)
     segment_lengths: ca.Function  # (par) -> arc length of each segment
+    source: dict | None = field(default=None, compare=False, repr=False)
+    """The SX ingredients (par, z, problem, segments, transcription), for `compiled`."""
+    numeric: object = field(default=None, compare=False, repr=False)
+    """`compiled.Numeric`: the fast numpy evaluation `solve` uses (compiled C or the VM)."""
 
     @property
     def key(self):
@@ -85,7 +89,14 @@ def _load_dict(load):
 @lru_cache(maxsize=64)
 def get_graph(layout: Layout, model_name: str, method, intervals: tuple[int, ...]) -> Graph:
     """Build (once per key) the graph of ``model_name`` on ``layout`` discretised by ``method``
-    with ``intervals`` per segment."""
+    with ``intervals`` per segment; with compiled numerics from the disk cache when they
+    exist (`compiled.cached_graph`: then the SX functions are built on first use)."""
+    from .compiled import cached_graph
+    return cached_graph(layout, model_name, method, intervals, build_graph)
+
+
+def build_graph(layout: Layout, model_name: str, method, intervals: tuple[int, ...]) -> Graph:
+    """The SX graph of ``model_name`` on ``layout`` discretised by ``method`` (uncached)."""
     n = layout.n
     model = make_model(model_name, n)
     pl = ParLayout(n, sum(layout.structure), layout.n_point)
@@ -185,4 +196,6 @@ def get_graph(layout: Layout, model_name: str, method, intervals: tuple[int, ...
                  ca.Function(f"initial_{tag}", [z, par], [model.initial(z, alpha, transmission)],
                              ["z", "par"], ["x0"]),
                  ca.Function(f"segment_lengths_{tag}", [par], [ca.vertcat(*lengths)], ["par"],
-                             ["lengths"]))
+                             ["lengths"]),
+                 source={"par": par, "z": z, "problem": prob, "segments": seg_sp,
+                         "transcription": tr})

@@ -15,6 +15,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 
+from .cache import FunctionCache
 from .discretisation import make_method
 from .errors import ConvergenceError, InputError
 from .graph import Graph, get_graph
@@ -26,18 +27,22 @@ from .robot import Robot
 #: Max-norm of the residual accepted as converged (N, N m and state units).
 TOLERANCE = 1e-10
 
-_IPOPT: dict = {}
+_IPOPT = FunctionCache()
 
 
 def _ipopt(graph: Graph) -> ca.Function:
     if graph.key not in _IPOPT:
         w = ca.MX.sym("w", graph.nw)
         par = ca.MX.sym("par", graph.par.size)
-        nlp = {"x": w, "p": par, "f": 0, "g": graph.residual(w, par)}
+        # The family's looped residual when there is one (small, exact AD; no unrolled graph).
+        num = graph.numeric
+        g = num.symbolic_residual(w, par) if num is not None else graph.residual(w, par)
+        nlp = {"x": w, "p": par, "f": 0, "g": g}
         _IPOPT[graph.key] = ca.nlpsol("forward_ipopt", "ipopt", nlp, {
             "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
             "ipopt.tol": 1e-12, "ipopt.constr_viol_tol": TOLERANCE, "ipopt.max_iter": 300,
-            "error_on_fail": False, "show_eval_warnings": False})
+            "error_on_fail": False, "show_eval_warnings": False,
+            **getattr(num, "ipopt_options", {})})
     return _IPOPT[graph.key]
 
 
@@ -124,23 +129,23 @@ def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
     z = np.zeros(graph.nz)
     if guess is not None and guess.graph_key is not None and guess.graph_key[1:3] == graph.key[1:3]:
         z = guess.w[:graph.nz]  # same model and method, other layout: reuse base unknowns
-    return np.asarray(graph.guess(z, par)).ravel()
+    return np.asarray(_numeric(graph).guess(z, par)).ravel()
 
 
 def _residual(graph: Graph, w, par) -> float:
-    g = np.asarray(graph.residual(w, par)).ravel()
+    g = np.asarray(_numeric(graph).residual(w, par)).ravel()
     return float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
 
 
 def _newton(graph: Graph, w0, par, max_iter: int = 40):
     """Damped Newton on g(w) = 0 with a backtracking line search on |g|."""
     w = np.asarray(w0, dtype=float).copy()
-    g = np.asarray(graph.residual(w, par)).ravel()
+    g = np.asarray(_numeric(graph).residual(w, par)).ravel()
     norm = np.linalg.norm(g) if np.all(np.isfinite(g)) else np.inf
     for it in range(max_iter):
         if np.max(np.abs(g)) <= TOLERANCE:
             return w, it, "newton"
-        _, jac = graph.residual_jacobian(w, par)
+        _, jac = _numeric(graph).residual_jacobian(w, par)
         try:
             step = -linear_solve(jac, g)
         except (np.linalg.LinAlgError, RuntimeError):
@@ -148,7 +153,7 @@ def _newton(graph: Graph, w0, par, max_iter: int = 40):
         t = 1.0
         while t > 1e-4:
             trial = w + t * step
-            g_trial = np.asarray(graph.residual(trial, par)).ravel()
+            g_trial = np.asarray(_numeric(graph).residual(trial, par)).ravel()
             n_trial = np.linalg.norm(g_trial)
             if np.isfinite(n_trial) and n_trial <= (1 - 1e-4 * t) * norm:
                 break
@@ -159,8 +164,16 @@ def _newton(graph: Graph, w0, par, max_iter: int = 40):
     return w, max_iter, "newton"
 
 
+def _numeric(graph: Graph):
+    """Where the Newton loop evaluates ``graph``: its `compiled.Numeric` (compiled C or the VM
+    through function buffers), else the graph's own Functions."""
+    return graph.numeric if graph.numeric is not None else graph
+
+
 def linear_solve(jac: ca.DM, rhs: np.ndarray) -> np.ndarray:
     """Solve jac x = rhs: dense LU for small systems, sparse LU (SuperLU) for large ones."""
+    if isinstance(jac, np.ndarray):  # dense, from compiled.Numeric
+        return np.linalg.solve(jac, rhs)
     if jac.size1() <= 300:
         return np.linalg.solve(jac.full(), rhs)
     from scipy.sparse import csc_matrix
@@ -186,7 +199,8 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8):
     for t in np.linspace(0, 1, steps + 1):
         par = graph.par.pack(aligned + t * (alpha - aligned), beta, robot.params(),
                              loads.scaled(t).vector())
-        start = np.asarray(graph.guess(np.zeros(graph.nz), par)).ravel() if w is None else w
+        num = _numeric(graph)
+        start = np.asarray(num.guess(np.zeros(graph.nz), par)).ravel() if w is None else w
         w, it, _ = _newton(graph, start, par)
         iters += it
         if not _residual(graph, w, par) <= TOLERANCE:
@@ -195,7 +209,7 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8):
 
 
 def _solution(robot, graph: Graph, w, par, alpha, beta, converged, stats) -> Solution:
-    out = {k: np.asarray(v) for k, v in graph.nodes(w=w, par=par).items()}
+    out = {k: np.asarray(v) for k, v in _numeric(graph).nodes(w=w, par=par).items()}
     s = out["s"].ravel()
     full_theta = out["theta"].T
     twist_tip = np.array([full_theta[k, i] for i, k in enumerate(graph.tube_end_nodes)])

@@ -1,0 +1,154 @@
+"""IK and planning benchmarks: time per target and per waypoint, in one run.
+
+    python scripts/bench_ik.py            # results/bench/ik.{json,md,png}, ~2-4 minutes
+    python scripts/bench_ik.py --quick
+
+- IK (`ctr_casadi.ik.inverse_kinematics`) of the loaded ``three_tube`` robot to reachable
+  targets (tips of random actuations solved by the forward model), time per target: the
+  first target (it builds the graph and the IPOPT problem) and the following ones;
+- planning (`ctr_casadi.plan.plan`) of a press-and-slide along a plane, time per waypoint.
+
+The forward model's compiled libraries go to a fresh temporary cache (as scripts/bench_fk.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+TMP_CACHE = Path(tempfile.mkdtemp(prefix="ctr_bench_cache_"))
+os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)
+
+from ctr_casadi import Loads, RobotWarning, load_robot, solve  # noqa: E402
+from ctr_casadi import compiled  # noqa: E402
+from ctr_casadi.ik import inverse_kinematics  # noqa: E402
+from ctr_casadi.plan import plan  # noqa: E402
+
+warnings.simplefilter("ignore", RobotWarning)
+warnings.simplefilter("ignore", FutureWarning)
+LOADS = Loads(tip_force=(0.05, -0.03, 0.0))
+
+
+def targets(robot, count, seed=3):
+    """Reachable targets: forward-solved tips of random actuations near the middle."""
+    rng = np.random.default_rng(seed)
+    out = []
+    L = robot.lengths
+    while len(out) < count:
+        alpha = rng.uniform(-1.0, 1.0, robot.n)
+        ends = np.maximum.accumulate((0.5 + 0.3 * rng.uniform(size=robot.n)) * L)
+        beta = np.minimum(ends - L, 0.0)
+        s = solve(robot, alpha, beta, LOADS, raise_on_failure=False)
+        if s.converged:
+            out.append((s.tip_position, alpha, beta))
+    return out
+
+
+def bench_ik(count):
+    robot = load_robot("three_tube")
+    recs = []
+    for k, (tip, alpha, beta) in enumerate(targets(robot, count)):
+        t = time.perf_counter()
+        res = inverse_kinematics(robot, tip, loads=LOADS)
+        dt = time.perf_counter() - t
+        recs.append({"target": tip.tolist(), "seconds": dt, "converged": bool(res.converged),
+                     "error_m": float(res.error), "starts": int(res.starts)})
+        print(f"  IK target {k + 1}: {dt:.2f} s, converged {res.converged}, error "
+              f"{res.error:.1e} m, {res.starts} start(s)", flush=True)
+    rest = [r["seconds"] for r in recs[1:]] or [recs[0]["seconds"]]
+    return {"robot": "three_tube", "tip_force": LOADS.tip_force, "targets": recs,
+            "first_s": recs[0]["seconds"], "median_rest_s": float(np.median(rest)),
+            "mean_all_s": float(np.mean([r["seconds"] for r in recs])),
+            "converged": int(sum(r["converged"] for r in recs))}
+
+
+def bench_plan(waypoints_count):
+    robot = load_robot("three_tube")
+    normal = np.array([0.0, 0.0, -1.0])
+    xs = np.linspace(0.035, 0.055, waypoints_count)
+    waypoints = np.column_stack([xs, np.full(waypoints_count, -0.03),
+                                 np.full(waypoints_count, 0.17)])
+    t = time.perf_counter()
+    res = plan(robot, waypoints, normal, 0.02, 0.15)
+    dt = time.perf_counter() - t
+    print(f"  plan, {waypoints_count} waypoints: {dt:.2f} s ({dt / waypoints_count:.2f} s per "
+          f"waypoint), converged {res.converged}, max error {np.max(res.errors):.1e} m",
+          flush=True)
+    return {"robot": "three_tube", "waypoints": waypoints_count, "seconds": dt,
+            "per_waypoint_s": dt / waypoints_count, "converged": bool(res.converged),
+            "max_error_m": float(np.max(res.errors)), "message": res.message}
+
+
+def write_markdown(res, path: Path):
+    ik, pl = res["ik"], res["plan"]
+    L = ["# IK and planning benchmarks (`scripts/bench_ik.py`)\n",
+         f"Load average {res['load_average_start'][0]:.1f} at the start; run took "
+         f"{res['seconds']:.0f} s; max RSS {res['max_rss_kb'] / 1024:.0f} MB.\n",
+         "| task | count | first (s) | then, median (s) | mean (s) | converged |",
+         "|---|---:|---:|---:|---:|---:|",
+         f"| IK per target (three_tube, tip force {ik['tip_force']} N) | {len(ik['targets'])} | "
+         f"{ik['first_s']:.2f} | {ik['median_rest_s']:.2f} | {ik['mean_all_s']:.2f} | "
+         f"{ik['converged']}/{len(ik['targets'])} |",
+         f"| plan per waypoint (three_tube, press-and-slide) | {pl['waypoints']} | - | - | "
+         f"{pl['per_waypoint_s']:.2f} | {pl['converged']} |",
+         "",
+         "The first IK target builds the graph's unrolled SX functions and the IPOPT problem "
+         "of its event order (cached for the next targets of that order); IPOPT then runs on "
+         "the CasADi VM. Planning runs sequential IK per waypoint, then one joint IPOPT "
+         "problem.\n"]
+    path.write_text("\n".join(L) + "\n")
+
+
+def write_figure(res, path: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ts = [r["seconds"] for r in res["ik"]["targets"]]
+    ax.bar(range(1, len(ts) + 1), ts, label="IK per target")
+    ax.axhline(res["plan"]["per_waypoint_s"], color="C1", label="plan per waypoint")
+    ax.set(xlabel="target", ylabel="seconds", title="IK and planning (three_tube, loaded)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default=str(ROOT / "results" / "bench"))
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--targets", type=int, default=8)
+    p.add_argument("--waypoints", type=int, default=4)
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    res = {"load_average_start": os.getloadavg()}
+    try:
+        print("IK", flush=True)
+        res["ik"] = bench_ik(3 if args.quick else args.targets)
+        print("plan", flush=True)
+        res["plan"] = bench_plan(3 if args.quick else args.waypoints)
+    finally:
+        compiled.wait_for_compilations()
+        shutil.rmtree(TMP_CACHE, ignore_errors=True)
+    res["seconds"] = time.perf_counter() - t0
+    res["max_rss_kb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    (out / "ik.json").write_text(json.dumps(res, indent=1, default=float))
+    write_markdown(res, out / "ik.md")
+    write_figure(res, out / "ik.png")
+    print(f"wrote {out / 'ik.json'}, ik.md, ik.png in {res['seconds']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

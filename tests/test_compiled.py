@@ -1,0 +1,221 @@
+"""The compiled path (ctr_casadi/compiled.py): same numbers as the VM, disk cache reuse,
+fallback without a C compiler. No timing here (that is scripts/bench_fk.py)."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ctr_casadi import Loads, PointForce, Shooting, load_robot, solve
+from ctr_casadi import compiled, graph as graph_module
+from ctr_casadi.solve import graph_for
+
+ROBOT = load_robot("two_tube")
+ALPHA, BETA = np.array([0.3, 2.0]), np.array([-0.08, -0.05])
+LOADS = Loads(tip_force=(0.2, -0.1, 0.05), distributed_force=(0.0, 0.3, -0.2),
+              distributed_moment=(0.01, 0.0, 0.02), point_forces=(PointForce(0.1, (0, 0.1, 0)),))
+COARSE = Shooting(max_step=1e-2)  # few steps; compile time does not depend on them anyway
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path, monkeypatch):
+    """A private disk cache, quick compiles, and no families left over between tests."""
+    monkeypatch.setenv("CTR_CASADI_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CTR_CASADI_CFLAGS", "-O0")  # compiles ~3x faster; same arithmetic
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "never")
+    monkeypatch.delenv("CTR_CASADI_CC", raising=False)
+    compiled.reset()
+    yield tmp_path / "cache"
+    compiled.wait_for_compilations()
+    compiled.reset()
+
+
+@pytest.fixture
+def compiler_calls(monkeypatch):
+    calls = []
+    real = compiled._run_compiler
+
+    def spy(argv, **kwargs):
+        calls.append(argv)
+        return real(argv, **kwargs)
+    monkeypatch.setattr(compiled, "_run_compiler", spy)
+    return calls
+
+
+def _graph(model="multi", loads=LOADS, method=COARSE):
+    sol = solve(ROBOT, ALPHA, BETA, loads, model=model, method=method)
+    g = graph_for(ROBOT, BETA, loads, model, method, previous=sol.graph_key)
+    par = g.par.pack(ALPHA, BETA, ROBOT.params(), loads.vector())
+    return g, par, sol
+
+
+def _outputs(g, par, w):
+    """Every numeric output solve() uses, from g.numeric, as a flat dict of arrays."""
+    num = g.numeric
+    res = num.residual(w, par)
+    rg, jac = num.residual_jacobian(w, par)
+    out = {"residual": res, "rj_g": rg, "jac": jac, "guess": num.guess(w, par)}
+    out.update({f"nodes_{k}": v for k, v in num.nodes(w, par).items()})
+    p, R = num.tip(w, par)
+    out.update(tip_p=p, tip_R=R)
+    return out
+
+
+def _reference(g, par, w):
+    """The same outputs from the graph's own (unrolled SX) Functions on the VM."""
+    sx = graph_module.build_graph(g.layout, g.model.name, g.method, g.intervals)
+    dm = lambda v: np.array(v)  # noqa: E731
+    rg, jac = sx.residual_jacobian(w, par)
+    out = {"residual": dm(sx.residual(w, par)).ravel(), "rj_g": dm(rg).ravel(),
+           "jac": dm(jac), "guess": dm(sx.guess(w, par)).ravel()}
+    out.update({f"nodes_{k}": dm(v) for k, v in sx.nodes(w=w, par=par).items()})
+    p, R = sx.tip(w, par)
+    out.update(tip_p=dm(p).ravel(), tip_R=dm(R))
+    return out
+
+
+def _assert_same(a, b, tol=1e-12):
+    assert a.keys() == b.keys()
+    for k in a:
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        assert x.shape == y.shape, (k, x.shape, y.shape)
+        assert np.all(np.abs(x - y) <= tol * (1 + np.abs(y))), (k, np.max(np.abs(x - y)))
+
+
+@pytest.mark.parametrize("model", ["multi", "single", "rigid"])
+def test_compiled_equals_vm(model, compiler_calls):
+    g, par, sol = _graph(model)
+    w = sol.w + 1e-3 * np.arange(1, sol.w.size + 1)  # away from the solution too
+    ref = _reference(g, par, w)
+    assert g.numeric.backend == "vm"
+    _assert_same(_outputs(g, par, w), ref)  # the looped form on the VM
+    assert compiled.compile_graph(g) and g.numeric.backend == "compiled"
+    assert len(compiler_calls) == 1
+    _assert_same(_outputs(g, par, w), ref)  # ... and compiled
+    again = solve(ROBOT, ALPHA, BETA, LOADS, model=model, method=COARSE)
+    assert again.converged
+    assert np.allclose(again.tip_position, sol.tip_position, rtol=0, atol=1e-12)
+    assert compiled.BUILD_LOG[-1]["seconds"] > 0  # the build cost is reported
+
+
+def test_family_serves_every_resolution():
+    """One family (one library) for every step count and every robot of the structure."""
+    g1, par, sol = _graph()
+    g2 = graph_for(ROBOT, BETA, LOADS, "multi", Shooting(max_step=5e-3))
+    assert g1.intervals != g2.intervals and g1.numeric.family is g2.numeric.family
+    w = sol.w + 1e-3
+    _assert_same(_outputs(g2, par, w), _reference(g2, par, w))
+
+
+def test_disk_cache_is_reused_without_compiling(cache, compiler_calls, monkeypatch):
+    g, par, sol = _graph()
+    assert compiled.compile_graph(g)
+    assert len(compiler_calls) == 1
+    libraries = list(cache.glob("*.so"))
+    assert len(libraries) == 1 and not list(cache.glob("tmp-*"))  # no leftovers
+    compiled.reset()  # as a new process: nothing in memory
+    builds = []
+    real_build = graph_module.build_graph
+    monkeypatch.setattr(graph_module, "build_graph", lambda *a: builds.append(a) or real_build(*a))
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "auto")
+    again = solve(ROBOT, ALPHA, BETA, LOADS, method=COARSE)
+    g2 = graph_for(ROBOT, BETA, LOADS, "multi", COARSE, previous=again.graph_key)
+    assert g2.numeric.backend == "compiled" and g2.numeric.family.path == libraries[0]
+    assert len(compiler_calls) == 1  # still the one call
+    assert builds == []  # no SX graph built either
+    assert np.allclose(again.tip_position, sol.tip_position, rtol=0, atol=1e-12)
+    # The graph's symbolic functions are built on demand (IK, IPOPT, sensitivities).
+    w = ca.SX.sym("w", g2.nw)
+    assert g2.residual(w, par).shape == (g2.nw, 1) and len(builds) == 1
+    assert len(list(g2.rhs)) == len(g2.intervals)
+
+
+def test_disk_cache_is_reused_by_another_process(cache):
+    g, _, sol = _graph()
+    assert compiled.compile_graph(g)
+    script = textwrap.dedent(f"""
+        import json, numpy as np
+        from ctr_casadi import compiled, Loads, PointForce, Shooting, load_robot, solve
+        from ctr_casadi.solve import graph_for
+        def no_compiler(*a, **k):
+            raise AssertionError("the compiler was called")
+        compiled._run_compiler = no_compiler
+        robot = load_robot("two_tube")
+        loads = Loads(tip_force=(0.2, -0.1, 0.05), distributed_force=(0.0, 0.3, -0.2),
+                      distributed_moment=(0.01, 0.0, 0.02),
+                      point_forces=(PointForce(0.1, (0, 0.1, 0)),))
+        beta = {BETA.tolist()}
+        sol = solve(robot, {ALPHA.tolist()}, beta, loads, method=Shooting(max_step=1e-2))
+        g = graph_for(robot, np.array(beta), loads, "multi", Shooting(max_step=1e-2),
+                      previous=sol.graph_key)
+        print(json.dumps({{"backend": g.numeric.backend, "tip": sol.tip_position.tolist()}}))
+    """)
+    env = {**os.environ, "CTR_CASADI_COMPILE": "always"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["backend"] == "compiled"
+    assert np.allclose(got["tip"], sol.tip_position, rtol=0, atol=1e-12)
+
+
+def test_background_compilation_when_hot(monkeypatch, compiler_calls):
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "auto")
+    monkeypatch.setenv("CTR_CASADI_COMPILE_AFTER", "0")
+    g, par, sol = _graph()  # the first VM evaluation starts the compiler, without waiting
+    assert len(compiler_calls) == 1
+    compiled.wait_for_compilations()
+    assert g.numeric.backend == "compiled"
+    assert solve(ROBOT, ALPHA, BETA, LOADS, method=COARSE, guess=sol).converged
+
+
+@pytest.mark.parametrize("cc", ["/nonexistent/bin/cc", "false"])
+def test_without_a_working_compiler_the_vm_is_used(cc, monkeypatch, capsys, cache):
+    """A compiler that is missing, or one that fails: solves run on the CasADi VM."""
+    monkeypatch.setenv("CTR_CASADI_CC", cc)
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "always")
+    g, par, sol = _graph()
+    assert sol.converged and g.numeric.backend == "vm"
+    assert not list(cache.glob("*.so"))
+    err = capsys.readouterr().err
+    assert ("no C compiler" in err) if cc.startswith("/") else ("failed" in err)
+    ref = solve(ROBOT, ALPHA, BETA, LOADS, method=COARSE)
+    assert np.allclose(ref.tip_position, sol.tip_position, rtol=0, atol=1e-12)
+    w = sol.w + 1e-3
+    _assert_same(_outputs(g, par, w), _reference(g, par, w))
+
+
+def test_cli_batch_uses_the_cache(tmp_path, cache, monkeypatch):
+    """``ctr solve --batch`` in a new process with the library on disk: no compiler run."""
+    g, _, _ = _graph(loads=Loads(tip_force=(0.2, -0.1, 0.05)), method=Shooting())  # the CLI's
+    assert compiled.compile_graph(g)
+    rows = tmp_path / "in.csv"
+    rows.write_text("alpha_1,alpha_2,beta_1,beta_2\n" + "".join(
+        f"{0.3 + 0.01 * k},{2.0 - 0.01 * k},-0.08,-0.05\n" for k in range(5)))
+    env = {**os.environ, "CTR_CASADI_CC": "/nonexistent/cc", "CTR_CASADI_COMPILE": "auto"}
+    before = {p.name for p in cache.iterdir()}
+    out = subprocess.run([sys.executable, "-m", "ctr_casadi.cli", "solve", "two_tube",
+                          "--batch", str(rows), "--out", str(tmp_path / "out.csv"),
+                          "--tip-force=0.2,-0.1,0.05"], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert {p.name for p in cache.iterdir()} == before  # nothing new was built or compiled
+    meta = [json.loads(p.read_text()) for p in cache.glob("*.json")]
+    assert len(meta) == 1 and meta[0]["functions"]
+
+
+def test_compile_cache_compiles_what_a_run_left(cache, compiler_calls, monkeypatch):
+    g, par, sol = _graph()  # CTR_CASADI_COMPILE=never: made and saved, not compiled
+    assert g.numeric.backend == "vm" and not list(cache.glob("*.so"))
+    assert compiled.compile_cache() == 1 and len(compiler_calls) == 1
+    assert compiled.compile_cache() == 0  # nothing left to do
+    compiled.reset()
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "auto")
+    g2, _, again = _graph()
+    assert g2.numeric.backend == "compiled"
+    assert np.allclose(again.tip_position, sol.tip_position, rtol=0, atol=1e-12)

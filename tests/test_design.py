@@ -1,0 +1,191 @@
+"""Pre-curvature design (`ctr design`) and design sweeps (`ctr sweep`).
+
+The design is checked by an independent forward solver (tests/reference_scipy.py): the
+designed robot, re-solved with its new curvatures at the returned actuations, reaches
+every target within 1e-5 m; the strain limit, the joint limits and stability hold."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from ctr_casadi import Loads, Robot, Section, Tube, load_robot, solve
+from ctr_casadi.cli import main
+from ctr_casadi.design import design, design_robot, design_variables, param_map, stability_proxy
+from ctr_casadi.robot import NITI_STRAIN_LIMIT
+from ctr_casadi.solve import graph_for
+from ctr_casadi.stability import stability
+from ctr_casadi.sweep import nominal_beta, sweep
+from conftest import to_reference
+from reference_scipy import solve_reference
+
+TWO = load_robot("two_tube")  # curvatures 8 and 12 1/m
+
+
+def _targets():
+    """Tips of a more curved pair (14, 22 1/m): the second is out of reach of two_tube as
+    shipped (its IK misses it by ~1 cm), so the design has to change the curvatures."""
+    truth = design_robot(TWO, design_variables(TWO, ["curvature"]), [14.0, 22.0])
+    qs = [([0.0, 0.0], [-0.02, -0.08]), ([0.5, 0.8], [-0.06, -0.11]), ([1.0, 1.6], [-0.03, -0.12])]
+    return np.array([solve(truth, a, b).tip_position for a, b in qs])
+
+
+def test_stability_proxy_is_the_jacobi_determinant_of_the_two_tube_closed_form():
+    """Equal fully curved tubes at relative rotation pi: det M(s) = cos(sqrt(c) s)."""
+    kappa, kxy, nu = 10.0, 0.02, 0.3
+    c = kappa ** 2 * (1 + nu)
+    sec = (Section(2.0 / np.sqrt(c), (kappa, 0.0), kxy, kxy / (1 + nu)),)
+    robot = Robot(tubes=(Tube("outer", sec), Tube("inner", sec)))
+    sol = solve(robot, [0, np.pi], [0, 0])
+    graph = graph_for(robot, sol.beta, Loads(), "multi", "shooting", previous=sol.graph_key)
+    par = graph.par.pack(sol.alpha, sol.beta, robot.params(), Loads().vector())
+    sigma, ratio, s = (np.asarray(v).ravel() for v in stability_proxy(graph)(sol.w, par))
+    assert np.max(np.abs(ratio - np.cos(np.sqrt(c) * s))) < 1e-6
+    assert sigma[0] <= ratio.min() and sigma[0] < 0 and not stability(robot, sol).stable
+
+
+def test_curved_length_variable_moves_the_boundary_and_keeps_the_tube_length():
+    variables = design_variables(TWO, ["t2.curved_length", "curvature"])
+    assert [v.name for v in variables] == ["t1.curvature", "t2.curvature", "t2.curved_length"]
+    c, A = param_map(TWO, variables)
+    new = TWO.with_params(c + A @ np.array([8.0, 20.0, 0.05]))
+    assert new.tubes[1].curved_length == pytest.approx(0.05)
+    assert new.tubes[1].length == pytest.approx(TWO.tubes[1].length)
+    assert new.tubes[1].sections[-1].curvature == pytest.approx((20.0, 0.0))
+    assert new.tubes[0].sections[-1].curvature == pytest.approx((8.0, 0.0))
+    # The strain limit bounds the curvature: kappa * OD / 2 <= EPS.
+    assert variables[1].upper == pytest.approx(2 * NITI_STRAIN_LIMIT / 1.4e-3)
+
+
+def test_designed_robot_reaches_every_target_by_an_independent_solver(tmp_path, capsys):
+    targets = _targets()
+    path = tmp_path / "T.csv"
+    path.write_text("x,y,z\n" + "".join(",".join(f"{v:.12g}" for v in t) + "\n" for t in targets))
+    out = tmp_path / "designed.toml"
+    code = main(["design", "two_tube", "--targets", str(path), "--vary", "curvature", "--json",
+                 "--out", str(out)])
+    res = json.loads(capsys.readouterr().out)
+    assert code == 0 and res["converged"], res["message"]
+    designed = load_robot(out)  # the written robot file: diameters kept, new curvatures
+    kappas = [t["curvature"] for t in res["tubes"]]
+    assert kappas[1] > 12.5  # the shipped 12 1/m cannot reach target 2
+    for tube, orig, k in zip(designed.tubes, TWO.tubes, kappas):
+        assert tube.outer_diameter == orig.outer_diameter
+        assert np.hypot(*tube.sections[-1].curvature) == pytest.approx(k, rel=1e-12)
+        assert k * tube.outer_diameter / 2 <= NITI_STRAIN_LIMIT + 1e-12
+    assert len(res["configurations"]) == len(targets) == len(res["stability"])
+    for target, cfg in zip(targets, res["configurations"]):
+        alpha, beta = np.array(cfg["alpha"]), np.array(cfg["beta"])
+        assert np.all(beta <= 1e-12) and np.all(beta + designed.lengths > 0)
+        assert np.all(np.diff(beta + designed.lengths) >= -1e-9)  # telescoping
+        ref = solve_reference(to_reference(designed), alpha, beta)
+        assert ref["converged"]
+        assert np.linalg.norm(ref["p_tip"] - target) < 1e-5
+        assert np.linalg.norm(np.array(cfg["tip"]["position"]) - target) < 1e-5
+        assert cfg["stability"]["stable"] and cfg["stability"]["margin"] > 0
+        again = solve(designed, alpha, beta)  # a cold forward solve finds the same equilibrium
+        assert np.linalg.norm(again.tip_position - target) < 1e-5
+        assert stability(designed, again).stable
+
+
+def test_unreachable_target_is_not_converged_exit_1_and_writes_no_robot(tmp_path, capsys):
+    path = tmp_path / "T.csv"
+    path.write_text("x,y,z\n0,0,0.45\n")  # beyond the robot's 0.3 m
+    out = tmp_path / "designed.toml"
+    code = main(["design", "two_tube", "--targets", str(path), "--vary", "curvature", "--json",
+                 "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 1 and json.loads(captured.out)["converged"] is False
+    assert not out.exists() and "Traceback" not in captured.err
+
+
+@pytest.mark.parametrize("args, option", [
+    ([], "--vary"),
+    (["--vary", "stiffness"], "--vary"),
+    (["--vary", "t9.curvature"], "--vary"),
+    (["--vary", "curvature", "--strain-limit=-0.1"], "--strain-limit"),
+    (["--vary", "curvature", "--objective", "fastest"], None),  # argparse choices
+])
+def test_design_input_errors_name_the_option(tmp_path, capsys, args, option):
+    path = tmp_path / "T.csv"
+    path.write_text("x,y,z\n0.01,-0.05,0.2\n")
+    code = main(["design", "two_tube", "--targets", str(path)] + args)
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    if option:
+        assert f"error: {option}" in err
+
+
+def test_design_input_errors_targets_and_missing_diameter(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x,y\n0,0\n")
+    assert main(["design", "two_tube", "--targets", str(bad), "--vary", "curvature"]) == 2
+    assert "error: --targets" in capsys.readouterr().err
+    good = tmp_path / "T.csv"
+    good.write_text("x,y,z\n0.01,-0.05,0.2\n")
+    # ha_dupont gives bending stiffness directly: no outer diameter for the strain limit.
+    assert main(["design", "ha_dupont", "--targets", str(good), "--vary", "curvature"]) == 2
+    err = capsys.readouterr().err
+    assert "error: --strain-limit" in err and "outer_diameter" in err and "none" in err
+    # A fully curved tube has no straight section to trade for curved length.
+    assert main(["design", "ha_dupont", "--targets", str(good), "--vary",
+                 "t1.curved_length", "--strain-limit=none"]) == 2
+    assert "straight section" in capsys.readouterr().err
+
+
+SMALL = dict(samples_alpha=2, samples_beta=2, snap_steps=8, max_turns=1)
+
+
+def test_sweep_runs_on_a_local_dask_cluster_and_writes_rows(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        res = sweep(TWO, ["t1.curvature=6:10:2"], tmp_path,
+                    scheduler=cluster.scheduler_address, **SMALL)
+    with open(tmp_path / "sweep.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["index"] for r in rows] == ["0", "1"]
+    assert [float(r["t1.curvature"]) for r in rows] == [6.0, 10.0]
+    assert all(r["ok"] == "True" and r["error"] == "" for r in rows)
+    for r in rows:
+        assert 0 <= float(r["reachable_fraction"]) <= 1
+        assert float(r["stiffness_min_N_per_m"]) > 0
+        assert r["snap_free"] in ("True", "False")
+    assert (tmp_path / "sweep.png").stat().st_size > 0 and res.failed == 0
+    # --resume keeps the finished points: nothing left to evaluate.
+    again = sweep(TWO, ["t1.curvature=6:10:2"], tmp_path, resume=True, workers=1, **SMALL)
+    assert again.skipped == 2 and len(again.rows) == 2
+
+
+def test_sweep_cli_on_local_worker_processes(tmp_path, capsys):
+    robot = tmp_path / "one.toml"  # one tube: cheap points, but real worker processes
+    robot.write_text('[[tube]]\nname = "t"\nlength = 0.2\ncurved_length = 0.1\ncurvature = 5.0\n'
+                     'outer_diameter = 2.0e-3\ninner_diameter = 1.6e-3\nyoungs_modulus = 50e9\n'
+                     'poisson_ratio = 0.3\n')
+    code = main(["sweep", str(robot), "--vary", "t1.curvature=2:6:2", "--samples", "2",
+                 "--samples-beta", "2", "--workers", "2", "--out", str(tmp_path / "out")])
+    assert code == 0, capsys.readouterr().err
+    with open(tmp_path / "out" / "sweep.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 and all(r["ok"] == "True" for r in rows)
+    # more curvature, more lateral reach
+    assert float(rows[1]["reach_radius_m"]) > float(rows[0]["reach_radius_m"])
+    assert main(["sweep", str(robot), "--vary", "t1.curvature=2:6"]) == 2
+    assert "error: --vary" in capsys.readouterr().err
+
+
+def test_snap_free_design_makes_the_counter_rotated_pair_stable():
+    """--snap-free-at: the shipped pair is unstable counter-rotated at full overlap (it
+    snaps); the design lowers kappa_1 kappa_2 until that equilibrium is stable."""
+    beta = nominal_beta(TWO)
+    assert not stability(TWO, solve(TWO, [0, np.pi], beta)).stable
+    res = design(TWO, _targets()[:1], ["curvature"], snap_free_beta=beta)
+    assert res.converged, res.message
+    assert res.snap_checks and all(c["stability"]["stable"] for c in res.snap_checks)
+    counter = solve(res.robot, [0, np.pi], beta)
+    assert abs(counter.twist_tip[1] - counter.twist_tip[0] - np.pi) < 1e-9
+    assert stability(res.robot, counter).margin > 0
+    assert np.prod(res.values) < 8 * 12
+    cfg = res.configurations[0]
+    assert cfg.error < 1e-6 and cfg.stability.stable
