@@ -289,6 +289,7 @@ def _readme(out, rows, designs, targets, beta_snap, timing, g, shipped_ik):
     table = (out / "designs.md").read_text()
     t_lines = "\n".join(f"| {k} | {v:.1f} |" for k, v in timing.items())
     shipped = [f"{ik.error:.1e}" for ik in shipped_ik]
+    reached = sum(ik.error <= 1e-5 for ik in shipped_ik)
     text = f"""# Pre-curvature design study: a two-tube pair redesigned to reach targets snap-free
 
 Written by `python scripts/design_study.py` (about {timing['total'] / 60:.0f} min on two cores).
@@ -297,20 +298,22 @@ Written by `python scripts/design_study.py` (about {timing['total'] / 60:.0f} mi
 inner tube 12 1/m over 0.12 m) has to reach the four targets of `targets.csv` (tips of a pair
 curved {TRUTH[0]:g} and {TRUTH[1]:g} 1/m). Which curvatures reach them, with a stable
 equilibrium at every target, and without snapping when the inner tube is rotated at full
-overlap (`beta = {np.round(beta_snap, 3).tolist()}` m, the distal ends together: the
+overlap (`beta = {np.round(beta_snap, 3).tolist()}` m, the distal ends 1 mm apart: the
 configuration where a pair snaps first)?
 
-Inverse kinematics of the shipped pair misses the targets by {', '.join(shipped)} m, and the
-pair snaps: rotating the inner tube up, the relative tip twist jumps at
-{rows[0]['snap_up_deg']:.0f} deg, and back at {rows[0]['snap_down_deg']:.0f} deg
-(`snap_sweeps.png`).
+The shipped pair does not do it. Inverse kinematics reaches {reached} of the 4 targets (tip
+errors {', '.join(shipped)} m; its answers include unstable equilibria, smallest margin
+{rows[0]['min_target_margin']:.2f}), and the pair snaps: rotating the inner tube up, the
+relative tip twist jumps at {rows[0]['snap_up_deg']:.0f} deg, and back at
+{rows[0]['snap_down_deg']:.0f} deg (`snap_sweeps.png`).
 
 ## Designs
 
 `ctr design two_tube --targets targets.csv --vary curvature` (design A) and the same with
 `--snap-free-at={beta_snap[0]:g},{beta_snap[1]:.3f}` (design B); objective: the curvatures
 closest to the shipped ones. Each design is re-solved by the independent scipy solver of the
-test suite (`tests/reference_scipy.py`, DOP853) at the returned actuations ("scipy FK error"),
+test suite (`tests/reference_scipy.py`, DOP853) at the returned actuations, started from the
+design's base unknowns so that it finds the same equilibrium ("scipy FK error"),
 classified by the Jacobi test at every target ("min margin at targets", > 0 stable) and swept
 for snapping: the inner tube rotated up until the tips have turned a full turn relative to
 each other and back down, warm-started (`ctr sweep`'s test).
@@ -332,7 +335,9 @@ each other and back down, warm-started (`ctr sweep`'s test).
 stable tips of 12 seeded actuations: a coarse sample, for comparing designs), snap-freedom,
 the smallest stability margin met on the rotation sweeps and the tip stiffness per grid
 point. The sweep's rotation steps (20 deg) are coarser than those of the table's checks
-(10 deg), so near the boundary the two can disagree.
+(10 deg), so near the boundary the two can disagree. On a snapping design the smallest
+margin met usually stays positive: a warm-started sweep follows stable branches and snaps
+at their folds; it is negative where a sweep landed on an unstable equilibrium.
 
 ## How the stability constraint works
 
@@ -344,7 +349,9 @@ constrains a smooth proxy computed symbolically from the same graph: the ratios
 `r_j = det J(s_j) / det J(0)` of the shooting Jacobian of the boundary conditions at every
 integration node `s_j` (by AD of the node states and an exact determinant), combined by a
 soft minimum `sigma = -log(sum exp(-100 r_j)) / 100 <= min r_j`, must be `>= 0.02` (0.25 for
-the counter-rotated check). `det J(s)` cannot change sign between nodes without a conjugate
+the counter-rotated check, whose equilibrium is known exactly for every design of an
+unloaded robot: no torsion, no internal force or moment, so it adds a constraint on the
+curvatures only). `det J(s)` cannot change sign between nodes without a conjugate
 point, so the proxy rules out simple conjugate points; it cannot see a double one, so every
 configuration the NLP returns is re-solved by the forward model and classified by the full
 Jacobi test, and an unstable one gets a tighter bound and the NLP is solved again. For two
