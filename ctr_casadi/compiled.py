@@ -31,6 +31,8 @@ flags and the platform. A process that finds them builds no SX graph: it loads t
 functions (used by IK, planning, IPOPT, sensitivities) are built on first use. A new
 family is made from a graph of its event order with one interval per segment (~0.1 s).
 Files appear atomically (written aside, then renamed), so concurrent processes are safe.
+The cache keeps at most ``CTR_CASADI_CACHE_MB`` (default 1000) MB: `prune_cache` removes the
+least recently used families when a new one is written.
 
 When to compile (``CTR_CASADI_COMPILE``):
 
@@ -157,6 +159,59 @@ def library_hash(name: str, cc: str) -> str:
     return f"{name}_{hashlib.sha256(text.encode()).hexdigest()[:12]}"
 
 
+def cache_limit() -> int:
+    """Bytes the disk cache may hold (``CTR_CASADI_CACHE_MB``, default 1000): beyond it the
+    least recently used families are removed."""
+    try:
+        return int(float(os.environ.get("CTR_CASADI_CACHE_MB", "1000")) * 2 ** 20)
+    except ValueError:
+        return 1000 * 2 ** 20
+
+
+def prune_cache(limit: int | None = None) -> int:
+    """Remove the least recently used families (metadata, VM form and libraries) until the
+    cache holds at most ``limit`` bytes (default `cache_limit`), never one in use by this
+    process, and compile leftovers older than an hour. Returns the families removed."""
+    d = cache_dir()
+    if not disk_cache() or not d.is_dir():
+        return 0
+    limit = cache_limit() if limit is None else limit
+    now = time.time()
+    for tmp in d.glob("tmp-ctr_*"):
+        try:
+            if now - tmp.stat().st_mtime > 3600:
+                shutil.rmtree(tmp, ignore_errors=True)
+        except OSError:
+            pass
+    groups: dict = {}
+    for path in d.glob("ctr_*"):
+        try:
+            st = path.stat()
+        except OSError:
+            continue
+        g = groups.setdefault(path.name[:28], {"files": [], "bytes": 0, "used": 0.0})
+        g["files"].append(path)
+        g["bytes"] += st.st_size
+        if path.suffix == ".json":
+            g["used"] = st.st_mtime  # touched whenever the family is loaded
+    total = sum(g["bytes"] for g in groups.values())
+    in_use = {f.name for f in _FAMILIES.values()}
+    removed = 0
+    for name, g in sorted(groups.items(), key=lambda item: item[1]["used"]):
+        if total <= limit:
+            break
+        if name in in_use:
+            continue
+        for path in g["files"]:
+            try:
+                path.unlink()
+            except OSError:
+                pass
+        total -= g["bytes"]
+        removed += 1
+    return removed
+
+
 def disk_cache() -> bool:
     """False when ``CTR_CASADI_CACHE`` is 'off' (nothing is read from or written to disk)."""
     return os.environ.get("CTR_CASADI_CACHE", "").strip().lower() not in ("off", "none", "0")
@@ -171,9 +226,10 @@ def _say(text: str):
 class _Evaluator:
     """Fast numpy evaluation of a Function with dense outputs (through FunctionBuffer)."""
 
-    def __init__(self, f: ca.Function):
+    def __init__(self, f: ca.Function, check: bool = True):
         f = self.dense(f)
         self.f = f
+        self.check = check  # the return code (~3 us; generated C code only fails on malloc)
         self.sizes_in = [f.nnz_in(i) for i in range(f.n_in())]
         self.shapes = [(f.size1_out(i), f.size2_out(i)) for i in range(f.n_out())]
         self.names = f.name_out()
@@ -189,27 +245,37 @@ class _Evaluator:
         return ca.Function(f.name(), args, [ca.densify(o) for o in outs], f.name_in(),
                            f.name_out())
 
-    def __call__(self, *args):
-        loc = self._local
-        if not hasattr(loc, "buf"):
-            loc.buf, loc.trigger = self.f.buffer()
-        buf = loc.buf
-        keep = []
-        for i, (a, size) in enumerate(zip(args, self.sizes_in)):
-            a = np.ascontiguousarray(a, dtype=float).ravel()
-            if a.size != size:
-                raise ValueError(f"{self.f.name()}: input {i} has {a.size} values, needs {size}")
-            keep.append(a)
+    def _bind(self, loc):
+        """This thread's buffer, bound once to persistent numpy arrays (binding costs ~4 us
+        per argument, copying into bound arrays ~0.3 us)."""
+        buf, trigger = self.f.buffer()
+        ins = [np.empty(size) for size in self.sizes_in]
+        outs = [np.empty(r * c) for r, c in self.shapes]
+        for i, a in enumerate(ins):
             buf.set_arg(i, memoryview(a))
-        outs = []
-        for i, (r, c) in enumerate(self.shapes):
-            o = np.empty(r * c)
-            outs.append(o)
+        for i, o in enumerate(outs):
             buf.set_res(i, memoryview(o))
-        loc.trigger()
-        if buf.ret():
+        loc.bound = (ins, outs, trigger, buf)
+        return loc.bound
+
+    def __call__(self, *args):
+        bound = getattr(self._local, "bound", None)
+        ins, outs, trigger, buf = bound if bound is not None else self._bind(self._local)
+        for i, (dst, a) in enumerate(zip(ins, args)):
+            if getattr(a, "size", -1) != dst.size:  # a list, or the wrong size
+                a = np.ravel(a)
+                if a.size != dst.size:
+                    raise ValueError(f"{self.f.name()}: input {i} has {a.size} values, "
+                                     f"needs {dst.size}")
+            try:
+                dst[:] = a
+            except ValueError:  # a column (n, 1)
+                dst[:] = np.ravel(a)
+        trigger()
+        if self.check and buf.ret():
             raise RuntimeError(f"evaluation of {self.f.name()} failed")
-        return [o.reshape((c, r)).T if c > 1 else o for o, (r, c) in zip(outs, self.shapes)]
+        return [o.copy() if c == 1 else o.copy().reshape((c, r)).T
+                for o, (r, c) in zip(outs, self.shapes)]
 
 
 class Family:
@@ -220,7 +286,7 @@ class Family:
         self.family, self.name, self.meta = family, name, meta
         self.backend, self.path = backend, path
         self._vm_functions = functions if backend == "vm" else None  # to generate C from
-        self._fn = {k: _Evaluator(f) for k, f in functions.items()}
+        self._fn = {k: _Evaluator(f, check=backend == "vm") for k, f in functions.items()}
         self._vm_seconds = 0.0
         self._job: _Job | None = None
         self.compile_failed = False
@@ -243,7 +309,7 @@ class Family:
         if job is not None and job.done():
             self._job = None
             if job.ok():
-                self._fn = {k: _Evaluator(f) for k, f in job.functions().items()}
+                self._fn = {k: _Evaluator(f, check=False) for k, f in job.functions().items()}
                 self.backend, self.path = "compiled", job.so
             else:
                 self.compile_failed = True
@@ -266,7 +332,7 @@ class Family:
         if not so.is_file():
             return False
         try:
-            self._fn = {k: _Evaluator(ca.external(c, str(so)))
+            self._fn = {k: _Evaluator(ca.external(c, str(so)), check=False)
                         for k, c in self.meta["functions"].items()}
         except Exception:  # noqa: BLE001 - a damaged library: compile a new one
             return False
@@ -345,11 +411,6 @@ class Numeric:
 
     def compile(self, wait: bool = True) -> bool:
         return self.family.compile(wait)
-
-    #: IPOPT on the looped residual: quasi-Newton Hessian (its exact Hessian, by AD through
-    #: the loops on the VM, costs ~5x more per iteration and converged less often in
-    #: scripts/bench_fk.py's random batches).
-    ipopt_options = {"ipopt.hessian_approximation": "limited-memory"}
 
     def symbolic_residual(self, w, par):
         """g(w, par) as a CasADi expression (MX) of the family's looped residual, for the
@@ -445,11 +506,6 @@ class LazyFunction:
         return f"LazyFunction({self._name!r})"
 
 
-#: Graph fields filled without building; every other field is a `LazyFunction`.
-_META_FIELDS = ("layout", "model", "method", "par", "nw", "nz", "tube_end_nodes", "intervals",
-                "source", "numeric")
-
-
 # --------------------------------------------------------------------------- get_graph
 
 def cached_graph(layout, model_name: str, method, intervals, build) -> Graph:
@@ -522,7 +578,10 @@ def _new_family(fam: tuple, graph: Graph) -> Family:
             _write(paths["meta"], json.dumps(meta, indent=1))
         except OSError as exc:
             _warn_cache(exc)
-    return Family(fam, name, functions, meta, backend="vm")
+    family = Family(fam, name, functions, meta, backend="vm")
+    _FAMILIES[fam] = family  # in use: never pruned by this process
+    prune_cache()
+    return family
 
 
 def _warn_cache(exc):
@@ -542,6 +601,7 @@ def _load_family(fam: tuple) -> Family | None:
         meta = json.loads(paths["meta"].read_text())
         if meta.get("family") != repr(fam):
             return None
+        os.utime(paths["meta"])  # last use, for prune_cache
     except (OSError, ValueError):
         return None
     so = None

@@ -461,6 +461,20 @@ def _run_process(argv, env, workdir: Path):
     return wall, proc.returncode, (workdir / "stderr.txt").read_text(), usage.ru_maxrss
 
 
+def _fsync_cost(workdir: Path, rows: int) -> float:
+    """Seconds per appended, flushed and fsync'ed line (what `ctr solve --batch` does per row)."""
+    path = workdir / "fsync_probe.csv"
+    with path.open("a") as fh:
+        t = time.perf_counter()
+        for _ in range(rows):
+            fh.write("0.1,0.2,0.3,True,3,\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        seconds = (time.perf_counter() - t) / rows
+    path.unlink()
+    return seconds
+
+
 def _wait_for_background_compiles(cache: Path, timeout=300):
     """A background compilation left by an exited process leaves tmp-* until it is done."""
     t = time.time()
@@ -495,6 +509,16 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
                        "stderr": err.strip().splitlines()[-3:], "max_rss_kb": rss,
                        "compiled_in_run": sum("compiled" in ln for ln in err.splitlines())}
         print(f"  batch ({rows_kind}, {label}): {wall:.2f} s whole process, exit {rc}", flush=True)
+    # The same warm batch writing to tmpfs: what the per-row fsync of the batch costs.
+    shm = Path("/dev/shm")
+    if shm.is_dir() and os.access(shm, os.W_OK):
+        tmp_out = Path(tempfile.mkdtemp(prefix="ctr_bench_", dir=shm))
+        wall, rc, err, rss = _run_process(argv[:-3] + ["--out", str(tmp_out / "out.csv"),
+                                                       argv[-1]], env, workdir)
+        shutil.rmtree(tmp_out, ignore_errors=True)
+        runs["warm_out_on_tmpfs"] = {"seconds": wall, "exit": rc, "per_solve_s": wall / n_rows}
+        print(f"  batch ({rows_kind}, warm, --out on tmpfs): {wall:.2f} s", flush=True)
+    runs["fsync_per_row_s"] = _fsync_cost(workdir, n_rows)
     # The interpreter and imports alone (what no solver can go below).
     t, _ = best_of(lambda: subprocess.run([sys.executable, "-c", "import ctr_casadi.cli"],
                                           env=env, check=True), 3)
@@ -580,8 +604,13 @@ def write_markdown(res, path: Path):
                      f"({h['scipy_other_branch_or_failed']} failed or on another equilibrium), "
                      f"tips within {h['scipy_tip_error_max']:.1e} m; scipy warm-started "
                      f"{1e3 * h['scipy_warm_per_solve_s']:.0f} ms/solve; Python start-up and "
-                     f"imports alone {h['runs']['python_startup_and_imports_s']:.2f} s; peak RSS "
-                     f"{(h['runs']['cold']['max_rss_kb'] or 0) / 1024:.0f} MB.")
+                     f"imports alone {h['runs']['python_startup_and_imports_s']:.2f} s; "
+                     f"fsync per output row {1e3 * h['runs']['fsync_per_row_s']:.2f} ms"
+                     + (f" (warm batch with --out on tmpfs: "
+                        f"{h['runs']['warm_out_on_tmpfs']['seconds']:.2f} s)"
+                        if "warm_out_on_tmpfs" in h["runs"] else "")
+                     + f"; peak RSS {(h['runs']['cold']['max_rss_kb'] or 0) / 1024:.0f} MB "
+                     "(cold run, including the compiler).")
         L.append("")
     L.append("## Forward solves per second (in-process, compiled cache; smooth path rows)\n")
     L.append("*warm*: each solve starts from the previous row's solution; *cold*: no initial "

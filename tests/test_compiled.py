@@ -219,3 +219,19 @@ def test_compile_cache_compiles_what_a_run_left(cache, compiler_calls, monkeypat
     g2, _, again = _graph()
     assert g2.numeric.backend == "compiled"
     assert np.allclose(again.tip_position, sol.tip_position, rtol=0, atol=1e-12)
+
+
+def test_prune_cache_removes_the_least_recently_used(cache, monkeypatch):
+    _graph()  # one family of two_tube (with a point force) ...
+    _graph(loads=Loads(tip_force=(0.2, 0, 0)))  # ... and one without
+    names = {p.name[:28] for p in cache.glob("ctr_*.json")}
+    assert len(names) == 2
+    oldest = sorted(cache.glob("ctr_*.json"), key=lambda p: p.stat().st_mtime)[0]
+    os.utime(oldest, (1, 1))  # as if last used long ago
+    newer = [p for p in cache.glob("ctr_*") if not p.name.startswith(oldest.name[:28])]
+    compiled.reset()  # no family in use
+    assert compiled.prune_cache(limit=sum(p.stat().st_size for p in newer)) == 1
+    assert {p.name for p in cache.glob("ctr_*")} == {p.name for p in newer}
+    assert compiled.prune_cache(limit=1) == 1 and not list(cache.glob("ctr_*"))
+    _graph()
+    assert compiled.prune_cache() == 0  # under the default limit: nothing goes
