@@ -13,12 +13,12 @@ from .errors import ConvergenceError, CTRError, InputError
 from .loads import Loads, PointForce
 from .robot import Base, Robot, RobotWarning, Section, Tube
 from .robot_file import load_robot, parse_robot, robot_to_toml, shipped_robots
-from .result import Solution, SolverStats
-from .solve import solve
+from .result import Solution, SolverStats, TipSolution
+from .solve import solve, solve_tip
 
 __all__ = [
     "Base", "Collocation", "ConvergenceError", "CTRError", "InputError", "Loads", "PointForce",
-    "Robot", "RobotWarning", "Section", "Shooting", "Solution", "SolverStats", "Tube",
-    "load_robot", "parse_robot", "robot_to_toml", "shipped_robots", "solve",
+    "Robot", "RobotWarning", "Section", "Shooting", "Solution", "SolverStats", "TipSolution",
+    "Tube", "load_robot", "parse_robot", "robot_to_toml", "shipped_robots", "solve", "solve_tip",
 ]
 __version__ = "0.1.0"

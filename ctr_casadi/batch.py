@@ -1,7 +1,10 @@
 """Batch runs over CSV rows that never lose finished work.
 
 Every input row gets one output row, in order. Each output row is appended with one
-write, flushed and fsync'ed, so a crash or Ctrl-C leaves every finished row on disk.
+write and flushed, so a crash, a kill or Ctrl-C of the process leaves every finished row
+in the file; the file is fsync'ed at least once a second and at the end, so even a crash
+of the machine loses at most the last second of rows (an fsync per row would cost more
+than a warm solve).
 ``resume=True`` keeps the finished rows of an existing output file (dropping a torn
 last line), checks that they belong to the same input rows, and continues after them.
 A row whose evaluation raises a `CTRError` (bad cell, invalid q, ...) is written with
@@ -15,12 +18,15 @@ from __future__ import annotations
 import csv
 import io
 import os
+import time
 from pathlib import Path
 from typing import Callable, Iterable
 
-from tqdm import tqdm
-
 from .errors import CTRError, InputError
+from .progress import progress
+
+#: Longest time between fsyncs of a batch's output (s).
+SYNC_SECONDS = 1.0
 
 
 def read_rows(path: str | Path) -> tuple[list[str], list[dict]]:
@@ -64,9 +70,9 @@ def _one_line(value):
 
 
 def _line(fields: list[str], row: dict) -> str:
+    """One CSV line of ``row``'s ``fields`` (missing ones empty)."""
     buf = io.StringIO()
-    csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n").writerow(
-        {k: _one_line(v) for k, v in row.items() if k is not None})
+    csv.writer(buf, lineterminator="\n").writerow([_one_line(row.get(k, "")) for k in fields])
     return buf.getvalue()
 
 
@@ -134,9 +140,10 @@ def run_batch(rows: list[dict], out: str | Path, fields: list[str],
     counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
               "failed": done - ok_before}
     state = None
+    synced = time.monotonic()
     with out.open("a", newline="") as fh:
-        for row in tqdm(rows[done:], desc=desc, unit="row", initial=done, total=len(rows),
-                        disable=None, leave=False):
+        for row in progress(rows[done:], desc=desc, unit="row", initial=done, total=len(rows),
+                            leave=False):
             try:
                 result, state = evaluate(row, state)
             except CTRError as exc:
@@ -149,7 +156,10 @@ def run_batch(rows: list[dict], out: str | Path, fields: list[str],
             counts["converged" if _converged(result) else "failed"] += 1
             fh.write(_line(fields, result))
             fh.flush()
-            os.fsync(fh.fileno())
+            if time.monotonic() - synced >= SYNC_SECONDS:
+                os.fsync(fh.fileno())
+                synced = time.monotonic()
+        os.fsync(fh.fileno())
     return counts
 
 

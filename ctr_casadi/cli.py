@@ -87,12 +87,21 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def build_parser() -> Parser:
-    from . import cli_design, cli_ik, cli_snap, cli_solve, cli_validate
+#: Each command's module (its `register` adds the subparser).
+COMMANDS = {"solve": "cli_solve", "ik": "cli_ik", "plan": "cli_ik", "snap": "cli_snap",
+            "validate": "cli_validate", "calibrate": "cli_validate", "design": "cli_design",
+            "sweep": "cli_design"}
+
+
+def build_parser(command: str | None = None) -> Parser:
+    """The parser; for a known ``command`` only its module is imported (a short batch
+    should not pay for importing every command)."""
+    from importlib import import_module
     parser = Parser(prog="ctr", description="Concentric tube robot mechanics (ctr_casadi).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    for module in (cli_solve, cli_ik, cli_snap, cli_validate, cli_design):
-        module.register(sub)
+    names = [COMMANDS[command]] if command in COMMANDS else dict.fromkeys(COMMANDS.values())
+    for name in names:
+        import_module(f".{name}", __package__).register(sub)
     return parser
 
 
@@ -107,7 +116,8 @@ def main(argv=None) -> int:
 
 def _run(argv) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = build_parser(argv[0] if argv else None).parse_args(argv)
     except SystemExit as exc:  # argparse: usage errors exit 2, --help exits 0
         return int(exc.code or 0)
     try:
@@ -129,5 +139,18 @@ def _run(argv) -> int:
         return EXIT_INTERNAL
 
 
+def entry():
+    """The `ctr` console script: `main`, then the compiled numerics of what ran on the VM
+    are built in the background for the next run (`compiled.compile_in_background`)."""
+    code = main()
+    from . import compiled
+    compiled.compile_in_background()
+    # Everything is written and closed: skip the interpreter's teardown (~30 ms of
+    # freeing CasADi and numpy objects, a tenth of a short batch's run).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -16,7 +16,7 @@ from .loads import Loads
 from .models import MODELS
 from .robot import RobotWarning
 from .robot_file import load_robot
-from .solve import solve
+from .solve import solve, solve_tip
 
 LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
                 "distributed_force": "distributed_force"}
@@ -120,6 +120,8 @@ def _print_text(sol):
 
 
 def _row_loads(row: dict, default: Loads) -> Loads:
+    if not any(key.startswith(tuple(LOAD_COLUMNS)) for key in row if key):
+        return default
     values = {}
     for name in ("tip_force", "tip_moment", "distributed_force"):
         base = getattr(default, name)
@@ -145,8 +147,8 @@ def _batch(robot, loads, args) -> int:
                                     f"'{args.batch}' (a decimal comma?); one value per column")
         alpha = [number(row, c) for c in iter_columns("alpha", robot.n)]
         beta = [number(row, c) for c in iter_columns("beta", robot.n)]
-        sol = solve(robot, alpha, beta, _row_loads(row, loads), model=args.model,
-                    method=args.method, guess=previous, raise_on_failure=False)
+        sol = solve_tip(robot, alpha, beta, _row_loads(row, loads), model=args.model,
+                        method=args.method, guess=previous, raise_on_failure=False)
         out = {**row, "converged": sol.converged, "iterations": sol.solver.iterations,
                "error": "" if sol.converged else sol.solver.message}
         if sol.converged:

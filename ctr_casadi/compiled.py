@@ -57,9 +57,7 @@ import json
 import os
 import shlex
 import shutil
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import fields, replace
@@ -396,6 +394,14 @@ class Numeric:
     def guess(self, z, par):
         return self.family.call("guess", z, par)[0]
 
+    def quasi_newton(self, w, inv, par, tol):
+        """The family's compiled quasi-Newton kernel (`_quasi_newton_kernel`):
+        ``(w, inv, max |g| (inf if not finite), iterations, tip position, tip rotation)``."""
+        w, inv, g, its, tip = self.family.call("quasi_newton", w, inv.ravel(order="F"), par,
+                                               self.steps, tol)
+        gmax = float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
+        return w, inv, gmax, int(its[0]), tip[:3], tip[3:].reshape(3, 3).T
+
     def nodes(self, w, par) -> dict:
         m = self.family.call("nodes", w, par, self.steps)[0][:, self.node_index]
         nx, n = self.nx, self.n
@@ -640,6 +646,7 @@ def _run_compiler(argv: list[str], *, wait: bool, then: str = "",
                   log: Path | None = None) -> subprocess.Popen:
     """Run the C compiler (its output to ``log``), then the shell command ``then`` if it
     succeeded. Every compiler invocation goes through here (the tests spy on it)."""
+    import subprocess  # imported here: a run that compiles nothing does not pay for it
     cmd = shlex.join(argv) + (f" >{shlex.quote(str(log))} 2>&1" if log else "") + \
         (f" && {then}" if then else "")
     proc = subprocess.Popen(["sh", "-c", cmd], stdout=subprocess.DEVNULL,
@@ -693,12 +700,25 @@ def wait_for_compilations(timeout: float | None = None):
         family._poll()
 
 
+def _compiling_elsewhere(d: Path, lib: str, minutes: float = 10.0) -> bool:
+    """Another compilation of ``lib`` started less than ``minutes`` ago (its temporary
+    directory is removed when it succeeds; a failed one is not retried before then)."""
+    now = time.time()
+    try:
+        return any(now - tmp.stat().st_mtime < 60 * minutes for tmp in d.glob(f"tmp-{lib}-*"))
+    except OSError:
+        return False
+
+
 def _start_compile(family: Family, wait: bool) -> _Job | None:
     cc = compiler()
     if cc is None or not disk_cache():
         return None
     lib = library_hash(family.name, cc)
     d = cache_dir()
+    if _compiling_elsewhere(d, lib):
+        return None
+    import tempfile
     try:
         d.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f"tmp-{lib}-", dir=d))
@@ -735,17 +755,18 @@ def _start_compile(family: Family, wait: bool) -> _Job | None:
                 info, tmp)
 
 
-def compile_cache(wait: bool = True) -> int:
-    """Compile every family in the disk cache that has no library for this compiler yet, one
-    after the other (e.g. after a run that made them; ``wait=False`` starts only the first).
-    Returns the number of compilations started."""
+def compile_cache(wait: bool = True, names=None) -> int:
+    """Compile every family in the disk cache (or those of ``names``) that has no library for
+    this compiler yet, one after the other (e.g. after a run that made them; ``wait=False``
+    starts only the first). Returns the number of compilations started."""
     cc = compiler()
     if cc is None or not disk_cache():
         return 0
     started = 0
     for meta_path in sorted(cache_dir().glob("ctr_*.json")):
         name = meta_path.stem
-        if (cache_dir() / f"{library_hash(name, cc)}.so").is_file():
+        if (cache_dir() / f"{library_hash(name, cc)}.so").is_file() or \
+                (names is not None and name not in names):
             continue
         try:
             meta = json.loads(meta_path.read_text())
@@ -764,6 +785,23 @@ def compile_cache(wait: bool = True) -> int:
     return started
 
 
+def compile_in_background() -> int:
+    """Start one detached process that compiles, one after the other, the families this
+    process ran on the CasADi VM without compiling them (``auto`` mode), so that the next
+    process finds them compiled: a short run never reaches `compile_after` seconds of VM
+    time. The `ctr` command calls it when it exits. Returns the number of families."""
+    if mode() != "auto" or compiler() is None or not disk_cache():
+        return 0
+    names = [f.name for f in _FAMILIES.values() if f.backend == "vm" and f._job is None
+             and not f.compile_failed and f._vm_seconds > 0]
+    if names:
+        import subprocess
+        subprocess.Popen([sys.executable, "-m", __name__, *names], start_new_session=True,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    return len(names)
+
+
 def compile_graph(graph: Graph, wait: bool = True) -> bool:
     """Compile ``graph``'s family now, whatever ``CTR_CASADI_COMPILE`` says. True when the
     compiled functions are in use (``wait=False``: or being compiled)."""
@@ -772,6 +810,50 @@ def compile_graph(graph: Graph, wait: bool = True) -> bool:
 
 
 # --------------------------------------------------------------------------- looped form
+
+#: Most Broyden steps of the quasi-Newton kernel (a warm start needs 2-4).
+QUASI_NEWTON_STEPS = 6
+
+
+def _quasi_newton_kernel(res_tip: ca.Function, prefix: str, nz: int, npar: int, nseg: int
+                         ) -> ca.Function:
+    """``quasi_newton(w, inv, par, steps, tol) -> (w, inv, g, iterations, tip)``: from a
+    nearby solution's unknowns ``w`` and inverse Newton matrix ``inv``, Broyden steps on
+    g(w) = 0 (inverse update in Sherman-Morrison form), each kept only if it halves |g|;
+    it stops at max |g| <= tol, at the first step that is not kept, or after
+    `QUASI_NEWTON_STEPS`. ``tip`` = [p(L); R(L) column-major] at the returned ``w``: one
+    compiled call per warm-started solve, with no Python between the steps."""
+    w, g, tip = ca.MX.sym("w", nz), ca.MX.sym("g", nz), ca.MX.sym("tip", 12)
+    inv = ca.MX.sym("inv", nz, nz)
+    nrm, par, steps = ca.MX.sym("norm"), ca.MX.sym("par", npar), ca.MX.sym("steps", nseg)
+    state = [w, inv, g, nrm, tip]
+    step = -ca.mtimes(inv, g)
+    w1 = w + step
+    g1, tip1 = res_tip(w1, par, steps)
+    n1 = ca.norm_2(g1)
+    h_dg = ca.mtimes(inv, g1 - g)
+    inv1 = inv + ca.mtimes(step - h_dg, ca.mtimes(step.T, inv)) / ca.dot(step, h_dg)
+    kept = n1 <= 0.5 * nrm  # false for NaN
+    one = ca.Function(f"{prefix}_qn_step", state + [par, steps],
+                      [w1, inv1, g1, n1, tip1, kept])
+    skip = ca.Function(f"{prefix}_qn_skip", state + [par, steps], state + [ca.MX(0)])
+    cond = ca.Function.conditional(f"{prefix}_qn_cond", [skip], one)
+    w0, inv0 = ca.MX.sym("w", nz), ca.MX.sym("inv", nz, nz)
+    par0, steps0, tol = ca.MX.sym("par", npar), ca.MX.sym("steps", nseg), ca.MX.sym("tol")
+    g0, tip0 = res_tip(w0, par0, steps0)
+    cur = [w0, inv0, g0, ca.norm_2(g0), tip0]
+    going, count = ca.MX(1), ca.MX(0)
+    for _ in range(QUASI_NEWTON_STEPS):
+        going = going * (ca.mmax(ca.fabs(cur[2])) > tol)
+        out = cond(going, *cur, par0, steps0)
+        ok = out[5]
+        cur = [ca.if_else(ok, new, old) for new, old in zip(out[:5], cur)]
+        going, count = going * ok, count + going * ok
+    return ca.Function(f"{prefix}_quasi_newton", [w0, inv0, par0, steps0, tol],
+                       [cur[0], cur[1], cur[2], count, cur[4]],
+                       ["w0", "inv0", "par", "steps", "tol"],
+                       ["w", "inv", "g", "iterations", "tip"])
+
 
 def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
     """The looped numerics of ``graph``'s family and their metadata.
@@ -921,6 +1003,10 @@ def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
         "nodes": ca.Function(f"{prefix}_nodes", [w, par, steps],
                              [ca.densify(ca.horzcat(*cols))], names, ["nodes"]),
     }
+    fns["quasi_newton"] = _quasi_newton_kernel(
+        ca.Function(f"{prefix}_residual_tip", [w, par, steps],
+                    [ca.densify(ca.vertcat(*gr)), ca.densify(xr[nx - 18:nx - 6])]),
+        prefix, nz, pl.size, nseg)
     zg = ca.MX.sym("z", nz)
     fns["guess"] = ca.Function(f"{prefix}_guess", [zg, par], [ca.densify(graph.guess(zg, par))],
                                ["z", "par"], ["w"])
@@ -930,3 +1016,7 @@ def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
             "tube_end_segments": [layout.tube_end_segment(i) for i in range(n)],
             "casadi": ca.__version__}
     return fns, meta
+
+
+if __name__ == "__main__":  # `compile_in_background`'s detached process
+    compile_cache(wait=True, names=set(sys.argv[1:]))

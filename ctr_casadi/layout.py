@@ -12,6 +12,8 @@ point-force positions, so one graph serves every ``q`` with the same order.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from itertools import accumulate
 
 import numpy as np
 
@@ -36,6 +38,12 @@ class Layout:
     base_sections: tuple[int, ...]
     """Per tube, the index of the section at s = 0."""
     n_point: int
+
+    def __hash__(self):  # cached: graph lookups hash the layout of every solve
+        if "_hash" not in self.__dict__:
+            object.__setattr__(self, "_hash", hash((self.structure, self.events,
+                                                    self.base_sections, self.n_point)))
+        return self._hash
 
     @property
     def n(self) -> int:
@@ -71,14 +79,30 @@ def event_position(ev: Event, beta, section_lengths, point_s):
 
 def make_layout(structure, beta, section_lengths, point_s) -> Layout:
     """The layout for numeric ``beta``, section lengths (per tube) and point positions."""
+    return layout_and_segments(structure, beta, section_lengths, point_s)[0]
+
+
+@lru_cache(maxsize=32)
+def _candidates(structure: tuple[int, ...], n_point: int) -> tuple[Event, ...]:
+    """Every event: section ends, outer tubes first, then point forces."""
+    return tuple(Event("section", tube=i, section=j)
+                 for i in range(len(structure)) for j in range(structure[i])) + \
+        tuple(Event("point", index=k) for k in range(n_point))
+
+
+_LAYOUTS: dict = {}  # one Layout object per distinct layout (cheap hashing and equality)
+
+
+def layout_and_segments(structure, beta, section_lengths, point_s
+                        ) -> tuple[Layout, list[float]]:
+    """The layout for numeric ``beta`` and the arc length of each of its segments."""
+    structure = tuple(structure)
     n = len(structure)
-    candidates = []
-    for i in range(n):
-        for j in range(structure[i]):
-            candidates.append(Event("section", tube=i, section=j))
-    candidates += [Event("point", index=k) for k in range(len(point_s))]
-    positions = [float(event_position(e, beta, section_lengths, point_s)) for e in candidates]
-    length = max(positions[:sum(structure)])
+    candidates = _candidates(structure, len(point_s))
+    positions = [float(b) + end for b, lengths in zip(beta, section_lengths)
+                 for end in accumulate(lengths)] + [float(s) for s in point_s]
+    n_sections = sum(structure)
+    length = max(positions[:n_sections])
     for k, s in enumerate(point_s):
         if not 0 < s < length:
             raise InputError(f"point_force[{k + 1}].s", f"must lie inside the robot, 0 < s < "
@@ -86,12 +110,17 @@ def make_layout(structure, beta, section_lengths, point_s) -> Layout:
     # Ties keep a fixed order: sections before point forces, outer tubes first. The
     # robot's last event then is the innermost tube's end (it ends at L).
     order = sorted(range(len(candidates)), key=lambda k: (positions[k], k))
-    inside = [candidates[k] for k in order if positions[k] > 0]
-    base_sections = []
-    for i in range(n):
-        behind = sum(1 for k, e in enumerate(candidates)
-                     if e.kind == "section" and e.tube == i and positions[k] <= 0)
-        base_sections.append(behind)
-    if np.isclose(length, 0) or not inside:
+    inside = tuple(k for k in order if positions[k] > 0)
+    base_sections = [0] * n
+    for e, pos in zip(candidates[:n_sections], positions):
+        if pos <= 0:
+            base_sections[e.tube] += 1
+    if abs(length) <= 1e-8 or not inside:
         raise InputError("beta", "the robot has no length in front of the base")
-    return Layout(tuple(structure), tuple(inside), tuple(base_sections), len(point_s))
+    key = (structure, inside, tuple(base_sections), len(point_s))
+    layout = _LAYOUTS.get(key)
+    if layout is None:
+        layout = _LAYOUTS.setdefault(key, Layout(structure, tuple(candidates[k] for k in inside),
+                                                 tuple(base_sections), len(point_s)))
+    ends = [positions[k] for k in inside]
+    return layout, [b - a for a, b in zip([0.0] + ends[:-1], ends)]

@@ -79,6 +79,11 @@ class Loads:
 
     def vector(self) -> np.ndarray:
         """[F_world, M_world, F_tip_frame, M_tip_frame, f, l, (s_k, P_k) per point force]."""
+        if "_vector" not in self.__dict__:  # computed once: the loads are immutable
+            object.__setattr__(self, "_vector", self._pack())
+        return self._vector.copy()
+
+    def _pack(self) -> np.ndarray:
         zero = (0.0, 0.0, 0.0)
         tip = [zero, zero, self.tip_force, self.tip_moment] if self.tip_frame else \
             [self.tip_force, self.tip_moment, zero, zero]

@@ -56,6 +56,9 @@ class Solution:
     w: np.ndarray | None = None
     """The discretised unknowns (for warm starts)."""
     graph_key: object = None
+    newton_matrix: np.ndarray | None = field(default=None, repr=False)
+    """The last Newton iteration matrix, an approximation of (dg/dw)^-1 near ``w`` (dense
+    systems only): a warm start from this solution begins with it instead of a Jacobian."""
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -96,3 +99,32 @@ class Solution:
                        "residual": self.solver.residual, "seconds": self.solver.seconds,
                        "message": self.solver.message},
         }
+
+
+@dataclass(frozen=True, eq=False)
+class TipSolution:
+    """The tip pose of a solved (or, with ``converged=False``, attempted) equilibrium,
+    without the shape: what `solve_tip` returns for batches and loops over many ``q``.
+    The equilibrium and its tolerance are those of `solve`; positions in the output
+    (measurement) frame, the robot's base pose applied."""
+
+    model: str
+    converged: bool
+    alpha: np.ndarray
+    beta: np.ndarray
+    tip_position: np.ndarray
+    """(3,) tip position, m."""
+    tip_rotation: np.ndarray
+    """(3, 3) tip frame R(L) (columns: frame axes)."""
+    solver: SolverStats
+    w: np.ndarray | None = None
+    """The discretised unknowns (for warm starts)."""
+    graph_key: object = None
+    newton_matrix: np.ndarray | None = field(default=None, repr=False)
+    """As `Solution.newton_matrix`."""
+
+    @property
+    def tip_tangent(self) -> np.ndarray:
+        """Unit tip tangent (third column of R(L))."""
+        t = self.tip_rotation[:, 2]
+        return t / np.linalg.norm(t)

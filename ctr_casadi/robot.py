@@ -101,6 +101,12 @@ class Robot:
 
     def __post_init__(self):
         _check_robot(self)
+        # Derived arrays, computed once (the robot is immutable); callers get copies.
+        object.__setattr__(self, "_lengths", np.array([t.length for t in self.tubes]))
+        object.__setattr__(self, "_params", np.array(
+            [v for tube in self.tubes for sec in tube.sections
+             for v in (sec.length, sec.curvature[0], sec.curvature[1], sec.bending_stiffness,
+                       sec.torsional_stiffness)], dtype=float))
 
     @property
     def n(self) -> int:
@@ -113,16 +119,11 @@ class Robot:
 
     @property
     def lengths(self) -> np.ndarray:
-        return np.array([t.length for t in self.tubes])
+        return self._lengths.copy()
 
     def params(self) -> np.ndarray:
         """Flat parameter vector: per tube, per section, `SECTION_PARAMS`."""
-        out = []
-        for tube in self.tubes:
-            for sec in tube.sections:
-                out += [sec.length, sec.curvature[0], sec.curvature[1],
-                        sec.bending_stiffness, sec.torsional_stiffness]
-        return np.array(out, dtype=float)
+        return self._params.copy()
 
     def with_params(self, values) -> "Robot":
         """A copy of this robot with its section parameters replaced by ``values``."""

@@ -1,16 +1,18 @@
-"""Forward solves: the one entry function `solve`.
+"""Forward solves: the entry functions `solve` (the shape) and `solve_tip` (the tip only).
 
 The discretised BVP ``g(w; par) = 0`` is solved by a Newton root-finder on the same
-residual (dense or sparse LU, backtracking line search); when that fails, IPOPT solves the feasibility
-problem ``min 0 s.t. g = 0`` from the same start; when that fails too, the solve follows
-the path from the unloaded, aligned robot to the requested rotations and loads
-(continuation). A solve warm-starts from a previous `Solution`.
-"""
+residual (dense or sparse LU, backtracking line search, Broyden updates between
+Jacobians); a warm start from a previous solution of the same event order begins with
+its inverse Newton matrix. When Newton fails, from the guess and from a cold start, the
+solve follows the path from the unloaded, aligned robot to the requested rotations and
+loads (continuation); when that fails too, IPOPT solves the feasibility problem
+``min 0 s.t. g = 0`` from the same start."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import replace
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -19,9 +21,9 @@ from .cache import FunctionCache
 from .discretisation import make_method
 from .errors import ConvergenceError, InputError
 from .graph import Graph, get_graph
-from .layout import event_position, make_layout
+from .layout import layout_and_segments
 from .loads import Loads, check_actuation
-from .result import Solution, SolverStats
+from .result import Solution, SolverStats, TipSolution
 from .robot import Robot
 
 #: Max-norm of the residual accepted as converged (N, N m and state units).
@@ -41,8 +43,7 @@ def _ipopt(graph: Graph) -> ca.Function:
         _IPOPT[graph.key] = ca.nlpsol("forward_ipopt", "ipopt", nlp, {
             "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
             "ipopt.tol": 1e-12, "ipopt.constr_viol_tol": TOLERANCE, "ipopt.max_iter": 300,
-            "error_on_fail": False, "show_eval_warnings": False,
-            **getattr(num, "ipopt_options", {})})
+            "error_on_fail": False, "show_eval_warnings": False})
     return _IPOPT[graph.key]
 
 
@@ -53,22 +54,26 @@ def graph_for(robot: Robot, beta, loads: Loads, model: str, method, previous=Non
     same layout and its resolution is still within 1.5x of the requested step: nearby
     ``q`` then share one graph (batches, IK, planning) instead of re-rounding the counts."""
     lengths = [[s.length for s in t.sections] for t in robot.tubes]
-    point_s = [p.s for p in loads.point_forces]
-    layout = make_layout(robot.structure, beta, lengths, point_s)
-    positions = [event_position(e, beta, lengths, point_s) for e in layout.events]
-    seg = np.diff(np.r_[0.0, positions])
+    layout, seg = layout_and_segments(robot.structure, beta, lengths,
+                                      [p.s for p in loads.point_forces])
     method = make_method(method)
     if previous is not None and previous[:3] == (layout, model, method):
-        relaxed = replace(method, **{method.resolution_field: 1.5 * getattr(
-            method, method.resolution_field)}).resolution(seg)
+        relaxed = _relaxed(method).resolution(seg)
         if all(old >= new for old, new in zip(previous[3], relaxed)):
             return get_graph(layout, model, method, previous[3])
     return get_graph(layout, model, method, method.resolution(seg))
 
 
+@lru_cache(maxsize=32)
+def _relaxed(method):
+    """``method`` with a 1.5x coarser resolution (the reuse limit of `graph_for`)."""
+    return replace(method, **{method.resolution_field: 1.5 * getattr(method,
+                                                                     method.resolution_field)})
+
+
 def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str = "multi",
-          method="shooting", guess: Solution | None = None, raise_on_failure: bool = True
-          ) -> Solution:
+          method="shooting", guess: Solution | TipSolution | None = None,
+          raise_on_failure: bool = True) -> Solution:
     """Solve the quasistatic equilibrium of ``robot`` at ``q = (alpha, beta)`` under ``loads``.
 
     ``model``: 'multi' (torsionally compliant multi-tube, the default), 'single'
@@ -78,49 +83,104 @@ def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str =
     the last iterate) unless ``raise_on_failure=False``, which returns it with
     ``converged=False``.
     """
+    loads, alpha, beta, graph = _setup(robot, alpha, beta, loads, model, method, guess)
+    t0 = time.perf_counter()
+    par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+    w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
+    stats = _stats(graph, how, iters, res, t0)
+    sol = _solution(robot, graph, w, par, alpha, beta, stats, matrix)
+    if not sol.converged and raise_on_failure:
+        raise ConvergenceError(stats.message, sol)
+    return sol
+
+
+def solve_tip(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str = "multi",
+              method="shooting", guess: Solution | TipSolution | None = None,
+              raise_on_failure: bool = True) -> TipSolution:
+    """The tip pose of the equilibrium `solve` finds (same arguments, same tolerance),
+    without the shape: the fast path for batches and loops over many ``q``.
+
+    Warm-started from a ``guess`` of the same transition-point order, the whole Newton
+    iteration is one call of the compiled quasi-Newton kernel (`compiled`); if that does
+    not converge, or without such a guess, it falls back on `solve`'s sequence (Newton,
+    cold start, continuation, IPOPT)."""
+    loads, alpha, beta, graph = _setup(robot, alpha, beta, loads, model, method, guess)
+    t0 = time.perf_counter()
+    par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+    num = _numeric(graph)
+    tip = None
+    if (guess is not None and guess.graph_key is not None and hasattr(num, "quasi_newton")
+            and guess.graph_key[:3] == graph.key[:3] and guess.newton_matrix is not None):
+        w, matrix, res, iters, *tip = num.quasi_newton(guess.w, guess.newton_matrix, par,
+                                                       TOLERANCE)
+        how = "quasi-newton"
+    if tip is None or not res <= TOLERANCE:
+        w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
+        tip = num.tip(w, par)
+    stats = _stats(graph, how, iters, res, t0)
+    rot = np.asarray(robot.base.rotation, dtype=float)
+    p_tip, r_tip = (np.asarray(v, dtype=float).reshape(shape) for v, shape in
+                    zip(tip, ((3,), (3, 3))))
+    sol = TipSolution(model=graph.model.name, converged=stats.residual <= TOLERANCE,
+                      alpha=alpha, beta=beta,
+                      tip_position=rot @ p_tip + np.asarray(robot.base.position, dtype=float),
+                      tip_rotation=rot @ r_tip, solver=stats, w=w, graph_key=graph.key,
+                      newton_matrix=matrix)
+    if not sol.converged and raise_on_failure:
+        raise ConvergenceError(stats.message, sol)
+    return sol
+
+
+def _setup(robot, alpha, beta, loads, model, method, guess):
+    """Validated inputs and the graph of a solve."""
     loads = Loads() if loads is None else loads
     if not isinstance(loads, Loads):
         raise InputError("loads", "must be a ctr_casadi.Loads")
-    if guess is not None and not isinstance(guess, Solution):
+    if guess is not None and not isinstance(guess, (Solution, TipSolution)):
         raise InputError("guess", "must be a Solution from a previous solve")
     alpha, beta = check_actuation(robot, alpha, beta)
     graph = graph_for(robot, beta, loads, model, method,
                       previous=None if guess is None else guess.graph_key)
-    t0 = time.perf_counter()
-    par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+    return loads, alpha, beta, graph
+
+
+def _equilibrium(robot, alpha, beta, loads, graph: Graph, par, guess):
+    """Newton from the guess, a cold start, continuation, IPOPT, until one converges:
+    ``(w, iterations, max |g|, how, inverse Newton matrix)``."""
     w0 = _initial_guess(graph, par, guess)
-    w, iters, how = _newton(graph, w0, par)
-    res = _residual(graph, w, par)
+    matrix = guess.newton_matrix if guess is not None and guess.graph_key == graph.key else None
+    w, iters, res, matrix = _newton(graph, w0, par, matrix)
+    how = "newton"
     if not res <= TOLERANCE and guess is not None:  # the branch may have folded: start cold
         w0 = _initial_guess(graph, par, None)
-        w_cold, it_cold, _ = _newton(graph, w0, par)
+        w_cold, it_cold, res_cold, m_cold = _newton(graph, w0, par)
         iters += it_cold
-        if _residual(graph, w_cold, par) < res:
-            w, res, how = w_cold, _residual(graph, w_cold, par), "newton (cold start)"
-    if not res <= TOLERANCE:
-        w_ip, it_ip = _feasibility(graph, w0, par)
-        iters += it_ip
-        if _residual(graph, w_ip, par) < res:
-            w, res, how = w_ip, _residual(graph, w_ip, par), "ipopt"
-    if not res <= TOLERANCE:
+        if res_cold < res:
+            w, res, how, matrix = w_cold, res_cold, "newton (cold start)", m_cold
+    if not res <= TOLERANCE:  # continuation first: a few ms, where IPOPT takes ~0.5 s
         w_ct, it_ct = _continuation(robot, alpha, beta, loads, graph)
         iters += it_ct
         if w_ct is not None:
             res_ct = _residual(graph, w_ct, par)
             if res_ct < res:
-                w, res, how = w_ct, res_ct, "newton+continuation"
-    converged = bool(res <= TOLERANCE)
-    stats = SolverStats(
+                w, res, how, matrix = w_ct, res_ct, "newton+continuation", None
+    if not res <= TOLERANCE:
+        w_ip, it_ip = _feasibility(graph, w0, par)
+        iters += it_ip
+        res_ip = _residual(graph, w_ip, par)
+        if res_ip < res:
+            w, res, how, matrix = w_ip, res_ip, "ipopt", None
+    return w, iters, res, how, matrix
+
+
+def _stats(graph: Graph, how: str, iters: int, res: float, t0: float) -> SolverStats:
+    return SolverStats(
         method=f"{graph.method.name}/{how}", iterations=int(iters), residual=float(res),
         seconds=time.perf_counter() - t0,
-        message="" if converged else
-        (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, IPOPT and load "
-         "continuation; try a warm start from a nearby solved q, smaller loads, or a finer "
+        message="" if res <= TOLERANCE else
+        (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, load "
+         "continuation and IPOPT; try a warm start from a nearby solved q, smaller loads, or a finer "
          "discretisation (Shooting(max_step=...))"))
-    sol = _solution(robot, graph, w, par, alpha, beta, converged, stats)
-    if not converged and raise_on_failure:
-        raise ConvergenceError(stats.message, sol)
-    return sol
 
 
 def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
@@ -133,35 +193,79 @@ def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
 
 
 def _residual(graph: Graph, w, par) -> float:
-    g = np.asarray(_numeric(graph).residual(w, par)).ravel()
-    return float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
+    return _max_abs(np.asarray(_numeric(graph).residual(w, par)).ravel())
 
 
-def _newton(graph: Graph, w0, par, max_iter: int = 40):
-    """Damped Newton on g(w) = 0 with a backtracking line search on |g|."""
+def _newton(graph: Graph, w0, par, matrix=None, max_iter: int = 40):
+    """Newton on g(w) = 0: ``(w, iterations, max |g(w)|, inverse iteration matrix)``.
+
+    A step with a fresh Jacobian is damped by a backtracking line search on |g|. Between
+    Jacobians (each costs about as much as six residuals), steps reuse the last inverse
+    matrix with Broyden's update (Sherman-Morrison form) while they at least halve |g|;
+    ``matrix`` (the inverse matrix of a nearby solve) starts that way. Dense systems only:
+    sparse ones take a Jacobian every step."""
+    num = _numeric(graph)
     w = np.asarray(w0, dtype=float).copy()
-    g = np.asarray(_numeric(graph).residual(w, par)).ravel()
+    g = np.asarray(num.residual(w, par)).ravel()
     norm = np.linalg.norm(g) if np.all(np.isfinite(g)) else np.inf
+    inv = matrix if isinstance(matrix, np.ndarray) and matrix.shape == (w.size, w.size) else None
+    quasi = False  # the last step was a quasi-Newton one
     for it in range(max_iter):
-        if np.max(np.abs(g)) <= TOLERANCE:
-            return w, it, "newton"
-        _, jac = _numeric(graph).residual_jacobian(w, par)
+        gmax = _max_abs(g)
+        if gmax <= TOLERANCE:
+            if quasi:  # one more step: converging superlinearly, not quadratically, a
+                # quasi-Newton iterate just inside the tolerance is less exact than a Newton
+                # one (finite differences of solutions would see it)
+                trial = w - inv @ g
+                g_trial = np.asarray(num.residual(trial, par)).ravel()
+                if _max_abs(g_trial) < gmax:
+                    w, gmax = trial, _max_abs(g_trial)
+            return w, it, gmax, inv
+        if inv is not None:  # a quasi-Newton step, kept only if |g| falls fast
+            step = -inv @ g
+            trial = w + step
+            g_trial = np.asarray(num.residual(trial, par)).ravel()
+            n_trial = np.linalg.norm(g_trial)
+            if np.isfinite(n_trial) and n_trial <= 0.5 * norm:
+                inv = _broyden(inv, step, g_trial - g)
+                w, g, norm, quasi = trial, g_trial, n_trial, True
+                continue
+        _, jac = num.residual_jacobian(w, par)
         try:
-            step = -linear_solve(jac, g)
+            if isinstance(jac, np.ndarray):
+                inv = np.linalg.inv(jac)
+                step = -inv @ g
+            else:
+                inv, step = None, -linear_solve(jac, g)
         except (np.linalg.LinAlgError, RuntimeError):
             break
         t = 1.0
         while t > 1e-4:
             trial = w + t * step
-            g_trial = np.asarray(_numeric(graph).residual(trial, par)).ravel()
+            g_trial = np.asarray(num.residual(trial, par)).ravel()
             n_trial = np.linalg.norm(g_trial)
             if np.isfinite(n_trial) and n_trial <= (1 - 1e-4 * t) * norm:
                 break
             t /= 2
         else:
             break
-        w, g, norm = trial, g_trial, n_trial
-    return w, max_iter, "newton"
+        # Far from the solution (a damped step) the next step takes a new Jacobian.
+        inv = _broyden(inv, step, g_trial - g) if inv is not None and t == 1.0 else None
+        w, g, norm, quasi = trial, g_trial, n_trial, False
+    return w, max_iter, _max_abs(g), None
+
+
+def _max_abs(g) -> float:
+    return float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
+
+
+def _broyden(inv, step, dg):
+    """Broyden's update of an inverse Jacobian after the step ``step`` changed g by ``dg``."""
+    h_dg = inv @ dg
+    denom = step @ h_dg
+    if not np.isfinite(denom) or abs(denom) < 1e-300:
+        return None
+    return inv + np.outer(step - h_dg, step @ inv) / denom
 
 
 def _numeric(graph: Graph):
@@ -201,14 +305,14 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8):
                              loads.scaled(t).vector())
         num = _numeric(graph)
         start = np.asarray(num.guess(np.zeros(graph.nz), par)).ravel() if w is None else w
-        w, it, _ = _newton(graph, start, par)
+        w, it, res, _ = _newton(graph, start, par)
         iters += it
-        if not _residual(graph, w, par) <= TOLERANCE:
+        if not res <= TOLERANCE:
             return None, iters
     return w, iters
 
 
-def _solution(robot, graph: Graph, w, par, alpha, beta, converged, stats) -> Solution:
+def _solution(robot, graph: Graph, w, par, alpha, beta, stats, matrix=None) -> Solution:
     out = {k: np.asarray(v) for k, v in _numeric(graph).nodes(w=w, par=par).items()}
     s = out["s"].ravel()
     full_theta = out["theta"].T
@@ -219,13 +323,14 @@ def _solution(robot, graph: Graph, w, par, alpha, beta, converged, stats) -> Sol
     p, R, nf, m = _rod_arrays(graph, X)
     present = out["present"].T[keep].astype(bool)
     return Solution(
-        model=graph.model.name, converged=converged, alpha=alpha, beta=beta, s=s[keep], p=p, R=R,
+        model=graph.model.name, converged=stats.residual <= TOLERANCE, alpha=alpha, beta=beta, s=s[keep], p=p, R=R,
         n=nf, m=m, u=out["u"].T[keep], theta=np.where(present, full_theta[keep], np.nan),
         u_z=np.where(present, out["u_z"].T[keep], np.nan),
         tube_ends=beta + robot.lengths, twist_base=full_theta[0].copy(), twist_tip=twist_tip,
         solver=stats, tube_names=tuple(t.name for t in robot.tubes),
         base_position=np.asarray(robot.base.position, dtype=float),
-        base_rotation=np.asarray(robot.base.rotation, dtype=float), w=w, graph_key=graph.key)
+        base_rotation=np.asarray(robot.base.rotation, dtype=float), w=w, graph_key=graph.key,
+        newton_matrix=matrix)
 
 
 def _rod_arrays(graph: Graph, X):

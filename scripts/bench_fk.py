@@ -49,7 +49,7 @@ TMP_CACHE = Path(tempfile.mkdtemp(prefix="ctr_bench_cache_"))
 os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)  # before ctr_casadi is imported
 
 from ctr_casadi import (Collocation, Loads, RobotWarning, Shooting, load_robot,  # noqa: E402
-                        parse_robot, solve)
+                        parse_robot, solve, solve_tip)
 from ctr_casadi import compiled  # noqa: E402
 from ctr_casadi.solve import graph_for  # noqa: E402
 
@@ -233,6 +233,16 @@ def run_path(robot, rows, loads, method=None, warm=True):
     return sols
 
 
+def run_tip_path(robot, rows, loads):
+    """`solve_tip` along the rows, each warm-started from the last (what a batch does)."""
+    sols, prev = [], None
+    for a, b in rows:
+        s = solve_tip(robot, a, b, loads, guess=prev, raise_on_failure=False)
+        sols.append(s)
+        prev = s if s.converged else prev
+    return sols
+
+
 def compile_for(robot, rows, loads, method=None):
     """Compile (and wait for) the families these rows use; returns the seconds spent."""
     t = time.perf_counter()
@@ -290,6 +300,11 @@ def bench_throughput(tubes, n_rows, n_scipy, repeats):
             t_w, sols = best_of(lambda: run_path(robot, rows, loads), repeats)
             t_c, sols_c = best_of(lambda: run_path(robot, rows, loads, warm=False), repeats)
             rec["casadi_warm_s"], rec["casadi_cold_s"] = t_w / n_rows, t_c / n_rows
+            t_t, tips_t = best_of(lambda: run_tip_path(robot, rows, loads), repeats)
+            rec["casadi_tip_warm_s"] = t_t / n_rows
+            rec["tip_vs_full_max"] = float(np.max(np.linalg.norm(
+                np.array([s.tip_position for s in tips_t])
+                - np.array([s.tip_position for s in sols]), axis=1)))
             rec["casadi_converged"] = int(sum(s.converged for s in sols))
             rec["fallbacks_warm"] = int(sum(s.solver.method != "shooting/newton" for s in sols))
             rec["fallbacks_cold"] = int(sum(s.solver.method != "shooting/newton"
@@ -326,8 +341,10 @@ def bench_throughput(tubes, n_rows, n_scipy, repeats):
             rec["scipy_tip_error_max"] = float(np.max(e[ok & (e < 1e-4)], initial=0.0))
             rec["scipy_other_branch_or_failed"] = int(np.sum(~ok | (e >= 1e-4)))
             rec["ratio_warm"] = rec["scipy_warm_s"] / rec["casadi_warm_s"]
+            rec["ratio_tip_warm"] = rec["scipy_warm_s"] / rec["casadi_tip_warm_s"]
             rec["ratio_cold"] = rec["scipy_cold_s"] / rec["casadi_cold_s"]
-            print(f"  {n} tubes {label:8s}: casadi {1 / rec['casadi_warm_s']:7.0f}/s warm "
+            print(f"  {n} tubes {label:8s}: casadi {1 / rec['casadi_tip_warm_s']:7.0f}/s tip warm, "
+                  f"{1 / rec['casadi_warm_s']:7.0f}/s warm "
                   f"{1 / rec['casadi_cold_s']:6.0f}/s cold (VM {1 / rec['vm_warm_s']:5.0f}/s); "
                   f"scipy {1 / rec['scipy_cold_s']:5.1f}/s cold {1 / rec['scipy_warm_s']:5.1f}/s "
                   f"warm; ratio {rec['ratio_warm']:.0f}x warm {rec['ratio_cold']:.0f}x cold; "
@@ -483,6 +500,10 @@ def _wait_for_background_compiles(cache: Path, timeout=300):
 
 
 def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
+    # Byte-compile the package as a regular install does (an editable install writes no
+    # .pyc, and PYTHONDONTWRITEBYTECODE may be set): the batch processes then read them.
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "ctr_casadi")],
+                   check=True)
     robot = make_robot(3)
     rows = (random_rows if rows_kind == "random" else path_rows)(robot, n_rows)
     csv_in = workdir / f"batch_{rows_kind}.csv"
@@ -587,14 +608,24 @@ def write_markdown(res, path: Path):
          f"Run took {res['seconds']:.0f} s.\n"]
     if "headline" in res:
         L.append("## Headline: 200-row `ctr solve --batch`, loaded 3-tube robot, whole process\n")
-        L.append("| rows | run | whole process (s) | per solve (ms) | scipy per solve (ms) | ratio |")
-        L.append("|---|---|---:|---:|---:|---:|")
+        L.append("*ratio*: scipy per solve (cold, no initial guess; the baseline's own figure) "
+                 "over `ctr solve --batch` per solve, the whole process (interpreter start-up, "
+                 "imports, robot file, graph loading or making, compilation where it happens, "
+                 "every row's solve and write) divided by the rows; *vs warm scipy*: against "
+                 "scipy warm-started from the previous row. *cold cache*: an empty cache (the "
+                 "families are made and run on the CasADi VM; the process compiles them in the "
+                 "background for the next run); *warm cache*: the compiled families on disk. "
+                 "Target of issue 6: 300x.\n")
+        L.append("| rows | run | whole process (s) | per solve (ms) | scipy per solve (ms) | ratio "
+                 "| vs warm scipy |")
+        L.append("|---|---|---:|---:|---:|---:|---:|")
         for h in res["headline"]:
             for label in ("cold", "warm", "warm2"):
                 r = h["runs"][label]
                 L.append(f"| {h['kind']} | {label} cache | {r['seconds']:.2f} | "
                          f"{1e3 * r['per_solve_s']:.2f} | {1e3 * h['scipy_cold_per_solve_s']:.0f} | "
-                         f"{h[f'ratio_{label}']:.1f}x |")
+                         f"{h[f'ratio_{label}']:.0f}x | "
+                         f"{h['scipy_warm_per_solve_s'] / r['per_solve_s']:.0f}x |")
         L.append("")
         for h in res["headline"]:
             L.append(f"- {h['kind']} rows: {h['rows_converged']}/{h['rows']} converged, "
@@ -613,20 +644,25 @@ def write_markdown(res, path: Path):
                      "(cold run, including the compiler).")
         L.append("")
     L.append("## Forward solves per second (in-process, compiled cache; smooth path rows)\n")
-    L.append("*warm*: each solve starts from the previous row's solution; *cold*: no initial "
-             "guess (the solver's own start; its fallbacks, cold-start retry, IPOPT and load "
-             "continuation, included). scipy runs on the first rows. Errors: max tip distance "
-             "from RK4 with a 4x smaller step (scipy: over rows where it found the same "
-             "equilibrium).\n")
-    L.append("| tubes | loads | RK4 steps | ctr warm /s | ctr cold /s | VM warm /s | scipy cold /s "
-             "| scipy warm /s | ratio warm | ratio cold | fallbacks warm/cold | ctr tip err (m) "
-             "| scipy tip err (m) | scipy other/failed | build (s) |")
-    L.append("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    L.append("*tip warm*: `solve_tip` (the tip only; what `ctr solve --batch` runs: one call of "
+             "the compiled quasi-Newton kernel per row), each row starting from the previous "
+             "row's solution; *warm*: `solve` (the whole shape) likewise; *cold*: `solve` with no "
+             "initial guess (the solver's own start; its fallbacks, cold-start retry, load "
+             "continuation and IPOPT, included). Ratios: scipy warm-started against ctr warm, "
+             "scipy cold against ctr cold. scipy runs on the first rows. Errors: max tip "
+             "distance from RK4 with a 4x smaller step (scipy: over rows where it found the "
+             "same equilibrium).\n")
+    L.append("| tubes | loads | RK4 steps | ctr tip warm /s | ctr warm /s | ctr cold /s | VM warm /s "
+             "| scipy cold /s | scipy warm /s | ratio tip warm | ratio warm | ratio cold "
+             "| fallbacks warm/cold | ctr tip err (m) | scipy tip err (m) | scipy other/failed "
+             "| build (s) |")
+    L.append("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in res["throughput"]:
-        L.append(f"| {r['tubes']} | {r['loads']} | {r['rk4_steps']} | {1 / r['casadi_warm_s']:.0f} | "
+        L.append(f"| {r['tubes']} | {r['loads']} | {r['rk4_steps']} | "
+                 f"{1 / r['casadi_tip_warm_s']:.0f} | {1 / r['casadi_warm_s']:.0f} | "
                  f"{1 / r['casadi_cold_s']:.0f} | {1 / r['vm_warm_s']:.0f} | "
                  f"{1 / r['scipy_cold_s']:.2f} | {1 / r['scipy_warm_s']:.2f} | "
-                 f"{r['ratio_warm']:.0f}x | {r['ratio_cold']:.0f}x | "
+                 f"{r['ratio_tip_warm']:.0f}x | {r['ratio_warm']:.0f}x | {r['ratio_cold']:.0f}x | "
                  f"{r['fallbacks_warm']}/{r['fallbacks_cold']} of {r['rows']} | "
                  f"{r['casadi_tip_error_max']:.1e} | {r['scipy_tip_error_max']:.1e} | "
                  f"{r['scipy_other_branch_or_failed']}/{r['scipy_rows']} | {r['build_s']:.1f} |")

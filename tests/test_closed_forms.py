@@ -44,10 +44,14 @@ def test_unloaded_curved_tube_bends_toward_minus_y_and_rotates_with_alpha():
     k, L = 12.0, 0.15
     robot = curved_tubes([(L, L, (k, 0), 0.02, 0.02 / 1.3)])
     expected = np.array([0, -(1 - np.cos(k * L)) / k, np.sin(k * L) / k])
-    np.testing.assert_allclose(solve(robot, [0], [0]).tip_position, expected, atol=1e-9)
-    a = 0.7
-    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-    np.testing.assert_allclose(solve(robot, [a], [0]).tip_position, rz @ expected, atol=1e-9)
+    # The default step (within its 1e-6 m budget), and a fine one to 1e-9 m.
+    for method, tol in ((Shooting(), 1e-7), (Shooting(max_step=2e-3), 1e-9)):
+        np.testing.assert_allclose(solve(robot, [0], [0], method=method).tip_position, expected,
+                                   rtol=0, atol=tol)
+        a = 0.7
+        rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        np.testing.assert_allclose(solve(robot, [a], [0], method=method).tip_position,
+                                   rz @ expected, rtol=0, atol=tol)
 
 
 def _pendulum_robot(L_sqrt_c, kappa=10.0, kxy=0.02, nu=0.3):

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 
 import casadi as ca
 import numpy as np
@@ -235,3 +236,53 @@ def test_prune_cache_removes_the_least_recently_used(cache, monkeypatch):
     assert compiled.prune_cache(limit=1) == 1 and not list(cache.glob("ctr_*"))
     _graph()
     assert compiled.prune_cache() == 0  # under the default limit: nothing goes
+
+
+def _kernel_matches_newton(g, par, sol, start):
+    """The quasi-Newton kernel from ``start`` (with the solution's inverse Newton matrix)
+    converges to the Newton solution, and its tip is the graph's tip there."""
+    w, inv, gmax, its, p, R = g.numeric.quasi_newton(start, sol.newton_matrix, par, 1e-10)
+    assert gmax <= 1e-10 and 1 <= its <= compiled.QUASI_NEWTON_STEPS
+    assert np.max(np.abs(g.numeric.residual(w, par))) == pytest.approx(gmax, abs=1e-15)
+    assert np.allclose(w, sol.w, rtol=0, atol=1e-8)
+    p_ref, R_ref = g.numeric.tip(w, par)
+    assert np.allclose(p, p_ref, rtol=0, atol=1e-14) and np.allclose(R, R_ref, atol=1e-13)
+    assert inv.shape == sol.newton_matrix.shape
+
+
+def test_quasi_newton_kernel_on_the_vm_and_compiled(compiler_calls):
+    g, par, sol = _graph()
+    start = sol.w * (1 + 1e-3)  # a nearby start, as a warm start from the previous row
+    assert g.numeric.backend == "vm"
+    _kernel_matches_newton(g, par, sol, start)
+    assert compiled.compile_graph(g) and g.numeric.backend == "compiled"
+    _kernel_matches_newton(g, par, sol, start)
+    # Far away (a step that does not halve |g| is refused): it stops and says so.
+    w, _, gmax, its, _, _ = g.numeric.quasi_newton(start + 5.0, sol.newton_matrix, par, 1e-10)
+    assert gmax > 1e-10 and its < compiled.QUASI_NEWTON_STEPS
+    assert np.all(np.isfinite(w))
+
+
+def test_exiting_cli_compiles_what_ran_on_the_vm(tmp_path, cache, monkeypatch):
+    """A short `ctr` run never reaches CTR_CASADI_COMPILE_AFTER seconds on the VM; at exit it
+    starts one detached process compiling its families, which the next run loads."""
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "auto")
+    rows = tmp_path / "in.csv"
+    rows.write_text("alpha_1,alpha_2,beta_1,beta_2\n0.3,2.0,-0.08,-0.05\n0.31,1.99,-0.08,-0.05\n")
+    argv = [sys.executable, "-m", "ctr_casadi.cli", "solve", "two_tube", "--batch", str(rows),
+            "--out", str(tmp_path / "out.csv")]
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert len(list(cache.glob("*.json"))) == 1
+    deadline = time.time() + 240
+    while not list(cache.glob("*.so")) and time.time() < deadline:
+        time.sleep(0.5)
+    assert len(list(cache.glob("*.so"))) == 1
+    while list(cache.glob("tmp-*")) and time.time() < deadline:  # the compiler cleans up
+        time.sleep(0.2)
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "compiled" not in out.stderr
+    # compiled now: nothing more to compile at exit
+    compiled.reset()
+    g, _, _ = _graph(loads=Loads(), method=Shooting())
+    assert g.numeric.backend == "compiled"

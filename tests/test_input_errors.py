@@ -339,8 +339,9 @@ def read_out(path):
 
 
 def counting_solve(fail_at=None):
-    """A spy on cli_solve.solve; raises KeyboardInterrupt at call number ``fail_at``."""
-    real = ctr_casadi.cli_solve.solve
+    """A spy on the batch's per-row solve (cli_solve.solve_tip); raises KeyboardInterrupt at
+    call number ``fail_at``."""
+    real = ctr_casadi.cli_solve.solve_tip
     calls = []
 
     def spy(*args, **kwargs):
@@ -392,13 +393,13 @@ def test_batch_all_good_exits_0(tmp_path, capsys):
 
 def test_batch_row_internal_error_is_marked(tmp_path, capsys):
     src, out = write_batch(tmp_path), tmp_path / "out.csv"
-    real = ctr_casadi.cli_solve.solve
+    real = ctr_casadi.cli_solve.solve_tip
 
     def flaky(robot, alpha, *a, **k):
         if alpha == [0.5, 1.0]:
             raise ZeroDivisionError("boom\nsecond line of a long message")
         return real(robot, alpha, *a, **k)
-    with mock.patch.object(ctr_casadi.cli_solve, "solve", flaky):
+    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", flaky):
         code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
     assert code == 1 and "Traceback" not in err
     rows = read_out(out)
@@ -408,7 +409,7 @@ def test_batch_row_internal_error_is_marked(tmp_path, capsys):
     assert rows[3]["converged"] == "True"
     assert len(out.read_text().splitlines()) == len(BATCH) + 1  # one line per row
     spy, calls = counting_solve()
-    with mock.patch.object(ctr_casadi.cli_solve, "solve", spy):
+    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", spy):
         code, _, _ = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
                              capsys)
     assert calls == [] and code == 1
@@ -440,7 +441,7 @@ def test_batch_resume(tmp_path, capsys, torn):
     run_cli(["solve", "two_tube", "--batch", src, "--out", clean], capsys)
 
     spy, calls = counting_solve(fail_at=3)  # Ctrl-C during row 4 (row 3 fails before solving)
-    with mock.patch.object(ctr_casadi.cli_solve, "solve", spy):
+    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", spy):
         code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
     assert code == 130 and "resume" in err and "Traceback" not in err
     assert len(read_out(out)) == 3  # the finished rows are on disk
@@ -449,7 +450,7 @@ def test_batch_resume(tmp_path, capsys, torn):
             fh.write("1.0,2.0,-0.05,-0.1,0.0123")
 
     spy, calls = counting_solve()
-    with mock.patch.object(ctr_casadi.cli_solve, "solve", spy):
+    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", spy):
         code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
                                capsys)
     assert code == 1, err  # rows 3 and 5 failed
@@ -459,7 +460,7 @@ def test_batch_resume(tmp_path, capsys, torn):
     same_rows(rows, read_out(clean))
 
     spy, calls = counting_solve()  # resuming a finished batch recomputes nothing
-    with mock.patch.object(ctr_casadi.cli_solve, "solve", spy):
+    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", spy):
         code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
                                capsys)
     assert calls == [] and code == 1  # its rows 3 and 5 still failed
