@@ -64,9 +64,10 @@ class Shooting:
     of ``substeps`` RK4 steps that keeps the step at most ``max_step`` (counts rounded up
     to 1, 2, 3, 4, 6, 8, 12, ... so that nearby ``q`` share a graph)."""
 
-    max_step: float = 8e-3
-    """Longest RK4 step (m). The default meets 1e-6 m tip accuracy for precurvatures up to
-    ~20/m (the accuracy-per-cost table of scripts/bench_fk.py); 4e-3 does up to ~40/m."""
+    max_step: float = 5e-3
+    """Longest RK4 step (m). The default is the coarsest that met 1e-6 m tip accuracy in every
+    case measured (2-6 tubes, loaded, precurvatures up to 40/m: results/bench/fk.md); 8e-3
+    costs ~35% less and meets it up to ~20/m."""
     substeps: int = 2
     """RK4 steps per shooting interval."""
     condensed: bool = True

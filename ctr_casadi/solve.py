@@ -187,8 +187,10 @@ def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
     if guess is not None and guess.graph_key == graph.key and guess.w is not None:
         return guess.w
     z = np.zeros(graph.nz)
-    if guess is not None and guess.graph_key is not None and guess.graph_key[1:3] == graph.key[1:3]:
-        z = guess.w[:graph.nz]  # same model and method, other layout: reuse base unknowns
+    if guess is not None and guess.graph_key is not None and guess.graph_key[1] == graph.key[1]:
+        # Same model, another layout or discretisation: every strategy puts the base
+        # unknowns z first in w, so they carry over (a coarse solution refined, say).
+        z = guess.w[:graph.nz]
     return np.asarray(_numeric(graph).guess(z, par)).ravel()
 
 
@@ -296,16 +298,24 @@ def _feasibility(graph: Graph, w0, par):
 def _continuation(robot, alpha, beta, loads, graph, steps=8):
     """Follow the path from the unloaded robot with all tubes aligned (alpha_i = alpha_1, a
     configuration with a unique, stable equilibrium) to the requested alpha and loads, in
-    ``steps`` Newton solves, each warm-started from the last."""
+    ``steps`` Newton solves, each warm-started from the last. The rotations go the short
+    way (relative rotations wrapped to [-pi, pi)): the equations are 2 pi-periodic in each
+    alpha_i, and the long way round may cross a fold (a snap) that the short one avoids."""
     w = None
     iters = 0
     aligned = np.full_like(alpha, alpha[0])
+    turn = np.mod(alpha - aligned + np.pi, 2 * np.pi) - np.pi
+    num = _numeric(graph)
     for t in np.linspace(0, 1, steps + 1):
-        par = graph.par.pack(aligned + t * (alpha - aligned), beta, robot.params(),
-                             loads.scaled(t).vector())
-        num = _numeric(graph)
+        par = graph.par.pack(aligned + t * turn, beta, robot.params(), loads.scaled(t).vector())
         start = np.asarray(num.guess(np.zeros(graph.nz), par)).ravel() if w is None else w
         w, it, res, _ = _newton(graph, start, par)
+        iters += it
+        if not res <= TOLERANCE:
+            return None, iters
+    if not np.allclose(turn, alpha - aligned):  # the same equilibrium at the requested alpha
+        par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+        w, it, res, _ = _newton(graph, np.asarray(num.guess(w[:graph.nz], par)).ravel(), par)
         iters += it
         if not res <= TOLERANCE:
             return None, iters

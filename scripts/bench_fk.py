@@ -257,7 +257,8 @@ def compile_for(robot, rows, loads, method=None):
 
 
 def fine_tips(robot, rows, loads):
-    """High-accuracy tips: RK4 with a 4x smaller step (error ~256x smaller, ~1e-11 m)."""
+    """High-accuracy tips along the (smooth) rows: RK4 with a step 8x smaller than the
+    default (error ~4000x smaller, ~1e-10 m), warm-started row to row."""
     fine = Shooting(max_step=1e-3)
     compile_for(robot, rows, loads, fine)
     return np.array([s.tip_position for s in run_path(robot, rows, loads, fine)])
@@ -360,7 +361,7 @@ def bench_nodes(repeats):
     robot = make_robot(3)
     rows = path_rows(robot, 30)
     out = []
-    for h in (1.6e-2, 8e-3, 4e-3, 2e-3, 1e-3):
+    for h in (1.6e-2, 8e-3, 5e-3, 4e-3, 2e-3, 1e-3):
         m = Shooting(max_step=h)
         compile_for(robot, rows, LOADED, m)
         run_path(robot, rows[:2], LOADED, m)
@@ -401,7 +402,8 @@ ACCURACY_LOADS = {
 
 def bench_accuracy(n_q, with_collocation):
     """Tip errors against scipy at rtol 1e-11 over robots x loads x q; cost per solve."""
-    steps = (3.2e-2, 1.6e-2, 8e-3, 4e-3, 2e-3)
+    halving = (3.2e-2, 1.6e-2, 8e-3, 4e-3, 2e-3)  # for the measured order
+    steps = tuple(sorted(set(halving) | {Shooting().max_step}, reverse=True))  # + the default
     colloc = [(d, h) for d in (2, 3, 4) for h in (0.12, 0.06, 0.03)] if with_collocation else []
     cases = []
     for robot in accuracy_robots():
@@ -438,7 +440,7 @@ def bench_accuracy(n_q, with_collocation):
         print(f"  Shooting(max_step={h:.0e}): max error {rec['max_error']:.2e} m, median "
               f"{rec['median_error']:.1e}, warm solve {1e3 * rec['warm_solve_s']:.2f} ms",
               flush=True)
-    e = [r["max_error"] for r in out["shooting"]]
+    e = [r["max_error"] for r in out["shooting"] if r["max_step"] in halving]
     out["shooting_orders"] = [float(np.log2(e[i] / e[i + 1])) for i in range(len(e) - 1)]
     subset = cases[::max(1, len(cases) // 12)]
     for d, h in colloc:
@@ -551,7 +553,15 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
     loads = Loads(tip_force=HEADLINE_FORCE)
     os.environ["CTR_CASADI_CACHE"] = str(cache)
     compiled.reset()
-    ref = fine_tips(robot, rows, loads)
+    # High-accuracy tips of the same equilibria (random rows can have several): the batch
+    # re-run in this process (the same algorithm: the same equilibria), each row refined by
+    # RK4 with a step 8x smaller than the default, started from it.
+    sols = run_tip_path(robot, rows, loads)
+    rerun = float(np.nanmax(np.linalg.norm(tips - [s.tip_position for s in sols], axis=1)))
+    fine = Shooting(max_step=1e-3)
+    compile_for(robot, rows, loads, fine)
+    ref = np.array([solve(robot, a, b, loads, method=fine, guess=s).tip_position
+                    for (a, b), s in zip(rows, sols)])
     err = np.linalg.norm(tips - ref, axis=1)
     # The scipy baseline on the same rows, in this process.
     base = ScipyShooting(robot, loads)
@@ -571,6 +581,7 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
            "scipy_rows": len(sub), "scipy_cold_per_solve_s": scipy_cold,
            "scipy_warm_per_solve_s": scipy_warm, "scipy_converged": int(sum(r[2] for r in res)),
            "tip_error_max": float(np.nanmax(err)), "tip_error_median": float(np.nanmedian(err)),
+           "rerun_in_process_max_difference": rerun,
            "rows_converged": int(sum(r["converged"] == "True" for r in got)),
            "scipy_tip_error_max": float(np.max(scipy_err[same], initial=0.0)),
            "scipy_other_branch_or_failed": int(np.sum(~same))}
@@ -630,7 +641,8 @@ def write_markdown(res, path: Path):
         for h in res["headline"]:
             L.append(f"- {h['kind']} rows: {h['rows_converged']}/{h['rows']} converged, "
                      f"{h['families']} families; tips within {h['tip_error_max']:.1e} m of the "
-                     f"high-accuracy solution (median {h['tip_error_median']:.1e}); scipy "
+                     f"high-accuracy solution of the same equilibrium (RK4 at 1e-3 m started "
+                     f"from each row; median {h['tip_error_median']:.1e}); scipy "
                      f"baseline {h['scipy_converged']}/{h['scipy_rows']} converged "
                      f"({h['scipy_other_branch_or_failed']} failed or on another equilibrium), "
                      f"tips within {h['scipy_tip_error_max']:.1e} m; scipy warm-started "
@@ -642,6 +654,15 @@ def write_markdown(res, path: Path):
                         if "warm_out_on_tmpfs" in h["runs"] else "")
                      + f"; peak RSS {(h['runs']['cold']['max_rss_kb'] or 0) / 1024:.0f} MB "
                      "(cold run, including the compiler).")
+        for h in res["headline"]:
+            start = h["runs"]["python_startup_and_imports_s"]
+            best = min(h["runs"][k]["seconds"] for k in ("warm", "warm2"))
+            L.append(f"- {h['kind']} rows, the bound: start-up and imports alone are "
+                     f"{start:.2f} s, {1e3 * start / h['rows']:.2f} ms per row, so no {h['rows']}-row "
+                     f"process can beat this scipy baseline by more than "
+                     f"{h['scipy_cold_per_solve_s'] * h['rows'] / start:.0f}x here; the rows "
+                     f"themselves took {best - start:.2f} s "
+                     f"({1e3 * (best - start) / h['rows']:.2f} ms per row, family loading included).")
         L.append("")
     L.append("## Forward solves per second (in-process, compiled cache; smooth path rows)\n")
     L.append("*tip warm*: `solve_tip` (the tip only; what `ctr solve --batch` runs: one call of "
@@ -650,7 +671,7 @@ def write_markdown(res, path: Path):
              "initial guess (the solver's own start; its fallbacks, cold-start retry, load "
              "continuation and IPOPT, included). Ratios: scipy warm-started against ctr warm, "
              "scipy cold against ctr cold. scipy runs on the first rows. Errors: max tip "
-             "distance from RK4 with a 4x smaller step (scipy: over rows where it found the "
+             "distance from RK4 with an 8x smaller step (scipy: over rows where it found the "
              "same equilibrium).\n")
     L.append("| tubes | loads | RK4 steps | ctr tip warm /s | ctr warm /s | ctr cold /s | VM warm /s "
              "| scipy cold /s | scipy warm /s | ratio tip warm | ratio warm | ratio cold "
@@ -683,7 +704,8 @@ def write_markdown(res, path: Path):
         L.append("| method | max tip error (m) | median (m) | solve from a nearby q (ms) |")
         L.append("|---|---:|---:|---:|")
         for r in a["shooting"]:
-            L.append(f"| Shooting(max_step={r['max_step']:.0e}) | {r['max_error']:.1e} | "
+            default = " (the default)" if r["max_step"] == Shooting().max_step else ""
+            L.append(f"| Shooting(max_step={r['max_step']:.0e}){default} | {r['max_error']:.1e} | "
                      f"{r['median_error']:.1e} | {1e3 * r['warm_solve_s']:.2f} |")
         for r in a["collocation"]:
             L.append(f"| Collocation(max_interval={r['max_interval']}, degree={r['degree']}) | "

@@ -1,12 +1,14 @@
-"""IK and planning benchmarks: time per target and per waypoint, in one run.
+"""IK, planning and design benchmarks: time per target and per waypoint, in one run.
 
-    python scripts/bench_ik.py            # results/bench/ik.{json,md,png}, ~2-4 minutes
+    python scripts/bench_ik.py            # results/bench/ik.{json,md,png}, ~3-5 minutes
     python scripts/bench_ik.py --quick
 
 - IK (`ctr_casadi.ik.inverse_kinematics`) of the loaded ``three_tube`` robot to reachable
   targets (tips of random actuations solved by the forward model), time per target: the
   first target (it builds the graph and the IPOPT problem) and the following ones;
-- planning (`ctr_casadi.plan.plan`) of a press-and-slide along a plane, time per waypoint.
+- planning (`ctr_casadi.plan.plan`) of a press-and-slide along a plane, time per waypoint;
+- design (`ctr_casadi.design.design`) of the two_tube pair's curvatures for 1, 2 and 4
+  targets, time per target.
 
 The forward model's compiled libraries go to a fresh temporary cache (as scripts/bench_fk.py).
 """
@@ -31,6 +33,7 @@ os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)
 
 from ctr_casadi import Loads, RobotWarning, load_robot, solve  # noqa: E402
 from ctr_casadi import compiled  # noqa: E402
+from ctr_casadi.design import design, design_robot, design_variables  # noqa: E402
 from ctr_casadi.ik import inverse_kinematics  # noqa: E402
 from ctr_casadi.plan import plan  # noqa: E402
 
@@ -89,6 +92,28 @@ def bench_plan(waypoints_count):
             "max_error_m": float(np.max(res.errors)), "message": res.message}
 
 
+def bench_design(counts):
+    """Design of the two_tube pair's curvatures (one NLP with one actuation per target and
+    the stability constraints; `ctr design`) for targets reached by a known pair: time per
+    target as the number of targets grows."""
+    robot = load_robot("two_tube")
+    truth = design_robot(robot, design_variables(robot, ["curvature"]), (2.5, 9.0))
+    qs = [([0.0, 0.0], [-0.03, -0.10]), ([0.0, 1.2], [-0.05, -0.12]),
+          ([2.0, 2.6], [-0.02, -0.09]), ([-1.5, -2.3], [-0.06, -0.11])]
+    tips = [solve(truth, a, b).tip_position for a, b in qs]
+    recs = []
+    for count in counts:
+        t = time.perf_counter()
+        res = design(robot, tips[:count], ["curvature"])
+        dt = time.perf_counter() - t
+        recs.append({"targets": count, "seconds": dt, "per_target_s": dt / count,
+                     "converged": bool(res.converged),
+                     "curvatures": [float(v) for v in res.values]})
+        print(f"  design, {count} target(s): {dt:.1f} s ({dt / count:.1f} s per target), "
+              f"converged {res.converged}", flush=True)
+    return {"robot": "two_tube", "vary": "curvature", "runs": recs}
+
+
 def write_markdown(res, path: Path):
     ik, pl = res["ik"], res["plan"]
     L = ["# IK and planning benchmarks (`scripts/bench_ik.py`)\n",
@@ -100,12 +125,17 @@ def write_markdown(res, path: Path):
          f"{ik['first_s']:.2f} | {ik['median_rest_s']:.2f} | {ik['mean_all_s']:.2f} | "
          f"{ik['converged']}/{len(ik['targets'])} |",
          f"| plan per waypoint (three_tube, press-and-slide) | {pl['waypoints']} | - | - | "
-         f"{pl['per_waypoint_s']:.2f} | {pl['converged']} |",
-         "",
+         f"{pl['per_waypoint_s']:.2f} | {pl['converged']} |"]
+    for r in res.get("design", {}).get("runs", []):
+        L.append(f"| design per target (two_tube curvatures, {r['targets']} target(s), one NLP) "
+                 f"| {r['targets']} | - | - | {r['per_target_s']:.2f} | {r['converged']} |")
+    L += ["",
          "The first IK target builds the graph's unrolled SX functions and the IPOPT problem "
          "of its event order (cached for the next targets of that order); IPOPT then runs on "
          "the CasADi VM. Planning runs sequential IK per waypoint, then one joint IPOPT "
-         "problem.\n"]
+         "problem. A design solves one NLP over the curvatures and one actuation per target, "
+         "with stability constraints, then re-checks every configuration by the forward "
+         "model and the Jacobi test.\n"]
     path.write_text("\n".join(L) + "\n")
 
 
@@ -139,6 +169,8 @@ def main(argv=None):
         res["ik"] = bench_ik(3 if args.quick else args.targets)
         print("plan", flush=True)
         res["plan"] = bench_plan(3 if args.quick else args.waypoints)
+        print("design", flush=True)
+        res["design"] = bench_design((1, 2) if args.quick else (1, 2, 4))
     finally:
         compiled.wait_for_compilations()
         shutil.rmtree(TMP_CACHE, ignore_errors=True)

@@ -10,7 +10,7 @@ snaps when its inner tube is rotated at full overlap. Two designs by
   (``snap_free_beta``, `ctr design --snap-free-at`): the pair rotates without snapping.
 
 Each design is re-solved by the independent scipy solver of the test suite
-(tests/reference_scipy.py) and swept for snapping (`ctr_casadi.sweep`); a grid sweep over
+(ctr_casadi/reference.py) and swept for snapping (`ctr_casadi.sweep`); a grid sweep over
 both curvatures maps the snap-free region. Writes results/design/: README.md, designs.md,
 designs.csv, targets.csv, design_map.png, snap_sweeps.png, shapes.png, sweep/ (sweep.csv,
 sweep.png) and the designed robot files. About 3-4 minutes on two cores.
@@ -26,15 +26,12 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))  # the independent reference solver
-
 from ctr_casadi import load_robot, robot_to_toml, solve  # noqa: E402
 from ctr_casadi.design import design, design_robot, design_variables  # noqa: E402
 from ctr_casadi.ik import inverse_kinematics  # noqa: E402
+from ctr_casadi.reference import solve_reference, to_reference  # noqa: E402
 from ctr_casadi.stability import stability  # noqa: E402
 from ctr_casadi.sweep import SweepOptions, _follow, _snaps, nominal_beta, sweep  # noqa: E402
-from conftest import to_reference  # noqa: E402
-from reference_scipy import solve_reference  # noqa: E402
 
 TRUTH = (2.5, 9.0)
 QS = [([0.0, 0.0], [-0.03, -0.10]), ([0.0, 1.2], [-0.05, -0.12]),
@@ -312,7 +309,7 @@ relative tip twist jumps at {rows[0]['snap_up_deg']:.0f} deg, and back at
 `ctr design two_tube --targets targets.csv --vary curvature` (design A) and the same with
 `--snap-free-at={beta_snap[0]:g},{beta_snap[1]:.3f}` (design B); objective: the curvatures
 closest to the shipped ones. Each design is re-solved by the independent scipy solver of the
-test suite (`tests/reference_scipy.py`, DOP853) at the returned actuations, started from the
+test suite (`ctr_casadi/reference.py`, DOP853) at the returned actuations, started from the
 design's base unknowns so that it finds the same equilibrium ("scipy FK error"),
 classified by the Jacobi test at every target ("min margin at targets", > 0 stable) and swept
 for snapping: the inner tube rotated up until the tips have turned a full turn relative to

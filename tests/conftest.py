@@ -23,19 +23,6 @@ def curved_tubes(specs):
     return Robot(tubes=tuple(tubes))
 
 
-def to_reference(robot):
-    """The robot in the plain format of tests/reference_scipy.py."""
-    return [[{"length": s.length, "ux": s.curvature[0], "uy": s.curvature[1],
-              "kxy": s.bending_stiffness, "kz": s.torsional_stiffness} for s in t.sections]
-            for t in robot.tubes]
-
-
-def reference_kwargs(loads):
-    return dict(tip_force=loads.tip_force, tip_moment=loads.tip_moment,
-                dist_force=loads.distributed_force, dist_moment=loads.distributed_moment,
-                point_forces=[(p.s, p.force) for p in loads.point_forces])
-
-
 @pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(12345)

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from ctr_casadi import Loads, PointForce, Robot, Section, Tube, solve
-from conftest import reference_kwargs, to_reference
-from reference_scipy import solve_reference
+from ctr_casadi.reference import reference_kwargs, solve_reference, to_reference
 
 
 def _tube(name, length, curved, curvature, od, idia, E=55e9, nu=0.33, straight_kxy=None):

@@ -6,7 +6,7 @@ from scipy.optimize import brentq
 
 from ctr_casadi import Collocation, Loads, Shooting, solve
 from conftest import curved_tubes, straight_tube
-from reference_scipy import pendulum_psi0
+from ctr_casadi.reference import pendulum_psi0
 
 METHODS = [Shooting(), Shooting(condensed=False), Collocation(), Collocation(scheme="radau")]
 IDS = ["single-shooting", "multiple-shooting", "collocation-legendre", "collocation-radau"]

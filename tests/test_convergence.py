@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from ctr_casadi import Collocation, Loads, Robot, Section, Shooting, Tube, solve
-from conftest import reference_kwargs, to_reference
-from reference_scipy import solve_reference
+from ctr_casadi.reference import reference_kwargs, solve_reference, to_reference
 
 L = 0.192  # so that the step counts below are exact (no rounding of interval counts)
 ROBOT = Robot(tubes=(Tube("t", (Section(L, (15.0, 4.0), 0.02, 0.02 / 1.3),)),))

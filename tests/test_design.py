@@ -1,6 +1,6 @@
 """Pre-curvature design (`ctr design`) and design sweeps (`ctr sweep`).
 
-The design is checked by an independent forward solver (tests/reference_scipy.py): the
+The design is checked by an independent forward solver (ctr_casadi/reference.py): the
 designed robot, re-solved with its new curvatures at the returned actuations, reaches
 every target within 1e-5 m; the strain limit, the joint limits and stability hold."""
 
@@ -17,8 +17,7 @@ from ctr_casadi.robot import NITI_STRAIN_LIMIT
 from ctr_casadi.solve import graph_for
 from ctr_casadi.stability import stability
 from ctr_casadi.sweep import nominal_beta, sweep
-from conftest import to_reference
-from reference_scipy import solve_reference
+from ctr_casadi.reference import solve_reference, to_reference
 
 TWO = load_robot("two_tube")  # curvatures 8 and 12 1/m
 

@@ -8,8 +8,7 @@ from ctr_casadi import Loads, load_robot, solve
 from ctr_casadi.cli import main
 from ctr_casadi.ik import inverse_kinematics
 from ctr_casadi.plan import plan
-from conftest import reference_kwargs, to_reference
-from reference_scipy import solve_reference
+from ctr_casadi.reference import reference_kwargs, solve_reference, to_reference
 
 ROBOT = load_robot("three_tube")
 LOADS = Loads(tip_force=(0.1, 0.0, -0.05), distributed_force=(0.0, -0.3, 0.0))

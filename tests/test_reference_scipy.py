@@ -1,4 +1,4 @@
-"""Checks of the numpy/scipy reference (tests/reference_scipy.py) against closed forms,
+"""Checks of the numpy/scipy reference (ctr_casadi/reference.py) against closed forms,
 so that it can be trusted as an oracle for the CasADi implementation (MODEL.md,
 "Checks any implementation must pass")."""
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from reference_scipy import pendulum_psi0, solve_reference
+from ctr_casadi.reference import pendulum_psi0, solve_reference
 
 EI, L = 0.05, 0.2  # N m^2, m
 

@@ -97,3 +97,42 @@ def test_tip_rejects_bad_input():
         solve_tip(ROBOT, [0, 0, 0], [0.01, 0, 0])
     with pytest.raises(InputError, match="guess"):
         solve_tip(ROBOT, [0, 0, 0], [-0.1, -0.05, 0], guess="previous")
+
+
+def test_a_coarse_solution_warm_starts_a_fine_one():
+    """Base unknowns carry over between discretisations: refining a solution stays on its
+    equilibrium. The shipped pair is bistable at alpha_2 = 4 rad (fully overlapped):
+    sweeping up from 0 and down from 2 pi land 5 cm apart; each refines to itself."""
+    from ctr_casadi.sweep import nominal_beta
+    robot = load_robot("two_tube")
+    beta = nominal_beta(robot)
+    branches = []
+    for sweep in (np.linspace(0, 4.0, 21), np.linspace(2 * np.pi, 4.0, 21)):
+        sol = None
+        for a in sweep:
+            sol = solve(robot, [0, a], beta, guess=sol)
+        branches.append(sol)
+    up, down = branches
+    assert np.linalg.norm(up.tip_position - down.tip_position) > 0.01  # two equilibria
+    for coarse in branches:
+        fine = solve(robot, [0, 4.0], beta, method=Shooting(max_step=2e-3), guess=coarse)
+        assert np.linalg.norm(fine.tip_position - coarse.tip_position) < 1e-6
+
+
+def test_continuation_turns_the_short_way():
+    """Past the fold of the up-sweep (alpha_2 = 4.36 rad the robot has snapped), Newton from
+    the last solution fails; continuation from the aligned robot turning the short way
+    (-1.92 rad, no fold on the way) finds the equilibrium the down-sweep reaches."""
+    from ctr_casadi.sweep import nominal_beta
+    robot = load_robot("two_tube")
+    beta = nominal_beta(robot)
+    down = None
+    for a in np.linspace(2 * np.pi, 4.4, 20):
+        down = solve(robot, [0, a], beta, guess=down)
+    up = None
+    for a in np.linspace(0, 4.3, 22):
+        up = solve(robot, [0, a], beta, guess=up)
+    for guess in (up, None):
+        sol = solve(robot, [0, 4.4], beta, guess=guess)
+        assert sol.converged and sol.solver.method.endswith("continuation")
+        assert np.linalg.norm(sol.tip_position - down.tip_position) < 1e-7

@@ -1,8 +1,9 @@
 """Independent numpy/scipy reference for the concentric tube robot model of
 /work/shared/MODEL.md (Lock et al., quasistatic CTR model with external loads).
 
-Used only by the test suite to check the CasADi implementation; it imports nothing
-from ``ctr_casadi``.  Conventions (MODEL.md, "Units and frames" and "Equations"):
+Used by the test suite and scripts/design_study.py to check the CasADi implementation:
+it imports nothing from the rest of ``ctr_casadi`` (`to_reference` and `reference_kwargs`
+read a `Robot` and `Loads` by their attributes).  Conventions (MODEL.md, "Units and frames" and "Equations"):
   * base frame = world frame, p(0) = 0, R(0) = I, p' = R e3, R' = R [u]x;
   * R is the Bishop frame F0 (u0z = 0), tube i's material frame is R Rz(theta_i);
   * n, m are the internal force/moment in the BASE frame: n' = -f, m' = -p' x n - l;
@@ -251,3 +252,17 @@ def pendulum_psi0(psi_L, L, c):
     _, cn, dn, _ = ellipj(L * np.sqrt(c), mpar)
     arg = np.clip(np.cos(r / 2) * cn / dn, -1.0, 1.0)
     return 2 * np.pi * k + 2 * np.arccos(arg)
+
+
+def to_reference(robot):
+    """A `ctr_casadi.Robot` in this module's plain format (per tube, its sections as dicts)."""
+    return [[{"length": s.length, "ux": s.curvature[0], "uy": s.curvature[1],
+              "kxy": s.bending_stiffness, "kz": s.torsional_stiffness} for s in t.sections]
+            for t in robot.tubes]
+
+
+def reference_kwargs(loads):
+    """`solve_reference` keyword arguments of a `ctr_casadi.Loads`."""
+    return dict(tip_force=loads.tip_force, tip_moment=loads.tip_moment,
+                dist_force=loads.distributed_force, dist_moment=loads.distributed_moment,
+                point_forces=[(p.s, p.force) for p in loads.point_forces])
