@@ -148,7 +148,8 @@ def _equilibrium(robot, alpha, beta, loads, graph: Graph, par, guess):
     """Newton from the guess, a cold start, continuation, IPOPT, until one converges:
     ``(w, iterations, max |g|, how, inverse Newton matrix)``."""
     w0 = _initial_guess(graph, par, guess)
-    matrix = guess.newton_matrix if guess is not None and guess.graph_key == graph.key else None
+    matrix = None if guess is None or guess.graph_key is None or \
+        guess.graph_key[:3] != graph.key[:3] else guess.newton_matrix  # (its shape is checked)
     w, iters, res, matrix = _newton(graph, w0, par, matrix)
     how = "newton"
     if not res <= TOLERANCE and guess is not None:  # the branch may have folded: start cold
@@ -179,8 +180,8 @@ def _stats(graph: Graph, how: str, iters: int, res: float, t0: float) -> SolverS
         seconds=time.perf_counter() - t0,
         message="" if res <= TOLERANCE else
         (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, load "
-         "continuation and IPOPT; try a warm start from a nearby solved q, smaller loads, or a finer "
-         "discretisation (Shooting(max_step=...))"))
+         "continuation and IPOPT; try a warm start from a nearby solved q, smaller loads, or "
+         "a finer discretisation (Shooting(max_step=...))"))
 
 
 def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
@@ -333,7 +334,8 @@ def _solution(robot, graph: Graph, w, par, alpha, beta, stats, matrix=None) -> S
     p, R, nf, m = _rod_arrays(graph, X)
     present = out["present"].T[keep].astype(bool)
     return Solution(
-        model=graph.model.name, converged=stats.residual <= TOLERANCE, alpha=alpha, beta=beta, s=s[keep], p=p, R=R,
+        model=graph.model.name, converged=stats.residual <= TOLERANCE, alpha=alpha, beta=beta,
+        s=s[keep], p=p, R=R,
         n=nf, m=m, u=out["u"].T[keep], theta=np.where(present, full_theta[keep], np.nan),
         u_z=np.where(present, out["u_z"].T[keep], np.nan),
         tube_ends=beta + robot.lengths, twist_base=full_theta[0].copy(), twist_tip=twist_tip,
