@@ -286,6 +286,7 @@ class Family:
         self._vm_functions = functions if backend == "vm" else None  # to generate C from
         self._fn = {k: _Evaluator(f, check=backend == "vm") for k, f in functions.items()}
         self._vm_seconds = 0.0
+        self._next_try = 0.0  # when a VM call may next try to compile (or find a library)
         self._job: _Job | None = None
         self.compile_failed = False
 
@@ -298,7 +299,9 @@ class Family:
         if self._job is not None:
             self._poll()
         elif (self._vm_seconds >= compile_after() and mode() == "auto"
+              and time.monotonic() >= self._next_try
               and not any(not job.done() for job in _JOBS)):  # one compiler at a time
+            self._next_try = time.monotonic() + 1.0  # (another process may be compiling it)
             self.compile(wait=False)
         return out
 

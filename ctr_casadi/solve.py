@@ -299,28 +299,31 @@ def _feasibility(graph: Graph, w0, par):
 def _continuation(robot, alpha, beta, loads, graph, steps=8):
     """Follow the path from the unloaded robot with all tubes aligned (alpha_i = alpha_1, a
     configuration with a unique, stable equilibrium) to the requested alpha and loads, in
-    ``steps`` Newton solves, each warm-started from the last. The rotations go the short
-    way (relative rotations wrapped to [-pi, pi)): the equations are 2 pi-periodic in each
-    alpha_i, and the long way round may cross a fold (a snap) that the short one avoids."""
-    w = None
+    ``steps`` Newton solves, each warm-started from the last. The equations are 2 pi-periodic
+    in each alpha_i: the rotations go the short way first (relative rotations wrapped to
+    [-pi, pi)), then, if a fold (a snap) stops that path, the way the alpha are written."""
     iters = 0
     aligned = np.full_like(alpha, alpha[0])
-    turn = np.mod(alpha - aligned + np.pi, 2 * np.pi) - np.pi
+    short = np.mod(alpha - aligned + np.pi, 2 * np.pi) - np.pi
+    turns = [short] + ([alpha - aligned] if not np.allclose(short, alpha - aligned) else [])
     num = _numeric(graph)
-    for t in np.linspace(0, 1, steps + 1):
-        par = graph.par.pack(aligned + t * turn, beta, robot.params(), loads.scaled(t).vector())
-        start = np.asarray(num.guess(np.zeros(graph.nz), par)).ravel() if w is None else w
-        w, it, res, _ = _newton(graph, start, par)
-        iters += it
-        if not res <= TOLERANCE:
-            return None, iters
-    if not np.allclose(turn, alpha - aligned):  # the same equilibrium at the requested alpha
-        par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
-        w, it, res, _ = _newton(graph, np.asarray(num.guess(w[:graph.nz], par)).ravel(), par)
-        iters += it
-        if not res <= TOLERANCE:
-            return None, iters
-    return w, iters
+    par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+    for turn in turns:
+        w = None
+        for t in np.linspace(0, 1, steps + 1):
+            par_t = graph.par.pack(aligned + t * turn, beta, robot.params(),
+                                   loads.scaled(t).vector())
+            start = np.asarray(num.guess(np.zeros(graph.nz), par_t)).ravel() if w is None else w
+            w, it, res, _ = _newton(graph, start, par_t)
+            iters += it
+            if not res <= TOLERANCE:
+                break
+        else:  # the path's end is the requested q, up to whole turns: the same equilibrium
+            w, it, res, _ = _newton(graph, np.asarray(num.guess(w[:graph.nz], par)).ravel(), par)
+            iters += it
+            if res <= TOLERANCE:
+                return w, iters
+    return None, iters
 
 
 def _solution(robot, graph: Graph, w, par, alpha, beta, stats, matrix=None) -> Solution:

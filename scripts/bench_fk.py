@@ -560,8 +560,9 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
     rerun = float(np.nanmax(np.linalg.norm(tips - [s.tip_position for s in sols], axis=1)))
     fine = Shooting(max_step=1e-3)
     compile_for(robot, rows, loads, fine)
-    ref = np.array([solve(robot, a, b, loads, method=fine, guess=s).tip_position
-                    for (a, b), s in zip(rows, sols)])
+    refined = [solve(robot, a, b, loads, method=fine, guess=s, raise_on_failure=False)
+               for (a, b), s in zip(rows, sols)]
+    ref = np.array([r.tip_position if r.converged else np.full(3, np.nan) for r in refined])
     err = np.linalg.norm(tips - ref, axis=1)
     # The scipy baseline on the same rows, in this process.
     base = ScipyShooting(robot, loads)
@@ -582,6 +583,7 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
            "scipy_warm_per_solve_s": scipy_warm, "scipy_converged": int(sum(r[2] for r in res)),
            "tip_error_max": float(np.nanmax(err)), "tip_error_median": float(np.nanmedian(err)),
            "rerun_in_process_max_difference": rerun,
+           "not_refined": int(sum(not r.converged for r in refined)),
            "rows_converged": int(sum(r["converged"] == "True" for r in got)),
            "scipy_tip_error_max": float(np.max(scipy_err[same], initial=0.0)),
            "scipy_other_branch_or_failed": int(np.sum(~same))}
@@ -642,7 +644,8 @@ def write_markdown(res, path: Path):
             L.append(f"- {h['kind']} rows: {h['rows_converged']}/{h['rows']} converged, "
                      f"{h['families']} families; tips within {h['tip_error_max']:.1e} m of the "
                      f"high-accuracy solution of the same equilibrium (RK4 at 1e-3 m started "
-                     f"from each row; median {h['tip_error_median']:.1e}); scipy "
+                     f"from each row, {h['not_refined']} rows where that did not converge; "
+                     f"median {h['tip_error_median']:.1e}); scipy "
                      f"baseline {h['scipy_converged']}/{h['scipy_rows']} converged "
                      f"({h['scipy_other_branch_or_failed']} failed or on another equilibrium), "
                      f"tips within {h['scipy_tip_error_max']:.1e} m; scipy warm-started "
