@@ -41,7 +41,20 @@ Fitted parameter groups (``groups``):
     the half-width of each tube's rotational play (`actuation.Backlash`: the tube lags its
     commanded rotation until the command has moved that far back), run over the data's time
     history; fitted for tubes whose alpha varies, kept >= 0 by projecting the steps. It is
-    not a robot-file property: `ctr calibrate` writes it to ``<stem>.actuation.json``.
+    not robot mechanics: `ctr calibrate` writes it to the robot file's ``[actuation]`` table.
+``play``
+    the half-width (m) of each tube's translational play (the play operator on ``beta``),
+    for tubes whose beta varies; kept >= 0; written to ``[actuation]`` as
+    ``translational_play``.
+``sensor``
+    the tracker sensor's offset ``d`` from the tube tip, in the innermost tube's material
+    frame at its distal end (`actuation.Sensor`): the measured point is
+    ``p(L) + R(L) Rz(theta_n(L)) d``; 3 components. ``sensor_axial`` fits only the
+    component along the tip tangent. Written to the robot file's ``[sensor]`` table.
+``gravity``
+    a distributed force (N/m, base frame, uniform along the robot: its weight, in the
+    robot file's stiffness scale, which unloaded data do not fix). Written to the robot
+    file's ``[loads]`` table.
 
 The fit minimises the squared tip position errors ('l2') or, with ``loss='soft-l1'``, about
 the sum of the tip errors; ``tangent_weight`` adds the tip tangents. The standard errors
@@ -61,15 +74,16 @@ import casadi as ca
 import numpy as np
 from tqdm import tqdm
 
-from .actuation import Backlash
+from .actuation import Backlash, Sensor, drz, rz
 from .data import Dataset
 from .errors import InputError
 from .loads import Loads
 from .robot import SECTION_PARAMS, Base, Robot
-from .sensitivity import tip_sensitivity
-from .solve import graph_for, solve
+from .cache import FunctionCache
+from .solve import graph_for, linear_solve, solve
 
-FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "backlash")
+FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "backlash", "play",
+              "sensor", "sensor_axial", "gravity")
 NP = len(SECTION_PARAMS)
 
 
@@ -132,7 +146,7 @@ def _row_error(data: Dataset, k: int, exc: InputError) -> InputError:
                       f"configuration rejected by the robot ({exc.field}: {exc.message})")
 
 
-def _own_graph_guess(robot: Robot, beta, guess, model, method):
+def _own_graph_guess(robot: Robot, beta, guess, model, method, loads=None):
     """``guess`` such that the solve lands on the default-resolution graph of ``beta``.
 
     `solve` keeps a warm start's graph when its resolution is close enough, so a solution's
@@ -142,27 +156,29 @@ def _own_graph_guess(robot: Robot, beta, guess, model, method):
     default graph."""
     if guess is None or guess.graph_key is None:
         return guess
-    key = graph_for(robot, beta, Loads(), model, method).key
+    key = graph_for(robot, beta, Loads() if loads is None else loads, model, method).key
     if guess.graph_key == key:
         return guess
     return replace(guess, graph_key=(None,) + tuple(guess.graph_key[1:]))
 
 
-def solve_rows(robot: Robot, data: Dataset, *, alpha=None, model: str = "multi",
-               method="shooting", guesses=None, first_guess=None, progress: bool = True,
-               desc: str = "solve"):
+def solve_rows(robot: Robot, data: Dataset, *, alpha=None, beta=None, loads: Loads | None = None,
+               model: str = "multi", method="shooting", guesses=None, first_guess=None,
+               progress: bool = True, desc: str = "solve"):
     """Solve every configuration of ``data`` for ``robot``, in order.
 
     Each solve warm-starts from ``guesses[k]`` when given (the same configuration solved
     for nearby parameters), else from the previous row's solution (the physical history;
     the first row from ``first_guess``). A failed warm start is retried cold. ``alpha``
-    (N, n) replaces the data's rotations (e.g. after a backlash model). Returns the list of
-    solutions (``converged`` tells).
+    (N, n) replaces the data's rotations, ``beta`` its translations (e.g. after a play
+    model); ``loads`` act on every row. Returns the list of solutions (``converged`` tells).
     """
     if data.n != robot.n:
         raise InputError("--data", f"'{data.source}' has {data.n} tubes per configuration, the "
                                    f"robot '{robot.name}' has {robot.n}")
     alpha = data.alpha if alpha is None else alpha
+    beta = data.beta if beta is None else beta
+    loads = Loads() if loads is None else loads
     sols, prev = [], first_guess
     for k in tqdm(range(len(data)), desc=desc, unit="row", disable=None if progress else True,
                   leave=False):
@@ -170,8 +186,8 @@ def solve_rows(robot: Robot, data: Dataset, *, alpha=None, model: str = "multi",
         starts = [first] + ([prev] if prev is not None and prev is not first else []) + [None]
         try:
             for start in starts:  # the warm start, the previous row, then cold
-                sol = solve(robot, alpha[k], data.beta[k], model=model, method=method,
-                            guess=_own_graph_guess(robot, data.beta[k], start, model, method),
+                sol = solve(robot, alpha[k], beta[k], loads, model=model, method=method,
+                            guess=_own_graph_guess(robot, beta[k], start, model, method, loads),
                             raise_on_failure=False)
                 if sol.converged:
                     break
@@ -183,11 +199,23 @@ def solve_rows(robot: Robot, data: Dataset, *, alpha=None, model: str = "multi",
     return sols
 
 
-def tips_of(robot: Robot, data: Dataset, sols) -> tuple[np.ndarray, np.ndarray]:
-    """Model tip positions and tangents in the measurement frame, (N, 3) each."""
+def sensor_points(robot: Robot, sols, sensor: Sensor | None) -> np.ndarray:
+    """(N, 3) offset of the measured point from the tip, base frame: R(L) Rz(theta_n(L)) d."""
+    if sensor is None or sensor.is_zero:
+        return np.zeros((len(sols), 3))
+    d = np.asarray(sensor.offset)
+    return np.array([s.R[-1] @ rz(s.twist_tip[robot.n - 1]) @ d if s.converged
+                     else np.full(3, np.nan) for s in sols])
+
+
+def tips_of(robot: Robot, data: Dataset, sols, sensor: Sensor | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Model tip positions (the sensor's point, with ``sensor``) and tangents in the
+    measurement frame, (N, 3) each."""
     Rb = np.asarray(robot.base.rotation)
     tb = np.asarray(robot.base.position)
     p = np.array([s.p[-1] for s in sols]) + np.outer(data.axial_shift, [0, 0, 1])
+    p = p + sensor_points(robot, sols, sensor)
     t = np.array([s.R[-1][:, 2] for s in sols])
     return p @ Rb.T + tb, t @ Rb.T
 
@@ -209,11 +237,18 @@ class ValidationResult:
     seconds: float
     solutions: list = field(repr=False, default_factory=list)
     backlash: Backlash | None = None
+    sensor: Sensor | None = None
+    loads: Loads | None = None
 
     def summary(self) -> dict:
         out = {"robot": self.robot.name, "data": self.data.source, "rows": int(len(self.data)),
                "failed": int((~self.converged).sum()),
                "backlash": None if self.backlash is None else list(self.backlash.alpha),
+               "translational_play": None if self.backlash is None
+               else list(self.backlash.beta_widths),
+               "sensor_offset": None if self.sensor is None else list(self.sensor.offset),
+               "distributed_force": None if self.loads is None
+               else list(self.loads.distributed_force),
                "tip_error": error_stats(self.tip_error)}
         out["tangent_error_deg"] = None if self.tangent_error is None else \
             error_stats(self.tangent_error)
@@ -222,16 +257,20 @@ class ValidationResult:
 
 
 def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
+             sensor: Sensor | None = None, loads: Loads | None = None,
              model: str = "multi", method="shooting", first_guess=None, progress: bool = True,
              desc: str = "validate") -> ValidationResult:
     """Solve every row of ``data`` in time order (warm-started) and compare tips.
-    ``backlash``: the tubes' rotational play (`actuation.Backlash`), run over the data's
-    whole time history."""
+    ``backlash``: the tubes' rotational and translational play (`actuation.Backlash`), run
+    over the data's whole time history; ``sensor``: the measured point's offset from the tip
+    (`actuation.Sensor`); ``loads``: acting on every row (e.g. a fitted weight)."""
     t0 = time.perf_counter()
     alpha = None if backlash is None else backlash.effective_alpha(data)[0]
-    sols = solve_rows(robot, data, alpha=alpha, model=model, method=method,
-                      first_guess=first_guess, progress=progress, desc=desc)
-    pred, tang = tips_of(robot, data, sols)
+    beta = None if backlash is None or not any(backlash.beta) else \
+        backlash.effective_beta(data)[0]
+    sols = solve_rows(robot, data, alpha=alpha, beta=beta, loads=loads, model=model,
+                      method=method, first_guess=first_guess, progress=progress, desc=desc)
+    pred, tang = tips_of(robot, data, sols, sensor)
     ok = np.array([s.converged for s in sols])
     pred[~ok] = np.nan
     tang[~ok] = np.nan
@@ -240,7 +279,7 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     if terr is not None:
         terr[~ok] = np.nan
     return ValidationResult(robot, data, pred, tang, ok, err, terr, time.perf_counter() - t0,
-                            sols, backlash)
+                            sols, backlash, sensor, loads)
 
 
 # --------------------------------------------------------------------------- parametrisation
@@ -273,14 +312,18 @@ def parse_fit(text) -> tuple[str, ...]:
 
 
 class Parametrisation:
-    """The fitted vector ``x = [base (6), rest]`` and its map onto a `Robot`.
+    """The fitted vector ``x = [base (6), mechanics, extras]`` and its map onto a `Robot`.
 
     The base part is a left-multiplied small rotation (re-anchored after every accepted
-    step, so it is 0 at the current iterate) and the translation (m). The rest maps onto
-    ``Robot.params()`` by a CasADi expression (so its Jacobian is AD, exact).
+    step, so it is 0 at the current iterate) and the translation (m). The mechanics map onto
+    ``Robot.params()`` by a CasADi expression (so its Jacobian is AD, exact). The extras
+    (``self.extras``: play widths, sensor offset components, distributed force components)
+    act on the actuation (`actuation`), the measured point (`sensor`) and the loads
+    (`loads`).
     """
 
-    def __init__(self, robot: Robot, groups, data: Dataset, backlash: Backlash | None = None):
+    def __init__(self, robot: Robot, groups, data: Dataset, backlash: Backlash | None = None,
+                 sensor: Sensor | None = None, loads: Loads | None = None):
         self.robot0 = robot
         self.groups = tuple(groups)
         self.notes: list[str] = []
@@ -371,9 +414,15 @@ class Parametrisation:
         theta = ca.vertcat(*syms) if syms else ca.SX(0, 1)
         vec = ca.vertcat(*[v for tube_secs in secs for sec in tube_secs for v in sec])
         self._map = ca.Function("fit_params", [theta], [vec, ca.jacobian(vec, theta)])
-        # Backlash widths act on the actuation, not on Robot.params(): they come last.
+        # The rest acts on the actuation, the measured point or the loads, not on
+        # Robot.params(): play widths, sensor offset, distributed force come last, each
+        # entry ``(kind, index)`` in ``self.extras``.
         self.backlash0 = np.zeros(robot.n) if backlash is None else np.array(backlash.alpha)
-        self.backlash_tubes: list[int] = []
+        self.play0 = np.zeros(robot.n) if backlash is None else \
+            np.array(backlash.beta_widths)
+        self.sensor0 = np.zeros(3) if sensor is None else np.array(sensor.offset)
+        self.force0 = np.zeros(3) if loads is None else np.array(loads.distributed_force)
+        self.extras: list[tuple[str, int]] = []
         if "backlash" in self.groups:
             for i, tube in enumerate(robot.tubes):
                 column = np.unwrap(data.alpha[:, i])
@@ -384,7 +433,32 @@ class Parametrisation:
                 self.params.append(FitParameter(f"backlash.{tube.name}", "backlash", "rad",
                                                 ("deg", 180 / math.pi)))
                 x0.append(float(self.backlash0[i]))
-                self.backlash_tubes.append(i)
+                self.extras.append(("backlash", i))
+        if "play" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                if np.ptp(data.beta[:, i]) <= 1e-9:
+                    self.notes.append(f"translational play of {tube.name} not fitted: its beta "
+                                      "is constant in the training data")
+                    continue
+                self.params.append(FitParameter(f"play.{tube.name}", "play", "m", ("mm", 1e3)))
+                x0.append(float(self.play0[i]))
+                self.extras.append(("play", i))
+        if "sensor" in self.groups and "sensor_axial" in self.groups:
+            raise InputError("--fit", "give sensor (all 3 offset components) or sensor_axial "
+                                      "(the one along the tip tangent), not both")
+        comps = (0, 1, 2) if "sensor" in self.groups else (2,) if "sensor_axial" in \
+            self.groups else ()
+        for c in comps:
+            self.params.append(FitParameter(f"sensor.offset.{'xyz'[c]}", "sensor", "m",
+                                            ("mm", 1e3)))
+            x0.append(float(self.sensor0[c]))
+            self.extras.append(("sensor", c))
+        if "gravity" in self.groups:
+            for c in range(3):
+                self.params.append(FitParameter(f"distributed_force.{'xyz'[c]}", "gravity",
+                                                "N/m", ("N/m", 1.0)))
+                x0.append(float(self.force0[c]))
+                self.extras.append(("gravity", c))
         self.x0 = np.array(x0, dtype=float)
         if not self.params:
             raise InputError("--fit", "nothing to fit")
@@ -402,20 +476,46 @@ class Parametrisation:
         vec, jac = self._map(np.asarray(x[self.n_base:self.n_base + self.n_map], dtype=float))
         return np.asarray(vec).ravel(), np.asarray(jac)
 
+    def _extra(self, x, kind, initial):
+        out = initial.copy()
+        start = self.n_base + self.n_map
+        for k, (kk, i) in enumerate(self.extras):
+            if kk == kind:
+                out[i] = x[start + k]
+        return out
+
     def project(self, x) -> np.ndarray:
-        """``x`` with its bounded entries (the backlash widths, >= 0) clipped to the bounds."""
+        """``x`` with its bounded entries (the play widths, >= 0) clipped to the bounds."""
         x = np.array(x, dtype=float)
         start = self.n_base + self.n_map
-        x[start:] = np.maximum(x[start:], 0.0)
+        for k, (kind, _) in enumerate(self.extras):
+            if kind in ("backlash", "play"):
+                x[start + k] = max(x[start + k], 0.0)
         return x
 
     def backlash(self, x) -> Backlash:
-        """The tubes' backlash at ``x`` (InputError if a width is negative)."""
-        widths = self.backlash0.copy()
-        start = self.n_base + self.n_map
-        for k, i in enumerate(self.backlash_tubes):
-            widths[i] = x[start + k]
-        return Backlash(tuple(widths))
+        """The tubes' rotational and translational play at ``x`` (InputError if a width is
+        negative)."""
+        play = self._extra(x, "play", self.play0)
+        return Backlash(tuple(self._extra(x, "backlash", self.backlash0)),
+                        tuple(play) if any(play) or "play" in self.groups else ())
+
+    def sensor(self, x) -> Sensor:
+        return Sensor(tuple(self._extra(x, "sensor", self.sensor0)))
+
+    def loads(self, x) -> Loads:
+        return Loads(distributed_force=tuple(self._extra(x, "gravity", self.force0)))
+
+    def actuation(self, x, data: Dataset):
+        """(alpha, d alpha / d backlash width, beta, d beta / d play width) at the rows of
+        ``data``, (N, n) each."""
+        bl = self.backlash(x)
+        a, da = bl.effective_alpha(data)
+        if bl.beta:
+            b, db = bl.effective_beta(data)
+        else:
+            b, db = data.beta, np.zeros_like(data.beta)
+        return a, da, b, db
 
     def robot(self, x, base_rotation: np.ndarray) -> Robot:
         """The robot at ``x``; the base rotation is ``exp(x_rot) base_rotation``."""
@@ -451,12 +551,21 @@ class CalibrationResult:
     split: str
     loss: str = "l2"
     backlash: Backlash | None = None
-    """The fitted (or given) rotational play of the tubes; None without one."""
+    """The fitted (or given) rotational and translational play of the tubes; None without."""
+    sensor: Sensor | None = None
+    """The fitted (or given) sensor offset; None without one."""
+    loads: Loads | None = None
+    """The fitted (or given) distributed force; None without one."""
 
     def to_dict(self) -> dict:
         return {"robot": self.robot.name, "groups": list(self.groups), "split": self.split,
                 "fit_rows": self.fit_rows, "loss": self.loss,
                 "backlash": None if self.backlash is None else list(self.backlash.alpha),
+                "translational_play": None if self.backlash is None
+                else list(self.backlash.beta_widths),
+                "sensor_offset": None if self.sensor is None else list(self.sensor.offset),
+                "distributed_force": None if self.loads is None
+                else list(self.loads.distributed_force),
                 "parameters": self.parameters, "notes": self.notes,
                 "sigma": self.sigma, "train": self.train.summary(),
                 "test": None if self.test is None else self.test.summary(),
@@ -467,8 +576,9 @@ class CalibrationResult:
 LOSSES = ("l2", "soft-l1")
 
 
-def _residuals(robot: Robot, data: Dataset, sols, tangent_weight: float):
-    pred, tang = tips_of(robot, data, sols)
+def _residuals(robot: Robot, data: Dataset, sols, tangent_weight: float,
+               sensor: Sensor | None = None):
+    pred, tang = tips_of(robot, data, sols, sensor)
     r = [(pred - data.tip).ravel()]
     if tangent_weight and data.tangent is not None:
         r.append(tangent_weight * (tang - data.tangent).ravel())
@@ -494,10 +604,58 @@ def _robust(r, J, loss: str, scale: float):
     return rho, np.einsum("kij,kjp->kip", M, Jb).reshape(J.shape)
 
 
+_SENS = FunctionCache()
+
+
+def _sensitivity_function(graph) -> ca.Function:
+    """(w, par) -> the Jacobians of the residual and of y = [p(L), vec R(L), theta_n(L)]."""
+    if graph.key not in _SENS:
+        w = ca.SX.sym("w", graph.nw)
+        par = ca.SX.sym("par", graph.par.size)
+        g = graph.residual(w, par)
+        p, R = graph.tip(w, par)
+        theta = graph.nodes(w, par)[3]
+        y = ca.vertcat(p, ca.reshape(R, 9, 1), theta[graph.par.n - 1, theta.shape[1] - 1])
+        _SENS[graph.key] = ca.Function(
+            "calibration_sensitivity", [w, par],
+            [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w), ca.jacobian(y, par)],
+            ["w", "par"], ["g_w", "g_par", "y_w", "y_par"])
+    return _SENS[graph.key]
+
+
+def point_sensitivity(robot: Robot, sol, loads: Loads, sensor: Sensor | None):
+    """IFT sensitivities at ``sol`` (base frame, per unit of each graph parameter):
+    (d measured point / d par (3, npar), d tip tangent / d par (3, npar)). The measured
+    point is ``p(L) + R(L) Rz(theta_n(L)) d``; ``R`` moves by a small rotation ``dphi``
+    (``dR = hat(dphi) R``) and the innermost tube's twist by ``dtheta``."""
+    graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2],
+                      previous=sol.graph_key)  # differentiate the graph that solved it
+    par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
+    out = _sensitivity_function(graph)(w=sol.w, par=par)
+    g_w, g_par = out["g_w"], np.asarray(out["g_par"].full())
+    dw = -np.column_stack([linear_solve(g_w, g_par[:, j]) for j in range(g_par.shape[1])]) \
+        if g_w.size1() > 300 else -np.linalg.solve(g_w.full(), g_par)
+    dy = np.asarray(out["y_par"].full()) + np.asarray(out["y_w"].full()) @ dw
+    dR = dy[3:12].reshape(3, 3, -1, order="F")  # column-major R entries
+    R = sol.R[-1]
+    W = np.einsum("ijk,lj->ilk", dR, R)  # dR R^T = hat(dphi), per parameter
+    rot = 0.5 * np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+    point = dy[:3].copy()
+    if sensor is not None and not sensor.is_zero:
+        d = np.asarray(sensor.offset)
+        theta = sol.twist_tip[robot.n - 1]
+        v = R @ rz(theta) @ d
+        point += -hat(v) @ rot + np.outer(R @ drz(theta) @ d, dy[12])
+    tangent = np.cross(rot, R[:, 2], axis=0)
+    return point, tangent
+
+
 def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangent_weight: float,
-              loads: Loads, progress: bool, alpha_width=None):
+              loads: Loads, progress: bool, alpha_width=None, beta_width=None,
+              sensor: Sensor | None = None):
     """d residual / d x, (3N [+ 3N], p), by IFT/AD sensitivities and the chain rule.
-    ``alpha_width`` (N, n): d effective alpha / d backlash width per row and tube."""
+    ``alpha_width``, ``beta_width`` (N, n): d effective alpha (beta) / d play width per row
+    and tube; ``sensor``: the measured point's offset at ``x``."""
     n = robot.n
     _, dparams = par.robot_params(x)
     Rb = np.asarray(robot.base.rotation)
@@ -506,25 +664,36 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
     Jp = np.zeros((N, 3, par.size))
     Jt = np.zeros((N, 3, par.size))
     k0 = 2 * n
+    kl = 2 * n + len(robot.params())  # the loads; the distributed force at kl + 12..15
+    offsets = sensor_points(robot, sols, sensor)
+    start = par.n_base + par.n_map
     for k, sol in enumerate(tqdm(sols, desc="sensitivities", unit="row", leave=False,
                                  disable=None if progress else True)):
-        sens = tip_sensitivity(robot, sol, loads)
-        S = sens.position[:, k0:k0 + dparams.shape[0]]
-        W = sens.rotation[:, k0:k0 + dparams.shape[0]]
-        p_base = sol.p[-1] + np.array([0, 0, data.axial_shift[k]])
+        P, T = point_sensitivity(robot, sol, loads, sensor)
+        p_base = sol.p[-1] + np.array([0, 0, data.axial_shift[k]]) + offsets[k]
         t_base = sol.R[-1][:, 2]
         if par.n_base:
             Jp[k, :, 0:3] = -hat(Rb @ p_base)
             Jp[k, :, 3:6] = np.eye(3)
             Jt[k, :, 0:3] = -hat(Rb @ t_base)
         if dparams.shape[1]:
-            cols = slice(par.n_base, par.n_base + par.n_map)
-            Jp[k, :, cols] = Rb @ S @ dparams
-            Jt[k, :, cols] = Rb @ np.cross(W @ dparams, t_base, axis=0)
-        for c, i in enumerate(par.backlash_tubes):  # d tip / d alpha_i * d alpha_i / d width_i
-            col = par.n_base + par.n_map + c
-            Jp[k, :, col] = Rb @ sens.position[:, i] * alpha_width[k, i]
-            Jt[k, :, col] = Rb @ np.cross(sens.rotation[:, i], t_base) * alpha_width[k, i]
+            cols = slice(par.n_base, start)
+            Jp[k, :, cols] = Rb @ P[:, k0:k0 + dparams.shape[0]] @ dparams
+            Jt[k, :, cols] = Rb @ T[:, k0:k0 + dparams.shape[0]] @ dparams
+        frame = sol.R[-1] @ rz(sol.twist_tip[n - 1])
+        for c, (kind, i) in enumerate(par.extras):
+            col = start + c
+            if kind == "backlash":  # d tip / d alpha_i * d alpha_i / d width_i
+                Jp[k, :, col] = Rb @ P[:, i] * alpha_width[k, i]
+                Jt[k, :, col] = Rb @ T[:, i] * alpha_width[k, i]
+            elif kind == "play":  # d tip / d beta_i * d beta_i / d width_i
+                Jp[k, :, col] = Rb @ P[:, n + i] * beta_width[k, i]
+                Jt[k, :, col] = Rb @ T[:, n + i] * beta_width[k, i]
+            elif kind == "sensor":
+                Jp[k, :, col] = Rb @ frame[:, i]
+            elif kind == "gravity":
+                Jp[k, :, col] = Rb @ P[:, kl + 12 + i]
+                Jt[k, :, col] = Rb @ T[:, kl + 12 + i]
     J = [Jp.reshape(3 * N, -1)]
     if use_t:
         J.append(tangent_weight * Jt.reshape(3 * N, -1))
@@ -534,7 +703,7 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
 def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = None,
               model: str = "multi", method="shooting", tangent_weight: float = 0.0,
               loss: str = "l2", loss_scale: float = 1e-3, backlash: Backlash | None = None,
-              max_iter: int = 30, tol: float = 1e-6, progress: bool = True, log=None,
+              sensor: Sensor | None = None, loads: Loads | None = None, max_iter: int = 30, tol: float = 1e-6, progress: bool = True, log=None,
               name: str | None = None, split: str = "") -> CalibrationResult:
     """Fit ``groups`` of ``robot`` to the measured tips of ``train`` (Levenberg-Marquardt,
     AD sensitivities); validate the result on ``train`` and ``test``.
@@ -543,7 +712,9 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     (least squares of the tip position errors) or 'soft-l1' (about the sum of the tip errors,
     less pulled by the rows no quasistatic model reproduces; ``loss_scale``, m, is where
     it turns from quadratic to linear). ``backlash``: the tubes' rotational play to start
-    from (fitted with the group 'backlash', else held). ``log`` takes one line of progress
+    from (fitted with the groups 'backlash' and 'play', else held); ``sensor``, ``loads``:
+    the sensor offset and distributed force to start from (fitted with 'sensor' or
+    'sensor_axial', and 'gravity', else held). ``log`` takes one line of progress
     text (default: stderr when ``progress``).
     """
     t_start = time.perf_counter()
@@ -561,14 +732,13 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         raise InputError("--loss-scale", f"must be a number > 0 (m), got {loss_scale!r}")
     if len(train) == 0:
         raise InputError("--data", "no training configurations")
-    par = Parametrisation(robot, groups, train, backlash)
-    loads = Loads()
+    par = Parametrisation(robot, groups, train, backlash, sensor, loads)
     x = par.x0.copy()
     base_rot = np.asarray(robot.base.rotation, dtype=float)
     current = par.robot(x, base_rot)
-    alpha, _ = par.backlash(x).effective_alpha(train)
-    sols = solve_rows(current, train, alpha=alpha, model=model, method=method,
-                      progress=progress, desc="initial solves")
+    alpha, _, beta, _ = par.actuation(x, train)
+    sols = solve_rows(current, train, alpha=alpha, beta=beta, loads=par.loads(x), model=model,
+                      method=method, progress=progress, desc="initial solves")
     ok = np.array([s.converged for s in sols])
     fit_data = train
     if not ok.all():
@@ -580,18 +750,17 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     if 3 * N <= par.size:
         raise InputError("--data", f"{N} configurations cannot determine {par.size} parameters")
 
-    def objective(rob, sol_list, with_jacobian):
-        r = _residuals(rob, fit_data, sol_list, tangent_weight)
+    def objective(rob, sol_list, with_jacobian, xv):
+        r = _residuals(rob, fit_data, sol_list, tangent_weight, par.sensor(xv))
         J = None
         if with_jacobian:
-            _, width = par.backlash(x_eval[0]).effective_alpha(fit_data)
-            J = _jacobian(par, x_eval[0], rob, fit_data, sol_list, tangent_weight, loads,
-                          progress, width)
+            _, a_width, _, b_width = par.actuation(xv, fit_data)
+            J = _jacobian(par, xv, rob, fit_data, sol_list, tangent_weight, par.loads(xv),
+                          progress, a_width, b_width, par.sensor(xv))
         rho, Jrho = _robust(r, J, loss, loss_scale)
         return r, rho, Jrho
 
-    x_eval = [x]
-    r, rho, J = objective(current, sols, True)
+    r, rho, J = objective(current, sols, True, x)
     cost = float(rho @ rho)
     m = rho.size
     history = [{"iteration": 0, "cost": cost, "tip_rms": _tip_rms(r, N),
@@ -616,15 +785,16 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
             predicted = -(2 * g @ step + step @ A @ step)
             try:
                 trial = par.robot(x_new, base_rot)
-                alpha, _ = par.backlash(x_new).effective_alpha(fit_data)
-                trial_sols = solve_rows(trial, fit_data, alpha=alpha, model=model,
-                                        method=method, guesses=sols, progress=progress,
+                alpha, _, beta, _ = par.actuation(x_new, fit_data)
+                trial_sols = solve_rows(trial, fit_data, alpha=alpha, beta=beta,
+                                        loads=par.loads(x_new), model=model, method=method,
+                                        guesses=sols, progress=progress,
                                         desc=f"iteration {it}")
                 good = all(s.converged for s in trial_sols)
             except InputError:
                 good = False  # e.g. a step that breaks the tubes' telescoping
             if good:
-                r_new, rho_new, _ = objective(trial, trial_sols, False)
+                r_new, rho_new, _ = objective(trial, trial_sols, False, x_new)
                 cost_new = float(rho_new @ rho_new)
                 if cost_new < cost:
                     accepted = True
@@ -640,11 +810,10 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
             x_new = x_new.copy()
             x_new[:3] = 0
         x, current, sols, cost = x_new, trial, trial_sols, cost_new
-        x_eval[0] = x
         lam = max(lam / (3 if ratio > 0.25 else 1), 1e-9)
         small = np.max(np.abs(step) / np.maximum(np.abs(x), 1e-3)) < 1e-3
         done = rel < tol or small  # the cost or the parameters stopped moving
-        r, rho, J = objective(current, sols, True)
+        r, rho, J = objective(current, sols, True, x)
         history.append({"iteration": it, "cost": cost, "tip_rms": _tip_rms(r, N),
                         "tip_mean": _tip_mean(r, N), "lambda": lam,
                         "seconds": time.perf_counter() - t_start})
@@ -669,18 +838,23 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
                            "initial": initial, "std_error": float(se[k]),
                            "display_unit": p.display[0], "display_factor": p.display[1]})
     log("validating the calibrated robot (time order, warm-started)")
-    final_backlash = par.backlash(x) if "backlash" in groups or backlash is not None else None
-    train_val = validate(final, train, backlash=final_backlash, model=model, method=method,
+    final_backlash = par.backlash(x) if {"backlash", "play"} & set(groups) or \
+        backlash is not None else None
+    final_sensor = par.sensor(x) if {"sensor", "sensor_axial"} & set(groups) or \
+        sensor is not None else None
+    final_loads = par.loads(x) if "gravity" in groups or loads is not None else None
+    extra = dict(backlash=final_backlash, sensor=final_sensor, loads=final_loads)
+    train_val = validate(final, train, **extra, model=model, method=method,
                          progress=progress, desc="train")
     test_val = None
     if test is not None and len(test):
         last = next((s for s in reversed(train_val.solutions) if s.converged), None)
-        test_val = validate(final, test, backlash=final_backlash, model=model, method=method,
+        test_val = validate(final, test, **extra, model=model, method=method,
                             first_guess=last,
                             progress=progress, desc="held-out")
     return CalibrationResult(final, parameters, groups, par.notes, train_val, test_val, history,
                              math.sqrt(sigma2), time.perf_counter() - t_start, N, split,
-                             loss, final_backlash)
+                             loss, final_backlash, final_sensor, final_loads)
 
 
 def _tip_mean(r, N):

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .actuation import SUFFIX, actuation_path, load_actuation, save_actuation
+from .actuation import SUFFIX, actuation_path, load_actuation
 from .calibrate import (FIT_GROUPS, LOSSES, calibrate, error_stats, format_parameters,
                         parse_fit, validate)
 from .cli import EXIT_NOT_CONVERGED, EXIT_OK, print_json
@@ -16,7 +16,7 @@ from .data import FORMATS, Dataset, load_dataset
 from .discretisation import METHODS
 from .errors import InputError
 from .models import MODELS
-from .robot_file import load_robot, robot_to_toml
+from .robot_file import MeasurementModel, load_measurement_model, load_robot, robot_to_toml
 
 
 def _data_options(p):
@@ -32,10 +32,16 @@ def _data_options(p):
     p.add_argument("--method", default="shooting", choices=list(METHODS))
     p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
     p.add_argument("--actuation", metavar="FILE.json",
-                   help=f"the tubes' rotational backlash (default: ROBOT's <stem>{SUFFIX} "
-                        "next to the robot file, if there is one)")
+                   help="the tubes' rotational backlash from an actuation side file of earlier "
+                        "versions (default: ROBOT's [actuation] table; without one, a "
+                        f"<stem>{SUFFIX} next to the robot file, if there is one)")
     p.add_argument("--no-actuation", action="store_true",
-                   help="ignore any actuation file: commanded rotations are the tubes' own")
+                   help="ignore ROBOT's [actuation] table (and any actuation file): the "
+                        "commanded rotations and translations are the tubes' own")
+    p.add_argument("--no-sensor", action="store_true",
+                   help="ignore ROBOT's [sensor] table: compare the tube tip itself")
+    p.add_argument("--no-loads", action="store_true",
+                   help="ignore ROBOT's [loads] table: solve unloaded")
 
 
 def register(sub):
@@ -159,32 +165,56 @@ def _print_validation(label: str, summary: dict):
     print(f"  tip tangent error   {_deg(summary['tangent_error_deg'])}")
 
 
-def _actuation(args):
-    """(Backlash or None, its file) from --actuation, or ROBOT's own actuation file."""
+def _measurement(args) -> tuple[MeasurementModel, str | None]:
+    """ROBOT's optional tables (less those switched off), and where its play came from:
+    --actuation, the [actuation] table, or a side file of earlier versions."""
+    m = load_measurement_model(args.robot)
+    if args.no_actuation and args.actuation:
+        raise InputError("--actuation", "give --actuation or --no-actuation, not both")
+    backlash, source = m.backlash, "[actuation] table" if m.backlash is not None else None
     if args.no_actuation:
-        if args.actuation:
-            raise InputError("--actuation", "give --actuation or --no-actuation, not both")
-        return None, None
-    path = Path(args.actuation) if args.actuation else actuation_path(args.robot)
-    if path is None:
-        return None, None
-    if not path.is_file():
-        raise InputError("--actuation", f"no such file '{path}'")
-    backlash = load_actuation(path)
-    return backlash, path
+        backlash, source = None, None
+    else:
+        path = Path(args.actuation) if args.actuation else \
+            (actuation_path(args.robot) if backlash is None else None)
+        if path is not None:
+            if not path.is_file():
+                raise InputError("--actuation", f"no such file '{path}'")
+            backlash, source = load_actuation(path), str(path)
+    return MeasurementModel(backlash, None if args.no_sensor else m.sensor,
+                            None if args.no_loads else m.loads), source
+
+
+def _describe(m: MeasurementModel, source) -> list[str]:
+    out = []
+    if m.backlash is not None:
+        out.append(f"rotational backlash (from {source}): "
+                   + ", ".join(f"{math.degrees(v):.2f}" for v in m.backlash.alpha) + " deg")
+        if any(m.backlash.beta):
+            out.append("translational play: "
+                       + ", ".join(f"{1e3 * v:.3f}" for v in m.backlash.beta) + " mm")
+    if m.sensor is not None:
+        out.append("sensor offset (x, y, along the tangent): "
+                   + ", ".join(f"{1e3 * v:.3f}" for v in m.sensor.offset) + " mm")
+    if m.loads is not None:
+        out.append("distributed force (base frame): "
+                   + ", ".join(f"{v:.4g}" for v in m.loads.distributed_force) + " N/m")
+    return out
 
 
 def run_validate(args) -> int:
     robot = load_robot(args.robot)
-    backlash, backlash_file = _actuation(args)
+    meas, backlash_source = _measurement(args)
+    backlash = meas.backlash
     data = _load(args)
     if backlash is not None and len(backlash.alpha) != robot.n:
-        raise InputError("--actuation", f"'{backlash_file}' has {len(backlash.alpha)} backlash "
-                                        f"values, the robot {robot.n} tubes")
-    result = validate(robot, data, backlash=backlash, model=args.model, method=args.method)
+        raise InputError("--actuation", f"'{backlash_source}' has {len(backlash.alpha)} "
+                                        f"backlash values, the robot {robot.n} tubes")
+    result = validate(robot, data, backlash=backlash, sensor=meas.sensor, loads=meas.loads,
+                      model=args.model, method=args.method)
     summary = result.summary()
     summary["model"] = args.model
-    summary["actuation_file"] = None if backlash_file is None else str(backlash_file)
+    summary["actuation_source"] = backlash_source
     if args.plot:
         from .validation_plots import plot_validation
         plot_validation(result, args.plot)
@@ -192,9 +222,8 @@ def run_validate(args) -> int:
         print_json(summary)
     else:
         _print_validation(f"{robot.name} on {data.source}", summary)
-        if backlash is not None:
-            print("  rotational backlash (from " + str(backlash_file) + "): "
-                  + ", ".join(f"{math.degrees(v):.2f}" for v in backlash.alpha) + " deg")
+        for line in _describe(meas, backlash_source):
+            print("  " + line)
         print(f"  {summary['seconds']:.1f} s")
     if summary["failed"]:
         print(f"not converged: {summary['failed']} configurations (lines "
@@ -207,7 +236,7 @@ def run_validate(args) -> int:
 def run_calibrate(args) -> int:
     parse_fit(args.fit)  # a bad --fit fails before any work
     robot = load_robot(args.robot)
-    backlash, _ = _actuation(args)
+    meas, _ = _measurement(args)
     out = Path(args.out)
     if out.suffix != ".toml":
         raise InputError("--out", f"must be a .toml robot file, got '{args.out}'")
@@ -228,36 +257,33 @@ def run_calibrate(args) -> int:
     name = args.name or out.stem
     result = calibrate(robot, fit_rows, args.fit, test=test, model=args.model,
                        method=args.method, tangent_weight=args.tangent_weight, loss=args.loss,
-                       loss_scale=args.loss_scale, backlash=backlash, max_iter=args.max_iter,
-                       name=name, split=split)
+                       loss_scale=args.loss_scale, backlash=meas.backlash, sensor=meas.sensor,
+                       loads=meas.loads, max_iter=args.max_iter, name=name, split=split)
     # The reported training error is over every training row, not only the fitted ones.
     if args.fit_every > 1:
-        train_val = validate(result.robot, train, backlash=result.backlash, model=args.model,
+        train_val = validate(result.robot, train, backlash=result.backlash,
+                             sensor=result.sensor, loads=result.loads, model=args.model,
                              method=args.method, desc="train (all rows)")
         result = _with_train(result, train_val)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(_header(args, robot, result) + robot_to_toml(result.robot) + "\n")
+    measurement = MeasurementModel(result.backlash, result.sensor, result.loads)
+    out.write_text(_header(args, robot, result) + robot_to_toml(result.robot, measurement)
+                   + "\n")
     side = out.with_name(out.stem + SUFFIX)
-    if result.backlash is not None:
-        save_actuation(result.backlash, side,
-                       f"Rotational backlash (play half-width, rad, per tube outermost first) "
-                       f"of the robot '{name}', fitted by ctr calibrate with {out.name}; "
-                       f"ctr validate applies it to the commanded rotations in time order.")
-    elif side.is_file():
-        side.unlink()  # a stale actuation file would silently change validate's results
+    if side.is_file() and result.backlash is None:
+        side.unlink()  # a stale side file of an earlier version would change validate's results
     if args.plot and result.test is not None:
         from .validation_plots import plot_validation
         plot_validation(result.test, args.plot, title=f"{name}: held-out rows")
     if args.json:
         report = result.to_dict()
         report["out"] = str(out)
-        report["actuation_file"] = str(side) if result.backlash is not None else None
         print_json(report)
     else:
         print(f"calibrated {robot.name} -> {out} ({result.seconds:.0f} s, "
               f"{len(result.history) - 1} iterations, loss {result.loss})")
-        if result.backlash is not None:
-            print(f"rotational backlash -> {side}")
+        for line in _describe(measurement, "the fit"):
+            print(line)
         print(f"split: {split}")
         print("fitted values +- standard errors (Gauss-Newton covariance):")
         print("\n".join(format_parameters(result.parameters)))
@@ -281,6 +307,9 @@ def _command(args) -> str:
     defaults = {"rows": None, "every": 1, "model": "multi", "method": "shooting",
                 "train_fraction": 0.7, "fit_every": 1, "tangent_weight": 0.0, "loss": "l2",
                 "loss_scale": 1e-3, "max_iter": 30, "name": None, "actuation": None}
+    for flag in ("no_sensor", "no_loads"):
+        if getattr(args, flag):
+            parts.append(f"--{flag.replace('_', '-')}")
     for key, default in defaults.items():
         value = getattr(args, key)
         if value != default:
@@ -311,10 +340,24 @@ def _header(args, robot, result) -> str:
     if result.backlash is not None:
         lines += ["# rotational backlash (play half-width per tube): "
                   + ", ".join(f"{math.degrees(v):.3f}" for v in result.backlash.alpha)
-                  + " deg,",
-                  f"# stored in {Path(args.out).stem}{SUFFIX} (robot files have no actuation "
-                  "table yet); ctr validate",
-                  "# applies it when that file sits next to this one."]
+                  + " deg"]
+        if any(result.backlash.beta):
+            lines += ["# translational play (half-width per tube): "
+                      + ", ".join(f"{1e3 * v:.3f}" for v in result.backlash.beta) + " mm"]
+    if result.sensor is not None:
+        lines += ["# sensor offset (innermost tube's frame; x, y, along the tangent): "
+                  + ", ".join(f"{1e3 * v:.3f}" for v in result.sensor.offset) + " mm"]
+    if result.loads is not None:
+        lines += ["# distributed force (base frame): "
+                  + ", ".join(f"{v:.4g}" for v in result.loads.distributed_force) + " N/m"]
+    tables = [(t, f) for t, f, v in (("[actuation]", "--no-actuation", result.backlash),
+                                      ("[sensor]", "--no-sensor", result.sensor),
+                                      ("[loads]", "--no-loads", result.loads)) if v is not None]
+    if tables:
+        lines += [f"# (the {', '.join(t for t, _ in tables)} table{'s' * (len(tables) > 1)} "
+                  f"below: ctr validate applies {'them' if len(tables) > 1 else 'it'}; "
+                  f"{', '.join(f for _, f in tables)} switch{'es' * (len(tables) == 1)} "
+                  f"{'them' if len(tables) > 1 else 'it'} off)"]
     lines.append("# fitted values +- standard errors (display units):")
     lines += ["#" + line[1:] for line in format_parameters(result.parameters)]
     lines += [f"# note: {n}" for n in result.notes]

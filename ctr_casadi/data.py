@@ -66,6 +66,9 @@ class Dataset:
     """(rows of the file, n) alpha of every data row of the file, in time order: the
     actuation history that `rows` index into (hysteresis models need all of it, also when
     this dataset is a subsample)."""
+    history_beta: np.ndarray = field(default=None, repr=False)
+    """(rows of the file, n) beta of every data row of the file, in time order (as
+    ``history_alpha``)."""
 
     def __post_init__(self):
         if self.axial_shift is None:
@@ -75,6 +78,11 @@ class Dataset:
                            np.nan)
             full[self.rows] = self.alpha
             object.__setattr__(self, "history_alpha", full)
+        if self.history_beta is None:
+            full = np.full((int(self.rows.max()) + 1 if len(self.rows) else 0, self.beta.shape[1]),
+                           np.nan)
+            full[self.rows] = self.beta
+            object.__setattr__(self, "history_beta", full)
 
     def __len__(self) -> int:
         return len(self.rows)

@@ -8,25 +8,52 @@ and ``curvature``). Stiffness comes from geometry and material
 ``torsional_stiffness`` or ``poisson_ratio``); a section may override any
 tube-level stiffness field. ``I = pi (OD^4 - ID^4) / 64``, ``J = 2 I``,
 ``G = E / (2 (1 + nu))`` (MODEL.md "A tube").
+
+Optional tables hold what a calibration fits beyond the mechanics (`MeasurementModel`,
+read by `load_measurement_model`; `load_robot` validates them and returns the mechanics):
+
+``[actuation]``
+    ``backlash`` (rad) and ``translational_play`` (m): the half-width of the play of each
+    tube's rotation and translation, one value per tube, outermost first
+    (`actuation.Backlash`).
+``[sensor]``
+    ``offset`` (m): the measured point's offset from the tube tip in the innermost tube's
+    frame at its distal end, ``[x, y, along the tip tangent]`` (`actuation.Sensor`).
+``[loads]``
+    ``distributed_force`` (N/m, base frame): a load on every configuration, e.g. the
+    robot's weight (`ctr validate` and `ctr calibrate` apply it; `ctr solve` takes loads
+    from its options only).
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from .actuation import Backlash, Sensor
 from .errors import InputError
+from .loads import Loads
 from .robot import Base, Robot, Section, Tube
 
 STIFFNESS_KEYS = ("outer_diameter", "inner_diameter", "youngs_modulus", "poisson_ratio",
                   "shear_modulus", "bending_stiffness", "torsional_stiffness")
 TUBE_KEYS = ("name", "length", "curved_length", "curvature", "section") + STIFFNESS_KEYS
 SECTION_KEYS = ("length", "curvature") + STIFFNESS_KEYS
-TOP_KEYS = ("name", "tube", "base")
+TOP_KEYS = ("name", "tube", "base", "actuation", "sensor", "loads")
+
+
+@dataclass(frozen=True)
+class MeasurementModel:
+    """The optional tables of a robot file: each None when the file has none."""
+
+    backlash: Backlash | None = None
+    sensor: Sensor | None = None
+    loads: Loads | None = None
 
 
 def shipped_robots() -> list[str]:
@@ -35,12 +62,12 @@ def shipped_robots() -> list[str]:
                   if p.name.endswith(".toml"))
 
 
-def load_robot(source: str | Path) -> Robot:
-    """Load a robot from a TOML file path or the name of a shipped robot."""
+def _robot_text(source: str | Path) -> tuple[str, str]:
+    """(text, default name) of a robot file path or shipped robot name."""
     path = Path(source)
     if path.suffix != ".toml" and str(source) in shipped_robots():
-        text = resources.files("ctr_casadi.robots").joinpath(f"{source}.toml").read_text()
-        return parse_robot(text, name=str(source))
+        return (resources.files("ctr_casadi.robots").joinpath(f"{source}.toml").read_text(),
+                str(source))
     if not path.is_file():
         raise InputError("ROBOT", f"no robot file '{source}' (give a .toml path or one of the "
                                   f"shipped robots: {', '.join(shipped_robots())})")
@@ -51,22 +78,88 @@ def load_robot(source: str | Path) -> Robot:
                                   f"{exc.reason} at byte {exc.start}") from None
     except OSError as exc:
         raise InputError("ROBOT", f"cannot read '{source}': {exc.strerror or exc}") from None
-    return parse_robot(text, name=path.stem)
+    return text, path.stem
+
+
+def load_robot(source: str | Path) -> Robot:
+    """Load a robot from a TOML file path or the name of a shipped robot."""
+    text, name = _robot_text(source)
+    return parse_robot(text, name=name)
+
+
+def load_measurement_model(source: str | Path) -> MeasurementModel:
+    """The ``[actuation]``, ``[sensor]`` and ``[loads]`` tables of a robot file (path or
+    shipped name), validated."""
+    text, name = _robot_text(source)
+    return parse_measurement_model(text, name=name)
+
+
+def _toml(text: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError("robot file", f"malformed TOML: {exc}") from None
 
 
 def parse_robot(text: str, *, name: str = "robot") -> Robot:
     """Parse robot-file text; raises `InputError` naming the field on any problem."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError("robot file", f"malformed TOML: {exc}") from None
+    data = _toml(text)
     _check_keys(data, TOP_KEYS, "robot file")
     tubes_data = data.get("tube")
     if not isinstance(tubes_data, list) or not tubes_data:
         raise InputError("tube", "the robot file needs one [[tube]] table per tube, outermost first")
     tubes = tuple(_parse_tube(t, i) for i, t in enumerate(tubes_data, start=1))
     base = _parse_base(data["base"]) if "base" in data else Base()
+    _parse_measurement(data, len(tubes))  # validated here too: a bad table fails on load
     return Robot(tubes=tubes, name=str(data.get("name", name)), base=base)
+
+
+def parse_measurement_model(text: str, *, name: str = "robot") -> MeasurementModel:
+    """The optional tables of robot-file text (the tubes are validated as well)."""
+    robot = parse_robot(text, name=name)
+    return _parse_measurement(_toml(text), robot.n)
+
+
+def _number_list(value, where: str, size: int, *, nonnegative=False) -> tuple[float, ...]:
+    if not (isinstance(value, list) and len(value) == size and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+        raise InputError(where, f"must be a list of {size} numbers, got {value!r}")
+    out = tuple(float(v) for v in value)
+    if not all(math.isfinite(v) for v in out):
+        raise InputError(where, f"must be finite, got {list(out)}")
+    if nonnegative and any(v < 0 for v in out):
+        raise InputError(where, f"must be >= 0 (a play half-width), got {list(out)}")
+    return out
+
+
+def _parse_measurement(data: dict, n: int) -> MeasurementModel:
+    backlash = sensor = loads = None
+    if "actuation" in data:
+        table = data["actuation"]
+        _check_keys(table, ("backlash", "translational_play"), "actuation")
+        if not table:
+            raise InputError("actuation", "give backlash (rad) and/or translational_play (m), "
+                                          "one value per tube")
+        alpha = _number_list(table.get("backlash", [0.0] * n), "actuation.backlash", n,
+                             nonnegative=True)
+        beta = _number_list(table["translational_play"], "actuation.translational_play", n,
+                            nonnegative=True) if "translational_play" in table else ()
+        backlash = Backlash(alpha, beta)
+    if "sensor" in data:
+        table = data["sensor"]
+        _check_keys(table, ("offset",), "sensor")
+        if "offset" not in table:
+            raise InputError("sensor.offset", "missing (3 numbers, m: x, y, along the tip "
+                                              "tangent, in the innermost tube's frame)")
+        sensor = Sensor(_number_list(table["offset"], "sensor.offset", 3))
+    if "loads" in data:
+        table = data["loads"]
+        _check_keys(table, ("distributed_force",), "loads")
+        if "distributed_force" not in table:
+            raise InputError("loads.distributed_force", "missing (3 numbers, N/m, base frame)")
+        loads = Loads(distributed_force=_number_list(table["distributed_force"],
+                                                     "loads.distributed_force", 3))
+    return MeasurementModel(backlash, sensor, loads)
 
 
 def _check_keys(table: dict, allowed: tuple[str, ...], where: str) -> None:
@@ -211,12 +304,26 @@ def _parse_base(data: dict) -> Base:
     return Base(position=position, rotation=tuple(tuple(float(v) for v in r) for r in rot))
 
 
-def robot_to_toml(robot: Robot) -> str:
-    """Write a robot as a sectioned robot file (the form `parse_robot` reads back exactly)."""
+def robot_to_toml(robot: Robot, measurement: MeasurementModel | None = None) -> str:
+    """Write a robot (and the optional tables of ``measurement``) as a sectioned robot file
+    (the form `parse_robot` and `parse_measurement_model` read back exactly)."""
     lines = [f'name = "{robot.name}"', ""]
     if not robot.base.is_identity:
         lines += ["[base]", f"position = {list(robot.base.position)!r}",
                   f"rotation = {[list(r) for r in robot.base.rotation]!r}", ""]
+    m = measurement or MeasurementModel()
+    if m.backlash is not None:
+        lines += ["[actuation]  # play half-widths per tube, outermost first",
+                  f"backlash = {list(m.backlash.alpha)!r}  # rad"]
+        if m.backlash.beta:
+            lines.append(f"translational_play = {list(m.backlash.beta)!r}  # m")
+        lines.append("")
+    if m.sensor is not None:
+        lines += ["[sensor]  # innermost tube's frame at its tip: x, y, along the tangent",
+                  f"offset = {list(m.sensor.offset)!r}  # m", ""]
+    if m.loads is not None:
+        lines += ["[loads]  # base frame, on every configuration",
+                  f"distributed_force = {list(m.loads.distributed_force)!r}  # N/m", ""]
     for tube in robot.tubes:
         lines += ["[[tube]]", f'name = "{tube.name}"']
         if tube.outer_diameter is not None:

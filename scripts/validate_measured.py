@@ -8,8 +8,12 @@ history):
 
 1. ``ha_dupont`` (nominal) in the data's own frame;
 2. the nominal robot with only its base registered (6 rigid DOF fitted on the training rows);
-3. ``ha_dupont_calibrated`` as shipped (written by ``ctr calibrate``; see its header), with
-   and without its rotational backlash file.
+3. ``ha_dupont_calibrated`` as shipped (written by ``ctr calibrate``; see its header): its
+   mechanics alone, then with the tables of its robot file added one at a time
+   (``[actuation]`` rotational backlash, translational play, ``[sensor]`` offset,
+   ``[loads]``), the last of these rows being the shipped robot with all of them;
+4. alternatives calibrated the same way but not shipped (robot files in results/validation/,
+   e.g. ``ha_dupont_calibrated_sensor_axial.toml``), with all their tables.
 
 Figures: cumulative tip-error distributions on the held-out rows, measured against predicted
 tips for the calibrated robot, error along the rows. README.md: the table, the literature
@@ -27,9 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from ctr_casadi import load_robot
-from ctr_casadi.actuation import actuation_path, load_actuation
+from ctr_casadi.actuation import Backlash
 from ctr_casadi.calibrate import calibrate, error_stats, validate
 from ctr_casadi.data import load_dataset
+from ctr_casadi.robot_file import load_measurement_model
 from ctr_casadi.validation_plots import (plot_error_distributions, plot_tips_3d,
                                          plot_validation)
 
@@ -37,11 +42,11 @@ REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "ha_dupont" / "measured_train.txt"
 
 
-def evaluate(robot, train, test, backlash=None):
+def evaluate(robot, train, test, **extra):
     t0 = time.perf_counter()
-    tr = validate(robot, train, backlash=backlash, desc="train")
+    tr = validate(robot, train, **extra, desc="train")
     last = next(s for s in reversed(tr.solutions) if s.converged)
-    te = validate(robot, test, backlash=backlash, first_guess=last, desc="held-out")
+    te = validate(robot, test, **extra, first_guess=last, desc="held-out")
     return tr, te, time.perf_counter() - t0
 
 
@@ -79,17 +84,38 @@ def main():
         time.perf_counter() - t0
     rows["nominal, base registered"] = (registered.train, registered.test, None)
     calibrated = load_robot("ha_dupont_calibrated")
-    backlash_file = actuation_path("ha_dupont_calibrated")
-    backlash = load_actuation(backlash_file) if backlash_file else None
-    rows["calibrated, mechanics only (no backlash)"] = evaluate(calibrated, train, test)
-    if backlash is not None:
-        rows["calibrated + rotational backlash (shipped)"] = evaluate(calibrated, train, test,
-                                                                      backlash)
+    meas = load_measurement_model("ha_dupont_calibrated")
+    steps = []  # the robot file's tables, added one at a time
+    if meas.backlash is not None:
+        steps.append(("rotational backlash", {"backlash": Backlash(meas.backlash.alpha)}))
+        if any(meas.backlash.beta):
+            steps.append(("translational play", {"backlash": meas.backlash}))
+    if meas.sensor is not None:
+        steps.append(("sensor offset", {"sensor": meas.sensor}))
+    if meas.loads is not None:
+        steps.append(("distributed force", {"loads": meas.loads}))
+    rows["calibrated, mechanics only"] = evaluate(calibrated, train, test)
+    extra, label = {}, "calibrated"
+    for k, (what, add) in enumerate(steps):
+        extra = {**extra, **add}
+        label += f" + {what}"
+        rows[label + (" (shipped)" if k == len(steps) - 1 else "")] = \
+            evaluate(calibrated, train, test, **extra)
+    backlash = meas.backlash
+    shipped = list(rows)[-1]
+    for path in sorted(out.glob("ha_dupont_calibrated_*.toml")):
+        alt, alt_meas = load_robot(path), load_measurement_model(path)
+        what = [w for w, v in (("rotational backlash", alt_meas.backlash),
+                               ("sensor offset", alt_meas.sensor),
+                               ("distributed force", alt_meas.loads)) if v is not None]
+        rows[f"not shipped: calibrated + {' + '.join(what)} (`{path.name}`)"] = evaluate(
+            alt, train, test, backlash=alt_meas.backlash, sensor=alt_meas.sensor,
+            loads=alt_meas.loads)
     for name, (_, _, seconds) in rows.items():
         if seconds is not None:
             timing[f"validation of all {len(data)} rows: {name}"] = seconds
 
-    final = list(rows)[-1]
+    final = shipped
     tr_final, te_final, _ = rows[final]
     plot_error_distributions({k: v[1].tip_error for k, v in rows.items()},
                              out / "error_distribution_heldout.png",
@@ -112,7 +138,7 @@ def main():
     summary["timing_s"] = timing
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     _readme(out, data, train, test, rows, registered, calibrated, backlash, diff, pairs,
-            timing)
+            timing, shipped)
     print(f"wrote {out}")
 
 
@@ -134,8 +160,88 @@ def _rows_figure(rows, data, path):
     plt.close(fig)
 
 
+def _choices(out) -> list[str]:
+    """The README section on the inner-split choices (scripts/calibration_choices.py)."""
+    files = sorted(out.glob("choices_fit_end_*.json"), key=lambda p: -int(p.stem.split("_")[-1]))
+    lines = ["## Choices, on inner splits of the training rows", ""]
+    if not files:
+        return lines + ["(run `python scripts/calibration_choices.py` to fill this in)"]
+    splits = [json.loads(p.read_text()) for p in files]
+    lines += ["`python scripts/calibration_choices.py --fit-end K` (`" + "`, `".join(
+        p.name for p in files) + "`): fitted on training rows 0..K-1 (every 4th row), "
+        "validated on rows K-639, after the fitted rows; nothing here looks at the held-out "
+        "rows 640-913. Mean tip position error (mm) and mean tip tangent error (deg) on the "
+        "inner validation rows, and the fitted values that are not mechanics, with the inner "
+        "tube's beta offset they trade with (+- standard error; first split).", ""]
+    heads = ["K = " + p.stem.split("_")[-1] for p in files]
+    lines += ["| variant | " + " | ".join(f"{h}: position | {h}: tangent" for h in heads)
+              + " | fitted (first split) |", "|---|" + "---|---|" * len(splits) + "---|"]
+    for tag, c in splits[0].items():
+        par = c["parameters"]
+        shown = []
+        for name, p in par.items():
+            if name.startswith(("sensor.", "play.", "distributed_force.")) or \
+                    name == "beta_offset.inner":
+                f, unit = (1.0, "N/m") if p["unit"] == "N/m" else (1e3, "mm")
+                shown.append(f"{name} {f * p['value']:.2f} +- {f * p['std_error']:.2f} {unit}")
+        errs = []
+        for s_ in splits:
+            if tag in s_:
+                errs += [f"{1e3 * s_[tag]['inner_heldout_tip_error']['mean']:.2f}",
+                         f"{s_[tag]['inner_heldout_tangent_error_deg']['mean']:.1f}"]
+            else:
+                errs += ["-", "-"]
+        lines.append(f"| {c['label']} | " + " | ".join(errs) + f" | {'; '.join(shown)} |")
+    first = splits[0]
+
+    def tan(tag):
+        return first[tag]["inner_heldout_tangent_error_deg"]["mean"] if tag in first else math.nan
+
+    def val(tag, name, key="value"):
+        p = first.get(tag, {}).get("parameters", {}).get(name)
+        return math.nan if p is None else 1e3 * p[key]
+
+    def sd(tag, name):
+        return val(tag, name, "std_error")
+
+    def delta(tag, ref, which="inner_heldout_tip_error"):
+        """The change of the mean error from ``ref`` to ``tag`` on each split (mm)."""
+        return ", ".join(f"{1e3 * (s_[tag][which]['mean'] - s_[ref][which]['mean']):+.2f}"
+                         for s_ in splits if tag in s_ and ref in s_) + " mm"
+
+    lines += [
+        "", "Earlier checks on the first split (mechanics + rotational backlash): fitting "
+        "everything jointly 2.48 mm; mechanics first, then the backlash alone 2.91 mm; the "
+        "soft-l1 loss 2.39 mm; tangents weighted in (0.02 m/rad) 2.58 mm.",
+        "",
+        "Read with the tangents, the sensor offset along the tube is not what its name says. "
+        f"Fitted on positions alone it comes out {-val('+sensor_axial', 'sensor.offset.z'):.1f} "
+        "mm *behind* the tip, with the inner tube moved "
+        f"{val('+sensor_axial', 'beta_offset.inner'):.1f} mm out (against "
+        f"{val('mechanics+backlash', 'beta_offset.inner'):.1f} mm without it) and curved more: "
+        "the measured point then lands closer, but the tip tangent is off the measured "
+        f"sensor axis by {tan('+sensor_axial'):.1f} deg on the validation rows (against "
+        f"{tan('mechanics+backlash'):.1f} deg without it). Fitted with the tangents weighted "
+        f"in, the same offset is {val('+sensor_axial tangents', 'sensor.offset.z'):.2f} +- "
+        f"{sd('+sensor_axial tangents', 'sensor.offset.z'):.2f} mm, zero within its standard "
+        "error, and the position gain is gone (validation error against the shipped model: "
+        f"{delta('+sensor_axial tangents', 'mechanics+backlash')} on the two splits). It trades "
+        "geometry for position; it is not kept (the robot file fitted that way is kept as "
+        "`ha_dupont_calibrated_sensor_axial.toml`, its held-out figures are in the table "
+        "above). The 3D offset fits an unphysical lateral offset of several mm and "
+        "generalises worse; the translational play fits to "
+        f"{val('+play', 'play.inner'):.2f} +- {sd('+play', 'play.inner'):.2f} mm and changes the "
+        f"validation error by {delta('+play', 'mechanics+backlash')}; the distributed force "
+        "changes the error on the fitted rows by "
+        f"{delta('+gravity', 'mechanics+backlash', 'fit_tip_error')} and on the validation "
+        f"rows by {delta('+gravity', 'mechanics+backlash')} (added to the sensor offset: "
+        f"{delta('+sensor_axial+gravity', '+sensor_axial')}): not a gain. Shipped: the joint least-squares fit of the "
+        "mechanics and the rotational backlash, as before, now in one robot file."]
+    return lines
+
+
 def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff, pairs,
-            timing):
+            timing, shipped):
     header = [line[2:] for line in
               (REPO / "ctr_casadi" / "robots" / "ha_dupont_calibrated.toml").read_text()
               .splitlines() if line.startswith("# ")]
@@ -143,7 +249,7 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
     rv = np.array([reg[f"base.rotation.{c}"]["value"] for c in "xyz"])
     tv = np.array([reg[f"base.position.{c}"]["value"] for c in "xyz"])
     length = 1e3 * np.mean([np.linalg.norm(t) for t in data.tip])
-    te_mean = 1e3 * rows[list(rows)[-1]][1].summary()["tip_error"]["mean"]
+    te_mean = 1e3 * rows[shipped][1].summary()["tip_error"]["mean"]
     lines = [
         "# Validation on the measured Ha & Dupont robot",
         "",
@@ -179,8 +285,8 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "registration (rotation about 3 deg, translation about 8 mm), as does the authors' own "
         "model output; published calibrated mechanics models of concentric tube robots reach "
         f"about 1.5-3 % of robot length (here the tip is {length:.0f} mm from the base on "
-        f"average: {0.015 * length:.1f}-{0.03 * length:.1f} mm). The last robot's held-out "
-        f"mean is {100 * te_mean / length:.2f} % of it.",
+        f"average: {0.015 * length:.1f}-{0.03 * length:.1f} mm). The shipped robot's "
+        f"held-out mean is {100 * te_mean / length:.2f} % of it.",
         "",
         "## How the calibrated robot was made",
         "",
@@ -188,20 +294,24 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         *header,
         "```",
         "",
-        "The fit is Levenberg-Marquardt on the tip positions of the training rows; the "
-        "Jacobian comes from the IFT/AD sensitivities of every forward solution "
-        "(`sensitivity.tip_sensitivity`) chained onto the fitted parameters (the map from "
-        "fitted parameters to the robot's parameter vector is a CasADi expression, "
-        "differentiated by AD; the backlash derivative is carried through the play "
-        "recursion): no finite differences. Standard errors are from sigma^2 (J^T J)^-1 and "
-        "assume independent residuals; the residuals here are model error, correlated along "
-        "the trajectory, so they are lower bounds.",
+        "The fit is Levenberg-Marquardt on the measured points of the training rows; the "
+        "Jacobian comes from the IFT/AD sensitivities of every forward solution (tip "
+        "position, tip frame and the inner tube's tip twist, `calibrate.point_sensitivity`) "
+        "chained onto the fitted parameters (the map from fitted parameters to the robot's "
+        "parameter vector is a CasADi expression, differentiated by AD; the backlash "
+        "derivative is carried through the play recursion): no finite differences. Standard "
+        "errors are from sigma^2 (J^T J)^-1 and assume independent residuals; the residuals "
+        "here are model error, correlated along the trajectory, so they are lower bounds.",
         "",
-        "Choices checked on an inner split of the training rows only (rows 0-447 fitted on "
-        "every 4th row, 448-639 validated; held-out mean tip error): fitting everything "
-        "jointly 2.48 mm; mechanics first, then the backlash alone 2.91 mm; the soft-l1 loss "
-        "2.39 mm; tangents weighted in (0.02 m/rad) 2.58 mm. The joint least-squares fit was "
-        "kept (the soft-l1 gain is within the spread between splits).",
+        "The rotational backlash is the robot file's `[actuation]` table (`ctr validate` "
+        "applies it; `--no-actuation` switches it off). `ctr calibrate` can also fit a sensor "
+        "offset (`--fit ...,sensor` or `sensor_axial`: the tracker measures "
+        "`p(L) + R(L) Rz(theta_3(L)) d`, `d` in the inner tube's frame at its tip; the "
+        "`[sensor]` table), the inner tube's translational play (`play`; "
+        "`[actuation] translational_play`) and a distributed force (`gravity`; `[loads]`). "
+        "None of them is in the shipped robot; the next section says why.",
+        "",
+        *_choices(out),
         "",
         "## What limits the error",
         "",
@@ -215,21 +325,25 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "one-parameter-per-tube model captures"
         + (f": {', '.join(f'{math.degrees(v):.1f}' for v in backlash.alpha)} deg half-width "
            "per tube" if backlash is not None else "")
-        + "; the rest (friction between the tubes, which depends on the shape, and "
-          "translational hysteresis) is not modelled.",
+        + "; a translational play of the inner tube is not supported by the data (it fits "
+          "to 0, see the choices above); the rest (friction between the tubes, which depends "
+          "on the shape) is not modelled.",
         "- **Identifiability.** Curvatures, stiffness ratios and Poisson's ratio trade off "
         "against each other and against the base pose (see the standard errors and the "
         "correlations they imply); fits on different time blocks land on different, equally "
         "good combinations, so held-out errors vary by a few tenths of a mm with the split.",
         "- **Model.** The robot is solved unloaded: gravity on the tubes (of the order of a "
         "millimetre of sag at full extension for plausible tube stiffnesses; the data fix no "
-        "absolute stiffness), the sensor and its cable, and "
+        "absolute stiffness) was tried as a fitted distributed force and improved the fitted "
+        "rows but not the inner held-out ones (see the choices above); the sensor's cable and "
         "clearance between the tubes are not modelled; each curved section has one constant "
-        "precurvature.",
+        "precurvature. A sensor offset from the tube tip was tried (see the choices above) and "
+        "is not supported by the measured orientations.",
         "- **Measurement.** The tangent error stays near 4 deg after calibration while the "
         "position error halves: the sensor's X axis is probably not mounted exactly along the "
         "tube. Tangents are therefore not fitted by default (weighting them in made the "
-        "held-out position error worse).",
+        "held-out position error worse), but they are the check on any fitted quantity that "
+        "moves the tip along the tube (the sensor offset above).",
         "",
         "## Runtimes",
         "",
@@ -255,6 +369,10 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "- `summary.json`: every number above (SI).",
         "- `calibration_report.json`: the `ctr calibrate --json` report that wrote the shipped "
         "robot (parameters, standard errors, iterations).",
+        "- `choices_fit_end_448.json`, `choices_fit_end_320.json`: the inner-split choices "
+        "(`scripts/calibration_choices.py`).",
+        "- `ha_dupont_calibrated_sensor_axial.toml`: the not-shipped calibration with the "
+        "sensor offset along the tangent (`[sensor]` table), for comparison.",
         "",
     ]
     (out / "README.md").write_text("\n".join(lines))

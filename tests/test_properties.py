@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
-from ctr_casadi import ConvergenceError, InputError, Loads, parse_robot, solve
+from ctr_casadi import ConvergenceError, InputError, Loads, compiled, parse_robot, solve
 from ctr_casadi.robot_file import TUBE_KEYS
 from robot_text import robot_toml, run_cli
 
@@ -175,14 +175,25 @@ def test_zero_load_equals_unloaded(data):
     tubes = data.draw(robots())
     robot = parse_robot(robot_toml(tubes))
     alpha, beta = data.draw(valid_q([t["length"] for t in tubes]))
-    try:
-        free = solve(robot, alpha, beta)
-    except ConvergenceError:
-        assume(False)
     zero = Loads(tip_force=(0.0, 0.0, 0.0), tip_moment=(0.0, 0.0, 0.0),
                  distributed_force=(0.0, 0.0, 0.0), distributed_moment=(0.0, 0.0, 0.0),
                  tip_frame=data.draw(st.booleans()))
-    loaded = solve(robot, alpha, beta, zero)
+    # Bit-for-bit equality needs the same numerics for both solves: no background
+    # compilation may switch a family from the VM to compiled code between them.
+    compiled.wait_for_compilations()
+    saved = os.environ.get("CTR_CASADI_COMPILE")
+    os.environ["CTR_CASADI_COMPILE"] = "never"
+    try:
+        try:
+            free = solve(robot, alpha, beta)
+        except ConvergenceError:
+            assume(False)
+        loaded = solve(robot, alpha, beta, zero)
+    finally:
+        if saved is None:
+            os.environ.pop("CTR_CASADI_COMPILE")
+        else:
+            os.environ["CTR_CASADI_COMPILE"] = saved
     for name in ("s", "p", "R", "n", "m", "u", "theta", "u_z", "twist_base", "twist_tip"):
         assert np.array_equal(getattr(free, name), getattr(loaded, name), equal_nan=True), name
     assert np.allclose(free.n, 0, atol=1e-10) and np.allclose(free.m, 0, atol=1e-10)
