@@ -77,11 +77,6 @@ def event_position(ev: Event, beta, section_lengths, point_s):
     return pos
 
 
-def make_layout(structure, beta, section_lengths, point_s) -> Layout:
-    """The layout for numeric ``beta``, section lengths (per tube) and point positions."""
-    return layout_and_segments(structure, beta, section_lengths, point_s)[0]
-
-
 @lru_cache(maxsize=32)
 def _candidates(structure: tuple[int, ...], n_point: int) -> tuple[Event, ...]:
     """Every event: section ends, outer tubes first, then point forces."""
