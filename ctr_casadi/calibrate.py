@@ -80,7 +80,8 @@ from .errors import InputError
 from .loads import Loads
 from .robot import SECTION_PARAMS, Base, Robot
 from .cache import FunctionCache
-from .solve import graph_for, linear_solve, solve
+from .sensitivity import implicit_derivative, rotation_rates
+from .solve import graph_for, solve
 
 FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "backlash", "play",
               "sensor", "sensor_axial", "gravity")
@@ -220,6 +221,15 @@ def tips_of(robot: Robot, data: Dataset, sols, sensor: Sensor | None = None
     return p @ Rb.T + tb, t @ Rb.T
 
 
+def _measurement_fields(backlash: Backlash | None, sensor: Sensor | None,
+                        loads: Loads | None) -> dict:
+    """The measurement model's values for JSON (None where there is none)."""
+    return {"backlash": None if backlash is None else list(backlash.alpha),
+            "translational_play": None if backlash is None else list(backlash.beta_widths),
+            "sensor_offset": None if sensor is None else list(sensor.offset),
+            "distributed_force": None if loads is None else list(loads.distributed_force)}
+
+
 @dataclass(frozen=True, eq=False)
 class ValidationResult:
     """Model against measurement, row by row (SI: m, deg)."""
@@ -243,12 +253,7 @@ class ValidationResult:
     def summary(self) -> dict:
         out = {"robot": self.robot.name, "data": self.data.source, "rows": int(len(self.data)),
                "failed": int((~self.converged).sum()),
-               "backlash": None if self.backlash is None else list(self.backlash.alpha),
-               "translational_play": None if self.backlash is None
-               else list(self.backlash.beta_widths),
-               "sensor_offset": None if self.sensor is None else list(self.sensor.offset),
-               "distributed_force": None if self.loads is None
-               else list(self.loads.distributed_force),
+               **_measurement_fields(self.backlash, self.sensor, self.loads),
                "tip_error": error_stats(self.tip_error)}
         out["tangent_error_deg"] = None if self.tangent_error is None else \
             error_stats(self.tangent_error)
@@ -560,12 +565,7 @@ class CalibrationResult:
     def to_dict(self) -> dict:
         return {"robot": self.robot.name, "groups": list(self.groups), "split": self.split,
                 "fit_rows": self.fit_rows, "loss": self.loss,
-                "backlash": None if self.backlash is None else list(self.backlash.alpha),
-                "translational_play": None if self.backlash is None
-                else list(self.backlash.beta_widths),
-                "sensor_offset": None if self.sensor is None else list(self.sensor.offset),
-                "distributed_force": None if self.loads is None
-                else list(self.loads.distributed_force),
+                **_measurement_fields(self.backlash, self.sensor, self.loads),
                 "parameters": self.parameters, "notes": self.notes,
                 "sigma": self.sigma, "train": self.train.summary(),
                 "test": None if self.test is None else self.test.summary(),
@@ -631,15 +631,9 @@ def point_sensitivity(robot: Robot, sol, loads: Loads, sensor: Sensor | None):
     graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2],
                       previous=sol.graph_key)  # differentiate the graph that solved it
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
-    out = _sensitivity_function(graph)(w=sol.w, par=par)
-    g_w, g_par = out["g_w"], np.asarray(out["g_par"].full())
-    dw = -np.column_stack([linear_solve(g_w, g_par[:, j]) for j in range(g_par.shape[1])]) \
-        if g_w.size1() > 300 else -np.linalg.solve(g_w.full(), g_par)
-    dy = np.asarray(out["y_par"].full()) + np.asarray(out["y_w"].full()) @ dw
-    dR = dy[3:12].reshape(3, 3, -1, order="F")  # column-major R entries
+    dy = implicit_derivative(_sensitivity_function(graph)(w=sol.w, par=par))
     R = sol.R[-1]
-    W = np.einsum("ijk,lj->ilk", dR, R)  # dR R^T = hat(dphi), per parameter
-    rot = 0.5 * np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+    rot = rotation_rates(dy[3:12].reshape(3, 3, -1, order="F"), R)  # R column-major
     point = dy[:3].copy()
     if sensor is not None and not sensor.is_zero:
         d = np.asarray(sensor.offset)

@@ -60,19 +60,25 @@ def tip_sensitivity(robot: Robot, sol: Solution, loads: Loads | None = None) -> 
     graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2],
                       previous=sol.graph_key)  # differentiate the graph that solved it
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
-    out = _sensitivity_function(graph)(w=sol.w, par=par)
+    dy = implicit_derivative(_sensitivity_function(graph)(w=sol.w, par=par))
+    rot = rotation_rates(dy[3:12].reshape(3, 3, -1, order="F"), sol.R[-1])  # R column-major
+    return TipSensitivity(dy[:3], rot, graph)
+
+
+def implicit_derivative(out: dict) -> np.ndarray:
+    """d y / d par at a solution, by the implicit function theorem on g(w, par) = 0:
+    ``y_par - y_w g_w^-1 g_par``, from a Function's outputs ``g_w, g_par, y_w, y_par``."""
     g_w, g_par = out["g_w"], np.asarray(out["g_par"].full())
     dw = -np.column_stack([linear_solve(g_w, g_par[:, j]) for j in range(g_par.shape[1])]) \
         if g_w.size1() > 300 else -np.linalg.solve(g_w.full(), g_par)
-    dy = np.asarray(out["y_par"].full()) + np.asarray(out["y_w"].full()) @ dw
-    dR = dy[3:].reshape(3, 3, -1, order="F")  # column-major R entries
-    R = sol.R[-1]
-    rot = np.empty((3, dy.shape[1]))
-    for j in range(dy.shape[1]):
-        W = dR[:, :, j] @ R.T  # = hat(d phi)
-        rot[:, j] = [W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]
-    rot /= 2
-    return TipSensitivity(dy[:3], rot, graph)
+    return np.asarray(out["y_par"].full()) + np.asarray(out["y_w"].full()) @ dw
+
+
+def rotation_rates(dR: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(3, k): the small rotations d phi_j of the frame ``R`` with ``dR_j = hat(d phi_j) R``
+    (``dR``: (3, 3, k) derivatives of R)."""
+    W = np.einsum("ijk,lj->ilk", dR, R)  # dR_j R^T = hat(d phi_j)
+    return 0.5 * np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
 
 
 def jacobian_and_compliance(robot: Robot, sol: Solution, loads: Loads | None = None) -> dict:
