@@ -79,8 +79,7 @@ from .data import Dataset
 from .errors import InputError
 from .loads import Loads
 from .robot import SECTION_PARAMS, Base, Robot
-from .cache import FunctionCache
-from .sensitivity import implicit_derivative, rotation_rates
+from .sensitivity import _sensitivity_function, implicit_derivative, rotation_rates
 from .solve import graph_for, solve
 
 FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "backlash", "play",
@@ -602,25 +601,6 @@ def _robust(r, J, loss: str, scale: float):
     proj = np.einsum("ki,kj->kij", e, e) / (2 * q)[:, None, None]
     M = (np.eye(3)[None] - proj) * f[:, None, None]
     return rho, np.einsum("kij,kjp->kip", M, Jb).reshape(J.shape)
-
-
-_SENS = FunctionCache()
-
-
-def _sensitivity_function(graph) -> ca.Function:
-    """(w, par) -> the Jacobians of the residual and of y = [p(L), vec R(L), theta_n(L)]."""
-    if graph.key not in _SENS:
-        w = ca.SX.sym("w", graph.nw)
-        par = ca.SX.sym("par", graph.par.size)
-        g = graph.residual(w, par)
-        p, R = graph.tip(w, par)
-        theta = graph.nodes(w, par)[3]
-        y = ca.vertcat(p, ca.reshape(R, 9, 1), theta[graph.par.n - 1, theta.shape[1] - 1])
-        _SENS[graph.key] = ca.Function(
-            "calibration_sensitivity", [w, par],
-            [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w), ca.jacobian(y, par)],
-            ["w", "par"], ["g_w", "g_par", "y_w", "y_par"])
-    return _SENS[graph.key]
 
 
 def point_sensitivity(robot: Robot, sol, loads: Loads, sensor: Sensor | None):

@@ -18,8 +18,18 @@ class SolverStats:
     message: str = ""
 
 
+class _TipTangent:
+    """``tip_tangent`` of a result with a ``tip_rotation``."""
+
+    @property
+    def tip_tangent(self) -> np.ndarray:
+        """Unit tip tangent (third column of R(L), normalised against integrator drift)."""
+        t = self.tip_rotation[:, 2]
+        return t / np.linalg.norm(t)
+
+
 @dataclass(frozen=True, eq=False)
-class Solution:
+class Solution(_TipTangent):
     """A solved (or, with ``converged=False``, attempted) equilibrium. Arrays are numpy;
     positions in the robot's base frame unless noted."""
 
@@ -70,12 +80,6 @@ class Solution:
         return self.base_rotation @ self.R[-1]
 
     @property
-    def tip_tangent(self) -> np.ndarray:
-        """Unit tip tangent (third column of R(L), normalised against integrator drift)."""
-        t = self.tip_rotation[:, 2]
-        return t / np.linalg.norm(t)
-
-    @property
     def positions(self) -> np.ndarray:
         """Centreline in the output frame."""
         return self.p @ self.base_rotation.T + self.base_position
@@ -102,7 +106,7 @@ class Solution:
 
 
 @dataclass(frozen=True, eq=False)
-class TipSolution:
+class TipSolution(_TipTangent):
     """The tip pose of a solved (or, with ``converged=False``, attempted) equilibrium,
     without the shape: what `solve_tip` returns for batches and loops over many ``q``.
     The equilibrium and its tolerance are those of `solve`; positions in the output
@@ -122,9 +126,3 @@ class TipSolution:
     graph_key: object = None
     newton_matrix: np.ndarray | None = field(default=None, repr=False)
     """As `Solution.newton_matrix`."""
-
-    @property
-    def tip_tangent(self) -> np.ndarray:
-        """Unit tip tangent (third column of R(L))."""
-        t = self.tip_rotation[:, 2]
-        return t / np.linalg.norm(t)

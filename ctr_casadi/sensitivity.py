@@ -26,12 +26,15 @@ _SENS = FunctionCache()
 
 
 def _sensitivity_function(graph: Graph) -> ca.Function:
+    """(w, par) -> the Jacobians of the residual g and of the outputs
+    y = [p(L); vec R(L) (column-major); theta_n(L), the innermost tube's twist at the tip]."""
     if graph.key not in _SENS:
         w = ca.SX.sym("w", graph.nw)
         par = ca.SX.sym("par", graph.par.size)
         g = graph.residual(w, par)
         p, R = graph.tip(w, par)
-        y = ca.vertcat(p, ca.reshape(R, 9, 1))
+        theta = graph.nodes(w, par)[3]
+        y = ca.vertcat(p, ca.reshape(R, 9, 1), theta[graph.par.n - 1, theta.shape[1] - 1])
         _SENS[graph.key] = ca.Function(
             "tip_sensitivity", [w, par],
             [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w), ca.jacobian(y, par)],

@@ -159,12 +159,10 @@ def _equilibrium(robot, alpha, beta, loads, graph: Graph, par, guess):
         if res_cold < res:
             w, res, how, matrix = w_cold, res_cold, "newton (cold start)", m_cold
     if not res <= TOLERANCE:  # continuation first: a few ms, where IPOPT takes ~0.5 s
-        w_ct, it_ct = _continuation(robot, alpha, beta, loads, graph)
+        w_ct, it_ct, res_ct = _continuation(robot, alpha, beta, loads, graph)
         iters += it_ct
-        if w_ct is not None:
-            res_ct = _residual(graph, w_ct, par)
-            if res_ct < res:
-                w, res, how, matrix = w_ct, res_ct, "newton+continuation", None
+        if res_ct < res:
+            w, res, how, matrix = w_ct, res_ct, "newton+continuation", None
     if not res <= TOLERANCE:
         w_ip, it_ip = _feasibility(graph, w0, par)
         iters += it_ip
@@ -299,9 +297,11 @@ def _feasibility(graph: Graph, w0, par):
 def _continuation(robot, alpha, beta, loads, graph, steps=8):
     """Follow the path from the unloaded robot with all tubes aligned (alpha_i = alpha_1, a
     configuration with a unique, stable equilibrium) to the requested alpha and loads, in
-    ``steps`` Newton solves, each warm-started from the last. The equations are 2 pi-periodic
-    in each alpha_i: the rotations go the short way first (relative rotations wrapped to
-    [-pi, pi)), then, if a fold (a snap) stops that path, the way the alpha are written."""
+    ``steps`` Newton solves, each warm-started from the last: ``(w, iterations, max |g|)``
+    at the requested q (``(None, iterations, inf)`` if no path gets there). The equations
+    are 2 pi-periodic in each alpha_i: the rotations go the short way first (relative
+    rotations wrapped to [-pi, pi)), then, if a fold (a snap) stops that path, the way the
+    alpha are written."""
     iters = 0
     aligned = np.full_like(alpha, alpha[0])
     short = np.mod(alpha - aligned + np.pi, 2 * np.pi) - np.pi
@@ -322,8 +322,8 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8):
             w, it, res, _ = _newton(graph, np.asarray(num.guess(w[:graph.nz], par)).ravel(), par)
             iters += it
             if res <= TOLERANCE:
-                return w, iters
-    return None, iters
+                return w, iters, res
+    return None, iters, np.inf
 
 
 def _solution(robot, graph: Graph, w, par, alpha, beta, stats, matrix=None) -> Solution:
