@@ -142,6 +142,7 @@ def run_batch(rows: list[dict], out: str | Path, fields: list[str],
     state = None
     synced = time.monotonic()
     with out.open("a", newline="") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
         for row in progress(rows[done:], desc=desc, unit="row", initial=done, total=len(rows),
                             leave=False):
             try:
@@ -154,7 +155,7 @@ def run_batch(rows: list[dict], out: str | Path, fields: list[str],
                 result = {**row, "converged": False,
                           "error": f"internal error: {type(exc).__name__}: {exc}"}
             counts["converged" if _converged(result) else "failed"] += 1
-            fh.write(_line(fields, result))
+            writer.writerow([_one_line(result.get(k, "")) for k in fields])
             fh.flush()
             if time.monotonic() - synced >= SYNC_SECONDS:
                 os.fsync(fh.fileno())

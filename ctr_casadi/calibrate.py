@@ -70,10 +70,10 @@ import sys
 import time
 from dataclasses import dataclass, field, replace
 
-import casadi as ca
 import numpy as np
 from tqdm import tqdm
 
+from ._casadi import ca
 from .actuation import Backlash, Sensor, drz, rz
 from .data import Dataset
 from .errors import InputError

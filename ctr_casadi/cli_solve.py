@@ -120,8 +120,6 @@ def _print_text(sol):
 
 
 def _row_loads(row: dict, default: Loads) -> Loads:
-    if not any(key.startswith(tuple(LOAD_COLUMNS)) for key in row if key):
-        return default
     values = {}
     for name in ("tip_force", "tip_moment", "distributed_force"):
         base = getattr(default, name)
@@ -141,14 +139,18 @@ def _batch(robot, loads, args) -> int:
     fields = header + [c for c in ("x", "y", "z", "converged", "iterations", "error")
                        if c not in header]
 
+    alpha_columns, beta_columns = needed[:robot.n], needed[robot.n:]
+    row_loads = any(key.startswith(tuple(LOAD_COLUMNS)) for key in header)
+
     def evaluate(row, previous):
         if row.get(None):
             raise InputError("row", f"has {len(row[None])} more cell(s) than the header of "
                                     f"'{args.batch}' (a decimal comma?); one value per column")
-        alpha = [number(row, c) for c in iter_columns("alpha", robot.n)]
-        beta = [number(row, c) for c in iter_columns("beta", robot.n)]
-        sol = solve_tip(robot, alpha, beta, _row_loads(row, loads), model=args.model,
-                        method=args.method, guess=previous, raise_on_failure=False)
+        alpha = [number(row, c) for c in alpha_columns]
+        beta = [number(row, c) for c in beta_columns]
+        sol = solve_tip(robot, alpha, beta, _row_loads(row, loads) if row_loads else loads,
+                        model=args.model, method=args.method, guess=previous,
+                        raise_on_failure=False)
         out = {**row, "converged": sol.converged, "iterations": sol.solver.iterations,
                "error": "" if sol.converged else sol.solver.message}
         if sol.converged:

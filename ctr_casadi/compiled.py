@@ -1,7 +1,8 @@
 """Fast numerics for the forward solve: looped graphs, compiled to C, cached on disk.
 
 `solve` evaluates a graph through its `Graph.numeric` (``residual``, ``residual_jacobian``,
-``guess``, ``nodes``, ``tip``: numpy in, numpy out) via CasADi function buffers, about 1 us
+``guess``, ``nodes``, ``tip``: numpy in, numpy out) via CasADi function buffers (compiled
+libraries: through ctypes, without importing casadi), about 1 us
 of overhead per call instead of ~80 us for a plain ``Function`` call.
 
 **Families.** For the default condensed shooting (`Shooting(condensed=True)`) the numerics
@@ -24,7 +25,7 @@ Other discretisations run the graph's own functions on the VM.
 disables it) holds per family ``<family>.json`` (metadata), ``<family>.casadi`` (the
 serialized VM functions, written when the family is first made) and, once compiled,
 ``<family>_<compiler>.so`` (the functions as C from CasADi's ``CodeGenerator``, built with
-the system C compiler). The family name hashes the family, the CasADi version
+the system C compiler). The family name hashes the family, the CasADi installation
 and the source of the modules that build graphs; the library name adds the compiler, its
 flags and the platform. A process that finds them builds no SX graph: it loads the library
 (milliseconds) or the serialized functions (tens of ms), and a graph's unrolled SX
@@ -63,9 +64,9 @@ import time
 from dataclasses import fields, replace
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .discretisation import Shooting, rk4
 from .graph import N_LOAD, Graph, ParLayout, _load_dict
 from .models import make_model
@@ -77,6 +78,7 @@ BUILD_LOG: list[dict] = []
 CAPACITIES = (5, 7, 10)
 _SOURCES = ("graph.py", "discretisation.py", "models.py", "layout.py", "robot.py", "compiled.py")
 _FINGERPRINT: list[str] = []
+_CASADI: list[str] = []
 _FAMILIES: dict = {}
 _JOBS: list["_Job"] = []
 _WARNED: set = set()
@@ -131,6 +133,20 @@ def _fingerprint() -> str:
     return _FINGERPRINT[0]
 
 
+def _casadi_identity() -> str:
+    """The installed CasADi (its extension module's path, size and time), found without
+    importing it: a process that only loads compiled libraries never imports casadi."""
+    if not _CASADI:
+        import importlib.util
+        origin = Path(importlib.util.find_spec("casadi").origin).parent / "_casadi.so"
+        try:
+            st = origin.stat()
+            _CASADI.append(f"{origin}:{st.st_size}:{st.st_mtime_ns}")
+        except OSError:  # another layout of the package: its version (imports it)
+            _CASADI.append(ca.__version__)
+    return _CASADI[0]
+
+
 def family_of(layout, model_name: str, method, intervals) -> tuple | None:
     """The family ``(layout, model, capacity)`` of a graph key, or None when the key has no
     looped form (not condensed shooting, or more steps per segment than the capacity)."""
@@ -145,7 +161,7 @@ def family_of(layout, model_name: str, method, intervals) -> tuple | None:
 
 def family_hash(family: tuple) -> str:
     """The name of a family (its functions, metadata and serialized VM form in the cache)."""
-    text = json.dumps({"family": repr(family), "casadi": ca.__version__,
+    text = json.dumps({"family": repr(family), "casadi": _casadi_identity(),
                        "source": _fingerprint()}, sort_keys=True)
     return "ctr_" + hashlib.sha256(text.encode()).hexdigest()[:24]
 
@@ -224,10 +240,9 @@ def _say(text: str):
 class _Evaluator:
     """Fast numpy evaluation of a Function with dense outputs (through FunctionBuffer)."""
 
-    def __init__(self, f: ca.Function, check: bool = True):
+    def __init__(self, f: ca.Function):
         f = self.dense(f)
         self.f = f
-        self.check = check  # the return code (~3 us; generated C code only fails on malloc)
         self.sizes_in = [f.nnz_in(i) for i in range(f.n_in())]
         self.shapes = [(f.size1_out(i), f.size2_out(i)) for i in range(f.n_out())]
         self.names = f.name_out()
@@ -270,10 +285,82 @@ class _Evaluator:
             except ValueError:  # a column (n, 1)
                 dst[:] = np.ravel(a)
         trigger()
-        if self.check and buf.ret():
+        if buf.ret():
             raise RuntimeError(f"evaluation of {self.f.name()} failed")
         return [o.copy() if c == 1 else o.copy().reshape((c, r)).T
                 for o, (r, c) in zip(outs, self.shapes)]
+
+
+class _LibraryFunction:
+    """One function of a compiled family library, called through ctypes on persistent numpy
+    buffers (the generated C API: ``f(arg, res, iw, w, mem)``, ``f_work``, ``f_sparsity_*``):
+    what `_Evaluator` does for a CasADi ``Function``, without importing casadi."""
+
+    def __init__(self, lib, name: str):
+        import ctypes
+        self.name, self._lib = name, lib
+        ptr = ctypes.POINTER
+        self._fn = getattr(lib, name)
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [ptr(ptr(ctypes.c_double)), ptr(ptr(ctypes.c_double)),
+                             ptr(ctypes.c_longlong), ptr(ctypes.c_double), ctypes.c_int]
+        for suffix in ("_n_in", "_n_out"):
+            getattr(lib, name + suffix).restype = ctypes.c_longlong
+        for suffix in ("_sparsity_in", "_sparsity_out"):
+            f = getattr(lib, name + suffix)
+            f.restype, f.argtypes = ptr(ctypes.c_longlong), [ctypes.c_longlong]
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        getattr(lib, name + "_work")(*[ctypes.byref(v) for v in sizes])
+        n_arg, n_res, n_iw, n_w = (v.value for v in sizes)
+
+        def shape(sp):  # CasADi's compressed column format; [nrow, ncol, 1]: dense
+            nrow, ncol = sp[0], sp[1]
+            if sp[2] != 1 and sp[2 + ncol] != nrow * ncol:
+                raise ValueError(f"{name}: sparse arguments are not supported")
+            return nrow, ncol
+        self.shapes_in = [shape(getattr(lib, name + "_sparsity_in")(i))
+                          for i in range(getattr(lib, name + "_n_in")())]
+        self.shapes = [shape(getattr(lib, name + "_sparsity_out")(i))
+                       for i in range(getattr(lib, name + "_n_out")())]
+        self._ins = [np.empty(r * c) for r, c in self.shapes_in]
+        self._outs = [np.empty(r * c) for r, c in self.shapes]
+        as_ptr = lambda a: a.ctypes.data_as(ptr(ctypes.c_double))  # noqa: E731
+        self._arg = (ptr(ctypes.c_double) * max(n_arg, 1))(*map(as_ptr, self._ins))
+        self._res = (ptr(ctypes.c_double) * max(n_res, 1))(*map(as_ptr, self._outs))
+        self._iw = (ctypes.c_longlong * max(n_iw, 1))()
+        self._w = (ctypes.c_double * max(n_w, 1))()
+        getattr(lib, name + "_incref")()
+        self._mem = getattr(lib, name + "_checkout")()
+        self._lock = threading.Lock()  # one set of buffers: one call at a time
+
+    def __call__(self, *args):
+        with self._lock:
+            for i, (dst, a) in enumerate(zip(self._ins, args)):
+                if isinstance(a, float) and dst.size == 1:
+                    dst[0] = a
+                    continue
+                if getattr(a, "size", -1) != dst.size:  # a list, or the wrong size
+                    a = np.ravel(a)
+                    if a.size != dst.size:
+                        raise ValueError(f"{self.name}: input {i} has {a.size} values, "
+                                         f"needs {dst.size}")
+                try:
+                    dst[:] = a
+                except ValueError:  # a column (n, 1)
+                    dst[:] = np.ravel(a)
+            if self._fn(self._arg, self._res, self._iw, self._w, self._mem):
+                raise RuntimeError(f"evaluation of {self.name} failed")
+            return [o.copy() if c == 1 else o.copy().reshape((c, r)).T
+                    for o, (r, c) in zip(self._outs, self.shapes)]
+
+
+def _library_functions(so: Path, names: dict) -> dict:
+    """The family functions ``names`` (key: C name) of the compiled library ``so``."""
+    import ctypes
+    lib = ctypes.CDLL(str(so))
+    if getattr(lib, f"{so.stem}_casadi_int_size")() != ctypes.sizeof(ctypes.c_longlong):
+        raise OSError(f"{so}: casadi_int is not a C long long")
+    return {k: _LibraryFunction(lib, c) for k, c in names.items()}
 
 
 class Family:
@@ -283,8 +370,11 @@ class Family:
                  backend: str, path: Path | None = None):
         self.family, self.name, self.meta = family, name, meta
         self.backend, self.path = backend, path
-        self._vm_functions = functions if backend == "vm" else None  # to generate C from
-        self._fn = {k: _Evaluator(f, check=backend == "vm") for k, f in functions.items()}
+        # ``functions``: CasADi Functions on the VM (kept to generate C from), or a compiled
+        # library's `_LibraryFunction`s.
+        self._vm_functions = functions if backend == "vm" else None
+        self._fn = functions if backend == "compiled" else \
+            {k: _Evaluator(f) for k, f in functions.items()}
         self._vm_seconds = 0.0
         self._next_try = 0.0  # when a VM call may next try to compile (or find a library)
         self._job: _Job | None = None
@@ -309,8 +399,12 @@ class Family:
         job = self._job
         if job is not None and job.done():
             self._job = None
-            if job.ok():
-                self._fn = {k: _Evaluator(f, check=False) for k, f in job.functions().items()}
+            try:
+                library = _library_functions(job.so, job.names) if job.ok() else None
+            except (OSError, AttributeError, ValueError):  # a damaged library
+                library = None
+            if library is not None:
+                self._fn = library
                 self.backend, self.path = "compiled", job.so
             else:
                 self.compile_failed = True
@@ -333,8 +427,7 @@ class Family:
         if not so.is_file():
             return False
         try:
-            self._fn = {k: _Evaluator(ca.external(c, str(so)), check=False)
-                        for k, c in self.meta["functions"].items()}
+            self._fn = _library_functions(so, self.meta["functions"])
         except Exception:  # noqa: BLE001 - a damaged library: compile a new one
             return False
         self.backend, self.path = "compiled", so
@@ -402,8 +495,8 @@ class Numeric:
         ``(w, inv, max |g| (inf if not finite), iterations, tip position, tip rotation)``."""
         w, inv, g, its, tip = self.family.call("quasi_newton", w, inv.ravel(order="F"), par,
                                                self.steps, tol)
-        gmax = float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
-        return w, inv, gmax, int(its[0]), tip[:3], tip[3:].reshape(3, 3).T
+        gmax = float(np.abs(g).max())  # NaN propagates: reported as inf
+        return w, inv, gmax if gmax <= np.inf else np.inf, int(its[0]), tip[:3], tip[3:].reshape(3, 3).T
 
     def nodes(self, w, par) -> dict:
         m = self.family.call("nodes", w, par, self.steps)[0][:, self.node_index]
@@ -623,8 +716,8 @@ def _load_family(fam: tuple) -> Family | None:
             so = found[-1] if found else None
     if so is not None and so.is_file():
         try:
-            functions = {k: ca.external(c, str(so)) for k, c in meta["functions"].items()}
-            return Family(fam, name, functions, meta, backend="compiled", path=so)
+            return Family(fam, name, _library_functions(so, meta["functions"]), meta,
+                          backend="compiled", path=so)
         except Exception:  # noqa: BLE001 - a damaged library: fall back to the VM form
             pass
     try:
@@ -690,9 +783,6 @@ class _Job:
                 _say(f"compiling {self.info['what']} failed ({err}); using the CasADi VM")
             shutil.rmtree(self.tmp, ignore_errors=True)
         return self._result
-
-    def functions(self) -> dict:
-        return {k: ca.external(cname, str(self.so)) for k, cname in self.names.items()}
 
 
 def wait_for_compilations(timeout: float | None = None):

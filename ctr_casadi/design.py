@@ -90,9 +90,9 @@ import math
 import time
 from dataclasses import dataclass, replace
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .discretisation import Shooting
 from .errors import InputError
 from .graph import Graph, _load_dict

@@ -17,12 +17,14 @@ a jump and never across it.
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .errors import InputError
 
 
@@ -197,7 +199,13 @@ def make_method(method) -> Shooting | Collocation:
         return method
     if method not in METHODS:
         raise InputError("method", f"unknown method '{method}'; allowed: {', '.join(METHODS)}")
-    return METHODS[method]()
+    return _default_method(method)
+
+
+@lru_cache(maxsize=None)
+def _default_method(name: str) -> Shooting | Collocation:
+    """One default strategy object per name (they are immutable)."""
+    return METHODS[name]()
 
 
 def _positive_int(obj, *names):
@@ -219,10 +227,8 @@ _COUNTS = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256]
 
 def _rounded_count(x: float) -> int:
     """The smallest count in 1, 2, 3, 4, 6, 8, 12, ... that is >= x."""
-    for c in _COUNTS:
-        if c >= x - 1e-9:
-            return c
-    return int(np.ceil(x))
+    i = bisect_left(_COUNTS, x - 1e-9)
+    return _COUNTS[i] if i < len(_COUNTS) else int(np.ceil(x))
 
 
 def _poly_mul(a, b):

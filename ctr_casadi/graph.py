@@ -15,9 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import lru_cache
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .discretisation import Problem
 from .layout import Layout, event_position
 from .models import make_model

@@ -17,9 +17,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .errors import ConvergenceError, InputError
 from .graph import Graph
 from .loads import Loads, check_actuation

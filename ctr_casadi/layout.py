@@ -88,34 +88,42 @@ def _candidates(structure: tuple[int, ...], n_point: int) -> tuple[Event, ...]:
 _LAYOUTS: dict = {}  # one Layout object per distinct layout (cheap hashing and equality)
 
 
-def layout_and_segments(structure, beta, section_lengths, point_s
+@lru_cache(maxsize=64)
+def _section_ends(section_lengths: tuple[tuple[float, ...], ...]) -> tuple[float, ...]:
+    """Every section's distal end relative to its tube's proximal end, outer tubes first."""
+    return tuple(end for lengths in section_lengths for end in accumulate(lengths))
+
+
+def layout_and_segments(structure: tuple[int, ...], beta, section_lengths: tuple, point_s
                         ) -> tuple[Layout, list[float]]:
-    """The layout for numeric ``beta`` and the arc length of each of its segments."""
-    structure = tuple(structure)
-    n = len(structure)
-    candidates = _candidates(structure, len(point_s))
-    positions = [float(b) + end for b, lengths in zip(beta, section_lengths)
-                 for end in accumulate(lengths)] + [float(s) for s in point_s]
-    n_sections = sum(structure)
-    length = max(positions[:n_sections])
+    """The layout for numeric ``beta`` and the arc length of each of its segments
+    (``section_lengths``: per tube, a tuple of its section lengths, as
+    `Robot.section_lengths`). On every solve's path: plain floats, no numpy."""
+    n_point = len(point_s)
+    candidates = _candidates(structure, n_point)
+    beta = beta.tolist() if hasattr(beta, "tolist") else [float(b) for b in beta]
+    tube_of = [e.tube for e in candidates[:len(candidates) - n_point]]
+    positions = [beta[i] + end for i, end in zip(tube_of, _section_ends(section_lengths))]
+    length = max(positions)
     for k, s in enumerate(point_s):
         if not 0 < s < length:
             raise InputError(f"point_force[{k + 1}].s", f"must lie inside the robot, 0 < s < "
                                                         f"L = {length:.6g} m, got {s}")
+    positions += [float(s) for s in point_s]
     # Ties keep a fixed order: sections before point forces, outer tubes first. The
     # robot's last event then is the innermost tube's end (it ends at L).
-    order = sorted(range(len(candidates)), key=lambda k: (positions[k], k))
+    order = sorted(range(len(candidates)), key=positions.__getitem__)  # (stable: ties by k)
     inside = tuple(k for k in order if positions[k] > 0)
-    base_sections = [0] * n
-    for e, pos in zip(candidates[:n_sections], positions):
+    base_sections = [0] * len(structure)
+    for i, pos in zip(tube_of, positions):
         if pos <= 0:
-            base_sections[e.tube] += 1
+            base_sections[i] += 1
     if abs(length) <= 1e-8 or not inside:
         raise InputError("beta", "the robot has no length in front of the base")
-    key = (structure, inside, tuple(base_sections), len(point_s))
+    key = (structure, inside, tuple(base_sections), n_point)
     layout = _LAYOUTS.get(key)
     if layout is None:
         layout = _LAYOUTS.setdefault(key, Layout(structure, tuple(candidates[k] for k in inside),
-                                                 tuple(base_sections), len(point_s)))
+                                                 tuple(base_sections), n_point))
     ends = [positions[k] for k in inside]
     return layout, [b - a for a, b in zip([0.0] + ends[:-1], ends)]

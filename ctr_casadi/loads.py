@@ -101,34 +101,39 @@ class Loads:
 
 
 def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
-    """Validate q = (alpha, beta) against MODEL.md "Actuation"; returns numpy arrays."""
+    """Validate q = (alpha, beta) against MODEL.md "Actuation"; returns numpy arrays.
+    (Checked on Python floats: a batch row calls this once, numpy reductions on 3 values
+    cost more than the checks.)"""
     n = robot.n
-    arrays = []
+    arrays, values = [], []
     for name, value in (("alpha", alpha), ("beta", beta)):
         try:
-            arr = np.asarray(value, dtype=float).ravel()
+            arr = np.array(value, dtype=float).ravel()
         except (TypeError, ValueError):
             raise InputError(name, f"must be {n} numbers, got {value!r}") from None
         if arr.size != n:
             raise InputError(name, f"needs {n} values (one per tube, outermost first), "
                                    f"got {arr.size}")
-        if not np.all(np.isfinite(arr)):
-            raise InputError(name, f"must be finite, got {arr.tolist()}")
+        vals = arr.tolist()
+        if not all(map(math.isfinite, vals)):
+            raise InputError(name, f"must be finite, got {vals}")
         arrays.append(arr)
-    alpha, beta = arrays
-    for i, b in enumerate(beta, start=1):
+        values.append(vals)
+    beta_values = values[1]
+    for i, b in enumerate(beta_values, start=1):
         if b > 0:
             raise InputError(f"beta[{i}]", f"must be <= 0 (the proximal end of tube {i} lies "
                                            f"behind the base), got {b}")
-    ends = beta + robot.lengths
+    lengths = robot.tube_lengths
+    ends = [b + length for b, length in zip(beta_values, lengths)]
     for i, d in enumerate(ends, start=1):
         if d <= 0:
             raise InputError(f"beta[{i}]", f"tube {i} is pulled entirely behind the base "
-                                           f"(distal end at {d:.6g} m); need beta > {-robot.lengths[i - 1]:.6g}")
+                                           f"(distal end at {d:.6g} m); need beta > {-lengths[i - 1]:.6g}")
     for i in range(1, n):
         if ends[i] < ends[i - 1] - 1e-12:
             raise InputError(f"beta[{i + 1}]",
                              f"distal ends must telescope (inner tubes end at or beyond outer ones): "
                              f"tube {i + 1} ends at {ends[i]:.6g} m, inside tube {i} which ends at "
                              f"{ends[i - 1]:.6g} m")
-    return alpha, beta
+    return tuple(arrays)

@@ -18,9 +18,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
+from ._casadi import ca
 
-E3 = ca.DM([0, 0, 1])
 
 
 def hat(v):
@@ -31,7 +30,7 @@ def hat(v):
 def rod_derivatives(R, n, m, u, f, l):
     """Cosserat rod kinematics and statics in the base frame (paper eq. 17-18, MODEL.md):
     p' = R e3, R' = R hat(u), n' = -f, m' = -p' x n - l."""
-    dp = R @ E3
+    dp = R[:, 2]  # R e3
     dR = R @ hat(u)
     return dp, dR, -f, -ca.cross(dp, n) - l
 

@@ -16,9 +16,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .errors import InputError
 from .ik import IKResult, inverse_kinematics, joint_bounds
 from .loads import Loads

@@ -82,13 +82,28 @@ class Base:
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotation: tuple[tuple[float, ...], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
+    def __post_init__(self):  # numpy forms, once (every solve's tip is mapped with them)
+        rot, pos = np.array(self.rotation, dtype=float), np.array(self.position, dtype=float)
+        object.__setattr__(self, "_arrays", (rot, pos))
+        object.__setattr__(self, "_identity", rot.shape == (3, 3) and pos.shape == (3,)
+                           and not pos.any() and bool((rot == np.eye(3)).all()))
+
     @property
     def is_identity(self) -> bool:
         return np.allclose(self.position, 0) and np.allclose(self.rotation, np.eye(3))
 
     def apply(self, points: np.ndarray) -> np.ndarray:
         """Map points (..., 3) from the robot base frame to the measurement frame."""
-        return np.asarray(points) @ np.asarray(self.rotation).T + np.asarray(self.position)
+        rot, pos = self._arrays
+        return np.asarray(points) @ rot.T + pos
+
+    def apply_pose(self, position: np.ndarray, rotation: np.ndarray):
+        """A pose (position (3,), frame (3, 3)) from the base frame to the measurement frame
+        (the arrays themselves when the base is exactly the identity)."""
+        if self._identity:
+            return position, rotation
+        rot, pos = self._arrays
+        return rot @ position + pos, rot @ rotation
 
 
 @dataclass(frozen=True)
@@ -103,6 +118,10 @@ class Robot:
         _check_robot(self)
         # Derived arrays, computed once (the robot is immutable); callers get copies.
         object.__setattr__(self, "_lengths", np.array([t.length for t in self.tubes]))
+        object.__setattr__(self, "_structure", tuple(len(t.sections) for t in self.tubes))
+        object.__setattr__(self, "_tube_lengths", tuple(t.length for t in self.tubes))
+        object.__setattr__(self, "_section_lengths",
+                           tuple(tuple(sec.length for sec in t.sections) for t in self.tubes))
         object.__setattr__(self, "_params", np.array(
             [v for tube in self.tubes for sec in tube.sections
              for v in (sec.length, sec.curvature[0], sec.curvature[1], sec.bending_stiffness,
@@ -115,11 +134,21 @@ class Robot:
     @property
     def structure(self) -> tuple[int, ...]:
         """Sections per tube: robots with equal structure share symbolic graphs."""
-        return tuple(len(t.sections) for t in self.tubes)
+        return self._structure
 
     @property
     def lengths(self) -> np.ndarray:
         return self._lengths.copy()
+
+    @property
+    def tube_lengths(self) -> tuple[float, ...]:
+        """Tube lengths (m) as floats (what per-solve checks read)."""
+        return self._tube_lengths
+
+    @property
+    def section_lengths(self) -> tuple[tuple[float, ...], ...]:
+        """Per tube, its section lengths (m), proximal first."""
+        return self._section_lengths
 
     def params(self) -> np.ndarray:
         """Flat parameter vector: per tube, per section, `SECTION_PARAMS`."""

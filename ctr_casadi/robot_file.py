@@ -32,13 +32,16 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .actuation import Backlash, Sensor
 from .errors import InputError
 from .loads import Loads
 from .robot import Base, Robot, Section, Tube
+
+if TYPE_CHECKING:  # imported where a file has these tables (most robot files do not)
+    from .actuation import Backlash, Sensor
 
 STIFFNESS_KEYS = ("outer_diameter", "inner_diameter", "youngs_modulus", "poisson_ratio",
                   "shear_modulus", "bending_stiffness", "torsional_stiffness")
@@ -134,6 +137,8 @@ def _number_list(value, where: str, size: int, *, nonnegative=False) -> tuple[fl
 
 def _parse_measurement(data: dict, n: int) -> MeasurementModel:
     backlash = sensor = loads = None
+    if "actuation" in data or "sensor" in data:
+        from .actuation import Backlash, Sensor
     if "actuation" in data:
         table = data["actuation"]
         _check_keys(table, ("backlash", "translational_play"), "actuation")

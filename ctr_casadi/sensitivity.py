@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .cache import FunctionCache
 from .graph import Graph
 from .loads import Loads

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .cache import FunctionCache
 from .loads import Loads, check_actuation
 from .robot import Robot

@@ -14,9 +14,9 @@ import time
 from dataclasses import replace
 from functools import lru_cache
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .cache import FunctionCache
 from .discretisation import make_method
 from .errors import ConvergenceError, InputError
@@ -53,15 +53,16 @@ def graph_for(robot: Robot, beta, loads: Loads, model: str, method, previous=Non
     ``previous`` (a graph key, e.g. of a warm-start solution) is reused when it has the
     same layout and its resolution is still within 1.5x of the requested step: nearby
     ``q`` then share one graph (batches, IK, planning) instead of re-rounding the counts."""
-    lengths = [[s.length for s in t.sections] for t in robot.tubes]
-    layout, seg = layout_and_segments(robot.structure, beta, lengths,
+    layout, seg = layout_and_segments(robot.structure, beta, robot.section_lengths,
                                       [p.s for p in loads.point_forces])
     method = make_method(method)
-    if previous is not None and previous[:3] == (layout, model, method):
+    intervals = method.resolution(seg)
+    if previous is not None and previous[3] != intervals and \
+            previous[:3] == (layout, model, method):
         relaxed = _relaxed(method).resolution(seg)
         if all(old >= new for old, new in zip(previous[3], relaxed)):
-            return get_graph(layout, model, method, previous[3])
-    return get_graph(layout, model, method, method.resolution(seg))
+            intervals = previous[3]
+    return get_graph(layout, model, method, intervals)
 
 
 @lru_cache(maxsize=32)
@@ -118,13 +119,11 @@ def solve_tip(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: s
         w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
         tip = num.tip(w, par)
     stats = _stats(graph, how, iters, res, t0)
-    rot = np.asarray(robot.base.rotation, dtype=float)
-    p_tip, r_tip = (np.asarray(v, dtype=float).reshape(shape) for v, shape in
-                    zip(tip, ((3,), (3, 3))))
+    p_tip, r_tip = robot.base.apply_pose(*(np.asarray(v, dtype=float).reshape(shape) for v, shape
+                                            in zip(tip, ((3,), (3, 3)))))
     sol = TipSolution(model=graph.model.name, converged=stats.residual <= TOLERANCE,
-                      alpha=alpha, beta=beta,
-                      tip_position=rot @ p_tip + np.asarray(robot.base.position, dtype=float),
-                      tip_rotation=rot @ r_tip, solver=stats, w=w, graph_key=graph.key,
+                      alpha=alpha, beta=beta, tip_position=p_tip,
+                      tip_rotation=r_tip, solver=stats, w=w, graph_key=graph.key,
                       newton_matrix=matrix)
     if not sol.converged and raise_on_failure:
         raise ConvergenceError(stats.message, sol)

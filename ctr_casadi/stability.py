@@ -32,9 +32,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
+from ._casadi import ca
 from .cache import FunctionCache
 from .discretisation import Shooting, make_method, rk4
 from .graph import N_LOAD, Graph, _load_dict

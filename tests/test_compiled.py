@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, PointForce, Shooting, load_robot, solve
+from ctr_casadi import Loads, PointForce, Shooting, load_robot, solve, solve_tip
 from ctr_casadi import compiled, graph as graph_module
 from ctr_casadi.solve import graph_for
 
@@ -208,6 +208,37 @@ def test_cli_batch_uses_the_cache(tmp_path, cache, monkeypatch):
     assert {p.name for p in cache.iterdir()} == before  # nothing new was built or compiled
     meta = [json.loads(p.read_text()) for p in cache.glob("*.json")]
     assert len(meta) == 1 and meta[0]["functions"]
+
+
+def test_warm_batch_does_not_import_casadi(tmp_path, cache):
+    """With the family compiled, a batch loads the library with ctypes: casadi (~15 ms of
+    start-up) is never imported, and the tips are those of this process's solves."""
+    loads = Loads(tip_force=(0.2, -0.1, 0.05))
+    g, _, _ = _graph(loads=loads, method=Shooting())
+    assert compiled.compile_graph(g)
+    q = [([0.3 + 0.01 * k, 2.0 - 0.01 * k], [-0.08, -0.05]) for k in range(5)]
+    rows = tmp_path / "in.csv"
+    rows.write_text("alpha_1,alpha_2,beta_1,beta_2\n" + "".join(
+        f"{a[0]},{a[1]},{b[0]},{b[1]}\n" for a, b in q))
+    out_csv = tmp_path / "out.csv"
+    script = textwrap.dedent(f"""
+        import json, sys
+        from ctr_casadi import cli
+        code = cli.main(["solve", "two_tube", "--batch", {str(rows)!r}, "--out",
+                         {str(out_csv)!r}, "--tip-force=0.2,-0.1,0.05"])
+        print(json.dumps({{"code": code, "casadi": "casadi" in sys.modules}}))
+    """)
+    env = {**os.environ, "CTR_CASADI_CC": "/nonexistent/cc", "CTR_CASADI_COMPILE": "auto"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == {"code": 0, "casadi": False}
+    got = np.loadtxt(out_csv, delimiter=",", skiprows=1, usecols=(4, 5, 6))
+    prev, want = None, []
+    for a, b in q:
+        prev = solve_tip(ROBOT, a, b, loads, guess=prev)
+        want.append(prev.tip_position)
+    assert np.allclose(got, want, rtol=0, atol=1e-12)
 
 
 def test_compile_cache_compiles_what_a_run_left(cache, compiler_calls, monkeypatch):
