@@ -79,6 +79,8 @@ CAPACITIES = (5, 7, 10)
 _SOURCES = ("graph.py", "discretisation.py", "models.py", "layout.py", "robot.py", "compiled.py")
 _FINGERPRINT: list[str] = []
 _CASADI: list[str] = []
+#: Cache names of compiled IPOPT problems (`nlp`) begin with this (families: "ctr_" + hash).
+NLP_PREFIX = "ctr_nlp_"
 _FAMILIES: dict = {}
 _JOBS: list["_Job"] = []
 _WARNED: set = set()
@@ -390,7 +392,7 @@ class Family:
             self._poll()
         elif (self._vm_seconds >= compile_after() and mode() == "auto"
               and time.monotonic() >= self._next_try
-              and not any(not job.done() for job in _JOBS)):  # one compiler at a time
+              and not compiler_busy()):
             self._next_try = time.monotonic() + 1.0  # (another process may be compiling it)
             self.compile(wait=False)
         return out
@@ -514,6 +516,26 @@ class Numeric:
     def compile(self, wait: bool = True) -> bool:
         return self.family.compile(wait)
 
+    #: The IPOPT problems of a family are built on MX (its looped functions).
+    looped = True
+
+    @property
+    def nlp_key(self) -> str:
+        """What an IPOPT problem built on `symbolic_tip` depends on (with its step counts
+        as a parameter): the family, whatever the resolution."""
+        return self.family.name
+
+    def symbolic_tip(self, w, par, steps):
+        """``(g, p(L), R(L))`` as expressions of the family's looped functions, the RK4 step
+        counts per segment ``steps`` a symbol (pass `steps` when solving): an IPOPT problem
+        built on them serves every resolution of the family (and is compiled once, `nlp`)."""
+        g, tip = self.family.symbolic("residual_tip")(w, par, steps)
+        return g, tip[:3], ca.reshape(tip[3:12], 3, 3)
+
+    def symbolic_order(self, par):
+        """Margins of the event order (all >= 0 while ``q`` keeps this layout)."""
+        return self.family.symbolic("order")(par)
+
     def symbolic_residual(self, w, par):
         """g(w, par) as a CasADi expression (MX) of the family's looped residual, for the
         IPOPT fallback: small, with exact derivatives (no unrolled SX graph needed)."""
@@ -555,6 +577,19 @@ class GraphNumeric:
 
     def compile(self, wait: bool = True) -> bool:
         return False
+
+    looped = False
+    steps = np.zeros(0)  # no step-count parameter: the graph's own (unrolled) functions
+
+    @property
+    def nlp_key(self):
+        return self._graph.key
+
+    def symbolic_tip(self, w, par, steps):
+        return (self._graph.residual(w, par), *self._graph.tip(w, par))
+
+    def symbolic_order(self, par):
+        return self._graph.order(par)
 
     def symbolic_residual(self, w, par):
         return self._graph.residual(w, par)
@@ -785,6 +820,11 @@ class _Job:
         return self._result
 
 
+def compiler_busy() -> bool:
+    """A compilation started by this process is running (one compiler at a time)."""
+    return any(not job.done() for job in _JOBS)
+
+
 def wait_for_compilations(timeout: float | None = None):
     """Wait for the background compilations started by this process, and use them."""
     for job in list(_JOBS):
@@ -803,13 +843,15 @@ def _compiling_elsewhere(d: Path, lib: str, minutes: float = 10.0) -> bool:
         return False
 
 
-def _start_compile(family: Family, wait: bool) -> _Job | None:
+def start_library_compile(lib: str, generate, what: str, wait: bool,
+                          names: dict | None = None) -> _Job | None:
+    """Write C with ``generate(c_file)`` into a temporary directory of the cache and compile
+    it to ``<cache>/<lib>.so`` (in the background unless ``wait``): the one compilation path
+    of the families and of the IPOPT problems (`nlp`). None when there is no compiler or
+    cache, or when another process is compiling ``lib``."""
     cc = compiler()
-    if cc is None or not disk_cache():
-        return None
-    lib = library_hash(family.name, cc)
     d = cache_dir()
-    if _compiling_elsewhere(d, lib):
+    if cc is None or not disk_cache() or _compiling_elsewhere(d, lib):
         return None
     import tempfile
     try:
@@ -819,33 +861,42 @@ def _start_compile(family: Family, wait: bool) -> _Job | None:
         _warn_cache(exc)
         return None
     t0 = time.perf_counter()
-    cg = ca.CodeGenerator(f"{lib}.c", {"with_header": False})
-    for f in family._vm_functions.values():
-        cg.add(f)
-    cg.generate(str(tmp) + os.sep)
+    c_file = tmp / f"{lib}.c"
+    generate(c_file)
     codegen = time.perf_counter() - t0
-    so = d / f"{lib}.so"
-    if not _paths(family.name)["meta"].is_file():  # the cache was cleared meanwhile
-        try:
-            _write(_paths(family.name)["meta"], json.dumps(family.meta, indent=1))
-        except OSError as exc:
-            _warn_cache(exc)
-            return None
-    tmp_so = tmp / f"{lib}.so"
-    flags = cflags()
-    argv = [cc, *flags, "-shared", "-fPIC", "-o", str(tmp_so), str(tmp / f"{lib}.c"), "-lm"]
+    so, tmp_so, flags = d / f"{lib}.so", tmp / f"{lib}.so", cflags()
+    argv = [cc, *flags, "-shared", "-fPIC", "-o", str(tmp_so), str(c_file), "-lm"]
     # On success the library is moved into place and the temporary directory removed (also
     # when this process has exited by then); on failure it keeps the C file and cc.log.
     then = (f"mv -f {shlex.quote(str(tmp_so))} {shlex.quote(str(so))} && "
             f"rm -rf {shlex.quote(str(tmp))}")
+    info = {"what": what, "codegen_seconds": codegen, "cc": cc, "cflags": flags}
+    return _Job(_run_compiler(argv, wait=wait, then=then, log=tmp / "cc.log"), so, names or {},
+                t0, info, tmp)
+
+
+def _start_compile(family: Family, wait: bool) -> _Job | None:
+    cc = compiler()
+    if cc is None or not disk_cache():
+        return None
+    if not _paths(family.name)["meta"].is_file():  # the cache was cleared meanwhile
+        try:
+            _paths(family.name)["meta"].parent.mkdir(parents=True, exist_ok=True)
+            _write(_paths(family.name)["meta"], json.dumps(family.meta, indent=1))
+        except OSError as exc:
+            _warn_cache(exc)
+            return None
+
+    def generate(c_file: Path):
+        cg = ca.CodeGenerator(c_file.name, {"with_header": False})
+        for f in family._vm_functions.values():
+            cg.add(f)
+        cg.generate(str(c_file.parent) + os.sep)
     meta = family.meta
     what = (f"{meta['model']} model, {meta['n']} tubes, {len(meta['presence'])} segments "
             f"(family {family.name})")
-    info = {"family": family.name, "what": what, "codegen_seconds": codegen, "cc": cc,
-            "cflags": flags}
-    names = dict(family.meta["functions"])
-    return _Job(_run_compiler(argv, wait=wait, then=then, log=tmp / "cc.log"), so, names, t0,
-                info, tmp)
+    return start_library_compile(library_hash(family.name, cc), generate, what, wait,
+                                 dict(meta["functions"]))
 
 
 def compile_cache(wait: bool = True, names=None) -> int:
@@ -858,8 +909,8 @@ def compile_cache(wait: bool = True, names=None) -> int:
     started = 0
     for meta_path in sorted(cache_dir().glob("ctr_*.json")):
         name = meta_path.stem
-        if (cache_dir() / f"{library_hash(name, cc)}.so").is_file() or \
-                (names is not None and name not in names):
+        if name.startswith(NLP_PREFIX) or (names is not None and name not in names) or \
+                (cache_dir() / f"{library_hash(name, cc)}.so").is_file():
             continue
         try:
             meta = json.loads(meta_path.read_text())
@@ -1096,10 +1147,14 @@ def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
         "nodes": ca.Function(f"{prefix}_nodes", [w, par, steps],
                              [ca.densify(ca.horzcat(*cols))], names, ["nodes"]),
     }
-    fns["quasi_newton"] = _quasi_newton_kernel(
-        ca.Function(f"{prefix}_residual_tip", [w, par, steps],
-                    [ca.densify(ca.vertcat(*gr)), ca.densify(xr[nx - 18:nx - 6])]),
-        prefix, nz, pl.size, nseg)
+    # For the IPOPT problems (`nlp`): g and the tip [p(L); R(L) column-major], and the
+    # margins of the event order (>= 0 while q keeps this family's layout).
+    fns["residual_tip"] = ca.Function(f"{prefix}_residual_tip", [w, par, steps],
+                                      [ca.densify(ca.vertcat(*gr)),
+                                       ca.densify(xr[nx - 18:nx - 6])], names, ["g", "tip"])
+    fns["order"] = ca.Function(f"{prefix}_order", [par_sx], [ca.densify(graph.order(par_sx))],
+                               ["par"], ["margin"])
+    fns["quasi_newton"] = _quasi_newton_kernel(fns["residual_tip"], prefix, nz, pl.size, nseg)
     zg = ca.MX.sym("z", nz)
     fns["guess"] = ca.Function(f"{prefix}_guess", [zg, par], [ca.densify(graph.guess(zg, par))],
                                ["z", "par"], ["w"])

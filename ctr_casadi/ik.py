@@ -23,6 +23,7 @@ from ._casadi import ca
 from .errors import ConvergenceError, InputError
 from .graph import Graph
 from .loads import Loads, check_actuation
+from .nlp import nlp_solver
 from .result import Solution
 from .robot import Robot
 from .cache import FunctionCache
@@ -86,27 +87,31 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool):
     constraint bounds.
 
     Variables ``x = [w, alpha, beta]``; parameters ``p = [robot params, loads, target,
-    direction, alpha0, beta0, length]``. ``reach=True`` drops the tip constraint and
-    minimises the tip distance instead (the closest reachable point)."""
-    key = (graph.key, with_direction, reach)
+    direction, alpha0, beta0, length, tube lengths, RK4 steps per segment]`` (the steps:
+    one problem serves every resolution of a family, `nlp`). ``reach=True`` drops the tip
+    constraint and minimises the tip distance instead (the closest reachable point)."""
+    num = graph.numeric
+    key = (num.nlp_key, with_direction, reach)
     if key in _NLPS:
         return _NLPS[key]
     n, pl = graph.par.n, graph.par
-    w = ca.SX.sym("w", graph.nw)
-    alpha = ca.SX.sym("alpha", n)
-    beta = ca.SX.sym("beta", n)
-    robot_p = ca.SX.sym("robot", 5 * pl.n_sections)
-    load_p = ca.SX.sym("loads", pl.size - 2 * n - 5 * pl.n_sections)
-    target = ca.SX.sym("target", 3)
-    direction = ca.SX.sym("direction", 3)
-    alpha0 = ca.SX.sym("alpha0", n)
-    beta0 = ca.SX.sym("beta0", n)
-    length = ca.SX.sym("length")
-    lengths = ca.SX.sym("tube_lengths", n)
+    sym = ca.MX.sym if num.looped else ca.SX.sym
+    w = sym("w", graph.nw)
+    alpha = sym("alpha", n)
+    beta = sym("beta", n)
+    robot_p = sym("robot", 5 * pl.n_sections)
+    load_p = sym("loads", pl.size - 2 * n - 5 * pl.n_sections)
+    target = sym("target", 3)
+    direction = sym("direction", 3)
+    alpha0 = sym("alpha0", n)
+    beta0 = sym("beta0", n)
+    length = sym("length")
+    lengths = sym("tube_lengths", n)
+    steps = sym("steps", num.steps.size)
     par = ca.vertcat(alpha, beta, robot_p, load_p)
-    p_tip, R_tip = graph.tip(w, par)
+    residual, p_tip, R_tip = num.symbolic_tip(w, par, steps)
     regular = ca.sumsqr(alpha - alpha0) + ca.sumsqr((beta - beta0) / length)
-    g = [graph.residual(w, par)]
+    g = [residual]
     lbg, ubg = [0] * graph.nw, [0] * graph.nw
     if reach:
         f = ca.sumsqr(p_tip - target) / length ** 2 + 1e-8 * regular
@@ -136,17 +141,19 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool):
         g.append(ends[1:] - ends[:-1])  # telescoping
         lbg += [0] * (n - 1)
         ubg += [ca.inf] * (n - 1)
-    margins = graph.order(par)
+    margins = num.symbolic_order(par)
     g.append(margins)
     lbg += [0] * margins.numel()
     ubg += [ca.inf] * margins.numel()
     nlp = {"x": ca.vertcat(w, alpha, beta), "f": f, "g": ca.vertcat(*g),
-           "p": ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0, length, lengths)}
-    solver = ca.nlpsol("ik", "ipopt", nlp, {
+           "p": ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0, length, lengths,
+                           steps)}
+    solver = nlp_solver("ik", nlp, {
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 200,
         "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-11, "error_on_fail": False,
         "show_eval_warnings": False,
-        "ipopt.hessian_approximation": "limited-memory"})  # cheap to build, fast here
+        "ipopt.hessian_approximation": "limited-memory"},  # cheap to build, fast here
+        key=key, looped=num.looped, source=__file__)
     _NLPS[key] = (solver, np.array(lbg, dtype=float), np.array(ubg, dtype=float))
     return _NLPS[key]
 
@@ -167,7 +174,8 @@ def _solve_from(robot, q, target_b, direction_b, loads, model, method, lo, hi, q
     n = robot.n
     p = np.concatenate([robot.params(), loads.vector(), target_b,
                         np.zeros(3) if direction_b is None else direction_b,
-                        q_ref[0], q_ref[1], [robot.lengths[-1]], robot.lengths])
+                        q_ref[0], q_ref[1], [robot.lengths[-1]], robot.lengths,
+                        graph.numeric.steps])
     lbx = np.r_[-np.inf * np.ones(graph.nw), -np.inf * np.ones(n), lo]
     ubx = np.r_[np.inf * np.ones(graph.nw), np.inf * np.ones(n), hi]
     x0 = np.r_[start.w, alpha, np.clip(beta, lo, hi)]

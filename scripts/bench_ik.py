@@ -5,7 +5,9 @@
 
 - IK (`ctr_casadi.ik.inverse_kinematics`) of the loaded ``three_tube`` robot to reachable
   targets (tips of random actuations solved by the forward model), time per target: the
-  first target (it builds the graph and the IPOPT problem) and the following ones;
+  first target (it builds the IPOPT problem) and the following ones, on an empty cache
+  (the problem on the CasADi VM until its background compilation lands) and again with
+  every IK problem compiled (`ctr_casadi.nlp`);
 - planning (`ctr_casadi.plan.plan`) of a press-and-slide along a plane, time per waypoint;
 - design (`ctr_casadi.design.design`) of the two_tube pair's curvatures for 1, 2 and 4
   targets, time per target.
@@ -32,7 +34,7 @@ TMP_CACHE = Path(tempfile.mkdtemp(prefix="ctr_bench_cache_"))
 os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)
 
 from ctr_casadi import Loads, RobotWarning, load_robot, solve  # noqa: E402
-from ctr_casadi import compiled  # noqa: E402
+from ctr_casadi import compiled, nlp  # noqa: E402
 from ctr_casadi.design import design, design_robot, design_variables  # noqa: E402
 from ctr_casadi.ik import inverse_kinematics  # noqa: E402
 from ctr_casadi.plan import plan  # noqa: E402
@@ -57,22 +59,35 @@ def targets(robot, count, seed=3):
     return out
 
 
-def bench_ik(count):
-    robot = load_robot("three_tube")
+def _ik_pass(robot, tips, label):
     recs = []
-    for k, (tip, alpha, beta) in enumerate(targets(robot, count)):
+    for k, (tip, alpha, beta) in enumerate(tips):
         t = time.perf_counter()
         res = inverse_kinematics(robot, tip, loads=LOADS)
         dt = time.perf_counter() - t
         recs.append({"target": tip.tolist(), "seconds": dt, "converged": bool(res.converged),
                      "error_m": float(res.error), "starts": int(res.starts)})
-        print(f"  IK target {k + 1}: {dt:.2f} s, converged {res.converged}, error "
+        print(f"  IK ({label}) target {k + 1}: {dt:.2f} s, converged {res.converged}, error "
               f"{res.error:.1e} m, {res.starts} start(s)", flush=True)
     rest = [r["seconds"] for r in recs[1:]] or [recs[0]["seconds"]]
-    return {"robot": "three_tube", "tip_force": LOADS.tip_force, "targets": recs,
-            "first_s": recs[0]["seconds"], "median_rest_s": float(np.median(rest)),
+    return {"targets": recs, "first_s": recs[0]["seconds"],
+            "median_rest_s": float(np.median(rest)),
             "mean_all_s": float(np.mean([r["seconds"] for r in recs])),
             "converged": int(sum(r["converged"] for r in recs))}
+
+
+def bench_ik(count):
+    """IK on an empty cache (the IPOPT problem on the CasADi VM; it starts compiling in the
+    background once hot), then the same targets with every IK problem compiled."""
+    robot = load_robot("three_tube")
+    tips = targets(robot, count)
+    out = {"robot": "three_tube", "tip_force": LOADS.tip_force,
+           "vm": _ik_pass(robot, tips, "VM, empty cache")}
+    compiled.wait_for_compilations()
+    out["problems_compiled"] = nlp.compile_all()
+    out["compiled"] = _ik_pass(robot, tips, "compiled")
+    out["builds"] = [e for e in compiled.BUILD_LOG if e["what"].startswith("the ik problem")]
+    return out
 
 
 def bench_plan(waypoints_count):
@@ -120,22 +135,28 @@ def write_markdown(res, path: Path):
          f"Load average {res['load_average_start'][0]:.1f} at the start; run took "
          f"{res['seconds']:.0f} s; max RSS {res['max_rss_kb'] / 1024:.0f} MB.\n",
          "| task | count | first (s) | then, median (s) | mean (s) | converged |",
-         "|---|---:|---:|---:|---:|---:|",
-         f"| IK per target (three_tube, tip force {ik['tip_force']} N) | {len(ik['targets'])} | "
-         f"{ik['first_s']:.2f} | {ik['median_rest_s']:.2f} | {ik['mean_all_s']:.2f} | "
-         f"{ik['converged']}/{len(ik['targets'])} |",
-         f"| plan per waypoint (three_tube, press-and-slide) | {pl['waypoints']} | - | - | "
-         f"{pl['per_waypoint_s']:.2f} | {pl['converged']} |"]
+         "|---|---:|---:|---:|---:|---:|"]
+    for label, run in (("on the VM, empty cache", ik["vm"]), ("compiled", ik["compiled"])):
+        L.append(f"| IK per target (three_tube, tip force {ik['tip_force']} N), {label} | "
+                 f"{len(run['targets'])} | {run['first_s']:.2f} | {run['median_rest_s']:.2f} | "
+                 f"{run['mean_all_s']:.2f} | {run['converged']}/{len(run['targets'])} |")
+    L.append(f"| plan per waypoint (three_tube, press-and-slide) | {pl['waypoints']} | - | - | "
+             f"{pl['per_waypoint_s']:.2f} | {pl['converged']} |")
     for r in res.get("design", {}).get("runs", []):
         L.append(f"| design per target (two_tube curvatures, {r['targets']} target(s), one NLP) "
                  f"| {r['targets']} | - | - | {r['per_target_s']:.2f} | {r['converged']} |")
     L += ["",
-         "The first IK target builds the graph's unrolled SX functions and the IPOPT problem "
-         "of its event order (cached for the next targets of that order); IPOPT then runs on "
-         "the CasADi VM. Planning runs sequential IK per waypoint, then one joint IPOPT "
-         "problem. A design solves one NLP over the curvatures and one actuation per target, "
-         "with stability constraints, then re-checks every configuration by the forward "
-         "model and the Jacobi test.\n"]
+         "The IK problem is built on the forward model's looped family functions, with the "
+         "RK4 step counts a parameter: one problem per family (event order, model) and "
+         "variant serves every resolution. On an empty cache it runs on the CasADi VM and, "
+         "once it has run 0.3 s there, compiles in the background (build: "
+         + (", ".join(f"{b['seconds']:.0f} s" for b in ik["builds"]) or "none") +
+         "; `ctr_casadi.nlp`); the compiled rows are the same targets again with every IK "
+         "problem of the run compiled (what a later run loads from the cache). Planning runs "
+         "sequential IK per waypoint (compiled when hot), then one joint IPOPT problem on the "
+         "graphs' unrolled functions (VM). A design solves one NLP over the curvatures and "
+         "one actuation per target, with stability constraints (VM), then re-checks every "
+         "configuration by the forward model and the Jacobi test.\n"]
     path.write_text("\n".join(L) + "\n")
 
 
@@ -144,10 +165,13 @@ def write_figure(res, path: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ts = [r["seconds"] for r in res["ik"]["targets"]]
-    ax.bar(range(1, len(ts) + 1), ts, label="IK per target")
+    for k, (label, run) in enumerate((("IK per target, VM (empty cache)", res["ik"]["vm"]),
+                                      ("IK per target, compiled", res["ik"]["compiled"]))):
+        ts = [r["seconds"] for r in run["targets"]]
+        ax.bar(np.arange(1, len(ts) + 1) + 0.4 * k - 0.2, ts, width=0.4, label=label)
     ax.axhline(res["plan"]["per_waypoint_s"], color="C1", label="plan per waypoint")
-    ax.set(xlabel="target", ylabel="seconds", title="IK and planning (three_tube, loaded)")
+    ax.set(xlabel="target", ylabel="seconds", title="IK and planning (three_tube, loaded)",
+           yscale="log")
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -30,10 +30,25 @@ def test_ik_of_fk_of_random_q_converges_and_round_trips(seed):
     res = inverse_kinematics(ROBOT, target, loads=LOADS, q0=(np.zeros(3), beta - 0.01))
     assert res.converged, res.message
     _check_limits(ROBOT, res.beta)
-    ref = solve_reference(to_reference(ROBOT), res.alpha, res.beta, model="multi",
-                          guess=None, **reference_kwargs(LOADS))
+    ref = _reference(res.alpha, res.beta)
     assert ref["converged"]
     assert np.linalg.norm(ref["p_tip"] - target) < 1e-5
+
+
+def _reference(alpha, beta, steps: int = 8):
+    """The independent scipy solution at q = (alpha, beta): from its straight-robot guess,
+    or, where that guess does not lead to the branch (large relative rotations), by
+    continuation in alpha from the aligned robot, each step started from the last."""
+    ref = solve_reference(to_reference(ROBOT), alpha, beta, model="multi", guess=None,
+                          **reference_kwargs(LOADS))
+    z = None
+    for t in np.linspace(0.0, 1.0, steps + 1)[1:] if not ref["converged"] else ():
+        ref = solve_reference(to_reference(ROBOT), t * np.asarray(alpha), beta, model="multi",
+                              guess=z, **reference_kwargs(LOADS))
+        if not ref["converged"]:
+            break
+        z = ref["z"]
+    return ref
 
 
 def test_ik_with_direction_and_user_bounds():

@@ -1,0 +1,134 @@
+"""The IPOPT problems (inverse kinematics, planning, design) on the compiled path.
+
+A problem built on a family's looped functions (`compiled.Numeric.symbolic_tip`, with
+the RK4 step counts a parameter) depends only on the family and on its own formulation,
+not on the resolution: `NlpSolver` solves it on the CasADi VM at first, and compiles its
+functions (the NLP, its gradient and constraint Jacobian, as IPOPT calls them) with the
+system C compiler into the disk cache once it has run `compiled.compile_after` seconds on
+the VM (``CTR_CASADI_COMPILE``, ``CTR_CASADI_CC`` and ``CTR_CASADI_CFLAGS`` as for the
+families; ``always`` compiles at once and waits). The compilation runs in the background
+(~30 s of gcc for three tubes); solves switch to the library when it is there, and later
+processes load it from the cache. The library's name hashes the problem's key (family,
+variant), the source of the module that formulates it, the IPOPT options, the CasADi
+installation, the model sources, the compiler and its flags.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+import weakref
+from pathlib import Path
+
+from . import compiled
+from ._casadi import ca
+
+
+_SOLVERS: weakref.WeakSet = weakref.WeakSet()  # every NlpSolver of this process
+
+
+class NlpSolver:
+    """``nlpsol(name, 'ipopt', nlp, opts)``, called the same way, compiled when hot."""
+
+    def __init__(self, name: str, nlp: dict, opts: dict, *, key, source: str):
+        _SOLVERS.add(self)
+        self.name, self._opts = name, opts
+        self._vm = ca.nlpsol(name, "ipopt", nlp, opts)
+        self._solver, self.backend = self._vm, "vm"
+        self._vm_seconds, self._job, self.compile_failed = 0.0, None, False
+        text = json.dumps({"key": repr(key), "opts": repr(sorted(opts.items())),
+                           "source": hashlib.sha256(Path(source).read_bytes()).hexdigest(),
+                           "casadi": compiled._casadi_identity(),
+                           "models": compiled._fingerprint()}, sort_keys=True)
+        self.lib_name = compiled.NLP_PREFIX + hashlib.sha256(text.encode()).hexdigest()[:20]
+        self._what = f"the {name} problem of {key[0] if isinstance(key, tuple) else key}"
+        if compiled.mode() != "never" and not self._load():
+            if compiled.mode() == "always":
+                self.compile(wait=True)
+
+    def _library(self) -> Path | None:
+        cc = compiled.compiler()
+        if cc is None or not compiled.disk_cache():
+            return None
+        return compiled.cache_dir() / f"{compiled.library_hash(self.lib_name, cc)}.so"
+
+    def _load(self) -> bool:
+        so = self._library()
+        if so is None or not so.is_file():
+            return False
+        try:
+            self._solver = ca.nlpsol(self.name, "ipopt", str(so), self._opts)
+        except RuntimeError:  # a damaged library: compile a new one
+            return False
+        self.backend = "compiled"
+        try:  # last use, for compiled.prune_cache
+            compiled._write(so.with_name(f"{self.lib_name}.json"), json.dumps({"what": self._what}))
+        except OSError:
+            pass
+        return True
+
+    def compile(self, wait: bool = True) -> bool:
+        """Compile now (``wait=False``: in the background). True when the library is in use
+        (without waiting: or being compiled)."""
+        if self.backend == "compiled":
+            return True
+        if self._job is None:
+            if self._load():
+                return True
+            so = self._library()
+            if so is None or self.compile_failed:
+                return False
+            solver = self._vm
+
+            def generate(c_file: Path):
+                cg = ca.CodeGenerator(c_file.name, {"with_header": False})
+                cg.add(solver.oracle())  # "nlp": (x, p) -> (f, g), and what IPOPT calls
+                for fname in solver.get_function():
+                    cg.add(solver.get_function(fname))
+                cg.generate(str(c_file.parent) + "/")
+            self._job = compiled.start_library_compile(so.stem, generate, self._what, wait)
+            if self._job is None:
+                self.compile_failed = True
+                return False
+        if wait:
+            self._job.wait()
+        self._poll()
+        return self.backend == "compiled" or self._job is not None
+
+    def _poll(self):
+        job = self._job
+        if job is not None and job.done():
+            self._job = None
+            if not (job.ok() and self._load()):
+                self.compile_failed = True
+
+    def __call__(self, **kwargs) -> dict:
+        t = time.perf_counter()
+        out = self._solver(**kwargs)
+        if self.backend == "vm":
+            self._vm_seconds += time.perf_counter() - t
+            if self._job is not None:
+                self._poll()
+            elif (self._vm_seconds >= compiled.compile_after() and compiled.mode() == "auto"
+                  and not compiled.compiler_busy()):
+                self.compile(wait=False)
+        return out
+
+    def stats(self) -> dict:
+        return self._solver.stats()
+
+
+def compile_all() -> int:
+    """Compile (and wait for) every IPOPT problem of this process still on the VM, whatever
+    ``CTR_CASADI_COMPILE`` says; returns how many are compiled now."""
+    return sum(solver.compile(wait=True) for solver in list(_SOLVERS))
+
+
+def nlp_solver(name: str, nlp: dict, opts: dict, *, key, looped: bool, source: str):
+    """IPOPT on ``nlp``: an `NlpSolver` (compiled when hot) for a problem on a family's
+    looped functions (``looped``), plain ``nlpsol`` otherwise (an unrolled graph is far too
+    large to compile). ``source``: the file of the module that formulates the problem."""
+    if looped:
+        return NlpSolver(name, nlp, opts, key=key, source=source)
+    return ca.nlpsol(name, "ipopt", nlp, opts)

@@ -1,0 +1,108 @@
+"""IPOPT problems on the compiled path (ctr_casadi.nlp): the IK problem of a family runs on
+the VM, compiles into the disk cache, gives the same answer compiled, and another process
+loads it without compiling."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from ctr_casadi import Loads, load_robot, solve
+from ctr_casadi import compiled, ik
+from ctr_casadi.ik import ik_nlp, inverse_kinematics
+from ctr_casadi.nlp import NlpSolver
+from ctr_casadi.solve import graph_for
+
+ROBOT = load_robot("two_tube")
+LOADS = Loads(tip_force=(0.1, -0.05, 0.02))
+Q = (np.array([0.4, 1.9]), np.array([-0.07, -0.04]))
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CTR_CASADI_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CTR_CASADI_CFLAGS", "-O0")  # compiles ~3x faster; same arithmetic
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "never")
+    monkeypatch.delenv("CTR_CASADI_CC", raising=False)
+    compiled.reset()
+    ik._NLPS.clear()
+    yield tmp_path / "cache"
+    compiled.wait_for_compilations()
+    compiled.reset()
+    ik._NLPS.clear()
+
+
+def _target():
+    return solve(ROBOT, *Q, LOADS).tip_position + np.array([0.002, -0.001, 0.001])
+
+
+def _check(res, target):
+    assert res.converged and res.error <= 1e-6
+    fk = solve(ROBOT, res.alpha, res.beta, LOADS)  # FK of the IK answer hits the target
+    assert np.linalg.norm(fk.tip_position - target) <= 1e-6
+
+
+def test_ik_problem_of_a_family_compiles_and_agrees_with_the_vm(cache, monkeypatch):
+    target = _target()
+    on_vm = inverse_kinematics(ROBOT, target, loads=LOADS, q0=Q)
+    _check(on_vm, target)
+    graph = graph_for(ROBOT, Q[1], LOADS, "multi", "shooting")
+    solver, _, _ = ik_nlp(graph, False, False)
+    assert isinstance(solver, NlpSolver) and solver.backend == "vm"
+    assert solver.compile(wait=True) and solver.backend == "compiled"
+    assert list(cache.glob(f"{compiled.NLP_PREFIX}*.so"))
+    assert compiled.BUILD_LOG[-1]["what"].startswith("the ik problem")
+    fast = inverse_kinematics(ROBOT, target, loads=LOADS, q0=Q)
+    _check(fast, target)
+    assert np.allclose(fast.alpha, on_vm.alpha, atol=1e-7)
+    assert np.allclose(fast.beta, on_vm.beta, atol=1e-9)
+
+
+def test_another_process_loads_the_compiled_problem_without_compiling(cache, monkeypatch):
+    target = _target()
+    graph = graph_for(ROBOT, Q[1], LOADS, "multi", "shooting")
+    assert ik_nlp(graph, False, False)[0].compile(wait=True)
+    script = textwrap.dedent(f"""
+        import json, numpy as np
+        from ctr_casadi import compiled, Loads, load_robot
+        from ctr_casadi.ik import ik_nlp, inverse_kinematics
+        from ctr_casadi.solve import graph_for
+        def no_compiler(*a, **k):
+            raise AssertionError("the compiler was called")
+        compiled._run_compiler = no_compiler
+        robot = load_robot("two_tube")
+        loads = Loads(tip_force=(0.1, -0.05, 0.02))
+        q = ({Q[0].tolist()}, {Q[1].tolist()})
+        res = inverse_kinematics(robot, {target.tolist()}, loads=loads, q0=q)
+        graph = graph_for(robot, np.array(q[1]), loads, "multi", "shooting")
+        print(json.dumps({{"backend": ik_nlp(graph, False, False)[0].backend,
+                          "error": res.error, "converged": res.converged}}))
+    """)
+    env = {**os.environ, "CTR_CASADI_COMPILE": "auto"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["backend"] == "compiled" and got["converged"] and got["error"] <= 1e-6
+
+
+@pytest.mark.parametrize("mode", ["never", "auto"])
+def test_a_hot_problem_compiles_in_the_background_unless_never(cache, monkeypatch, mode):
+    monkeypatch.setenv("CTR_CASADI_COMPILE", mode)
+    monkeypatch.setenv("CTR_CASADI_COMPILE_AFTER", "0")  # hot after its first VM solve
+    target = _target()
+    for _ in range(3):  # one compiler at a time: the family's first, then the problem's
+        _check(inverse_kinematics(ROBOT, target, loads=LOADS, q0=Q), target)  # (polls)
+        compiled.wait_for_compilations()
+    _check(inverse_kinematics(ROBOT, target, loads=LOADS, q0=Q), target)
+    graph = graph_for(ROBOT, Q[1], LOADS, "multi", "shooting")
+    solver, _, _ = ik_nlp(graph, False, False)
+    libraries = list(cache.glob(f"{compiled.NLP_PREFIX}*.so"))
+    if mode == "never":
+        assert solver.backend == "vm" and not libraries
+    else:
+        assert solver.backend == "compiled" and libraries
