@@ -47,13 +47,13 @@ When to compile (``CTR_CASADI_COMPILE``):
 
 ``CTR_CASADI_CC`` names the C compiler (default ``$CC``, else ``gcc`` or ``cc`` on the
 PATH); when it is not an executable, everything runs on the CasADi VM.
-``CTR_CASADI_CFLAGS`` (default ``-O2``). The build cost is reported once per compilation
+``CTR_CASADI_CFLAGS`` (default ``-O3``: ~10% faster kernels than -O2, the same arithmetic
+without -ffast-math or -march). The build cost is reported once per compilation
 (one line on stderr) and kept in `BUILD_LOG`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shlex
@@ -70,6 +70,11 @@ from ._casadi import ca
 from .discretisation import Shooting, rk4
 from .graph import N_LOAD, Graph, ParLayout, _load_dict
 from .models import make_model
+
+try:  # hashlib's blake2b itself, without hashlib loading OpenSSL (~3 ms of a short process)
+    from _blake2 import blake2b as _blake2b
+except ImportError:  # pragma: no cover - another Python implementation
+    from hashlib import blake2b as _blake2b
 
 #: One entry per compilation finished in this process (dicts: what, seconds, path, ...).
 BUILD_LOG: list[dict] = []
@@ -106,7 +111,7 @@ def compile_after() -> float:
 
 
 def cflags() -> list[str]:
-    return shlex.split(os.environ.get("CTR_CASADI_CFLAGS", "-O2"))
+    return shlex.split(os.environ.get("CTR_CASADI_CFLAGS", "-O3"))
 
 
 def compiler() -> str | None:
@@ -125,9 +130,14 @@ def cache_dir() -> Path:
     return Path(base) / "ctr_casadi"
 
 
+def digest(data: str | bytes) -> str:
+    """The hex digest (BLAKE2b, 256 bits) naming cache entries."""
+    return _blake2b(data.encode() if isinstance(data, str) else data, digest_size=32).hexdigest()
+
+
 def _fingerprint() -> str:
     if not _FINGERPRINT:
-        h = hashlib.sha256()
+        h = _blake2b(digest_size=32)
         here = Path(__file__).parent
         for name in _SOURCES:
             h.update((here / name).read_bytes())
@@ -165,14 +175,14 @@ def family_hash(family: tuple) -> str:
     """The name of a family (its functions, metadata and serialized VM form in the cache)."""
     text = json.dumps({"family": repr(family), "casadi": _casadi_identity(),
                        "source": _fingerprint()}, sort_keys=True)
-    return "ctr_" + hashlib.sha256(text.encode()).hexdigest()[:24]
+    return "ctr_" + digest(text)[:24]
 
 
 def library_hash(name: str, cc: str) -> str:
     """The name of a family's compiled library: the family, the compiler and its flags."""
     text = json.dumps({"family": name, "cc": cc, "cflags": cflags(), "platform": sys.platform,
                        "machine": os.uname().machine}, sort_keys=True)
-    return f"{name}_{hashlib.sha256(text.encode()).hexdigest()[:12]}"
+    return f"{name}_{digest(text)[:12]}"
 
 
 def cache_limit() -> int:
@@ -239,6 +249,28 @@ def _say(text: str):
 
 # --------------------------------------------------------------------------- evaluation
 
+def _copy_inputs(name: str, buffers: list, args):
+    """Copy the arguments of a call into its persistent input buffers."""
+    for i, (dst, a) in enumerate(zip(buffers, args)):
+        if isinstance(a, float) and dst.size == 1:
+            dst[0] = a
+            continue
+        if getattr(a, "size", -1) != dst.size:  # a list, or the wrong size
+            a = np.ravel(a)
+            if a.size != dst.size:
+                raise ValueError(f"{name}: input {i} has {a.size} values, needs {dst.size}")
+        try:
+            dst[:] = a
+        except ValueError:  # a column (n, 1)
+            dst[:] = np.ravel(a)
+
+
+def _outputs(buffers: list, shapes: list) -> list:
+    """Copies of a call's output buffers: vectors flat, matrices (rows, columns)."""
+    return [o.copy() if c == 1 else o.copy().reshape((c, r)).T
+            for o, (r, c) in zip(buffers, shapes)]
+
+
 class _Evaluator:
     """Fast numpy evaluation of a Function with dense outputs (through FunctionBuffer)."""
 
@@ -276,21 +308,11 @@ class _Evaluator:
     def __call__(self, *args):
         bound = getattr(self._local, "bound", None)
         ins, outs, trigger, buf = bound if bound is not None else self._bind(self._local)
-        for i, (dst, a) in enumerate(zip(ins, args)):
-            if getattr(a, "size", -1) != dst.size:  # a list, or the wrong size
-                a = np.ravel(a)
-                if a.size != dst.size:
-                    raise ValueError(f"{self.f.name()}: input {i} has {a.size} values, "
-                                     f"needs {dst.size}")
-            try:
-                dst[:] = a
-            except ValueError:  # a column (n, 1)
-                dst[:] = np.ravel(a)
+        _copy_inputs(self.f.name(), ins, args)
         trigger()
         if buf.ret():
             raise RuntimeError(f"evaluation of {self.f.name()} failed")
-        return [o.copy() if c == 1 else o.copy().reshape((c, r)).T
-                for o, (r, c) in zip(outs, self.shapes)]
+        return _outputs(outs, self.shapes)
 
 
 class _LibraryFunction:
@@ -337,35 +359,86 @@ class _LibraryFunction:
 
     def __call__(self, *args):
         with self._lock:
-            for i, (dst, a) in enumerate(zip(self._ins, args)):
-                if isinstance(a, float) and dst.size == 1:
-                    dst[0] = a
-                    continue
-                if getattr(a, "size", -1) != dst.size:  # a list, or the wrong size
-                    a = np.ravel(a)
-                    if a.size != dst.size:
-                        raise ValueError(f"{self.name}: input {i} has {a.size} values, "
-                                         f"needs {dst.size}")
-                try:
-                    dst[:] = a
-                except ValueError:  # a column (n, 1)
-                    dst[:] = np.ravel(a)
+            _copy_inputs(self.name, self._ins, args)
             if self._fn(self._arg, self._res, self._iw, self._w, self._mem):
                 raise RuntimeError(f"evaluation of {self.name} failed")
-            return [o.copy() if c == 1 else o.copy().reshape((c, r)).T
-                    for o, (r, c) in zip(self._outs, self.shapes)]
+            return _outputs(self._outs, self.shapes)
 
 
-def _library_functions(so: Path, names: dict) -> dict:
-    """The family functions ``names`` (key: C name) of the compiled library ``so``."""
-    import ctypes
-    lib = ctypes.CDLL(str(so))
-    if getattr(lib, f"{so.stem}_casadi_int_size")() != ctypes.sizeof(ctypes.c_longlong):
-        raise OSError(f"{so}: casadi_int is not a C long long")
-    return {k: _LibraryFunction(lib, c) for k, c in names.items()}
+class _Library(dict):
+    """The functions ``names`` (key: C name) of a compiled family library, each set up for
+    ctypes on first use (~0.3 ms each; a batch uses two or three of a family's seven)."""
+
+    def __init__(self, so: Path, names: dict):
+        import ctypes
+        super().__init__()
+        self._lib, self._names = ctypes.CDLL(str(so)), dict(names)
+        if getattr(self._lib, f"{so.stem}_casadi_int_size")() != ctypes.sizeof(ctypes.c_longlong):
+            raise OSError(f"{so}: casadi_int is not a C long long")
+        for cname in self._names.values():  # every function is there (or the library is damaged)
+            getattr(self._lib, cname)
+
+    def __missing__(self, key):
+        self[key] = _LibraryFunction(self._lib, self._names[key])
+        return self[key]
 
 
-class Family:
+class Compilable:
+    """What a family and an IPOPT problem (`nlp.NlpSolver`) share: they run on the VM until a
+    library of theirs is in the disk cache, and compile one when hot. Subclasses give
+    ``_load()`` (use a cached library: bool), ``_start(wait)`` (start compiling: a `_Job` or
+    None) and ``_use(job)`` (switch to a finished job's library: bool)."""
+
+    backend = "vm"
+    compile_failed = False
+    _job: "_Job | None" = None
+    _vm_seconds = 0.0
+    _next_try = 0.0  # when a VM call may next try to compile (or find a library)
+
+    def compile(self, wait: bool = True) -> bool:
+        """Compile now (``wait=False``: in the background). True when the compiled functions
+        are in use (without waiting: or being compiled)."""
+        with _LOCK:
+            if self.backend == "compiled":
+                return True
+            if self._job is None:
+                if self._load():
+                    return True
+                if self.compile_failed:
+                    return False
+                self._job = self._start(wait)
+                if self._job is None:
+                    self.compile_failed = True
+                    return False
+            if wait:
+                self._job.wait()
+            self._poll()
+            return self.backend == "compiled" or self._job is not None
+
+    def _poll(self):
+        job = self._job
+        if job is not None and job.done():
+            self._job = None
+            try:
+                used = job.ok() and self._use(job)
+            except (OSError, AttributeError, ValueError, RuntimeError):  # a damaged library
+                used = False
+            if not used:
+                self.compile_failed = True
+
+    def _ran_on_vm(self, seconds: float):
+        """Account a VM evaluation; compile in the background once `compile_after` seconds
+        have run on the VM (``auto``), one compiler at a time."""
+        self._vm_seconds += seconds
+        if self._job is not None:
+            self._poll()
+        elif (self._vm_seconds >= compile_after() and mode() == "auto"
+              and time.monotonic() >= self._next_try and not compiler_busy()):
+            self._next_try = time.monotonic() + 1.0  # (another process may be compiling it)
+            self.compile(wait=False)
+
+
+class Family(Compilable):
     """The looped numerics of one family, on the VM or compiled; shared by its graph keys."""
 
     def __init__(self, family: tuple, name: str, functions: dict, meta: dict, *,
@@ -377,39 +450,22 @@ class Family:
         self._vm_functions = functions if backend == "vm" else None
         self._fn = functions if backend == "compiled" else \
             {k: _Evaluator(f) for k, f in functions.items()}
-        self._vm_seconds = 0.0
-        self._next_try = 0.0  # when a VM call may next try to compile (or find a library)
-        self._job: _Job | None = None
-        self.compile_failed = False
 
     def call(self, name: str, *args):
         if self.backend == "compiled":
             return self._fn[name](*args)
         t = time.perf_counter()
         out = self._fn[name](*args)
-        self._vm_seconds += time.perf_counter() - t
-        if self._job is not None:
-            self._poll()
-        elif (self._vm_seconds >= compile_after() and mode() == "auto"
-              and time.monotonic() >= self._next_try
-              and not compiler_busy()):
-            self._next_try = time.monotonic() + 1.0  # (another process may be compiling it)
-            self.compile(wait=False)
+        self._ran_on_vm(time.perf_counter() - t)
         return out
 
-    def _poll(self):
-        job = self._job
-        if job is not None and job.done():
-            self._job = None
-            try:
-                library = _library_functions(job.so, job.names) if job.ok() else None
-            except (OSError, AttributeError, ValueError):  # a damaged library
-                library = None
-            if library is not None:
-                self._fn = library
-                self.backend, self.path = "compiled", job.so
-            else:
-                self.compile_failed = True
+    def _use(self, job) -> bool:
+        self._fn = _Library(job.so, job.names)
+        self.backend, self.path = "compiled", job.so
+        return True
+
+    def _start(self, wait: bool):
+        return _start_compile(self, wait)
 
     def symbolic(self, name: str) -> ca.Function:
         """A family function on the VM (differentiable), also for a compiled family."""
@@ -419,7 +475,7 @@ class Family:
                 self._vm_functions = {key: de.unpack() for key in sorted(self.meta["functions"])}
             return self._vm_functions[name]
 
-    def _load_library(self) -> bool:
+    def _load(self) -> bool:
         """Use this compiler's library of the family if it is in the cache already (another
         process may have compiled it)."""
         cc = compiler()
@@ -429,31 +485,11 @@ class Family:
         if not so.is_file():
             return False
         try:
-            self._fn = _library_functions(so, self.meta["functions"])
+            self._fn = _Library(so, self.meta["functions"])
         except Exception:  # noqa: BLE001 - a damaged library: compile a new one
             return False
         self.backend, self.path = "compiled", so
         return True
-
-    def compile(self, wait: bool = True) -> bool:
-        """Compile now (``wait=False``: in the background). True when the compiled functions
-        are in use (without waiting: or being compiled)."""
-        with _LOCK:
-            if self.backend == "compiled":
-                return True
-            if self._job is None:
-                if self._load_library():
-                    return True
-                if self.compile_failed or self._vm_functions is None:
-                    return False
-                self._job = _start_compile(self, wait)
-                if self._job is None:
-                    self.compile_failed = True
-                    return False
-            if wait:
-                self._job.wait()
-            self._poll()
-            return self.backend == "compiled" or self._job is not None
 
 
 class Numeric:
@@ -751,7 +787,7 @@ def _load_family(fam: tuple) -> Family | None:
             so = found[-1] if found else None
     if so is not None and so.is_file():
         try:
-            return Family(fam, name, _library_functions(so, meta["functions"]), meta,
+            return Family(fam, name, _Library(so, meta["functions"]), meta,
                           backend="compiled", path=so)
         except Exception:  # noqa: BLE001 - a damaged library: fall back to the VM form
             pass

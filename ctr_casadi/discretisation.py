@@ -84,7 +84,8 @@ class Shooting:
 
     def resolution(self, lengths) -> tuple[int, ...]:
         """Shooting intervals per segment for these numeric segment lengths."""
-        return tuple(_rounded_count(ell / (self.max_step * self.substeps)) for ell in lengths)
+        h = self.max_step * self.substeps
+        return tuple([_rounded_count(ell / h) for ell in lengths])
 
     def transcribe(self, prob: Problem, z: ca.SX) -> Transcription:
         w, g, guess = [z], [], [z]
@@ -141,7 +142,7 @@ class Collocation:
                                                    "legendre, radau")
 
     def resolution(self, lengths) -> tuple[int, ...]:
-        return tuple(_rounded_count(ell / self.max_interval) for ell in lengths)
+        return tuple([_rounded_count(ell / self.max_interval) for ell in lengths])
 
     def coefficients(self):
         """C[r][j]: derivative of Lagrange basis r at point j; D[r]: basis r at 1."""

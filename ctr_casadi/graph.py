@@ -46,7 +46,7 @@ class ParLayout:
         return alpha, beta, robot, loads
 
     def pack(self, alpha, beta, robot_params, load_vector):
-        return np.concatenate([alpha, beta, robot_params, load_vector]).astype(float)
+        return np.concatenate((alpha, beta, robot_params, load_vector), dtype=float)
 
 
 @dataclass(frozen=True)

@@ -78,11 +78,13 @@ def event_position(ev: Event, beta, section_lengths, point_s):
 
 
 @lru_cache(maxsize=32)
-def _candidates(structure: tuple[int, ...], n_point: int) -> tuple[Event, ...]:
-    """Every event: section ends, outer tubes first, then point forces."""
-    return tuple(Event("section", tube=i, section=j)
-                 for i in range(len(structure)) for j in range(structure[i])) + \
-        tuple(Event("point", index=k) for k in range(n_point))
+def _candidates(structure: tuple[int, ...], n_point: int) -> tuple[tuple[Event, ...], tuple]:
+    """Every event: section ends, outer tubes first, then point forces; and the tube of
+    each section end."""
+    sections = tuple(Event("section", tube=i, section=j)
+                     for i in range(len(structure)) for j in range(structure[i]))
+    return sections + tuple(Event("point", index=k) for k in range(n_point)), \
+        tuple(e.tube for e in sections)
 
 
 _LAYOUTS: dict = {}  # one Layout object per distinct layout (cheap hashing and equality)
@@ -100,9 +102,8 @@ def layout_and_segments(structure: tuple[int, ...], beta, section_lengths: tuple
     (``section_lengths``: per tube, a tuple of its section lengths, as
     `Robot.section_lengths`). On every solve's path: plain floats, no numpy."""
     n_point = len(point_s)
-    candidates = _candidates(structure, n_point)
+    candidates, tube_of = _candidates(structure, n_point)
     beta = beta.tolist() if hasattr(beta, "tolist") else [float(b) for b in beta]
-    tube_of = [e.tube for e in candidates[:len(candidates) - n_point]]
     positions = [beta[i] + end for i, end in zip(tube_of, _section_ends(section_lengths))]
     length = max(positions)
     for k, s in enumerate(point_s):
@@ -113,7 +114,7 @@ def layout_and_segments(structure: tuple[int, ...], beta, section_lengths: tuple
     # Ties keep a fixed order: sections before point forces, outer tubes first. The
     # robot's last event then is the innermost tube's end (it ends at L).
     order = sorted(range(len(candidates)), key=positions.__getitem__)  # (stable: ties by k)
-    inside = tuple(k for k in order if positions[k] > 0)
+    inside = tuple([k for k in order if positions[k] > 0])
     base_sections = [0] * len(structure)
     for i, pos in zip(tube_of, positions):
         if pos <= 0:

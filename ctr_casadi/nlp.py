@@ -15,7 +15,6 @@ installation, the model sources, the compiler and its flags.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import weakref
@@ -28,24 +27,21 @@ from ._casadi import ca
 _SOLVERS: weakref.WeakSet = weakref.WeakSet()  # every NlpSolver of this process
 
 
-class NlpSolver:
+class NlpSolver(compiled.Compilable):
     """``nlpsol(name, 'ipopt', nlp, opts)``, called the same way, compiled when hot."""
 
     def __init__(self, name: str, nlp: dict, opts: dict, *, key, source: str):
         _SOLVERS.add(self)
         self.name, self._opts = name, opts
-        self._vm = ca.nlpsol(name, "ipopt", nlp, opts)
-        self._solver, self.backend = self._vm, "vm"
-        self._vm_seconds, self._job, self.compile_failed = 0.0, None, False
+        self._vm = self._solver = ca.nlpsol(name, "ipopt", nlp, opts)
         text = json.dumps({"key": repr(key), "opts": repr(sorted(opts.items())),
-                           "source": hashlib.sha256(Path(source).read_bytes()).hexdigest(),
+                           "source": compiled.digest(Path(source).read_bytes()),
                            "casadi": compiled._casadi_identity(),
                            "models": compiled._fingerprint()}, sort_keys=True)
-        self.lib_name = compiled.NLP_PREFIX + hashlib.sha256(text.encode()).hexdigest()[:20]
+        self.lib_name = compiled.NLP_PREFIX + compiled.digest(text)[:20]
         self._what = f"the {name} problem of {key[0] if isinstance(key, tuple) else key}"
-        if compiled.mode() != "never" and not self._load():
-            if compiled.mode() == "always":
-                self.compile(wait=True)
+        if compiled.mode() != "never" and not self._load() and compiled.mode() == "always":
+            self.compile(wait=True)
 
     def _library(self) -> Path | None:
         cc = compiled.compiler()
@@ -68,51 +64,27 @@ class NlpSolver:
             pass
         return True
 
-    def compile(self, wait: bool = True) -> bool:
-        """Compile now (``wait=False``: in the background). True when the library is in use
-        (without waiting: or being compiled)."""
-        if self.backend == "compiled":
-            return True
-        if self._job is None:
-            if self._load():
-                return True
-            so = self._library()
-            if so is None or self.compile_failed:
-                return False
-            solver = self._vm
+    def _start(self, wait: bool):
+        so, solver = self._library(), self._vm
+        if so is None:
+            return None
 
-            def generate(c_file: Path):
-                cg = ca.CodeGenerator(c_file.name, {"with_header": False})
-                cg.add(solver.oracle())  # "nlp": (x, p) -> (f, g), and what IPOPT calls
-                for fname in solver.get_function():
-                    cg.add(solver.get_function(fname))
-                cg.generate(str(c_file.parent) + "/")
-            self._job = compiled.start_library_compile(so.stem, generate, self._what, wait)
-            if self._job is None:
-                self.compile_failed = True
-                return False
-        if wait:
-            self._job.wait()
-        self._poll()
-        return self.backend == "compiled" or self._job is not None
+        def generate(c_file: Path):
+            cg = ca.CodeGenerator(c_file.name, {"with_header": False})
+            cg.add(solver.oracle())  # "nlp": (x, p) -> (f, g), and what IPOPT calls
+            for fname in solver.get_function():
+                cg.add(solver.get_function(fname))
+            cg.generate(str(c_file.parent) + "/")
+        return compiled.start_library_compile(so.stem, generate, self._what, wait)
 
-    def _poll(self):
-        job = self._job
-        if job is not None and job.done():
-            self._job = None
-            if not (job.ok() and self._load()):
-                self.compile_failed = True
+    def _use(self, job) -> bool:
+        return self._load()
 
     def __call__(self, **kwargs) -> dict:
         t = time.perf_counter()
         out = self._solver(**kwargs)
         if self.backend == "vm":
-            self._vm_seconds += time.perf_counter() - t
-            if self._job is not None:
-                self._poll()
-            elif (self._vm_seconds >= compiled.compile_after() and compiled.mode() == "auto"
-                  and not compiled.compiler_busy()):
-                self.compile(wait=False)
+            self._ran_on_vm(time.perf_counter() - t)
         return out
 
     def stats(self) -> dict:

@@ -110,17 +110,16 @@ def solve_tip(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: s
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
     num = _numeric(graph)
     tip = None
-    if (guess is not None and guess.graph_key is not None and hasattr(num, "quasi_newton")
-            and guess.graph_key[:3] == graph.key[:3] and guess.newton_matrix is not None):
-        w, matrix, res, iters, *tip = num.quasi_newton(guess.w, guess.newton_matrix, par,
-                                                       TOLERANCE)
+    matrix = _warm_matrix(guess, graph)
+    if matrix is not None and hasattr(num, "quasi_newton"):
+        w, matrix, res, iters, *tip = num.quasi_newton(guess.w, matrix, par, TOLERANCE)
         how = "quasi-newton"
     if tip is None or not res <= TOLERANCE:
         w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
         tip = num.tip(w, par)
     stats = _stats(graph, how, iters, res, t0)
-    p_tip, r_tip = robot.base.apply_pose(*(np.asarray(v, dtype=float).reshape(shape) for v, shape
-                                            in zip(tip, ((3,), (3, 3)))))
+    p_tip, r_tip = robot.base.apply_pose(np.asarray(tip[0], dtype=float).reshape(3),
+                                         np.asarray(tip[1], dtype=float).reshape(3, 3))
     sol = TipSolution(model=graph.model.name, converged=stats.residual <= TOLERANCE,
                       alpha=alpha, beta=beta, tip_position=p_tip,
                       tip_rotation=r_tip, solver=stats, w=w, graph_key=graph.key,
@@ -147,9 +146,7 @@ def _equilibrium(robot, alpha, beta, loads, graph: Graph, par, guess):
     """Newton from the guess, a cold start, continuation, IPOPT, until one converges:
     ``(w, iterations, max |g|, how, inverse Newton matrix)``."""
     w0 = _initial_guess(graph, par, guess)
-    matrix = None if guess is None or guess.graph_key is None or \
-        guess.graph_key[:3] != graph.key[:3] else guess.newton_matrix  # (its shape is checked)
-    w, iters, res, matrix = _newton(graph, w0, par, matrix)
+    w, iters, res, matrix = _newton(graph, w0, par, _warm_matrix(guess, graph))
     how = "newton"
     if not res <= TOLERANCE and guess is not None:  # the branch may have folded: start cold
         w0 = _initial_guess(graph, par, None)
@@ -179,6 +176,19 @@ def _stats(graph: Graph, how: str, iters: int, res: float, t0: float) -> SolverS
         (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, load "
          "continuation and IPOPT; try a warm start from a nearby solved q, smaller loads, or "
          "a finer discretisation (Shooting(max_step=...))"))
+
+
+def _warm_matrix(guess, graph: Graph):
+    """The guess's inverse Newton matrix where it applies to ``graph``'s unknowns: the same
+    event order, model and method, or (condensed shooting, w = z) the same model and
+    method across event orders: the Jacobian changes continuously when two events pass
+    each other. None otherwise."""
+    if guess is None or guess.graph_key is None or guess.newton_matrix is None:
+        return None
+    if guess.graph_key[:3] == graph.key[:3] or (guess.graph_key[1:3] == graph.key[1:3]
+                                                 and graph.nw == graph.nz == guess.w.size):
+        return guess.newton_matrix
+    return None
 
 
 def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
