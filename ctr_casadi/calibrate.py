@@ -22,6 +22,12 @@ Fitted parameter groups (``groups``):
     is fitted too, the direction of the outer tube's first curved section is held (only
     its magnitude is fitted): a common rotation of every tube about z is the base's
     rotation about z (a gauge freedom).
+``gradient``
+    per tube whose distal curved section is cut into pieces of equal precurvature (a robot
+    prepared so), a precurvature that varies linearly along it, piecewise constant: piece k
+    (midpoint at fraction f_k of the run) has ``u (1 + g (f_k - 1/2))``, ``g`` the relative
+    change from the run's proximal to its distal end; the pieces share one fitted curvature
+    vector ``u`` (``curvature``).
 ``stiffness``
     bending stiffness ratios ``kxy_i / kxy_1`` of tubes 2..n (each tube's sections
     scaled together; ``kz`` scales with ``kxy``). Unloaded shapes depend on ratios only.
@@ -37,6 +43,21 @@ Fitted parameter groups (``groups``):
     proximal section (its proximal end, and so the transmission length behind the base,
     stays where the data put it). Beta offsets are fitted only for tubes whose beta varies
     in the training data: for a tube held at one beta, the offset is a tube-length change.
+``lengths``
+    per tube whose distal section is curved, that section's length (m; the manufacturing
+    tolerance of shape setting moves the straight/curved transition). Where the straight
+    section before it has its end (the transition) in front of the base in some training
+    row, the straight section gives up what the curved one gains: the tube's length (and
+    so its distal end) is held and the transition moves. Where the tube has no straight
+    section before the curved one, or the transition lies at or behind the base in every
+    training row (moving it proximally would not be seen, a kink at the nominal), only the
+    curved length changes: the tube's distal end moves. With the tube's beta offset fitted
+    (``offsets``) the two are the same freedom (the offset is a change of the proximal
+    section's length). Steps that would break the telescoping of the distal ends over the
+    training rows are projected back onto it (an outer tube never ends beyond the next).
+``transitions``
+    as ``lengths``, only for the tubes whose transition moves (a straight section before the
+    curved one, its end in front of the base in some training row): tube lengths held.
 ``backlash``
     the half-width of each tube's rotational play (`actuation.Backlash`: the tube lags its
     commanded rotation until the command has moved that far back), run over the data's time
@@ -82,7 +103,8 @@ from .robot import SECTION_PARAMS, Base, Robot
 from .sensitivity import _sensitivity_function, implicit_derivative, rotation_rates
 from .solve import graph_for, solve
 
-FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "backlash", "play",
+FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "lengths", "transitions",
+              "gradient", "backlash", "play",
               "sensor", "sensor_axial", "gravity")
 NP = len(SECTION_PARAMS)
 
@@ -357,22 +379,50 @@ class Parametrisation:
                 for i in range(robot.n)]
         curved = [[j for j, sec in enumerate(t.sections) if sec.curvature != (0.0, 0.0)]
                   for t in robot.tubes]
+        # Runs of curved sections fitted as one: with 'gradient', consecutive sections of
+        # equal nominal precurvature (one curved section cut into pieces) share one vector.
+        runs: list[list[list[int]]] = []
+        for i, tube in enumerate(robot.tubes):
+            runs.append([])
+            for j in curved[i]:
+                if "gradient" in self.groups and runs[i] and runs[i][-1][-1] == j - 1 and \
+                        tube.sections[j].curvature == tube.sections[j - 1].curvature:
+                    runs[i][-1].append(j)
+                else:
+                    runs[i].append([j])
         if "curvature" in self.groups:
             for i, tube in enumerate(robot.tubes):
-                for j in curved[i]:
+                for run in runs[i]:
+                    j = run[0]
                     ux, uy = tube.sections[j].curvature
                     label = f"curvature.{tube.name}.{j + 1}"
                     if i == 0 and j == curved[0][0] and "base" in self.groups:
                         mag = math.hypot(ux, uy)
                         k = new(f"{label}.magnitude", "curvature", "1/m", ("1/m", 1.0), mag)
-                        secs[i][j][1] = k * (ux / mag)
-                        secs[i][j][2] = k * (uy / mag)
+                        vx, vy = k * (ux / mag), k * (uy / mag)
                         self.notes.append(f"the direction of {tube.name}'s curvature (section "
                                           f"{j + 1}) is held: with the base fitted, a common "
                                           "rotation of all tubes about z is the base's")
                     else:
-                        secs[i][j][1] = new(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux)
-                        secs[i][j][2] = new(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy)
+                        vx = new(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux)
+                        vy = new(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy)
+                    for jj in run:
+                        secs[i][jj][1], secs[i][jj][2] = vx, vy
+        if "gradient" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                run = runs[i][-1] if runs[i] else []
+                if len(run) < 2 or run[-1] != len(tube.sections) - 1:
+                    self.notes.append(f"curvature gradient of {tube.name} not fitted: its "
+                                      "distal curved run is one section (cut it into pieces)")
+                    continue
+                g = new(f"curvature_gradient.{tube.name}", "gradient", "1", ("", 1.0), 0.0)
+                lens = [tube.sections[jj].length for jj in run]
+                total = sum(lens)
+                ends = np.cumsum(lens)
+                for jj, mid in zip(run, ends - np.array(lens) / 2):
+                    factor = 1 + g * (mid / total - 0.5)
+                    secs[i][jj][1] = secs[i][jj][1] * factor
+                    secs[i][jj][2] = secs[i][jj][2] * factor
         if "stiffness" in self.groups:
             k1 = robot.tubes[0].sections[0].bending_stiffness
             for i in range(1, robot.n):
@@ -414,6 +464,44 @@ class Parametrisation:
                     continue
                 b = new(f"beta_offset.{tube.name}", "offsets", "m", ("mm", 1e3), 0.0)
                 secs[i][0][0] = secs[i][0][0] + b
+        # Distal-end-moving curved lengths: (tube, index of the parameter in x).
+        self._distal_lengths: dict[int, int] = {}
+        if {"lengths", "transitions"} & set(self.groups):
+            only_transitions = "lengths" not in self.groups
+            for i, tube in enumerate(robot.tubes):
+                j = len(tube.sections) - 1
+                if not curved[i] or curved[i][-1] != j:
+                    self.notes.append(f"curved length of {tube.name} not fitted: its distal "
+                                      "section is straight")
+                    continue
+                L0 = tube.sections[j].length
+                straight = j >= 1 and tube.sections[j - 1].curvature == (0.0, 0.0)
+                transition = float(np.max(data.beta[:, i])) + \
+                    sum(sec.length for sec in tube.sections[:j])
+                moves = straight and transition > 1e-12
+                if only_transitions and not moves:
+                    self.notes.append(f"curved length of {tube.name} not fitted (transitions):"
+                                      " its straight/curved transition is not in front of the "
+                                      "base in any training row")
+                    continue
+                lc = new(f"curved_length.{tube.name}", "lengths", "m", ("mm", 1e3), L0)
+                secs[i][j][0] = secs[i][j][0] + (lc - L0)
+                if moves:
+                    secs[i][j - 1][0] = secs[i][j - 1][0] - (lc - L0)
+                    self.notes.append(f"curved length of {tube.name}: its straight section "
+                                      "gives up what the curved one gains (the transition "
+                                      "moves, the tube's length is held)")
+                else:
+                    self._distal_lengths[i] = len(x0) - 1
+                    why = "it has no straight section before it" if not straight else \
+                        (f"its transition lies at or behind the base in every training row "
+                         f"(at most {1e3 * transition:.4g} mm)")
+                    self.notes.append(f"curved length of {tube.name}: {why}, so only the "
+                                      "curved length changes (the tube's distal end moves)")
+        # Telescoping over the training rows: max over rows of d_i - d_{i+1} is
+        # gap[i] + L_i - L_{i+1}.
+        self._gap = [float(np.max(data.beta[:, i] - data.beta[:, i + 1]))
+                     for i in range(robot.n - 1)]
         self.n_map = len(syms)
         theta = ca.vertcat(*syms) if syms else ca.SX(0, 1)
         vec = ca.vertcat(*[v for tube_secs in secs for sec in tube_secs for v in sec])
@@ -495,6 +583,40 @@ class Parametrisation:
         for k, (kind, _) in enumerate(self.extras):
             if kind in ("backlash", "play"):
                 x[start + k] = max(x[start + k], 0.0)
+        if self._distal_lengths:
+            x = self._telescope(x)
+        return x
+
+    def _tube_lengths(self, x) -> np.ndarray:
+        vec, _ = self.robot_params(x)
+        vec = vec.reshape(-1, NP)
+        return np.array([vec[list(self._section_indices(i)), 0].sum()
+                         for i in range(self.robot0.n)])
+
+    def _telescope(self, x) -> np.ndarray:
+        """``x`` with the distal-end-moving curved lengths moved (the least, in x) so that
+        no tube ends beyond the next one in any training row."""
+        for _ in range(self.robot0.n):  # a pass per tube pair settles a chain of ties
+            moved = False
+            for i in range(self.robot0.n - 1):
+                L = self._tube_lengths(x)
+                v = self._gap[i] + L[i] - L[i + 1]
+                if v <= 0:
+                    continue
+                own = [k for k in (self._distal_lengths.get(i), self._distal_lengths.get(i + 1))
+                       if k is not None]
+                if not own:
+                    continue  # not ours to fix: the step is rejected as before
+                if len(own) == 2:
+                    x[own[0]] -= v / 2
+                    x[own[1]] += v / 2
+                elif i in self._distal_lengths:
+                    x[own[0]] -= v
+                else:
+                    x[own[0]] += v
+                moved = True
+            if not moved:
+                break
         return x
 
     def backlash(self, x) -> Backlash:

@@ -11,7 +11,11 @@ fitted rows (continuing the physical history); FIT_END 448 (the default) and 320
 inner splits the README reports (results/validation/choices_fit_end_<FIT_END>.json). Each variant adds one physically motivated group to the mechanics
 and rotational backlash of the shipped calibration (`ctr_casadi.calibrate`): the sensor's
 offset along the tip tangent, its full 3D offset, the inner tube's translational play, a
-distributed force (weight), the soft-l1 loss, or the tip tangents weighted in (0.02 m/rad).
+distributed force (weight), the lengths of the curved sections (``lengths``: every tube;
+``transitions``: only where the straight/curved transition lies in front of the base, the
+tube lengths held), a precurvature that varies along the inner tube's curved section (cut
+into pieces: free pieces, or a linear ramp, ``gradient``), the soft-l1 loss, or the tip
+tangents weighted in (0.02 m/rad).
 Both the tip position and the tip tangent errors are recorded: the tangents (the sensor's
 measured X axis) are the check that a fitted quantity is what it is named. Variants already in the file are kept
 unless named with --tags (so the file can be filled in several runs).
@@ -22,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from ctr_casadi import load_robot
@@ -34,6 +39,15 @@ MECHANICS = "base,curvature,stiffness,poisson,offsets,backlash"
 VARIANTS = {  # tag: (label, groups, loss[, tangent weight m/rad])
     "mechanics+backlash": ("mechanics + rotational backlash (shipped)",
                            MECHANICS, "l2"),
+    "+lengths": ("+ curved section lengths", MECHANICS + ",lengths", "l2"),
+    "+transitions": ("+ straight/curved transitions (curved lengths, tube lengths held)",
+                     MECHANICS + ",transitions", "l2"),
+    "mechanics+backlash tangents": ("mechanics + rotational backlash, tangents weighted in",
+                                    MECHANICS, "l2", 0.02),
+    "+lengths tangents": ("+ curved section lengths, tangents weighted in",
+                          MECHANICS + ",lengths", "l2", 0.02),
+    "+transitions tangents": ("+ straight/curved transitions, tangents weighted in",
+                              MECHANICS + ",transitions", "l2", 0.02),
     "+sensor_axial": ("+ sensor offset along the tangent", MECHANICS + ",sensor_axial", "l2"),
     "+sensor": ("+ sensor offset, 3 components", MECHANICS + ",sensor", "l2"),
     "+play": ("+ translational play", MECHANICS + ",play", "l2"),
@@ -47,7 +61,29 @@ VARIANTS = {  # tag: (label, groups, loss[, tangent weight m/rad])
     "+sensor_axial tangents": ("+ sensor offset along the tangent, tangents weighted in",
                                MECHANICS + ",sensor_axial", "l2", 0.02),
 }
+ROBOT_VARIANTS = {  # tag: (tube index, pieces): that tube's curved section cut into equal
+    # pieces, each with its own (fitted) precurvature vector: a precurvature that varies along
+    # the curved section (shape setting is not uniform near the transition), piecewise
+    "+inner curvature in 2 pieces": (2, 2),
+    "+inner curvature gradient": (2, 4),
+}
+VARIANTS["+inner curvature gradient"] = (
+    "+ inner tube's precurvature varying linearly along its curved section (4 pieces)",
+    MECHANICS + ",gradient", "l2")
+VARIANTS["+inner curvature in 2 pieces"] = (
+    "+ inner tube's precurvature in 2 pieces along its curved section", MECHANICS, "l2")
 TEST_END, EVERY = 640, 4
+
+
+def split_curved(robot, tube_index, pieces):
+    """``robot`` with the distal (curved) section of tube ``tube_index`` cut into ``pieces``
+    equal sections of the same precurvature and stiffness (the same robot, more sections)."""
+    tube = robot.tubes[tube_index]
+    last = tube.sections[-1]
+    cut = tuple(replace(last, length=last.length / pieces) for _ in range(pieces))
+    tubes = list(robot.tubes)
+    tubes[tube_index] = replace(tube, sections=tube.sections[:-1] + cut)
+    return replace(robot, tubes=tuple(tubes))
 
 
 def main():
@@ -68,7 +104,10 @@ def main():
         label, groups, loss, *rest = VARIANTS[tag]
         weight = rest[0] if rest else 0.0
         t0 = time.perf_counter()
-        res = calibrate(load_robot("ha_dupont"), fit, groups, test=test, loss=loss,
+        robot = load_robot("ha_dupont")
+        if tag in ROBOT_VARIANTS:
+            robot = split_curved(robot, *ROBOT_VARIANTS[tag])
+        res = calibrate(robot, fit, groups, test=test, loss=loss,
                         tangent_weight=weight, progress=False)
         results[tag] = {
             "label": label, "groups": groups, "loss": loss, "tangent_weight": weight,

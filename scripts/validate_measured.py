@@ -180,9 +180,9 @@ def _choices(out) -> list[str]:
         par = c["parameters"]
         shown = []
         for name, p in par.items():
-            if name.startswith(("sensor.", "play.", "distributed_force.")) or \
-                    name == "beta_offset.inner":
-                f, unit = (1.0, "N/m") if p["unit"] == "N/m" else (1e3, "mm")
+            if name.startswith(("sensor.", "play.", "distributed_force.", "curved_length.",
+                                "curvature_gradient.")) or name == "beta_offset.inner":
+                f, unit = {"N/m": (1.0, "N/m"), "1": (1.0, "")}.get(p["unit"], (1e3, "mm"))
                 shown.append(f"{name} {f * p['value']:.2f} +- {f * p['std_error']:.2f} {unit}")
         errs = []
         for s_ in splits:
@@ -193,6 +193,7 @@ def _choices(out) -> list[str]:
                 errs += ["-", "-"]
         lines.append(f"| {c['label']} | " + " | ".join(errs) + f" | {'; '.join(shown)} |")
     first = splits[0]
+    nominal_curved = load_robot("ha_dupont").tubes[-1].sections[-1].length
 
     def tan(tag):
         return first[tag]["inner_heldout_tangent_error_deg"]["mean"] if tag in first else math.nan
@@ -235,8 +236,27 @@ def _choices(out) -> list[str]:
         "changes the error on the fitted rows by "
         f"{delta('+gravity', 'mechanics+backlash', 'fit_tip_error')} and on the validation "
         f"rows by {delta('+gravity', 'mechanics+backlash')} (added to the sensor offset: "
-        f"{delta('+sensor_axial+gravity', '+sensor_axial')}): not a gain. Shipped: the joint least-squares fit of the "
-        "mechanics and the rotational backlash, as before, now in one robot file."]
+        f"{delta('+sensor_axial+gravity', '+sensor_axial')}): not a gain.",
+        "",
+        "The lengths of the curved sections (`lengths`; `transitions`: only where the "
+        "straight/curved transition lies in front of the base, here the inner tube's, the "
+        "tube's length held) lower the position error on both splits ("
+        f"{delta('+transitions', 'mechanics+backlash')} for the transition), the inner "
+        f"tube's curved section fitted {val('+transitions', 'curved_length.inner'):.1f} +- "
+        f"{sd('+transitions', 'curved_length.inner'):.1f} mm long (nominal "
+        f"{1e3 * nominal_curved:.1f} mm) and its beta offset down to "
+        f"{val('+transitions', 'beta_offset.inner'):.1f} mm; but the tangents get worse on the "
+        f"first split ({tan('+transitions'):.1f} against {tan('mechanics+backlash'):.1f} deg), "
+        "and with the tangents weighted in the section comes out "
+        f"{val('+transitions tangents', 'curved_length.inner'):.1f} mm with the position gain "
+        f"gone ({delta('+transitions tangents', 'mechanics+backlash tangents')} against the "
+        "shipped mechanics weighted the same way). Like the sensor offset, it trades geometry "
+        "for position and is not shipped (its full calibration is kept as "
+        "`ha_dupont_calibrated_transitions.toml`, its held-out figures in the table above). "
+        "A precurvature that varies along the inner tube's curved section (2 free pieces, or "
+        "a linear ramp over 4) makes the tangents worse on both splits. Shipped: the joint "
+        "least-squares fit of the mechanics and the rotational backlash, as before, now in "
+        "one robot file."]
     return lines
 
 
@@ -373,6 +393,8 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "(`scripts/calibration_choices.py`).",
         "- `ha_dupont_calibrated_sensor_axial.toml`: the not-shipped calibration with the "
         "sensor offset along the tangent (`[sensor]` table), for comparison.",
+        "- `ha_dupont_calibrated_transitions.toml`: the not-shipped calibration with the inner "
+        "tube's straight/curved transition fitted (`--fit ...,transitions`), for comparison.",
         "",
     ]
     (out / "README.md").write_text("\n".join(lines))
