@@ -7,7 +7,7 @@ functions (the NLP, its gradient and constraint Jacobian, as IPOPT calls them) w
 system C compiler into the disk cache once it has run `compiled.compile_after` seconds on
 the VM (``CTR_CASADI_COMPILE``, ``CTR_CASADI_CC`` and ``CTR_CASADI_CFLAGS`` as for the
 families; ``always`` compiles at once and waits). The compilation runs in the background
-(~30 s of gcc for three tubes); solves switch to the library when it is there, and later
+(~50 s of gcc for three tubes); solves switch to the library when it is there, and later
 processes load it from the cache. The library's name hashes the problem's key (family,
 variant), the source of the module that formulates it, the IPOPT options, the CasADi
 installation, the model sources, the compiler and its flags.
