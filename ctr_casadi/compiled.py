@@ -446,7 +446,7 @@ class Family(Compilable):
         self.family, self.name, self.meta = family, name, meta
         self.backend, self.path = backend, path
         # ``functions``: CasADi Functions on the VM (kept to generate C from), or a compiled
-        # library's `_LibraryFunction`s.
+        # `_Library`.
         self._vm_functions = functions if backend == "vm" else None
         self._fn = functions if backend == "compiled" else \
             {k: _Evaluator(f) for k, f in functions.items()}

@@ -1,4 +1,6 @@
-"""The IPOPT problems (inverse kinematics, planning, design) on the compiled path.
+"""IPOPT problems on the compiled path (inverse kinematics; planning's joint problem and
+design's problem are built on the unrolled graphs, far too large to compile, and stay on
+the VM).
 
 A problem built on a family's looped functions (`compiled.Numeric.symbolic_tip`, with
 the RK4 step counts a parameter) depends only on the family and on its own formulation,
