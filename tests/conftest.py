@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ctr_casadi import Robot, Section, Tube
+from ctr_casadi import Robot, Section, Tube, compiled
 
 
 def straight_tube(length=0.2, kxy=0.02, kz=None):
@@ -26,3 +26,17 @@ def curved_tubes(specs):
 @pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def private_cache(tmp_path, monkeypatch):
+    """A private disk cache, quick compiles, nothing compiled unless a test asks, and no
+    families left over between tests (the tests of the compiled path)."""
+    monkeypatch.setenv("CTR_CASADI_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CTR_CASADI_CFLAGS", "-O0")  # compiles ~3x faster; same arithmetic
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "never")
+    monkeypatch.delenv("CTR_CASADI_CC", raising=False)
+    compiled.reset()
+    yield tmp_path / "cache"
+    compiled.wait_for_compilations()
+    compiled.reset()

@@ -24,16 +24,8 @@ COARSE = Shooting(max_step=1e-2)  # few steps; compile time does not depend on t
 
 
 @pytest.fixture(autouse=True)
-def cache(tmp_path, monkeypatch):
-    """A private disk cache, quick compiles, and no families left over between tests."""
-    monkeypatch.setenv("CTR_CASADI_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setenv("CTR_CASADI_CFLAGS", "-O0")  # compiles ~3x faster; same arithmetic
-    monkeypatch.setenv("CTR_CASADI_COMPILE", "never")
-    monkeypatch.delenv("CTR_CASADI_CC", raising=False)
-    compiled.reset()
-    yield tmp_path / "cache"
-    compiled.wait_for_compilations()
-    compiled.reset()
+def cache(private_cache):
+    return private_cache
 
 
 @pytest.fixture

@@ -23,16 +23,9 @@ Q = (np.array([0.4, 1.9]), np.array([-0.07, -0.04]))
 
 
 @pytest.fixture(autouse=True)
-def cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("CTR_CASADI_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setenv("CTR_CASADI_CFLAGS", "-O0")  # compiles ~3x faster; same arithmetic
-    monkeypatch.setenv("CTR_CASADI_COMPILE", "never")
-    monkeypatch.delenv("CTR_CASADI_CC", raising=False)
-    compiled.reset()
-    ik._NLPS.clear()
-    yield tmp_path / "cache"
-    compiled.wait_for_compilations()
-    compiled.reset()
+def cache(private_cache):
+    ik._NLPS.clear()  # IPOPT problems made with another cache
+    yield private_cache
     ik._NLPS.clear()
 
 
