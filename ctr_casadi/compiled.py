@@ -342,11 +342,11 @@ class _LibraryFunction:
             if sp[2] != 1 and sp[2 + ncol] != nrow * ncol:
                 raise ValueError(f"{name}: sparse arguments are not supported")
             return nrow, ncol
-        self.shapes_in = [shape(getattr(lib, name + "_sparsity_in")(i))
-                          for i in range(getattr(lib, name + "_n_in")())]
+        shapes_in = [shape(getattr(lib, name + "_sparsity_in")(i))
+                     for i in range(getattr(lib, name + "_n_in")())]
         self.shapes = [shape(getattr(lib, name + "_sparsity_out")(i))
                        for i in range(getattr(lib, name + "_n_out")())]
-        self._ins = [np.empty(r * c) for r, c in self.shapes_in]
+        self._ins = [np.empty(r * c) for r, c in shapes_in]
         self._outs = [np.empty(r * c) for r, c in self.shapes]
         as_ptr = lambda a: a.ctypes.data_as(ptr(ctypes.c_double))  # noqa: E731
         self._arg = (ptr(ctypes.c_double) * max(n_arg, 1))(*map(as_ptr, self._ins))
