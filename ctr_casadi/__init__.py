@@ -15,10 +15,12 @@ from .robot import Base, Robot, RobotWarning, Section, Tube
 from .robot_file import load_robot, parse_robot, robot_to_toml, shipped_robots
 from .result import Solution, SolverStats, TipSolution
 from .solve import solve, solve_tip
+from .batched import solve_tips
 
 __all__ = [
     "Base", "Collocation", "ConvergenceError", "CTRError", "InputError", "Loads", "PointForce",
     "Robot", "RobotWarning", "Section", "Shooting", "Solution", "SolverStats", "TipSolution",
     "Tube", "load_robot", "parse_robot", "robot_to_toml", "shipped_robots", "solve", "solve_tip",
+    "solve_tips",
 ]
 __version__ = "0.1.0"

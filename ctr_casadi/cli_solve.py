@@ -16,6 +16,7 @@ from .loads import Loads
 from .models import MODELS
 from .robot import RobotWarning
 from .robot_file import load_robot
+from .batched import solve_tips
 from .solve import solve, solve_tip
 
 LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
@@ -43,6 +44,12 @@ def register(sub):
     p.add_argument("--batch", metavar="IN.csv", help="solve every row of IN.csv")
     p.add_argument("--out", metavar="OUT.csv", help="batch output (required with --batch)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
+    p.add_argument("--independent", action="store_true",
+                   help="batch rows are unrelated (e.g. workspace samples): solve each from a "
+                        "cold start, many at once (the model mapped over the rows on every "
+                        "core); the default follows the rows in order, each warm-started "
+                        "from the previous one (a path: faster there, and it keeps the "
+                        "physical history where the robot can snap)")
     p.set_defaults(run=run)
 
 
@@ -129,6 +136,44 @@ def _row_loads(row: dict, default: Loads) -> Loads:
                  default.distributed_moment, default.point_forces, default.tip_frame)
 
 
+class _Chunks:
+    """`run_batch`'s ``evaluate`` for independent rows: on the first row of a chunk, solves
+    the next `SIZE` rows at once (`solve_tips`); then hands out their results in order (a
+    row that does not parse fails on its own, with its message; if the solver refuses a
+    row, every row of the chunk is solved alone, cold, `solve_one`)."""
+
+    SIZE = 64
+
+    def __init__(self, rows, parse, output, solve_many, solve_one):
+        self._index = {id(row): k for k, row in enumerate(rows)}
+        self._rows, self._parse, self._output = rows, parse, output
+        self._solve_many, self._solve_one = solve_many, solve_one
+        self._done: dict = {}
+
+    def __call__(self, row, state):
+        k = self._index[id(row)]
+        if k not in self._done:
+            self._done.clear()
+            good, qs = [], []
+            for j in range(k, min(k + self.SIZE, len(self._rows))):
+                try:
+                    qs.append(self._parse(self._rows[j]))
+                    good.append(j)
+                except InputError as exc:
+                    self._done[j] = exc
+            try:
+                sols = self._solve_many(qs) if qs else []
+            except InputError:  # a row the solver refuses: each row alone, with its message
+                sols = [None] * len(qs)
+            self._done.update(zip(good, sols))
+        sol = self._done[k]
+        if isinstance(sol, InputError):
+            raise sol
+        if sol is None:
+            sol = self._solve_one(self._parse(row))
+        return self._output(row, sol), None
+
+
 def _batch(robot, loads, args) -> int:
     header, rows = read_rows(args.batch)
     needed = list(iter_columns("alpha", robot.n)) + list(iter_columns("beta", robot.n))
@@ -142,22 +187,31 @@ def _batch(robot, loads, args) -> int:
     alpha_columns, beta_columns = needed[:robot.n], needed[robot.n:]
     row_loads = any(key.startswith(tuple(LOAD_COLUMNS)) for key in header)
 
-    def evaluate(row, previous):
+    def parse(row):
         if row.get(None):
             raise InputError("row", f"has {len(row[None])} more cell(s) than the header of "
                                     f"'{args.batch}' (a decimal comma?); one value per column")
         alpha = [number(row, c) for c in alpha_columns]
         beta = [number(row, c) for c in beta_columns]
-        sol = solve_tip(robot, alpha, beta, _row_loads(row, loads) if row_loads else loads,
-                        model=args.model, method=args.method, guess=previous,
-                        raise_on_failure=False)
+        return alpha, beta, _row_loads(row, loads) if row_loads else loads
+
+    def output(row, sol):
         out = {**row, "converged": sol.converged, "iterations": sol.solver.iterations,
                "error": "" if sol.converged else sol.solver.message}
         if sol.converged:
             out.update(zip("xyz", (f"{v:.12g}" for v in sol.tip_position)))
-            return out, sol
-        return out, previous
+        return out
 
+    def evaluate(row, previous):
+        sol = solve_tip(robot, *parse(row), model=args.model, method=args.method,
+                        guess=previous, raise_on_failure=False)
+        return output(row, sol), sol if sol.converged else previous
+
+    if args.independent:
+        evaluate = _Chunks(rows, parse, output, lambda qs: solve_tips(
+            robot, [q[0] for q in qs], [q[1] for q in qs], [q[2] for q in qs],
+            model=args.model, method=args.method), lambda q: solve_tip(
+            robot, *q, model=args.model, method=args.method, raise_on_failure=False))
     counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="solve")
     kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
     print(f"{counts['rows']} rows: {counts['converged']} converged, {counts['failed']} failed"

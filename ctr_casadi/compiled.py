@@ -572,15 +572,6 @@ class Numeric:
         """Margins of the event order (all >= 0 while ``q`` keeps this layout)."""
         return self.family.symbolic("order")(par)
 
-    def symbolic_residual(self, w, par):
-        """g(w, par) as a CasADi expression (MX) of the family's looped residual, for the
-        IPOPT fallback: small, with exact derivatives (no unrolled SX graph needed)."""
-        try:
-            f = self.family.symbolic("residual")
-        except (OSError, RuntimeError):  # the serialized form was removed: the unrolled graph
-            return self.graph_residual(w, par)
-        return f(w, par, ca.DM(self.steps))
-
 
 class GraphNumeric:
     """A graph's own Functions through function buffers (keys without a family)."""
@@ -627,8 +618,6 @@ class GraphNumeric:
     def symbolic_order(self, par):
         return self._graph.order(par)
 
-    def symbolic_residual(self, w, par):
-        return self._graph.residual(w, par)
 
 
 # --------------------------------------------------------------------------- lazy SX graph
@@ -711,7 +700,6 @@ def cached_graph(layout, model_name: str, method, intervals, build) -> Graph:
         if f.name not in values:
             values[f.name] = LazyFunction(builder, f.name)
     graph = Graph(**values)
-    num.graph_residual = graph.residual
     if mode() == "always" and family.backend == "vm":
         family.compile(wait=True)
     return graph

@@ -1,6 +1,7 @@
-"""IPOPT problems on the compiled path (inverse kinematics; planning's joint problem and
-design's problem are built on the unrolled graphs, far too large to compile, and stay on
-the VM).
+"""IPOPT problems on the compiled path: inverse kinematics (`ik`), planning's joint problem
+(`plan`) and the forward solve's feasibility fallback (`solve`). Design's problem is built
+on the unrolled graphs (its stability measure needs their node states), far too large to
+compile, and stays on the VM.
 
 A problem built on a family's looped functions (`compiled.Numeric.symbolic_tip`, with
 the RK4 step counts a parameter) depends only on the family and on its own formulation,
@@ -9,7 +10,8 @@ functions (the NLP, its gradient and constraint Jacobian, as IPOPT calls them) w
 system C compiler into the disk cache once it has run `compiled.compile_after` seconds on
 the VM (``CTR_CASADI_COMPILE``, ``CTR_CASADI_CC`` and ``CTR_CASADI_CFLAGS`` as for the
 families; ``always`` compiles at once and waits). The compilation runs in the background
-(~50 s of gcc for three tubes); solves switch to the library when it is there, and later
+(~50 s of gcc for an IK problem of three tubes, ~4 min for a plan of three
+waypoints); solves switch to the library when it is there, and later
 processes load it from the cache. The library's name hashes the problem's key (family,
 variant), the source of the module that formulates it, the IPOPT options, the CasADi
 installation, the model sources, the compiler and its flags.

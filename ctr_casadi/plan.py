@@ -9,6 +9,11 @@ waypoint, joint limits and each graph's event order as constraints. The objectiv
 consecutive actuations close (smooth motion):
 ``sum_k |alpha_{k+1} - alpha_k|^2 + |(beta_{k+1} - beta_k) / L|^2``, plus ``1e-6`` times
 the distance to the sequential IK answers that start it (to pick one among equals).
+
+The problem is built on the families' looped functions (`compiled.Numeric.symbolic_tip`,
+the RK4 step counts and everything but the variables as parameters): one problem per
+sequence of families, whatever the waypoints, loads and resolution, that runs on the
+CasADi VM and compiles into the disk cache when hot (`nlp`).
 """
 
 from __future__ import annotations
@@ -22,10 +27,13 @@ from ._casadi import ca
 from .errors import InputError
 from .ik import IKResult, inverse_kinematics, joint_bounds
 from .loads import Loads
+from .cache import FunctionCache
+from .nlp import nlp_solver
 from .robot import Robot
 from .solve import graph_for, solve
 
 PLAN_TOLERANCE = 1e-6
+_NLPS = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -72,6 +80,66 @@ def _check_plan_input(waypoints, normal, force_min, force_max):
     return waypoints, normal / np.linalg.norm(normal)
 
 
+def _plan_nlp(graphs):
+    """The joint problem of waypoints on ``graphs`` (built once per sequence of families,
+    re-called fast; compiled when hot, `nlp`), with its constraint bounds.
+
+    Variables ``x = [w_k, alpha_k, beta_k, f_k]`` per waypoint; parameters ``p = [robot
+    params, loads (tip force: the part not from the surface), normal, tube lengths, L,
+    waypoints, sequential IK answers q_k, RK4 steps of every waypoint]``. Constraints per
+    waypoint: the BVP residual under the tip load ``tip force + f_k * normal`` (the forward
+    model exactly), the tip at the waypoint, the event order of its graph, telescoping."""
+    nums = [g.numeric for g in graphs]
+    looped = all(num.looped for num in nums)
+    key = (f"{len(graphs)} waypoints", tuple(num.nlp_key for num in nums))
+    if key in _NLPS:
+        return _NLPS[key]
+    pl = graphs[0].par
+    n, K = pl.n, len(graphs)
+    sym = ca.MX.sym if looped else ca.SX.sym
+    robot_p = sym("robot", 5 * pl.n_sections)
+    load_p = sym("loads", pl.size - 2 * n - 5 * pl.n_sections)
+    normal, lengths, length = sym("normal", 3), sym("tube_lengths", n), sym("length")
+    targets = [sym(f"waypoint{k}", 3) for k in range(K)]
+    refs = [sym(f"q_ref{k}", 2 * n) for k in range(K)]
+    steps = [sym(f"steps{k}", num.steps.size) for k, num in enumerate(nums)]
+    x, g, lbg, ubg, qs = [], [], [], [], []
+    for k, (graph, num) in enumerate(zip(graphs, nums)):
+        w, alpha, beta, f = (sym(f"w{k}", graph.nw), sym(f"alpha{k}", n), sym(f"beta{k}", n),
+                             sym(f"f{k}"))
+        load_k = ca.vertcat(load_p[:3] + f * normal, load_p[3:])
+        par = ca.vertcat(alpha, beta, robot_p, load_k)
+        residual, p_tip, _ = num.symbolic_tip(w, par, steps[k])
+        margins = num.symbolic_order(par)
+        ends = beta + lengths
+        g += [residual, p_tip - targets[k], margins]
+        lbg += [0] * (graph.nw + 3 + margins.numel())
+        ubg += [0] * (graph.nw + 3) + [np.inf] * margins.numel()
+        if n > 1:
+            g.append(ends[1:] - ends[:-1])
+            lbg += [0] * (n - 1)
+            ubg += [np.inf] * (n - 1)
+        x += [w, alpha, beta, f]
+        qs.append((alpha, beta))
+    obj = 0
+    for (a0, b0), (a1, b1) in zip(qs[:-1], qs[1:]):
+        obj += ca.sumsqr(a1 - a0) + ca.sumsqr((b1 - b0) / length)
+    for (a, b), ref in zip(qs, refs):
+        obj += 1e-6 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
+    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g),
+           "p": ca.vertcat(robot_p, load_p, normal, lengths, length, *targets, *refs, *steps)}
+    solver = nlp_solver("plan", nlp, {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
+        "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-11, "error_on_fail": False,
+        "show_eval_warnings": False,
+        # exact second derivatives (also through the looped functions): with a quasi-Newton
+        # Hessian the joint problem does not converge (the IK problem does)
+        "ipopt.hessian_approximation": "exact"},
+        key=key, looped=looped, source=__file__)
+    _NLPS[key] = (solver, np.array(lbg, dtype=float), np.array(ubg, dtype=float))
+    return _NLPS[key]
+
+
 def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
          loads: Loads | None = None, q0=None, model: str = "multi", method="shooting",
          beta_min=None, beta_max=None) -> PlanResult:
@@ -103,54 +171,27 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
         q_prev = (res.alpha, res.beta)
 
     n = robot.n
-    x, x0, lbx, ubx, g, lbg, ubg = [], [], [], [], [], [], []
-    qs, fs = [], []
-    length = robot.lengths[-1]
-    for k, res in enumerate(starts):
-        graph = graph_for(robot, res.beta, with_force(f_mid), model, method,
-                          previous=res.solution.graph_key)
-        w = ca.SX.sym(f"w{k}", graph.nw)
-        alpha = ca.SX.sym(f"alpha{k}", n)
-        beta = ca.SX.sym(f"beta{k}", n)
-        f = ca.SX.sym(f"f{k}")
-        load_vec = ca.DM(loads.vector())
-        load_vec[0:3] = 0
-        load_sym = ca.vertcat(ca.DM(loads.tip_force) + f * ca.DM(normal_b), load_vec[3:])
-        par = ca.vertcat(alpha, beta, ca.DM(robot.params()), load_sym)
-        p_tip, _ = graph.tip(w, par)
-        wp_b = Rb.T @ (waypoints[k] - np.asarray(robot.base.position))
-        g += [graph.residual(w, par), p_tip - wp_b]
-        lbg += [0] * (graph.nw + 3)
-        ubg += [0] * (graph.nw + 3)
-        margins = graph.order(par)
-        ends = beta + robot.lengths
-        g += [margins, ends[1:] - ends[:-1]] if n > 1 else [margins]
-        count = margins.numel() + n - 1
-        lbg += [0] * count
-        ubg += [np.inf] * count
-        x += [w, alpha, beta, f]
+    graphs = [graph_for(robot, res.beta, with_force(f_mid), model, method,
+                        previous=res.solution.graph_key) for res in starts]
+    solver, lbg, ubg = _plan_nlp(graphs)
+    x0, lbx, ubx = [], [], []
+    for graph, res in zip(graphs, starts):
         x0 += [res.solution.w, res.alpha, res.beta, [f_mid]]
         lbx += [-np.inf * np.ones(graph.nw), -np.inf * np.ones(n), lo, [force_min]]
         ubx += [np.inf * np.ones(graph.nw), np.inf * np.ones(n), hi, [force_max]]
-        qs.append((alpha, beta))
-        fs.append(f)
-    obj = 0
-    for (a0, b0), (a1, b1) in zip(qs[:-1], qs[1:]):
-        obj += ca.sumsqr(a1 - a0) + ca.sumsqr((b1 - b0) / length)
-    for (a, b), res in zip(qs, starts):
-        obj += 1e-6 * (ca.sumsqr(a - res.alpha) + ca.sumsqr((b - res.beta) / length))
-    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g)}
-    solver = ca.nlpsol("plan", "ipopt", nlp, {
-        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
-        "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-11, "error_on_fail": False,
-        "show_eval_warnings": False, "ipopt.hessian_approximation": "exact"})
-    out = solver(x0=np.concatenate([np.ravel(v) for v in x0]), lbx=np.concatenate(lbx),
-                 ubx=np.concatenate(ubx), lbg=np.array(lbg, float), ubg=np.array(ubg, float))
+    load_vec = loads.vector()
+    p = np.concatenate([robot.params(), load_vec, normal_b, robot.lengths,
+                        [robot.lengths[-1]]]
+                       + [Rb.T @ (wp - np.asarray(robot.base.position)) for wp in waypoints]
+                       + [np.r_[r.alpha, r.beta] for r in starts]
+                       + [g.numeric.steps for g in graphs])
+    out = solver(x0=np.concatenate([np.ravel(v) for v in x0]), p=p, lbx=np.concatenate(lbx),
+                 ubx=np.concatenate(ubx), lbg=lbg, ubg=ubg)
     sol_x = np.asarray(out["x"]).ravel()
     alphas, betas, forces = [], [], []
     offset = 0
     for k, res in enumerate(starts):
-        nw = x0[4 * k].size
+        nw = graphs[k].nw
         alphas.append(sol_x[offset + nw:offset + nw + n])
         betas.append(sol_x[offset + nw + n:offset + nw + 2 * n])
         forces.append(sol_x[offset + nw + 2 * n])

@@ -22,6 +22,7 @@ from .discretisation import make_method
 from .errors import ConvergenceError, InputError
 from .graph import Graph, get_graph
 from .layout import layout_and_segments
+from .nlp import nlp_solver
 from .loads import Loads, check_actuation
 from .result import Solution, SolverStats, TipSolution
 from .robot import Robot
@@ -32,19 +33,24 @@ TOLERANCE = 1e-10
 _IPOPT = FunctionCache()
 
 
-def _ipopt(graph: Graph) -> ca.Function:
-    if graph.key not in _IPOPT:
+def _ipopt(graph: Graph):
+    """The feasibility problem ``min 0 s.t. g(w) = 0`` of ``graph``, parametric in ``(par,
+    RK4 steps)``: on the family's looped residual when there is one (small, exact AD; one
+    problem per family, compiled when hot, `nlp`), else on the graph's own."""
+    num = graph.numeric
+    key = (num.nlp_key if num is not None else graph.key, "forward")
+    if key not in _IPOPT:
         w = ca.MX.sym("w", graph.nw)
         par = ca.MX.sym("par", graph.par.size)
-        # The family's looped residual when there is one (small, exact AD; no unrolled graph).
-        num = graph.numeric
-        g = num.symbolic_residual(w, par) if num is not None else graph.residual(w, par)
-        nlp = {"x": w, "p": par, "f": 0, "g": g}
-        _IPOPT[graph.key] = ca.nlpsol("forward_ipopt", "ipopt", nlp, {
+        steps = ca.MX.sym("steps", 0 if num is None else num.steps.size)
+        g = graph.residual(w, par) if num is None else num.symbolic_tip(w, par, steps)[0]
+        nlp = {"x": w, "p": ca.vertcat(par, steps), "f": 0, "g": g}
+        _IPOPT[key] = nlp_solver("forward_ipopt", nlp, {
             "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
             "ipopt.tol": 1e-12, "ipopt.constr_viol_tol": TOLERANCE, "ipopt.max_iter": 300,
-            "error_on_fail": False, "show_eval_warnings": False})
-    return _IPOPT[graph.key]
+            "error_on_fail": False, "show_eval_warnings": False},
+            key=key, looped=num is not None and num.looped, source=__file__)
+    return _IPOPT[key]
 
 
 def graph_for(robot: Robot, beta, loads: Loads, model: str, method, previous=None) -> Graph:
@@ -154,11 +160,21 @@ def _equilibrium(robot, alpha, beta, loads, graph: Graph, par, guess):
         iters += it_cold
         if res_cold < res:
             w, res, how, matrix = w_cold, res_cold, "newton (cold start)", m_cold
-    if not res <= TOLERANCE:  # continuation first: a few ms, where IPOPT takes ~0.5 s
-        w_ct, it_ct, res_ct = _continuation(robot, alpha, beta, loads, graph)
-        iters += it_ct
-        if res_ct < res:
-            w, res, how, matrix = w_ct, res_ct, "newton+continuation", None
+    if not res <= TOLERANCE:
+        return _fallbacks(robot, alpha, beta, loads, graph, par, w0, (w, iters, res, how, matrix))
+    return w, iters, res, how, matrix
+
+
+def _fallbacks(robot, alpha, beta, loads, graph: Graph, par, w0, best, short_tried=False):
+    """After Newton failed (``best``: its ``(w, iterations, max |g|, how, matrix)``):
+    continuation, then IPOPT from the cold start ``w0``; the same tuple, of the best.
+    ``short_tried``: the continuation's first path was followed already (`batched`)."""
+    w, iters, res, how, matrix = best
+    # continuation first: a few ms, where IPOPT takes ~0.1 s (compiled) to 0.5 s
+    w_ct, it_ct, res_ct = _continuation(robot, alpha, beta, loads, graph, short_tried=short_tried)
+    iters += it_ct
+    if res_ct < res:
+        w, res, how, matrix = w_ct, res_ct, "newton+continuation", None
     if not res <= TOLERANCE:
         w_ip, it_ip = _feasibility(graph, w0, par)
         iters += it_ip
@@ -299,22 +315,24 @@ def linear_solve(jac: ca.DM, rhs: np.ndarray) -> np.ndarray:
 
 def _feasibility(graph: Graph, w0, par):
     solver = _ipopt(graph)
-    out = solver(x0=w0, p=par, lbg=0, ubg=0)
+    steps = np.zeros(0) if graph.numeric is None else graph.numeric.steps
+    out = solver(x0=w0, p=np.concatenate([par, steps]), lbg=0, ubg=0)
     return np.asarray(out["x"]).ravel(), solver.stats().get("iter_count", 0)
 
 
-def _continuation(robot, alpha, beta, loads, graph, steps=8):
+def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False):
     """Follow the path from the unloaded robot with all tubes aligned (alpha_i = alpha_1, a
     configuration with a unique, stable equilibrium) to the requested alpha and loads, in
     ``steps`` Newton solves, each warm-started from the last: ``(w, iterations, max |g|)``
     at the requested q (``(None, iterations, inf)`` if no path gets there). The equations
     are 2 pi-periodic in each alpha_i: the rotations go the short way first (relative
     rotations wrapped to [-pi, pi)), then, if a fold (a snap) stops that path, the way the
-    alpha are written."""
+    alpha are written (only that one with ``short_tried``)."""
     iters = 0
     aligned = np.full_like(alpha, alpha[0])
     short = np.mod(alpha - aligned + np.pi, 2 * np.pi) - np.pi
-    turns = [short] + ([alpha - aligned] if not np.allclose(short, alpha - aligned) else [])
+    turns = ([] if short_tried else [short]) + \
+        ([alpha - aligned] if not np.allclose(short, alpha - aligned) else [])
     num = _numeric(graph)
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
     for turn in turns:

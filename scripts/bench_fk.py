@@ -49,8 +49,9 @@ TMP_CACHE = Path(tempfile.mkdtemp(prefix="ctr_bench_cache_"))
 os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)  # before ctr_casadi is imported
 
 from ctr_casadi import (Collocation, Loads, RobotWarning, Shooting, load_robot,  # noqa: E402
-                        parse_robot, solve, solve_tip)
-from ctr_casadi import compiled  # noqa: E402
+                        parse_robot, solve, solve_tip, solve_tips)
+from ctr_casadi import compiled, nlp  # noqa: E402
+from ctr_casadi.batched import cores  # noqa: E402
 from ctr_casadi.solve import graph_for  # noqa: E402
 
 warnings.simplefilter("ignore", RobotWarning)
@@ -356,6 +357,50 @@ def bench_throughput(tubes, n_rows, n_scipy, repeats):
     return out
 
 
+def bench_independent(tubes, n_rows, repeats):
+    """Unrelated rows (random q, loaded), in-process, every family and the forward IPOPT
+    problem compiled: `solve_tip` cold per row, `solve_tip` warm-started from the previous
+    row (what ``ctr solve --batch`` does), and `solve_tips` (the rows of a family solved
+    together, the model mapped over them: ``Function.map`` on 1 thread and on every core)."""
+    out = []
+    for n in tubes:
+        robot = make_robot(n)
+        rows = random_rows(robot, n_rows, seed=11)
+        A, B = np.array([a for a, _ in rows]), np.array([b for _, b in rows])
+        compiled.reset()
+        compile_for(robot, rows, LOADED)
+        os.environ["CTR_CASADI_COMPILE"] = "never"
+        cold = [solve_tip(robot, a, b, LOADED, raise_on_failure=False) for a, b in rows]
+        nlp.compile_all()  # the forward IPOPT fallback some cold rows take
+        rec = {"tubes": n, "rows": n_rows, "threads": cores()}
+        t_c, cold = best_of(lambda: [solve_tip(robot, a, b, LOADED, raise_on_failure=False)
+                                     for a, b in rows], repeats)
+        t_w, _ = best_of(lambda: run_tip_path(robot, rows, LOADED), repeats)
+        t_1, one = best_of(lambda: solve_tips(robot, A, B, LOADED, threads=1), repeats)
+        t_m, mapped = best_of(lambda: solve_tips(robot, A, B, LOADED), repeats)
+        os.environ["CTR_CASADI_COMPILE"] = "auto"
+        rec.update(cold_s=t_c / n_rows, warm_previous_s=t_w / n_rows,
+                   mapped_1_thread_s=t_1 / n_rows, mapped_s=t_m / n_rows)
+        both = [(c, m) for c, m in zip(cold, mapped) if c.converged and m.converged]
+        rec["converged_cold"] = int(sum(c.converged for c in cold))
+        rec["converged_mapped"] = int(sum(m.converged for m in mapped))
+        rec["max_difference_to_cold_m"] = float(max(
+            np.linalg.norm(c.tip_position - m.tip_position) for c, m in both))
+        rec["one_thread_equals_mapped"] = bool(all(
+            np.linalg.norm(a.tip_position - b.tip_position) < 1e-12 for a, b in zip(one, mapped)))
+        rec["fallback_rows"] = int(sum("mapped" not in m.solver.method for m in mapped))
+        rec["speedup_vs_cold"] = t_c / t_m
+        rec["speedup_threads"] = t_1 / t_m
+        rec["speedup_vs_warm_previous"] = t_w / t_m
+        print(f"  {n} tubes: cold {1e3 * rec['cold_s']:.2f} ms/row, warm from previous "
+              f"{1e3 * rec['warm_previous_s']:.2f}, mapped 1 thread "
+              f"{1e3 * rec['mapped_1_thread_s']:.2f}, mapped {rec['threads']} threads "
+              f"{1e3 * rec['mapped_s']:.2f}; same tips as cold within "
+              f"{rec['max_difference_to_cold_m']:.1e} m", flush=True)
+        out.append(rec)
+    return out
+
+
 def bench_nodes(repeats):
     """Cost against the number of RK4 steps (three_tube, loaded, warm path)."""
     robot = make_robot(3)
@@ -532,6 +577,14 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
                        "stderr": err.strip().splitlines()[-3:], "max_rss_kb": rss,
                        "compiled_in_run": sum("compiled" in ln for ln in err.splitlines())}
         print(f"  batch ({rows_kind}, {label}): {wall:.2f} s whole process, exit {rc}", flush=True)
+    # The same rows as independent ones (`--independent`: cold, mapped over the rows).
+    _wait_for_background_compiles(cache)
+    wall, rc, err, rss = _run_process(
+        argv[:-2] + [str(workdir / f"out_{rows_kind}_independent.csv"), argv[-1],
+                     "--independent"], env, workdir)
+    runs["warm_independent"] = {"seconds": wall, "exit": rc, "per_solve_s": wall / n_rows,
+                                "stderr": err.strip().splitlines()[-3:], "max_rss_kb": rss}
+    print(f"  batch ({rows_kind}, warm, --independent): {wall:.2f} s", flush=True)
     # The same warm batch writing to tmpfs: what the per-row fsync of the batch costs.
     shm = Path("/dev/shm")
     if shm.is_dir() and os.access(shm, os.W_OK):
@@ -587,7 +640,7 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
            "rows_converged": int(sum(r["converged"] == "True" for r in got)),
            "scipy_tip_error_max": float(np.max(scipy_err[same], initial=0.0)),
            "scipy_other_branch_or_failed": int(np.sum(~same))}
-    for label in ("cold", "warm", "warm2"):
+    for label in ("cold", "warm", "warm2", "warm_independent"):
         out[f"ratio_{label}"] = scipy_cold / runs[label]["per_solve_s"]
     print(f"  scipy {scipy_cold:.3f} s/solve cold, {scipy_warm:.3f} warm; ratio (scipy cold per "
           f"solve / ctr per solve, whole process): cold {out['ratio_cold']:.1f}x, warm "
@@ -627,15 +680,19 @@ def write_markdown(res, path: Path):
                  "every row's solve and write) divided by the rows; *vs warm scipy*: against "
                  "scipy warm-started from the previous row. *cold cache*: an empty cache (the "
                  "families are made and run on the CasADi VM; the process compiles them in the "
-                 "background for the next run); *warm cache*: the compiled families on disk. "
+                 "background for the next run); *warm cache*: the compiled families on disk; "
+                 "`--independent`: every row cold, the rows of a family solved together "
+                 "(below). "
                  "Target of issue 6: 300x.\n")
         L.append("| rows | run | whole process (s) | per solve (ms) | scipy per solve (ms) | ratio "
                  "| vs warm scipy |")
         L.append("|---|---|---:|---:|---:|---:|---:|")
         for h in res["headline"]:
-            for label in ("cold", "warm", "warm2"):
+            for label in ("cold", "warm", "warm2", "warm_independent"):
                 r = h["runs"][label]
-                L.append(f"| {h['kind']} | {label} cache | {r['seconds']:.2f} | "
+                run = "warm cache, `--independent`" if label == "warm_independent" else \
+                    f"{label} cache"
+                L.append(f"| {h['kind']} | {run} | {r['seconds']:.2f} | "
                          f"{1e3 * r['per_solve_s']:.2f} | {1e3 * h['scipy_cold_per_solve_s']:.0f} | "
                          f"{h[f'ratio_{label}']:.0f}x | "
                          f"{h['scipy_warm_per_solve_s'] / r['per_solve_s']:.0f}x |")
@@ -694,6 +751,27 @@ def write_markdown(res, path: Path):
         f"{r['tubes']} tubes {r['loads']}: residual {r['residual_us']:.0f} us, Jacobian "
         f"{r['residual_jacobian_us']:.0f} us, nodes {r['nodes_us']:.0f} us"
         for r in res["throughput"] if r["loads"] == "loaded") + ".\n")
+    if "independent" in res:
+        L.append("## Unrelated rows: the model mapped over the rows (`solve_tips`, "
+                 "`ctr solve --batch --independent`)\n")
+        L.append("Random q, loaded, in-process, every family and the forward IPOPT problem "
+                 "compiled. *cold*: `solve_tip` per row with no guess; *warm from previous*: "
+                 "`solve_tip` from the previous row's solution (the default batch); *mapped*: "
+                 "`solve_tips`, the rows of each family solved together, residual and Jacobian "
+                 "of all of them in one call of the compiled function mapped over the rows "
+                 "(`Function.map`, threads), the Newton steps one batched numpy solve; it "
+                 "follows each row's cold `solve_tip` step for step (*same tips*).\n")
+        L.append("| tubes | rows | cold (ms/row) | warm from previous | mapped, 1 thread | "
+                 "mapped, threads | threads | vs cold | vs 1 thread | vs warm from previous "
+                 "| same tips as cold (m) | rows by the sequential fallback |")
+        L.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        for r in res["independent"]:
+            L.append(f"| {r['tubes']} | {r['rows']} | {1e3 * r['cold_s']:.2f} | "
+                     f"{1e3 * r['warm_previous_s']:.2f} | {1e3 * r['mapped_1_thread_s']:.2f} | "
+                     f"{1e3 * r['mapped_s']:.2f} | {r['threads']} | {r['speedup_vs_cold']:.2f}x | "
+                     f"{r['speedup_threads']:.2f}x | {r['speedup_vs_warm_previous']:.2f}x | "
+                     f"{r['max_difference_to_cold_m']:.0e} | {r['fallback_rows']} |")
+        L.append("")
     L.append("## Cost against discretisation nodes (3 tubes, loaded, warm)\n")
     L.append("| max_step (m) | RK4 steps | residual (us) | Jacobian (us) | warm solve (ms) |")
     L.append("|---:|---:|---:|---:|---:|")
@@ -802,6 +880,9 @@ def main(argv=None):
         print("throughput", flush=True)
         res["throughput"] = bench_throughput([int(v) for v in args.tubes.split(",")],
                                              20 if q else 60, 3 if q else 10, 2 if q else 3)
+        print("independent rows", flush=True)
+        res["independent"] = bench_independent([int(v) for v in args.tubes.split(",")],
+                                               40 if q else 200, 1 if q else 3)
         print("cost against nodes", flush=True)
         res["nodes"] = bench_nodes(2 if q else 3)
         if not args.skip_accuracy:

@@ -1,6 +1,6 @@
 """IK, planning and design benchmarks: time per target and per waypoint, in one run.
 
-    python scripts/bench_ik.py            # results/bench/ik.{json,md,png}, ~3-5 minutes
+    python scripts/bench_ik.py            # results/bench/ik.{json,md,png}, ~10 minutes
     python scripts/bench_ik.py --quick
 
 - IK (`ctr_casadi.ik.inverse_kinematics`) of the loaded ``three_tube`` robot to reachable
@@ -8,7 +8,8 @@
   first target (it builds the IPOPT problem) and the following ones, on an empty cache
   (the problem on the CasADi VM until its background compilation lands) and again with
   every IK problem compiled (`ctr_casadi.nlp`);
-- planning (`ctr_casadi.plan.plan`) of a press-and-slide along a plane, time per waypoint;
+- planning (`ctr_casadi.plan.plan`) of a press-and-slide along a plane, time per waypoint,
+  on the VM and again with its joint problem compiled (a build of a few minutes);
 - design (`ctr_casadi.design.design`) of the two_tube pair's curvatures for 1, 2 and 4
   targets, time per target.
 
@@ -91,20 +92,30 @@ def bench_ik(count):
 
 
 def bench_plan(waypoints_count):
+    """A press-and-slide plan on the VM (its joint problem starts compiling in the background
+    once hot), then the same plan with the problem compiled (what a later run loads)."""
     robot = load_robot("three_tube")
     normal = np.array([0.0, 0.0, -1.0])
     xs = np.linspace(0.035, 0.055, waypoints_count)
     waypoints = np.column_stack([xs, np.full(waypoints_count, -0.03),
                                  np.full(waypoints_count, 0.17)])
-    t = time.perf_counter()
-    res = plan(robot, waypoints, normal, 0.02, 0.15)
-    dt = time.perf_counter() - t
-    print(f"  plan, {waypoints_count} waypoints: {dt:.2f} s ({dt / waypoints_count:.2f} s per "
-          f"waypoint), converged {res.converged}, max error {np.max(res.errors):.1e} m",
-          flush=True)
-    return {"robot": "three_tube", "waypoints": waypoints_count, "seconds": dt,
-            "per_waypoint_s": dt / waypoints_count, "converged": bool(res.converged),
-            "max_error_m": float(np.max(res.errors)), "message": res.message}
+    out = {"robot": "three_tube", "waypoints": waypoints_count}
+    for label in ("vm", "compiled"):
+        if label == "compiled":
+            compiled.wait_for_compilations()
+            out["problems_compiled"] = nlp.compile_all()
+            out["builds"] = [e for e in compiled.BUILD_LOG
+                             if e["what"].startswith("the plan problem")]
+        t = time.perf_counter()
+        res = plan(robot, waypoints, normal, 0.02, 0.15)
+        dt = time.perf_counter() - t
+        print(f"  plan ({label}), {waypoints_count} waypoints: {dt:.2f} s "
+              f"({dt / waypoints_count:.2f} s per waypoint), converged {res.converged}, max "
+              f"error {np.max(res.errors):.1e} m {res.message}", flush=True)
+        out[label] = {"seconds": dt, "per_waypoint_s": dt / waypoints_count,
+                      "converged": bool(res.converged),
+                      "max_error_m": float(np.max(res.errors)), "message": res.message}
+    return out
 
 
 def bench_design(counts):
@@ -140,8 +151,10 @@ def write_markdown(res, path: Path):
         L.append(f"| IK per target (three_tube, tip force {ik['tip_force']} N), {label} | "
                  f"{len(run['targets'])} | {run['first_s']:.2f} | {run['median_rest_s']:.2f} | "
                  f"{run['mean_all_s']:.2f} | {run['converged']}/{len(run['targets'])} |")
-    L.append(f"| plan per waypoint (three_tube, press-and-slide) | {pl['waypoints']} | - | - | "
-             f"{pl['per_waypoint_s']:.2f} | {pl['converged']} |")
+    for label, key in (("on the VM, empty cache", "vm"), ("compiled", "compiled")):
+        L.append(f"| plan per waypoint (three_tube, press-and-slide), {label} | "
+                 f"{pl['waypoints']} | - | - | {pl[key]['per_waypoint_s']:.2f} | "
+                 f"{pl[key]['converged']} |")
     for r in res.get("design", {}).get("runs", []):
         L.append(f"| design per target (two_tube curvatures, {r['targets']} target(s), one NLP) "
                  f"| {r['targets']} | - | - | {r['per_target_s']:.2f} | {r['converged']} |")
@@ -153,8 +166,11 @@ def write_markdown(res, path: Path):
          + (", ".join(f"{b['seconds']:.0f} s" for b in ik["builds"]) or "none") +
          "; `ctr_casadi.nlp`); the compiled rows are the same targets again with every IK "
          "problem of the run compiled (what a later run loads from the cache). Planning runs "
-         "sequential IK per waypoint (compiled when hot), then one joint IPOPT problem on the "
-         "graphs' unrolled functions (VM). A design solves one NLP over the curvatures and "
+         "sequential IK per waypoint (compiled when hot), then one joint IPOPT problem "
+         "(exact Hessian) on the waypoints' family functions, one problem per sequence of "
+         "families, compiled the same way (build: "
+         + (", ".join(f"{b['seconds']:.0f} s" for b in pl.get("builds", [])) or "none") +
+         "). A design solves one NLP over the curvatures and "
          "one actuation per target, with stability constraints (VM), then re-checks every "
          "configuration by the forward model and the Jacobi test.\n"]
     path.write_text("\n".join(L) + "\n")
@@ -169,7 +185,9 @@ def write_figure(res, path: Path):
                                       ("IK per target, compiled", res["ik"]["compiled"]))):
         ts = [r["seconds"] for r in run["targets"]]
         ax.bar(np.arange(1, len(ts) + 1) + 0.4 * k - 0.2, ts, width=0.4, label=label)
-    ax.axhline(res["plan"]["per_waypoint_s"], color="C1", label="plan per waypoint")
+    ax.axhline(res["plan"]["vm"]["per_waypoint_s"], color="C1", label="plan per waypoint, VM")
+    ax.axhline(res["plan"]["compiled"]["per_waypoint_s"], color="C2",
+               label="plan per waypoint, compiled")
     ax.set(xlabel="target", ylabel="seconds", title="IK and planning (three_tube, loaded)",
            yscale="log")
     ax.legend()

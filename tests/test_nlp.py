@@ -99,3 +99,29 @@ def test_a_hot_problem_compiles_in_the_background_unless_never(cache, monkeypatc
         assert solver.backend == "vm" and not libraries
     else:
         assert solver.backend == "compiled" and libraries
+
+
+def test_plan_problem_compiles_and_agrees_with_the_vm(cache):
+    """The joint planning problem of a sequence of families: VM, then compiled, the same
+    plan (and its waypoints reached: FK of the plan with its forces)."""
+    from ctr_casadi import plan as plan_module
+    normal = np.array([0.0, 0.3, -1.0]) / np.linalg.norm([0.0, 0.3, -1.0])
+    waypoints = np.array([solve(ROBOT, [0.4 + 0.15 * k, 1.9], [-0.07, -0.04],
+                                Loads(tip_force=tuple(0.05 * normal))).tip_position
+                          for k in range(2)])
+    plan_module._NLPS.clear()
+    on_vm = plan_module.plan(ROBOT, waypoints, normal, 0.02, 0.1)
+    assert on_vm.converged and not on_vm.message  # the joint NLP converged
+    (solver, _, _), = plan_module._NLPS._items.values()
+    assert isinstance(solver, NlpSolver) and solver.backend == "vm"
+    assert solver.compile(wait=True) and solver.backend == "compiled"
+    assert compiled.BUILD_LOG[-1]["what"] == "the plan problem of 2 waypoints"
+    fast = plan_module.plan(ROBOT, waypoints, normal, 0.02, 0.1)
+    assert fast.converged and not fast.message
+    assert np.allclose(fast.alpha, on_vm.alpha, atol=1e-7)
+    assert np.allclose(fast.beta, on_vm.beta, atol=1e-9)
+    assert np.allclose(fast.forces, on_vm.forces, atol=1e-8)
+    for a, b, f, wp in zip(fast.alpha, fast.beta, fast.tip_forces, waypoints):
+        assert np.linalg.norm(solve(ROBOT, a, b, Loads(tip_force=tuple(f))).tip_position
+                              - wp) <= 1e-6
+    plan_module._NLPS.clear()
