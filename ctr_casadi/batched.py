@@ -3,21 +3,19 @@
 For rows that do not follow each other (workspace samples, unrelated configurations), a
 warm start from the previous row buys little and each row starts cold. Here the rows of
 one family (`compiled.Family`: same layout, model and block structure; the step counts
-are an input) are solved together: the family's residual and Jacobian are evaluated for
-all of them in one call of the CasADi function **mapped over the rows**
-(``Function.map(m, "thread", threads)``: compiled C, or the VM before the family is
-compiled), and the Newton steps of all rows are one batched dense solve in numpy. The
-iteration is `solve`'s cold Newton (backtracking line search on |g|), with a fresh
-Jacobian every step; the rows it leaves unconverged follow the continuation from the
-aligned, unloaded robot, batched the same way, and what is still unconverged then takes
-`solve_tip`'s whole sequence (cold Newton, continuation, IPOPT) one row at a time. Every
-row gets the equilibrium a cold `solve_tip` of it finds, to the same tolerance.
+are an input) are solved together, by one call of the family's compiled **Newton
+kernel mapped over the rows** (`kernels.newton_kernel`, ``Function.map(m, "thread",
+cores)``): `solve._newton` from the cold start, step for step, in C, the rows shared out
+over the cores, with no Python between the steps. The rows it leaves unconverged follow
+the continuation from the aligned, unloaded robot, batched the same way (one mapped call
+per continuation step), and what is still unconverged then takes the rest of
+`solve_tip`'s sequence (the other way round, IPOPT) one row at a time. Every row gets
+the equilibrium a cold `solve_tip` of it finds, to the same tolerance (to rounding).
 
-Where it pays: rows without a useful warm start, several per family (the mapped call
-runs the rows on every core; the Python work per Newton step is shared by the batch).
-Along a path, `solve_tip` warm-started from the previous row (one compiled quasi-Newton
-call per row) is faster: that is what ``ctr solve --batch`` does unless told
-``--independent``.
+Where it pays: rows without a useful warm start (results/bench/fk.md). Along a path,
+`solve_tip` warm-started from the previous row (one compiled quasi-Newton call per row)
+is faster: that is what ``ctr solve --batch`` does unless told ``--independent``. Before
+a family is compiled, its rows run the kernel one by one on the VM.
 """
 
 from __future__ import annotations
@@ -29,15 +27,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from ._casadi import ca
+from .compiled import Numeric
+from .errors import InputError
 from .loads import Loads
 from .result import SolverStats, TipSolution
 from .robot import Robot
-from .compiled import Numeric
-from .errors import InputError
 from .solve import TOLERANCE, _fallbacks, _setup, _stats, solve_tip
 
-#: Fewest rows of a mapped call: fewer go one by one (a thread map's start-up costs more).
-MIN_MAPPED = 8
+#: Fewest rows of a mapped call (a single row goes through ctypes, without casadi).
+MIN_MAPPED = 2
 _MAPS: dict = {}  # (library, function, columns, threads) -> mapped Function
 _EXTERNALS: dict = {}  # (library, function) -> casadi.external
 
@@ -65,9 +63,10 @@ def _mapped(family, name: str, columns: int, nthreads: int):
 
 
 class _Evaluator:
-    """One family's functions on a subset of the rows: one mapped call for a compiled
-    family and at least `MIN_MAPPED` rows, else row by row (`compiled.Family.call`; on the
-    VM that also accounts the time that makes the family compile when hot)."""
+    """One family's kernels on a subset of its rows: one mapped call for a compiled family
+    (at least `MIN_MAPPED` rows, more than one thread), else row by row
+    (`compiled.Family.call`; on the VM that also accounts the time that makes the family
+    compile when hot)."""
 
     def __init__(self, family, graphs, par: np.ndarray, steps: np.ndarray, nthreads: int):
         self.family, self.graphs, self.nthreads = family, graphs, nthreads
@@ -83,29 +82,25 @@ class _Evaluator:
             "guess", np.zeros(nz) if z is None else z[j], par[j])[0])
             for j in range(len(rows))])
 
-    def _call(self, name: str, w: np.ndarray, rows: np.ndarray) -> list[np.ndarray]:
-        """The outputs of ``name`` for each row, stacked: (m, size) or (m, rows, cols)."""
+    def newton(self, w0: np.ndarray, rows: np.ndarray):
+        """The family's Newton kernel (`kernels.newton_kernel`: `solve._newton` from ``w0``
+        without a matrix) for ``rows``: ``(w, max |g|, tip, inverse matrix (NaN: none),
+        iterations)``, one row each."""
         m = len(rows)
         if self.family.backend == "compiled" and m >= MIN_MAPPED and self.nthreads > 1:
-            out = _mapped(self.family, name, m, self.nthreads)(
-                w.T, self.par[rows].T, self.steps[rows].T)
-            stacked = []
-            for o in out:
-                a = np.asarray(o)
-                r, c = a.shape[0], a.shape[1] // m
-                stacked.append(a.T if c == 1 else a.reshape(r, m, c).transpose(1, 0, 2))
-            return stacked
-        outs = [self.family.call(name, w[j], self.par[r], self.steps[r])
-                for j, r in enumerate(rows)]
-        return [np.array(col) for col in zip(*outs)]
-
-    def residual(self, w, rows):
-        """(g, tip) of the rows: (m, nz), (m, 12) (tip = [p(L); R(L) column-major])."""
-        return self._call("residual_tip", w, rows)
-
-    def jacobian(self, w, rows):
-        """dg/dw of the rows: (m, nz, nz)."""
-        return self._call("residual_jacobian", w, rows)[1]
+            out = _mapped(self.family, "newton", m, self.nthreads)(
+                w0.T, self.par[rows].T, self.steps[rows].T, TOLERANCE)
+            w, g, its, tip, inv, has = (np.asarray(o) for o in out)
+            nz = w.shape[0]
+            w, g, tip, its, has = w.T, g.T, tip.T, its.ravel(), has.ravel()
+            inv = inv.reshape(nz, m, nz).transpose(1, 0, 2)
+        else:
+            outs = [self.family.call("newton", w0[j], self.par[r], self.steps[r], TOLERANCE)
+                    for j, r in enumerate(rows)]
+            w, g, its, tip, inv, has = (np.array(col) for col in zip(*outs))
+            its, has = its.ravel(), has.ravel()
+        inv = np.where(has[:, None, None] > 0, inv, np.nan)
+        return w, _max_abs(g), tip, inv, its.astype(int)
 
 
 def _max_abs(g: np.ndarray) -> np.ndarray:
@@ -113,100 +108,6 @@ def _max_abs(g: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         out = np.abs(g).max(axis=1)
     return np.where(np.all(np.isfinite(g), axis=1), out, np.inf)
-
-
-def _broyden(inv, step, dg):
-    """`solve._broyden` for a stack of rows: (updated inverses, where the update is valid)."""
-    h = np.einsum("kij,kj->ki", inv, dg)
-    denom = np.einsum("ki,ki->k", step, h)
-    ok = np.isfinite(denom) & (np.abs(denom) >= 1e-300)
-    s_inv = np.einsum("ki,kij->kj", step, inv)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        new = inv + (step - h)[:, :, None] * s_inv[:, None, :] / denom[:, None, None]
-    return new, ok
-
-
-def _apply(inv, g):
-    return np.einsum("kij,kj->ki", inv, g)
-
-
-def _newton(ev: _Evaluator, w0: np.ndarray, rows: np.ndarray, max_iter: int = 40):
-    """`solve._newton` from a cold start (no matrix), for ``rows`` at once, step for step
-    (Newton steps with a backtracking line search; Broyden steps between Jacobians while
-    they halve |g|): ``(w, max |g|, tip, inverse matrix (NaN: none), iterations)``."""
-    m, nz = w0.shape
-    w = w0.copy()
-    g, tip = ev.residual(w, rows)
-    norm = np.where(np.all(np.isfinite(g), axis=1), np.linalg.norm(g, axis=1), np.inf)
-    inv = np.full((m, nz, nz), np.nan)
-    has_inv = np.zeros(m, dtype=bool)
-    quasi = np.zeros(m, dtype=bool)  # the last step was a quasi-Newton one
-    active = np.ones(m, dtype=bool)
-    iters = np.full(m, max_iter)
-
-    def update(k, w_new, g_new, tip_new):
-        w[k], g[k], tip[k] = w_new, g_new, tip_new
-        norm[k] = np.linalg.norm(g_new, axis=1)
-
-    for it in range(max_iter):
-        gmax = _max_abs(g)
-        done = np.flatnonzero(active & (gmax <= TOLERANCE))
-        fin = done[quasi[done]]  # one more step after a quasi-Newton one (`solve._newton`)
-        if fin.size:
-            trial = w[fin] - _apply(inv[fin], g[fin])
-            g_t, tip_t = ev.residual(trial, rows[fin])
-            better = _max_abs(g_t) < gmax[fin]
-            update(fin[better], trial[better], g_t[better], tip_t[better])
-        active[done], iters[done] = False, it
-        act = np.flatnonzero(active)
-        if act.size == 0:
-            break
-        need = act[~has_inv[act]]
-        q = act[has_inv[act]]
-        if q.size:  # quasi-Newton steps, kept only if |g| falls fast
-            step = -_apply(inv[q], g[q])
-            trial = w[q] + step
-            g_t, tip_t = ev.residual(trial, rows[q])
-            n_t = np.linalg.norm(g_t, axis=1)
-            keep = np.isfinite(n_t) & (n_t <= 0.5 * norm[q])
-            new_inv, valid = _broyden(inv[q[keep]], step[keep], g_t[keep] - g[q[keep]])
-            kq = q[keep]
-            inv[kq], has_inv[kq] = new_inv, valid
-            update(kq, trial[keep], g_t[keep], tip_t[keep])
-            quasi[kq] = True
-            need = np.sort(np.r_[need, q[~keep]])
-        if need.size == 0:
-            continue
-        jac = ev.jacobian(w[need], rows[need])
-        ok = np.all(np.isfinite(jac), axis=(1, 2))
-        ok[ok] = np.abs(np.linalg.det(jac[ok])) > 1e-300
-        active[need[~ok]] = False  # a singular Jacobian: `solve._newton` stops
-        need, jac = need[ok], jac[ok]
-        if need.size == 0:
-            continue
-        inv_j = np.linalg.inv(jac)
-        step = -_apply(inv_j, g[need])
-        t = np.ones(need.size)
-        todo = np.arange(need.size)
-        while todo.size:  # the line search, for every row still searching
-            k = need[todo]
-            trial = w[k] + t[todo, None] * step[todo]
-            g_t, tip_t = ev.residual(trial, rows[k])
-            n_t = np.linalg.norm(g_t, axis=1)
-            good = np.isfinite(n_t) & (n_t <= (1 - 1e-4 * t[todo]) * norm[k])
-            took = todo[good]
-            full = t[took] == 1.0  # far from the solution: the next step takes a Jacobian
-            new_inv, valid = _broyden(inv_j[took], step[took], g_t[good] - g[k[good]])
-            inv[k[good]] = np.where((full & valid)[:, None, None], new_inv, np.nan)
-            has_inv[k[good]] = full & valid
-            quasi[k[good]] = False
-            update(k[good], trial[good], g_t[good], tip_t[good])
-            t[todo[~good]] /= 2
-            stuck = todo[~good][t[todo[~good]] <= 1e-4]
-            active[need[stuck]] = False
-            todo = todo[~good][t[todo[~good]] > 1e-4]
-    inv[~has_inv] = np.nan
-    return w, _max_abs(g), tip, inv, iters
 
 
 def _continuation(ev: _Evaluator, loads, robot, alpha, beta, rows, steps=8):
@@ -227,7 +128,7 @@ def _continuation(ev: _Evaluator, loads, robot, alpha, beta, rows, steps=8):
         ev.par[k] = [ev.pack(r, aligned[j] + t * turn[j], beta[r], params,
                           loads[r].scaled(t).vector()) for j, r in zip(live, k)]
         start = ev.guess(k, ev.par[k]) if step_k == 0 else w[live]
-        w_t, gmax, _, _, its = _newton(ev, start, k)
+        w_t, gmax, _, _, its = ev.newton(start, k)
         iters[live] += its
         w[live] = w_t
         live = live[gmax <= TOLERANCE]
@@ -239,7 +140,7 @@ def _continuation(ev: _Evaluator, loads, robot, alpha, beta, rows, steps=8):
     if live.size:  # at the requested q, up to whole turns: the same equilibrium
         k = rows[live]
         start = ev.guess(k, ev.par[k], w[live, :ev.graphs[k[0]].nz])
-        w_t, gmax[live], tip[live], _, its = _newton(ev, start, k)
+        w_t, gmax[live], tip[live], _, its = ev.newton(start, k)
         w[live] = w_t
         iters[live] += its
     return w, gmax, tip, iters
@@ -287,7 +188,7 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
         for k in members:
             par[k], steps[k] = pars[k], graphs[k].numeric.steps
         ev = _Evaluator(graphs[members[0]].numeric.family, graphs, par, steps, nthreads)
-        w, gmax, tip, inv, iters = _newton(ev, ev.guess(rows, par[rows]), rows)
+        w, gmax, tip, inv, iters = ev.newton(ev.guess(rows, par[rows]), rows)
         how = np.full(len(rows), "newton (mapped)", dtype=object)
         bad = np.flatnonzero(~(gmax <= TOLERANCE))
         if bad.size:  # as `solve._equilibrium`: continuation after a failed cold Newton

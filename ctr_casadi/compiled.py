@@ -66,6 +66,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import kernels
 from ._casadi import ca
 from .discretisation import Shooting, rk4
 from .graph import N_LOAD, Graph, ParLayout, _load_dict
@@ -81,7 +82,8 @@ BUILD_LOG: list[dict] = []
 #: A family of capacity ``b`` (bits) runs up to 2**b - 1 RK4 steps per segment, as blocks
 #: of 1, 2, 4, ... steps, each on or off (the bits of the step count).
 CAPACITIES = (5, 7, 10)
-_SOURCES = ("graph.py", "discretisation.py", "models.py", "layout.py", "robot.py", "compiled.py")
+_SOURCES = ("graph.py", "discretisation.py", "models.py", "layout.py", "robot.py", "compiled.py",
+            "kernels.py")
 _FINGERPRINT: list[str] = []
 _CASADI: list[str] = []
 #: Cache names of compiled IPOPT problems (`nlp`) begin with this (families: "ctr_" + hash).
@@ -529,7 +531,7 @@ class Numeric:
         return self.family.call("guess", z, par)[0]
 
     def quasi_newton(self, w, inv, par, tol):
-        """The family's compiled quasi-Newton kernel (`_quasi_newton_kernel`):
+        """The family's compiled quasi-Newton kernel (`kernels.quasi_newton_kernel`):
         ``(w, inv, max |g| (inf if not finite), iterations, tip position, tip rotation)``."""
         w, inv, g, its, tip = self.family.call("quasi_newton", w, inv.ravel(order="F"), par,
                                                self.steps, tol)
@@ -979,50 +981,6 @@ def compile_graph(graph: Graph, wait: bool = True) -> bool:
 
 # --------------------------------------------------------------------------- looped form
 
-#: Most Broyden steps of the quasi-Newton kernel (a warm start needs 2-4).
-QUASI_NEWTON_STEPS = 6
-
-
-def _quasi_newton_kernel(res_tip: ca.Function, prefix: str, nz: int, npar: int, nseg: int
-                         ) -> ca.Function:
-    """``quasi_newton(w, inv, par, steps, tol) -> (w, inv, g, iterations, tip)``: from a
-    nearby solution's unknowns ``w`` and inverse Newton matrix ``inv``, Broyden steps on
-    g(w) = 0 (inverse update in Sherman-Morrison form), each kept only if it halves |g|;
-    it stops at max |g| <= tol, at the first step that is not kept, or after
-    `QUASI_NEWTON_STEPS`. ``tip`` = [p(L); R(L) column-major] at the returned ``w``: one
-    compiled call per warm-started solve, with no Python between the steps."""
-    w, g, tip = ca.MX.sym("w", nz), ca.MX.sym("g", nz), ca.MX.sym("tip", 12)
-    inv = ca.MX.sym("inv", nz, nz)
-    nrm, par, steps = ca.MX.sym("norm"), ca.MX.sym("par", npar), ca.MX.sym("steps", nseg)
-    state = [w, inv, g, nrm, tip]
-    step = -ca.mtimes(inv, g)
-    w1 = w + step
-    g1, tip1 = res_tip(w1, par, steps)
-    n1 = ca.norm_2(g1)
-    h_dg = ca.mtimes(inv, g1 - g)
-    inv1 = inv + ca.mtimes(step - h_dg, ca.mtimes(step.T, inv)) / ca.dot(step, h_dg)
-    kept = n1 <= 0.5 * nrm  # false for NaN
-    one = ca.Function(f"{prefix}_qn_step", state + [par, steps],
-                      [w1, inv1, g1, n1, tip1, kept])
-    skip = ca.Function(f"{prefix}_qn_skip", state + [par, steps], state + [ca.MX(0)])
-    cond = ca.Function.conditional(f"{prefix}_qn_cond", [skip], one)
-    w0, inv0 = ca.MX.sym("w", nz), ca.MX.sym("inv", nz, nz)
-    par0, steps0, tol = ca.MX.sym("par", npar), ca.MX.sym("steps", nseg), ca.MX.sym("tol")
-    g0, tip0 = res_tip(w0, par0, steps0)
-    cur = [w0, inv0, g0, ca.norm_2(g0), tip0]
-    going, count = ca.MX(1), ca.MX(0)
-    for _ in range(QUASI_NEWTON_STEPS):
-        going = going * (ca.mmax(ca.fabs(cur[2])) > tol)
-        out = cond(going, *cur, par0, steps0)
-        ok = out[5]
-        cur = [ca.if_else(ok, new, old) for new, old in zip(out[:5], cur)]
-        going, count = going * ok, count + going * ok
-    return ca.Function(f"{prefix}_quasi_newton", [w0, inv0, par0, steps0, tol],
-                       [cur[0], cur[1], cur[2], count, cur[4]],
-                       ["w0", "inv0", "par", "steps", "tol"],
-                       ["w", "inv", "g", "iterations", "tip"])
-
-
 def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
     """The looped numerics of ``graph``'s family and their metadata.
 
@@ -1178,7 +1136,10 @@ def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
                                        ca.densify(xr[nx - 18:nx - 6])], names, ["g", "tip"])
     fns["order"] = ca.Function(f"{prefix}_order", [par_sx], [ca.densify(graph.order(par_sx))],
                                ["par"], ["margin"])
-    fns["quasi_newton"] = _quasi_newton_kernel(fns["residual_tip"], prefix, nz, pl.size, nseg)
+    fns["quasi_newton"] = kernels.quasi_newton_kernel(fns["residual_tip"], prefix, nz, pl.size,
+                                                      nseg)
+    fns["newton"] = kernels.newton_kernel(fns["residual_tip"], fns["residual_jacobian"], prefix,
+                                          nz, pl.size, nseg)
     zg = ca.MX.sym("z", nz)
     fns["guess"] = ca.Function(f"{prefix}_guess", [zg, par], [ca.densify(graph.guess(zg, par))],
                                ["z", "par"], ["w"])

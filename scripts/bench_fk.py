@@ -361,7 +361,8 @@ def bench_independent(tubes, n_rows, repeats):
     """Unrelated rows (random q, loaded), in-process, every family and the forward IPOPT
     problem compiled: `solve_tip` cold per row, `solve_tip` warm-started from the previous
     row (what ``ctr solve --batch`` does), and `solve_tips` (the rows of a family solved
-    together, the model mapped over them: ``Function.map`` on 1 thread and on every core)."""
+    together, the Newton kernel mapped over them: ``Function.map`` on 1 thread and on every
+    core)."""
     out = []
     for n in tubes:
         robot = make_robot(n)
@@ -757,10 +758,11 @@ def write_markdown(res, path: Path):
         L.append("Random q, loaded, in-process, every family and the forward IPOPT problem "
                  "compiled. *cold*: `solve_tip` per row with no guess; *warm from previous*: "
                  "`solve_tip` from the previous row's solution (the default batch); *mapped*: "
-                 "`solve_tips`, the rows of each family solved together, residual and Jacobian "
-                 "of all of them in one call of the compiled function mapped over the rows "
-                 "(`Function.map`, threads), the Newton steps one batched numpy solve; it "
-                 "follows each row's cold `solve_tip` step for step (*same tips*).\n")
+                 "`solve_tips`, the rows of each family solved together by one call of the "
+                 "family's compiled Newton kernel mapped over them (`Function.map`, on one "
+                 "thread or on every core), which follows each row's cold `solve_tip` step for "
+                 "step (*same tips*); the rows it leaves go on to continuation (mapped too) "
+                 "and IPOPT (one by one).\n")
         L.append("| tubes | rows | cold (ms/row) | warm from previous | mapped, 1 thread | "
                  "mapped, threads | threads | vs cold | vs 1 thread | vs warm from previous "
                  "| same tips as cold (m) | rows by the sequential fallback |")

@@ -65,8 +65,8 @@ def test_compiled_mapped_rows_are_cold_solves(threads, mapped_calls):
     methods = {s.solver.method for s in got}
     assert {"shooting/newton (mapped)", "shooting/newton+continuation (mapped)"} <= methods
     if threads > 1:
-        assert mapped_calls and all(c[2] == threads and c[1] >= batched.MIN_MAPPED
-                                    for c in mapped_calls)
+        assert mapped_calls and all(c[0] == "newton" and c[2] == threads
+                                    and c[1] >= batched.MIN_MAPPED for c in mapped_calls)
     else:
         assert not mapped_calls  # one thread: row by row through the library
 

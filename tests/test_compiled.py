@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ctr_casadi import Loads, PointForce, Shooting, load_robot, solve, solve_tip
-from ctr_casadi import compiled, graph as graph_module
+from ctr_casadi import compiled, graph as graph_module, kernels
 from ctr_casadi.solve import graph_for
 
 ROBOT = load_robot("two_tube")
@@ -265,7 +265,7 @@ def _kernel_matches_newton(g, par, sol, start):
     """The quasi-Newton kernel from ``start`` (with the solution's inverse Newton matrix)
     converges to the Newton solution, and its tip is the graph's tip there."""
     w, inv, gmax, its, p, R = g.numeric.quasi_newton(start, sol.newton_matrix, par, 1e-10)
-    assert gmax <= 1e-10 and 1 <= its <= compiled.QUASI_NEWTON_STEPS
+    assert gmax <= 1e-10 and 1 <= its <= kernels.QUASI_NEWTON_STEPS
     assert np.max(np.abs(g.numeric.residual(w, par))) == pytest.approx(gmax, abs=1e-15)
     assert np.allclose(w, sol.w, rtol=0, atol=1e-8)
     p_ref, R_ref = g.numeric.tip(w, par)
@@ -282,7 +282,7 @@ def test_quasi_newton_kernel_on_the_vm_and_compiled(compiler_calls):
     _kernel_matches_newton(g, par, sol, start)
     # Far away (a step that does not halve |g| is refused): it stops and says so.
     w, _, gmax, its, _, _ = g.numeric.quasi_newton(start + 5.0, sol.newton_matrix, par, 1e-10)
-    assert gmax > 1e-10 and its < compiled.QUASI_NEWTON_STEPS
+    assert gmax > 1e-10 and its < kernels.QUASI_NEWTON_STEPS
     assert np.all(np.isfinite(w))
 
 
