@@ -32,7 +32,7 @@ from .errors import InputError
 from .loads import Loads
 from .result import SolverStats, TipSolution
 from .robot import Robot
-from .solve import TOLERANCE, _fallbacks, _setup, _stats, solve_tip
+from .solve import TOLERANCE, _fallbacks, _setup, _stats, _tip_solution, solve_tip
 
 #: Fewest rows of a mapped call (a single row goes through ctypes, without casadi).
 MIN_MAPPED = 2
@@ -204,8 +204,8 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
             if gmax[j] <= TOLERANCE:
                 stats = SolverStats(f"{graphs[k].method.name}/{how[j]}", int(iters[j]),
                                     float(gmax[j]), seconds)
-                out[k] = _tip_solution(robot, graphs[k], alpha[k], beta[k], w[j], tip[j],
-                                       inv[j], stats)
+                out[k] = _from_kernel(robot, graphs[k], alpha[k], beta[k], w[j], tip[j],
+                                      inv[j], stats)
         for j in np.flatnonzero(~(gmax <= TOLERANCE)):  # `solve_tip`'s remaining fallbacks
             k = members[j]
             t1 = time.perf_counter()
@@ -213,10 +213,9 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
             wf, its, res, how_f, _ = _fallbacks(robot, alpha[k], beta[k], loads[k], graphs[k],
                                                pars[k], ev.guess(rows[j:j + 1], par[[k]])[0],
                                                best, short_tried=True)
-            p_f, r_f = graphs[k].numeric.tip(wf, pars[k])
-            out[k] = _tip_solution(robot, graphs[k], alpha[k], beta[k], wf,
-                                   np.r_[p_f, r_f.T.ravel()], None,
-                                   _stats(graphs[k], how_f, its, res, t1))
+            out[k] = _tip_solution(robot, graphs[k], alpha[k].copy(), beta[k].copy(), wf,
+                                   *graphs[k].numeric.tip(wf, pars[k]),
+                                   _stats(graphs[k], how_f, its, res, t1), None)
     for k in range(N):  # no family: `solve_tip` one by one
         if out[k] is None:
             out[k] = solve_tip(robot, alpha[k], beta[k], loads[k], model=model, method=method,
@@ -224,15 +223,12 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
     return out
 
 
-def _tip_solution(robot, graph, alpha, beta, w, tip, inv, stats) -> TipSolution:
+def _from_kernel(robot, graph, alpha, beta, w, tip, inv, stats) -> TipSolution:
     """``tip``: [p(L); R(L) column-major], base frame; ``inv``: the inverse Newton matrix
-    (None, or NaN: none)."""
-    p_tip, r_tip = robot.base.apply_pose(tip[:3].copy(), tip[3:].reshape(3, 3).T.copy())
-    return TipSolution(model=graph.model.name, converged=stats.residual <= TOLERANCE,
-                       alpha=alpha.copy(), beta=beta.copy(), tip_position=p_tip, tip_rotation=r_tip, solver=stats,
-                       w=w.copy(), graph_key=graph.key,
-                       newton_matrix=None if inv is None or not np.all(np.isfinite(inv))
-                       else inv.copy())
+    (NaN: none)."""
+    return _tip_solution(robot, graph, alpha.copy(), beta.copy(), w.copy(), tip[:3],
+                         tip[3:].reshape(3, 3).T, stats,
+                         inv.copy() if np.all(np.isfinite(inv)) else None)
 
 
 __all__ = ["cores", "solve_tips"]

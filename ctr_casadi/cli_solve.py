@@ -8,6 +8,7 @@ import warnings
 import numpy as np
 
 from .batch import iter_columns, number, read_rows, run_batch
+from .batched import solve_tips
 from .cli import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, floats, loads_from_args,
                   print_json)
 from .discretisation import METHODS
@@ -16,7 +17,6 @@ from .loads import Loads
 from .models import MODELS
 from .robot import RobotWarning
 from .robot_file import load_robot
-from .batched import solve_tips
 from .solve import solve, solve_tip
 
 LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
@@ -202,16 +202,17 @@ def _batch(robot, loads, args) -> int:
             out.update(zip("xyz", (f"{v:.12g}" for v in sol.tip_position)))
         return out
 
-    def evaluate(row, previous):
+    def warm(row, previous):
         sol = solve_tip(robot, *parse(row), model=args.model, method=args.method,
                         guess=previous, raise_on_failure=False)
         return output(row, sol), sol if sol.converged else previous
 
-    if args.independent:
-        evaluate = _Chunks(rows, parse, output, lambda qs: solve_tips(
-            robot, [q[0] for q in qs], [q[1] for q in qs], [q[2] for q in qs],
-            model=args.model, method=args.method), lambda q: solve_tip(
-            robot, *q, model=args.model, method=args.method, raise_on_failure=False))
+    evaluate = warm if not args.independent else _Chunks(
+        rows, parse, output,
+        lambda qs: solve_tips(robot, [q[0] for q in qs], [q[1] for q in qs],
+                              [q[2] for q in qs], model=args.model, method=args.method),
+        lambda q: solve_tip(robot, *q, model=args.model, method=args.method,
+                            raise_on_failure=False))
     counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="solve")
     kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
     print(f"{counts['rows']} rows: {counts['converged']} converged, {counts['failed']} failed"

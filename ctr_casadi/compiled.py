@@ -621,7 +621,6 @@ class GraphNumeric:
         return self._graph.order(par)
 
 
-
 # --------------------------------------------------------------------------- lazy SX graph
 
 class _Builder:
@@ -942,9 +941,10 @@ def compile_cache(wait: bool = True, names=None) -> int:
             meta = json.loads(meta_path.read_text())
             de = ca.StringDeserializer(_paths(name)["vm"].read_text())
             functions = {key: de.unpack() for key in sorted(meta["functions"])}
+            family = Family((None, meta["model"], meta["bits"]), name, functions, meta,
+                            backend="vm")
         except Exception:  # noqa: BLE001 - not a family of this version: leave it
             continue
-        family = Family((None, meta["model"], meta["bits"]), name, functions, meta, backend="vm")
         job = _start_compile(family, wait)
         if job is not None:
             started += 1
@@ -987,8 +987,10 @@ def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
     Functions (``steps``: RK4 steps per segment, integers as floats):
     ``residual(w, par, steps) -> g``, ``residual_jacobian(w, par, steps) -> (g, jac_g_w)``,
     ``guess(z, par) -> w`` and ``nodes(w, par, steps) -> rows [s; x; u; theta; u_z]`` of
-    every node slot (`Numeric` picks the key's nodes and takes the tip from the last).
-    A segment of ``steps < 2**bits`` steps runs the blocks of ``2**j`` steps (``j < bits``)
+    every node slot (`Numeric` picks the key's nodes and takes the tip from the last);
+    for the IPOPT problems ``residual_tip(w, par, steps) -> (g, [p(L); R(L)])`` and
+    ``order(par)``; and the root-finding loops of `kernels`, ``quasi_newton`` and
+    ``newton``. A segment of ``steps < 2**bits`` steps runs the blocks of ``2**j`` steps (``j < bits``)
     whose bit is set in ``steps``."""
     src = graph.source
     if src is None:

@@ -1,7 +1,7 @@
 """IPOPT problems on the compiled path: inverse kinematics (`ik`), planning's joint problem
 (`plan`) and the forward solve's feasibility fallback (`solve`). Design's problem is built
 on the unrolled graphs (its stability measure needs their node states), far too large to
-compile, and stays on the VM.
+compile (177 MB of C for two targets of the two-tube robot), and stays on the VM.
 
 A problem built on a family's looped functions (`compiled.Numeric.symbolic_tip`, with
 the RK4 step counts a parameter) depends only on the family and on its own formulation,

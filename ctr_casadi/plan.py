@@ -24,10 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._casadi import ca
+from .cache import FunctionCache
 from .errors import InputError
 from .ik import IKResult, inverse_kinematics, joint_bounds
 from .loads import Loads
-from .cache import FunctionCache
 from .nlp import nlp_solver
 from .robot import Robot
 from .solve import graph_for, solve

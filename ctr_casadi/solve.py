@@ -22,8 +22,8 @@ from .discretisation import make_method
 from .errors import ConvergenceError, InputError
 from .graph import Graph, get_graph
 from .layout import layout_and_segments
-from .nlp import nlp_solver
 from .loads import Loads, check_actuation
+from .nlp import nlp_solver
 from .result import Solution, SolverStats, TipSolution
 from .robot import Robot
 
@@ -123,16 +123,21 @@ def solve_tip(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: s
     if tip is None or not res <= TOLERANCE:
         w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
         tip = num.tip(w, par)
-    stats = _stats(graph, how, iters, res, t0)
-    p_tip, r_tip = robot.base.apply_pose(np.asarray(tip[0], dtype=float).reshape(3),
-                                         np.asarray(tip[1], dtype=float).reshape(3, 3))
-    sol = TipSolution(model=graph.model.name, converged=stats.residual <= TOLERANCE,
-                      alpha=alpha, beta=beta, tip_position=p_tip,
-                      tip_rotation=r_tip, solver=stats, w=w, graph_key=graph.key,
-                      newton_matrix=matrix)
+    sol = _tip_solution(robot, graph, alpha, beta, w, tip[0], tip[1],
+                        _stats(graph, how, iters, res, t0), matrix)
     if not sol.converged and raise_on_failure:
-        raise ConvergenceError(stats.message, sol)
+        raise ConvergenceError(sol.solver.message, sol)
     return sol
+
+
+def _tip_solution(robot, graph: Graph, alpha, beta, w, p_tip, r_tip, stats: SolverStats,
+                  matrix) -> TipSolution:
+    """The `TipSolution` of ``w`` with tip ``p_tip, r_tip`` in the base frame (output frame)."""
+    p_tip, r_tip = robot.base.apply_pose(np.asarray(p_tip, dtype=float).reshape(3),
+                                         np.asarray(r_tip, dtype=float).reshape(3, 3))
+    return TipSolution(model=graph.model.name, converged=stats.residual <= TOLERANCE,
+                       alpha=alpha, beta=beta, tip_position=p_tip, tip_rotation=r_tip,
+                       solver=stats, w=w, graph_key=graph.key, newton_matrix=matrix)
 
 
 def _setup(robot, alpha, beta, loads, model, method, guess):

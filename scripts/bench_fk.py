@@ -883,8 +883,9 @@ def main(argv=None):
         res["throughput"] = bench_throughput([int(v) for v in args.tubes.split(",")],
                                              20 if q else 60, 3 if q else 10, 2 if q else 3)
         print("independent rows", flush=True)
-        res["independent"] = bench_independent([int(v) for v in args.tubes.split(",")],
-                                               40 if q else 200, 1 if q else 3)
+        # (not 6 tubes: compiling their IPOPT fallback problems takes minutes each)
+        res["independent"] = bench_independent([int(v) for v in args.tubes.split(",")
+                                                if int(v) <= 4], 40 if q else 200, 1 if q else 3)
         print("cost against nodes", flush=True)
         res["nodes"] = bench_nodes(2 if q else 3)
         if not args.skip_accuracy:

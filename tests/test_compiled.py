@@ -309,3 +309,11 @@ def test_exiting_cli_compiles_what_ran_on_the_vm(tmp_path, cache, monkeypatch):
     compiled.reset()
     g, _, _ = _graph(loads=Loads(), method=Shooting())
     assert g.numeric.backend == "compiled"
+
+
+def test_compile_cache_leaves_metadata_of_another_version(cache, compiler_calls):
+    """A family file another version left (no 'model' in its metadata) is skipped."""
+    cache.mkdir(parents=True, exist_ok=True)
+    (cache / "ctr_0123456789abcdef01234567.json").write_text(json.dumps({"functions": {}}))
+    (cache / "ctr_0123456789abcdef01234567.casadi").write_text(ca.StringSerializer().encode())
+    assert compiled.compile_cache() == 0 and not compiler_calls

@@ -14,7 +14,6 @@ import sys
 import tomllib
 from unittest import mock
 
-import numpy as np
 import pytest
 
 import ctr_casadi.cli_solve

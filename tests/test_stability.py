@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, Robot, Section, Tube, load_robot, solve
+from ctr_casadi import Loads, Robot, Section, Tube, solve
 from ctr_casadi.cli import main
 from ctr_casadi.stability import solve_stable, stability
 from conftest import straight_tube
