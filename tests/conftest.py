@@ -23,6 +23,18 @@ def curved_tubes(specs):
     return Robot(tubes=tuple(tubes))
 
 
+def spy(monkeypatch, owner, name: str) -> list:
+    """Record the positional arguments of every call of ``owner.name`` (still called)."""
+    calls = []
+    real = getattr(owner, name)
+
+    def recording(*args, **kwargs):
+        calls.append(args)
+        return real(*args, **kwargs)
+    monkeypatch.setattr(owner, name, recording)
+    return calls
+
+
 @pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(12345)

@@ -12,6 +12,8 @@ from ctr_casadi import InputError, Loads, Shooting, compiled, load_robot, solve_
 from ctr_casadi import batched
 from ctr_casadi.solve import graph_for
 
+from conftest import spy
+
 ROBOT = load_robot("two_tube")
 COARSE = Shooting(max_step=1e-2)
 LOADS = Loads(tip_force=(1.0, -1.0, 0.5))  # heavy enough that some rows need continuation
@@ -27,14 +29,8 @@ def cache(private_cache):
 
 @pytest.fixture
 def mapped_calls(monkeypatch):
-    calls = []
-    real = batched._mapped
-
-    def spy(family, name, columns, nthreads):
-        calls.append((name, columns, nthreads))
-        return real(family, name, columns, nthreads)
-    monkeypatch.setattr(batched, "_mapped", spy)
-    return calls
+    """(family, name, columns, threads) of every mapped call."""
+    return spy(monkeypatch, batched, "_mapped")
 
 
 def _cold(alpha, beta, loads=LOADS):
@@ -65,8 +61,9 @@ def test_compiled_mapped_rows_are_cold_solves(threads, mapped_calls):
     methods = {s.solver.method for s in got}
     assert {"shooting/newton (mapped)", "shooting/newton+continuation (mapped)"} <= methods
     if threads > 1:
-        assert mapped_calls and all(c[0] == "newton" and c[2] == threads
-                                    and c[1] >= batched.MIN_MAPPED for c in mapped_calls)
+        assert mapped_calls and all(name == "newton" and nthreads == threads
+                                    and columns >= batched.MIN_MAPPED
+                                    for _, name, columns, nthreads in mapped_calls)
     else:
         assert not mapped_calls  # one thread: row by row through the library
 

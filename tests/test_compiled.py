@@ -16,6 +16,8 @@ from ctr_casadi import Loads, PointForce, Shooting, load_robot, solve, solve_tip
 from ctr_casadi import compiled, graph as graph_module, kernels
 from ctr_casadi.solve import graph_for
 
+from conftest import spy
+
 ROBOT = load_robot("two_tube")
 ALPHA, BETA = np.array([0.3, 2.0]), np.array([-0.08, -0.05])
 LOADS = Loads(tip_force=(0.2, -0.1, 0.05), distributed_force=(0.0, 0.3, -0.2),
@@ -30,14 +32,7 @@ def cache(private_cache):
 
 @pytest.fixture
 def compiler_calls(monkeypatch):
-    calls = []
-    real = compiled._run_compiler
-
-    def spy(argv, **kwargs):
-        calls.append(argv)
-        return real(argv, **kwargs)
-    monkeypatch.setattr(compiled, "_run_compiler", spy)
-    return calls
+    return spy(monkeypatch, compiled, "_run_compiler")
 
 
 def _graph(model="multi", loads=LOADS, method=COARSE):
