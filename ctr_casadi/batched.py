@@ -194,9 +194,9 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
         if bad.size:  # as `solve._equilibrium`: continuation after a failed cold Newton
             wc, gc, tc, itc = _continuation(ev, loads, robot, alpha, beta, rows[bad])
             iters[bad] += itc
-            won = bad[gc <= TOLERANCE]
-            w[won], gmax[won], tip[won] = wc[gc <= TOLERANCE], gc[gc <= TOLERANCE], \
-                tc[gc <= TOLERANCE]
+            ok = gc <= TOLERANCE
+            won = bad[ok]
+            w[won], gmax[won], tip[won] = wc[ok], gc[ok], tc[ok]
             inv[won] = np.nan
             how[won] = "newton+continuation (mapped)"
         seconds = (time.perf_counter() - t0) / len(rows)

@@ -25,7 +25,7 @@ from .graph import Graph
 from .loads import Loads, check_actuation
 from .nlp import nlp_solver
 from .result import Solution
-from .robot import Robot
+from .robot import SECTION_PARAMS, Robot
 from .cache import FunctionCache
 from .solve import graph_for, solve
 
@@ -82,6 +82,23 @@ def joint_bounds(robot: Robot, beta_min=None, beta_max=None, margin: float = 1e-
     return lo, hi
 
 
+def parameter_symbols(pl, sym):
+    """Symbols of the robot's section parameters and of the loads in ``pl``'s layout."""
+    robot_size = len(SECTION_PARAMS) * pl.n_sections
+    return sym("robot", robot_size), sym("loads", pl.size - 2 * pl.n - robot_size)
+
+
+def limit_constraints(num, par, beta, lengths):
+    """``(g, lbg, ubg)`` keeping a configuration's joint limits in an IPOPT problem: the
+    distal ends telescoping and the event order of its graph (margins >= 0)."""
+    n = beta.numel()
+    ends = beta + lengths
+    margins = num.symbolic_order(par)
+    g = ([ends[1:] - ends[:-1]] if n > 1 else []) + [margins]
+    count = max(n - 1, 0) + margins.numel()
+    return g, [0] * count, [ca.inf] * count
+
+
 def ik_nlp(graph: Graph, with_direction: bool, reach: bool):
     """The parametric IK solver of ``graph`` (built once, re-called fast), with its
     constraint bounds.
@@ -99,8 +116,7 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool):
     w = sym("w", graph.nw)
     alpha = sym("alpha", n)
     beta = sym("beta", n)
-    robot_p = sym("robot", 5 * pl.n_sections)
-    load_p = sym("loads", pl.size - 2 * n - 5 * pl.n_sections)
+    robot_p, load_p = parameter_symbols(pl, sym)
     target = sym("target", 3)
     direction = sym("direction", 3)
     alpha0 = sym("alpha0", n)
@@ -136,15 +152,10 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool):
         g.append(ca.dot(t, direction))
         lbg.append(0)
         ubg.append(ca.inf)
-    ends = beta + lengths
-    if n > 1:
-        g.append(ends[1:] - ends[:-1])  # telescoping
-        lbg += [0] * (n - 1)
-        ubg += [ca.inf] * (n - 1)
-    margins = num.symbolic_order(par)
-    g.append(margins)
-    lbg += [0] * margins.numel()
-    ubg += [ca.inf] * margins.numel()
+    g_lim, lb_lim, ub_lim = limit_constraints(num, par, beta, lengths)
+    g += g_lim
+    lbg += lb_lim
+    ubg += ub_lim
     nlp = {"x": ca.vertcat(w, alpha, beta), "f": f, "g": ca.vertcat(*g),
            "p": ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0, length, lengths,
                            steps)}

@@ -38,8 +38,7 @@ def quasi_newton_kernel(res_tip: ca.Function, prefix: str, nz: int, npar: int, n
     w1 = w + step
     g1, tip1 = res_tip(w1, par, steps)
     n1 = ca.norm_2(g1)
-    h_dg = ca.mtimes(inv, g1 - g)
-    inv1 = inv + ca.mtimes(step - h_dg, ca.mtimes(step.T, inv)) / ca.dot(step, h_dg)
+    inv1 = _broyden(inv, step, g1 - g)[0]
     kept = n1 <= 0.5 * nrm  # false for NaN
     one = ca.Function(f"{prefix}_qn_step", state + [par, steps],
                       [w1, inv1, g1, n1, tip1, kept])

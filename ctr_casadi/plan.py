@@ -26,7 +26,8 @@ import numpy as np
 from ._casadi import ca
 from .cache import FunctionCache
 from .errors import InputError
-from .ik import IKResult, inverse_kinematics, joint_bounds
+from .ik import (IKResult, inverse_kinematics, joint_bounds, limit_constraints,
+                 parameter_symbols)
 from .loads import Loads
 from .nlp import nlp_solver
 from .robot import Robot
@@ -97,8 +98,7 @@ def _plan_nlp(graphs):
     pl = graphs[0].par
     n, K = pl.n, len(graphs)
     sym = ca.MX.sym if looped else ca.SX.sym
-    robot_p = sym("robot", 5 * pl.n_sections)
-    load_p = sym("loads", pl.size - 2 * n - 5 * pl.n_sections)
+    robot_p, load_p = parameter_symbols(pl, sym)
     normal, lengths, length = sym("normal", 3), sym("tube_lengths", n), sym("length")
     targets = [sym(f"waypoint{k}", 3) for k in range(K)]
     refs = [sym(f"q_ref{k}", 2 * n) for k in range(K)]
@@ -110,15 +110,10 @@ def _plan_nlp(graphs):
         load_k = ca.vertcat(load_p[:3] + f * normal, load_p[3:])
         par = ca.vertcat(alpha, beta, robot_p, load_k)
         residual, p_tip, _ = num.symbolic_tip(w, par, steps[k])
-        margins = num.symbolic_order(par)
-        ends = beta + lengths
-        g += [residual, p_tip - targets[k], margins]
-        lbg += [0] * (graph.nw + 3 + margins.numel())
-        ubg += [0] * (graph.nw + 3) + [np.inf] * margins.numel()
-        if n > 1:
-            g.append(ends[1:] - ends[:-1])
-            lbg += [0] * (n - 1)
-            ubg += [np.inf] * (n - 1)
+        g_lim, lb_lim, ub_lim = limit_constraints(num, par, beta, lengths)
+        g += [residual, p_tip - targets[k], *g_lim]
+        lbg += [0] * (graph.nw + 3) + lb_lim
+        ubg += [0] * (graph.nw + 3) + ub_lim
         x += [w, alpha, beta, f]
         qs.append((alpha, beta))
     obj = 0
