@@ -67,6 +67,11 @@ Fitted parameter groups (``groups``):
     the half-width (m) of each tube's translational play (the play operator on ``beta``),
     for tubes whose beta varies; kept >= 0; written to ``[actuation]`` as
     ``translational_play``.
+``delay``
+    the delay (s) of the measured tips behind the recorded commands (`actuation.Backlash`:
+    the model is solved at the actuation of ``delay`` earlier, interpolated in time between
+    the rows); one value for all tubes, written to ``[actuation]`` as ``delay``. Needs the
+    data's time stamps.
 ``sensor``
     the tracker sensor's offset ``d`` from the tube tip, in the innermost tube's material
     frame at its distal end (`actuation.Sensor`): the measured point is
@@ -90,6 +95,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 from tqdm import tqdm
@@ -104,7 +110,7 @@ from .sensitivity import _sensitivity_function, implicit_derivative, rotation_ra
 from .solve import graph_for, solve
 
 FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "lengths", "transitions",
-              "gradient", "backlash", "play",
+              "gradient", "backlash", "play", "delay",
               "sensor", "sensor_axial", "gravity")
 NP = len(SECTION_PARAMS)
 
@@ -247,6 +253,7 @@ def _measurement_fields(backlash: Backlash | None, sensor: Sensor | None,
     """The measurement model's values for JSON (None where there is none)."""
     return {"backlash": None if backlash is None else list(backlash.alpha),
             "translational_play": None if backlash is None else list(backlash.beta_widths),
+            "delay": None if backlash is None else backlash.delay,
             "sensor_offset": None if sensor is None else list(sensor.offset),
             "distributed_force": None if loads is None else list(loads.distributed_force)}
 
@@ -292,7 +299,7 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     (`actuation.Sensor`); ``loads``: acting on every row (e.g. a fitted weight)."""
     t0 = time.perf_counter()
     alpha = None if backlash is None else backlash.effective_alpha(data)[0]
-    beta = None if backlash is None or not any(backlash.beta) else \
+    beta = None if backlash is None or not backlash.moves_beta else \
         backlash.effective_beta(data)[0]
     sols = solve_rows(robot, data, alpha=alpha, beta=beta, loads=loads, model=model,
                       method=method, first_guess=first_guess, progress=progress, desc=desc)
@@ -512,6 +519,7 @@ class Parametrisation:
         self.backlash0 = np.zeros(robot.n) if backlash is None else np.array(backlash.alpha)
         self.play0 = np.zeros(robot.n) if backlash is None else \
             np.array(backlash.beta_widths)
+        self.delay0 = np.zeros(1) if backlash is None else np.array([backlash.delay])
         self.sensor0 = np.zeros(3) if sensor is None else np.array(sensor.offset)
         self.force0 = np.zeros(3) if loads is None else np.array(loads.distributed_force)
         self.extras: list[tuple[str, int]] = []
@@ -535,6 +543,14 @@ class Parametrisation:
                 self.params.append(FitParameter(f"play.{tube.name}", "play", "m", ("mm", 1e3)))
                 x0.append(float(self.play0[i]))
                 self.extras.append(("play", i))
+        if "delay" in self.groups:
+            if data.history_time is None:
+                raise InputError("--fit", f"delay needs the data's time stamps, and "
+                                          f"'{data.source}' has none (csv format: a 'time' "
+                                          "column, s)")
+            self.params.append(FitParameter("delay", "delay", "s", ("ms", 1e3)))
+            x0.append(float(self.delay0[0]))
+            self.extras.append(("delay", 0))
         if "sensor" in self.groups and "sensor_axial" in self.groups:
             raise InputError("--fit", "give sensor (all 3 offset components) or sensor_axial "
                                       "(the one along the tip tangent), not both")
@@ -624,7 +640,8 @@ class Parametrisation:
         negative)."""
         play = self._extra(x, "play", self.play0)
         return Backlash(tuple(self._extra(x, "backlash", self.backlash0)),
-                        tuple(play) if any(play) or "play" in self.groups else ())
+                        tuple(play) if any(play) or "play" in self.groups else (),
+                        float(self._extra(x, "delay", self.delay0)[0]))
 
     def sensor(self, x) -> Sensor:
         return Sensor(tuple(self._extra(x, "sensor", self.sensor0)))
@@ -632,16 +649,17 @@ class Parametrisation:
     def loads(self, x) -> Loads:
         return Loads(distributed_force=tuple(self._extra(x, "gravity", self.force0)))
 
-    def actuation(self, x, data: Dataset):
-        """(alpha, d alpha / d backlash width, beta, d beta / d play width) at the rows of
-        ``data``, (N, n) each."""
+    def actuation(self, x, data: Dataset) -> Actuated:
+        """The actuation the model sees at the rows of ``data`` at ``x``, with its
+        derivatives."""
         bl = self.backlash(x)
-        a, da = bl.effective_alpha(data)
-        if bl.beta:
-            b, db = bl.effective_beta(data)
+        rate = "delay" in self.groups
+        a, da, a_delay = bl.effective_alpha(data, rate)
+        if bl.beta or bl.delay or rate:  # play widths fitted (even at 0), or a delay
+            b, db, b_delay = bl.effective_beta(data, rate)
         else:
-            b, db = data.beta, np.zeros_like(data.beta)
-        return a, da, b, db
+            b, db, b_delay = data.beta, np.zeros_like(data.beta), None
+        return Actuated(a, da, b, db, a_delay, b_delay)
 
     def robot(self, x, base_rotation: np.ndarray) -> Robot:
         """The robot at ``x``; the base rotation is ``exp(x_rot) base_rotation``."""
@@ -654,6 +672,20 @@ class Parametrisation:
             robot = replace(robot, base=Base(tuple(float(v) for v in x[3:6]),
                                              tuple(tuple(float(v) for v in r) for r in rot)))
         return robot
+
+
+class Actuated(NamedTuple):
+    """The effective actuation at the rows of a dataset, (N, n) each."""
+
+    alpha: np.ndarray
+    alpha_width: np.ndarray
+    """d alpha / d backlash width (per tube)."""
+    beta: np.ndarray
+    beta_width: np.ndarray
+    """d beta / d translational play width (per tube)."""
+    alpha_delay: np.ndarray | None
+    """d alpha / d delay (None unless the delay is fitted or non-zero)."""
+    beta_delay: np.ndarray | None
 
 
 # --------------------------------------------------------------------------- calibration
@@ -747,11 +779,10 @@ def point_sensitivity(robot: Robot, sol, loads: Loads, sensor: Sensor | None):
 
 
 def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangent_weight: float,
-              loads: Loads, progress: bool, alpha_width=None, beta_width=None,
-              sensor: Sensor | None = None):
+              loads: Loads, progress: bool, act: Actuated, sensor: Sensor | None = None):
     """d residual / d x, (3N [+ 3N], p), by IFT/AD sensitivities and the chain rule.
-    ``alpha_width``, ``beta_width`` (N, n): d effective alpha (beta) / d play width per row
-    and tube; ``sensor``: the measured point's offset at ``x``."""
+    ``act``: the effective actuation at ``x`` with its derivatives w.r.t. the play widths
+    and the delay; ``sensor``: the measured point's offset at ``x``."""
     n = robot.n
     _, dparams = par.robot_params(x)
     Rb = np.asarray(robot.base.rotation)
@@ -780,11 +811,15 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
         for c, (kind, i) in enumerate(par.extras):
             col = start + c
             if kind == "backlash":  # d tip / d alpha_i * d alpha_i / d width_i
-                Jp[k, :, col] = Rb @ P[:, i] * alpha_width[k, i]
-                Jt[k, :, col] = Rb @ T[:, i] * alpha_width[k, i]
+                Jp[k, :, col] = Rb @ P[:, i] * act.alpha_width[k, i]
+                Jt[k, :, col] = Rb @ T[:, i] * act.alpha_width[k, i]
             elif kind == "play":  # d tip / d beta_i * d beta_i / d width_i
-                Jp[k, :, col] = Rb @ P[:, n + i] * beta_width[k, i]
-                Jt[k, :, col] = Rb @ T[:, n + i] * beta_width[k, i]
+                Jp[k, :, col] = Rb @ P[:, n + i] * act.beta_width[k, i]
+                Jt[k, :, col] = Rb @ T[:, n + i] * act.beta_width[k, i]
+            elif kind == "delay":  # sum over tubes of d tip / d (alpha, beta) * d . / d delay
+                rate = np.concatenate([act.alpha_delay[k], act.beta_delay[k]])
+                Jp[k, :, col] = Rb @ P[:, :2 * n] @ rate
+                Jt[k, :, col] = Rb @ T[:, :2 * n] @ rate
             elif kind == "sensor":
                 Jp[k, :, col] = Rb @ frame[:, i]
             elif kind == "gravity":
@@ -832,8 +867,8 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     x = par.x0.copy()
     base_rot = np.asarray(robot.base.rotation, dtype=float)
     current = par.robot(x, base_rot)
-    alpha, _, beta, _ = par.actuation(x, train)
-    sols = solve_rows(current, train, alpha=alpha, beta=beta, loads=par.loads(x), model=model,
+    act = par.actuation(x, train)
+    sols = solve_rows(current, train, alpha=act.alpha, beta=act.beta, loads=par.loads(x), model=model,
                       method=method, progress=progress, desc="initial solves")
     ok = np.array([s.converged for s in sols])
     fit_data = train
@@ -850,9 +885,8 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         r = _residuals(rob, fit_data, sol_list, tangent_weight, par.sensor(xv))
         J = None
         if with_jacobian:
-            _, a_width, _, b_width = par.actuation(xv, fit_data)
             J = _jacobian(par, xv, rob, fit_data, sol_list, tangent_weight, par.loads(xv),
-                          progress, a_width, b_width, par.sensor(xv))
+                          progress, par.actuation(xv, fit_data), par.sensor(xv))
         rho, Jrho = _robust(r, J, loss, loss_scale)
         return r, rho, Jrho
 
@@ -881,8 +915,8 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
             predicted = -(2 * g @ step + step @ A @ step)
             try:
                 trial = par.robot(x_new, base_rot)
-                alpha, _, beta, _ = par.actuation(x_new, fit_data)
-                trial_sols = solve_rows(trial, fit_data, alpha=alpha, beta=beta,
+                act = par.actuation(x_new, fit_data)
+                trial_sols = solve_rows(trial, fit_data, alpha=act.alpha, beta=act.beta,
                                         loads=par.loads(x_new), model=model, method=method,
                                         guesses=sols, progress=progress,
                                         desc=f"iteration {it}")
@@ -934,7 +968,7 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
                            "initial": initial, "std_error": float(se[k]),
                            "display_unit": p.display[0], "display_factor": p.display[1]})
     log("validating the calibrated robot (time order, warm-started)")
-    final_backlash = par.backlash(x) if {"backlash", "play"} & set(groups) or \
+    final_backlash = par.backlash(x) if {"backlash", "play", "delay"} & set(groups) or \
         backlash is not None else None
     final_sensor = par.sensor(x) if {"sensor", "sensor_axial"} & set(groups) or \
         sensor is not None else None

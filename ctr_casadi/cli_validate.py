@@ -24,7 +24,8 @@ def _data_options(p):
     p.add_argument("--data", metavar="FILE", required=True, help="measured configurations")
     p.add_argument("--format", default="csv", choices=FORMATS,
                    help="ha-dupont: the Ha & Dupont tracker file (mm, its column map); csv: "
-                        "header alpha_1..n, beta_1..n, x, y, z [, tx, ty, tz] in SI (default)")
+                        "header alpha_1..n, beta_1..n, x, y, z [, tx, ty, tz] [, time] in SI "
+                        "(default)")
     p.add_argument("--rows", metavar="A:B", help="only data rows A..B-1 (0-based, time order)")
     p.add_argument("--every", metavar="K", type=_positive_int("--every"), default=1,
                    help="only every K-th row (after --rows), for speed")
@@ -187,12 +188,16 @@ def _measurement(args) -> tuple[MeasurementModel, str | None]:
 
 def _describe(m: MeasurementModel, source) -> list[str]:
     out = []
-    if m.backlash is not None:
+    bl = m.backlash
+    if bl is not None and any(bl.alpha):
         out.append(f"rotational backlash (from {source}): "
-                   + ", ".join(f"{math.degrees(v):.2f}" for v in m.backlash.alpha) + " deg")
-        if any(m.backlash.beta):
-            out.append("translational play: "
-                       + ", ".join(f"{1e3 * v:.3f}" for v in m.backlash.beta) + " mm")
+                   + ", ".join(f"{math.degrees(v):.2f}" for v in bl.alpha) + " deg")
+    if bl is not None and any(bl.beta):
+        out.append(f"translational play (from {source}): "
+                   + ", ".join(f"{1e3 * v:.3f}" for v in bl.beta) + " mm")
+    if bl is not None and bl.delay:
+        out.append(f"delay of the measurement behind the commands (from {source}): "
+                   f"{1e3 * bl.delay:.1f} ms")
     if m.sensor is not None:
         out.append("sensor offset (x, y, along the tangent): "
                    + ", ".join(f"{1e3 * v:.3f}" for v in m.sensor.offset) + " mm")
@@ -338,9 +343,13 @@ def _header(args, robot, result) -> str:
             s = val.summary()
             lines.append(f"# {label} tip error: {_mm(s['tip_error'])}")
     if result.backlash is not None:
-        lines += ["# rotational backlash (play half-width per tube): "
-                  + ", ".join(f"{math.degrees(v):.3f}" for v in result.backlash.alpha)
-                  + " deg"]
+        if any(result.backlash.alpha) or "backlash" in result.groups:
+            lines += ["# rotational backlash (play half-width per tube): "
+                      + ", ".join(f"{math.degrees(v):.3f}" for v in result.backlash.alpha)
+                      + " deg"]
+        if result.backlash.delay:
+            lines += [f"# delay of the measured tips behind the commands: "
+                      f"{1e3 * result.backlash.delay:.1f} ms"]
         if any(result.backlash.beta):
             lines += ["# translational play (half-width per tube): "
                       + ", ".join(f"{1e3 * v:.3f}" for v in result.backlash.beta) + " mm"]

@@ -69,6 +69,9 @@ class Dataset:
     history_beta: np.ndarray = field(default=None, repr=False)
     """(rows of the file, n) beta of every data row of the file, in time order (as
     ``history_alpha``)."""
+    history_time: np.ndarray | None = field(default=None, repr=False)
+    """(rows of the file,) time stamp (s) of every data row of the file, or None when the
+    file has none."""
 
     def __post_init__(self):
         if self.axial_shift is None:
@@ -163,7 +166,8 @@ def read_ha_dupont(text: str, source: str = "<text>") -> Dataset:
         raise InputError(f"{source} line {lines[k]} columns 10-12 (sensor X)", "zero vector")
     return Dataset(alpha=arr[:, 1:4], beta=beta, tip=arr[:, 7:10] / 1000.0,
                    tangent=-sensor_x / norm, rows=np.arange(len(lines)), lines=np.array(lines),
-                   axial_shift=t[:, 0].copy(), source=source, format="ha-dupont")
+                   axial_shift=t[:, 0].copy(), source=source, format="ha-dupont",
+                   history_time=arr[:, 0].copy())
 
 
 def read_csv(text: str, source: str = "<text>") -> Dataset:
@@ -190,7 +194,8 @@ def read_csv(text: str, source: str = "<text>") -> Dataset:
     has_tangent = any(c in header for c in tangent_cols)
     if has_tangent and not all(c in header for c in tangent_cols):
         raise InputError(f"{source} line {header_line}", "give all of tx, ty, tz or none")
-    wanted = needed + (tangent_cols if has_tangent else [])
+    wanted = needed + (tangent_cols if has_tangent else []) + \
+        (["time"] if "time" in header else [])
     index = {c: header.index(c) for c in wanted}
     values, lines = [], []
     for number, line in numbered[1:]:
@@ -210,20 +215,24 @@ def read_csv(text: str, source: str = "<text>") -> Dataset:
         for k in np.flatnonzero(norm.ravel() == 0):
             raise InputError(f"{source} line {lines[k]} columns 'tx, ty, tz'", "zero vector")
         tangent = tangent / norm
+    times = arr[:, -1].copy() if "time" in header else None
     return Dataset(alpha=arr[:, :n], beta=arr[:, n:2 * n], tip=arr[:, 2 * n:2 * n + 3],
                    tangent=tangent, rows=np.arange(len(lines)), lines=np.array(lines),
-                   source=source, format="csv")
+                   source=source, format="csv", history_time=times)
 
 
 def write_csv(data: Dataset, path: str | Path) -> None:
     """Write ``data`` in the generic CSV format (the model's base frame is not involved)."""
     n = data.n
     header = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
-        + ["x", "y", "z"] + (["tx", "ty", "tz"] if data.tangent is not None else [])
+        + ["x", "y", "z"] + (["tx", "ty", "tz"] if data.tangent is not None else []) \
+        + (["time"] if data.history_time is not None else [])
     lines = [",".join(header)]
     for k in range(len(data)):
         vals = list(data.alpha[k]) + list(data.beta[k]) + list(data.tip[k])
         if data.tangent is not None:
             vals += list(data.tangent[k])
+        if data.history_time is not None:
+            vals.append(data.history_time[data.rows[k]])
         lines.append(",".join(f"{v:.12g}" for v in vals))
     Path(path).write_text("\n".join(lines) + "\n")

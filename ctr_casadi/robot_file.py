@@ -14,8 +14,8 @@ read by `load_measurement_model`; `load_robot` validates them and returns the me
 
 ``[actuation]``
     ``backlash`` (rad) and ``translational_play`` (m): the half-width of the play of each
-    tube's rotation and translation, one value per tube, outermost first
-    (`actuation.Backlash`).
+    tube's rotation and translation, one value per tube, outermost first; ``delay`` (s):
+    how far the measured tips lag the recorded commands (`actuation.Backlash`).
 ``[sensor]``
     ``offset`` (m): the measured point's offset from the tube tip in the innermost tube's
     frame at its distal end, ``[x, y, along the tip tangent]`` (`actuation.Sensor`).
@@ -141,15 +141,18 @@ def _parse_measurement(data: dict, n: int) -> MeasurementModel:
         from .actuation import Backlash, Sensor
     if "actuation" in data:
         table = data["actuation"]
-        _check_keys(table, ("backlash", "translational_play"), "actuation")
+        _check_keys(table, ("backlash", "translational_play", "delay"), "actuation")
         if not table:
             raise InputError("actuation", "give backlash (rad) and/or translational_play (m), "
-                                          "one value per tube")
+                                          "one value per tube, and/or delay (s)")
         alpha = _number_list(table.get("backlash", [0.0] * n), "actuation.backlash", n,
                              nonnegative=True)
         beta = _number_list(table["translational_play"], "actuation.translational_play", n,
                             nonnegative=True) if "translational_play" in table else ()
-        backlash = Backlash(alpha, beta)
+        delay = table.get("delay", 0.0)
+        if isinstance(delay, bool) or not isinstance(delay, (int, float)):
+            raise InputError("actuation.delay", f"must be a number (s), got {delay!r}")
+        backlash = Backlash(alpha, beta, delay)
     if "sensor" in data:
         table = data["sensor"]
         _check_keys(table, ("offset",), "sensor")
@@ -318,10 +321,13 @@ def robot_to_toml(robot: Robot, measurement: MeasurementModel | None = None) -> 
                   f"rotation = {[list(r) for r in robot.base.rotation]!r}", ""]
     m = measurement or MeasurementModel()
     if m.backlash is not None:
-        lines += ["[actuation]  # play half-widths per tube, outermost first",
+        lines += ["[actuation]  # play half-widths per tube, outermost first; delay",
                   f"backlash = {list(m.backlash.alpha)!r}  # rad"]
         if m.backlash.beta:
             lines.append(f"translational_play = {list(m.backlash.beta)!r}  # m")
+        if m.backlash.delay:
+            lines.append(f"delay = {m.backlash.delay!r}  # s, of the measurement behind the "
+                         "commands")
         lines.append("")
     if m.sensor is not None:
         lines += ["[sensor]  # innermost tube's frame at its tip: x, y, along the tangent",

@@ -15,7 +15,8 @@ distributed force (weight), the lengths of the curved sections (``lengths``: eve
 ``transitions``: only where the straight/curved transition lies in front of the base, the
 tube lengths held), a precurvature that varies along the inner tube's curved section (cut
 into pieces: free pieces, or a linear ramp, ``gradient``), the soft-l1 loss, or the tip
-tangents weighted in (0.02 m/rad).
+tangents weighted in (0.02 m/rad); and a delay of the measurement behind the recorded
+commands, instead of the backlash or with it.
 Both the tip position and the tip tangent errors are recorded: the tangents (the sensor's
 measured X axis) are the check that a fitted quantity is what it is named. Variants already in the file are kept
 unless named with --tags (so the file can be filled in several runs).
@@ -37,8 +38,12 @@ REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "ha_dupont" / "measured_train.txt"
 MECHANICS = "base,curvature,stiffness,poisson,offsets,backlash"
 VARIANTS = {  # tag: (label, groups, loss[, tangent weight m/rad])
-    "mechanics+backlash": ("mechanics + rotational backlash (shipped)",
+    "mechanics+backlash": ("mechanics + rotational backlash",
                            MECHANICS, "l2"),
+    "mechanics+delay": ("mechanics + measurement delay",
+                        MECHANICS.replace(",backlash", ",delay"), "l2"),
+    "+delay": ("mechanics + rotational backlash + measurement delay",
+               MECHANICS + ",delay", "l2"),
     "+lengths": ("+ curved section lengths", MECHANICS + ",lengths", "l2"),
     "+transitions": ("+ straight/curved transitions (curved lengths, tube lengths held)",
                      MECHANICS + ",transitions", "l2"),

@@ -50,11 +50,14 @@ def evaluate(robot, train, test, **extra):
     return tr, te, time.perf_counter() - t0
 
 
-def revisits(data, tol=0.02, min_gap=20):
+def revisits(data, tol=0.02, min_gap=20, delay=0.0):
     """Pairs of rows at (nearly) the same actuation but far apart in time: the measured tip
-    difference is what no history-free model can reproduce."""
+    difference is what no history-free model can reproduce. With ``delay``, the actuation
+    is that of ``delay`` before each row (what its measured tip belongs to)."""
     from scipy.spatial import cKDTree
-    q = np.c_[np.cos(data.alpha[:, 1:]), np.sin(data.alpha[:, 1:]), data.beta[:, 2:] / 0.05]
+    act = Backlash((0.0,) * data.n, delay=delay)
+    alpha, beta = act.effective_alpha(data)[0], act.effective_beta(data)[0]
+    q = np.c_[np.cos(alpha[:, 1:]), np.sin(alpha[:, 1:]), beta[:, 2:] / 0.05]
     pairs = [(i, j) for i, j in cKDTree(q).query_pairs(tol) if abs(i - j) > min_gap]
     diff = np.array([np.linalg.norm(data.tip[i] - data.tip[j]) for i, j in pairs])
     return pairs, diff
@@ -86,10 +89,13 @@ def main():
     calibrated = load_robot("ha_dupont_calibrated")
     meas = load_measurement_model("ha_dupont_calibrated")
     steps = []  # the robot file's tables, added one at a time
-    if meas.backlash is not None:
-        steps.append(("rotational backlash", {"backlash": Backlash(meas.backlash.alpha)}))
-        if any(meas.backlash.beta):
-            steps.append(("translational play", {"backlash": meas.backlash}))
+    bl = meas.backlash
+    if bl is not None and any(bl.alpha):
+        steps.append(("rotational backlash", {"backlash": Backlash(bl.alpha)}))
+    if bl is not None and any(bl.beta):
+        steps.append(("translational play", {"backlash": Backlash(bl.alpha, bl.beta)}))
+    if bl is not None and bl.delay:
+        steps.append(("measurement delay", {"backlash": bl}))
     if meas.sensor is not None:
         steps.append(("sensor offset", {"sensor": meas.sensor}))
     if meas.loads is not None:
@@ -105,9 +111,11 @@ def main():
     shipped = list(rows)[-1]
     for path in sorted(out.glob("ha_dupont_calibrated_*.toml")):
         alt, alt_meas = load_robot(path), load_measurement_model(path)
-        what = [w for w, v in (("rotational backlash", alt_meas.backlash),
+        alt_bl = alt_meas.backlash
+        what = [w for w, v in (("rotational backlash", alt_bl and any(alt_bl.alpha)),
+                               ("measurement delay", alt_bl and alt_bl.delay),
                                ("sensor offset", alt_meas.sensor),
-                               ("distributed force", alt_meas.loads)) if v is not None]
+                               ("distributed force", alt_meas.loads)) if v]
         rows[f"not shipped: calibrated + {' + '.join(what)} (`{path.name}`)"] = evaluate(
             alt, train, test, backlash=alt_meas.backlash, sensor=alt_meas.sensor,
             loads=alt_meas.loads)
@@ -132,13 +140,18 @@ def main():
     _rows_figure(rows, data, out / "error_along_rows.png")
 
     pairs, diff = revisits(data)
+    delay = 0.0 if backlash is None else backlash.delay
+    delayed = revisits(data, delay=delay)[1] if delay else None
     summary = {name: {"train": tr.summary(), "heldout": te.summary()}
                for name, (tr, te, _) in rows.items()}
     summary["revisits"] = {"pairs": len(pairs), "tip_difference_m": error_stats(diff)}
+    if delay:
+        summary["revisits_delayed"] = {"delay_s": delay, "pairs": len(delayed),
+                                       "tip_difference_m": error_stats(delayed)}
     summary["timing_s"] = timing
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     _readme(out, data, train, test, rows, registered, calibrated, backlash, diff, pairs,
-            timing, shipped)
+            delayed, timing, shipped)
     print(f"wrote {out}")
 
 
@@ -181,8 +194,10 @@ def _choices(out) -> list[str]:
         shown = []
         for name, p in par.items():
             if name.startswith(("sensor.", "play.", "distributed_force.", "curved_length.",
-                                "curvature_gradient.")) or name == "beta_offset.inner":
-                f, unit = {"N/m": (1.0, "N/m"), "1": (1.0, "")}.get(p["unit"], (1e3, "mm"))
+                                "curvature_gradient.", "backlash.")) or \
+                    name in ("beta_offset.inner", "delay"):
+                f, unit = {"N/m": (1.0, "N/m"), "1": (1.0, ""), "s": (1e3, "ms"),
+                           "rad": (180 / math.pi, "deg")}.get(p["unit"], (1e3, "mm"))
                 shown.append(f"{name} {f * p['value']:.2f} +- {f * p['std_error']:.2f} {unit}")
         errs = []
         for s_ in splits:
@@ -210,7 +225,26 @@ def _choices(out) -> list[str]:
         return ", ".join(f"{1e3 * (s_[tag][which]['mean'] - s_[ref][which]['mean']):+.2f}"
                          for s_ in splits if tag in s_ and ref in s_) + " mm"
 
+    def deg(tag, name):
+        p = first.get(tag, {}).get("parameters", {}).get(name)
+        return math.nan if p is None else math.degrees(p["value"])
+
     lines += [
+        "", "The delay of the measured tips behind the recorded commands (`delay`), fitted "
+        f"instead of the rotational backlash, comes out {val('mechanics+delay', 'delay'):.0f} "
+        f"+- {sd('mechanics+delay', 'delay'):.0f} ms on the first split (the rows are 100 ms "
+        "apart) and changes the validation error against the mechanics with the backlash by "
+        f"{delta('mechanics+delay', 'mechanics+backlash')} on the two splits, the tangents "
+        f"{tan('mechanics+delay'):.1f} deg against {tan('mechanics+backlash'):.1f} (first "
+        "split). Fitted together with the backlash, the delay is "
+        f"{val('+delay', 'delay'):.0f} ms and the play half-widths shrink to "
+        f"{deg('+delay', 'backlash.middle'):.1f} and {deg('+delay', 'backlash.inner'):.1f} deg "
+        f"(from {deg('mechanics+backlash', 'backlash.middle'):.1f} and "
+        f"{deg('mechanics+backlash', 'backlash.inner'):.1f}): the fitted backlash was mostly "
+        "standing in for the delay, and the two together change the validation error "
+        f"against the delay alone by {delta('+delay', 'mechanics+delay')}: not a gain for two "
+        "more parameters. The variants below add one group each to the mechanics and the "
+        "backlash (they were tried before the delay was found).",
         "", "Earlier checks on the first split (mechanics + rotational backlash): fitting "
         "everything jointly 2.48 mm; mechanics first, then the backlash alone 2.91 mm; the "
         "soft-l1 loss 2.39 mm; tangents weighted in (0.02 m/rad) 2.58 mm.",
@@ -254,14 +288,16 @@ def _choices(out) -> list[str]:
         "for position and is not shipped (its full calibration is kept as "
         "`ha_dupont_calibrated_transitions.toml`, its held-out figures in the table above). "
         "A precurvature that varies along the inner tube's curved section (2 free pieces, or "
-        "a linear ramp over 4) makes the tangents worse on both splits. Shipped: the joint "
-        "least-squares fit of the mechanics and the rotational backlash, as before, now in "
-        "one robot file."]
+        "a linear ramp over 4) makes the tangents worse on both splits.",
+        "",
+        "Shipped: the joint least-squares fit of the mechanics and the delay; the earlier "
+        "robot (mechanics and rotational backlash) is kept for comparison as "
+        "`ha_dupont_calibrated_backlash.toml`."]
     return lines
 
 
 def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff, pairs,
-            timing, shipped):
+            delayed, timing, shipped):
     header = [line[2:] for line in
               (REPO / "ctr_casadi" / "robots" / "ha_dupont_calibrated.toml").read_text()
               .splitlines() if line.startswith("# ")]
@@ -283,7 +319,7 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "put each held-out row between two training rows 0.1 s apart (an interpolation "
         "test); the contiguous block is a later sweep of the workspace, like the unseen rows. "
         "The held-out rows are solved after the training rows, continuing the physical "
-        "history (warm starts, and the backlash state).",
+        "history (warm starts, and the actuation history the play and the delay read).",
         "",
         "## Tip position error (mm: mean | median | RMS | max)",
         "",
@@ -318,36 +354,48 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "Jacobian comes from the IFT/AD sensitivities of every forward solution (tip "
         "position, tip frame and the inner tube's tip twist, `calibrate.point_sensitivity`) "
         "chained onto the fitted parameters (the map from fitted parameters to the robot's "
-        "parameter vector is a CasADi expression, differentiated by AD; the backlash "
-        "derivative is carried through the play recursion): no finite differences. Standard "
+        "parameter vector is a CasADi expression, differentiated by AD; the delay's "
+        "derivative is minus the slope of the interpolated actuation, the backlash's is "
+        "carried through the play recursion): no finite differences. Standard "
         "errors are from sigma^2 (J^T J)^-1 and assume independent residuals; the residuals "
         "here are model error, correlated along the trajectory, so they are lower bounds.",
         "",
-        "The rotational backlash is the robot file's `[actuation]` table (`ctr validate` "
-        "applies it; `--no-actuation` switches it off). `ctr calibrate` can also fit a sensor "
-        "offset (`--fit ...,sensor` or `sensor_axial`: the tracker measures "
-        "`p(L) + R(L) Rz(theta_3(L)) d`, `d` in the inner tube's frame at its tip; the "
-        "`[sensor]` table), the inner tube's translational play (`play`; "
-        "`[actuation] translational_play`) and a distributed force (`gravity`; `[loads]`). "
+        "The delay is the robot file's `[actuation]` table (`delay`, s: the tip measured at "
+        "time t is the model's at the commands of time t - delay, interpolated linearly "
+        "between the rows; `ctr validate` applies it, `--no-actuation` switches it off). "
+        "`ctr calibrate` can also fit a rotational backlash (`--fit ...,backlash`: the play "
+        "operator on each tube's rotation, the same table), a sensor offset (`sensor` or "
+        "`sensor_axial`: the tracker measures `p(L) + R(L) Rz(theta_3(L)) d`, `d` in the "
+        "inner tube's frame at its tip; the `[sensor]` table), the inner tube's "
+        "translational play (`play`; `[actuation] translational_play`) and a distributed "
+        "force (`gravity`; `[loads]`). "
         "None of them is in the shipped robot; the next section says why.",
         "",
         *_choices(out),
         "",
         "## What limits the error",
         "",
-        f"- **Hysteresis.** The file revisits configurations: {len(pairs)} pairs of rows more "
-        "than 2 s apart lie within 0.02 (rad, and 1 mm of inner-tube travel) of each other in "
-        f"actuation, and their measured tips differ by {1e3 * np.mean(diff):.1f} mm on "
-        f"average (median {1e3 * np.median(diff):.1f}, max {1e3 * np.max(diff):.1f} mm), "
-        "mostly where a sweep passes the same path in the other direction. A history-free "
-        "model cannot be closer than about half that to both rows. The rotational play "
-        "(backlash of the tube rotations, fitted per tube) is the part of it that a "
-        "one-parameter-per-tube model captures"
-        + (f": {', '.join(f'{math.degrees(v):.1f}' for v in backlash.alpha)} deg half-width "
-           "per tube" if backlash is not None else "")
-        + "; a translational play of the inner tube is not supported by the data (it fits "
-          "to 0, see the choices above); the rest (friction between the tubes, which depends "
-          "on the shape) is not modelled.",
+        f"- **Hysteresis and delay.** The file revisits configurations: {len(pairs)} pairs of "
+        "rows more than 2 s apart lie within 0.02 (rad, and 1 mm of inner-tube travel) of "
+        f"each other in the recorded actuation, and their measured tips differ by "
+        f"{1e3 * np.mean(diff):.1f} mm on average (median {1e3 * np.median(diff):.1f}, max "
+        f"{1e3 * np.max(diff):.1f} mm), mostly where a sweep passes the same path in the "
+        "other direction."
+        + (f" Paired at the actuation {1e3 * backlash.delay:.0f} ms before each row (the "
+           f"fitted delay), {len(delayed)} pairs differ by {1e3 * np.mean(delayed):.1f} mm on "
+           f"average (median {1e3 * np.median(delayed):.1f}, max "
+           f"{1e3 * np.max(delayed):.1f} mm), with no model involved: most of that "
+           "'hysteresis' is the delay of the measured tips behind the recorded commands "
+           "(a sweep in the other direction sees the lag with the opposite sign), which the "
+           "shipped robot's `[actuation] delay` models. The rest (friction between the tubes,"
+           " which depends on the shape) is not modelled, and a history-free model cannot be "
+           "closer than about half of it to both rows of a pair."
+           if delayed is not None else
+           " A history-free model cannot be closer than about half that to both rows.")
+        + (f" The shipped rotational play: {', '.join(f'{math.degrees(v):.1f}' for v in backlash.alpha)}"
+           " deg half-width per tube." if backlash is not None and any(backlash.alpha) else "")
+        + " A translational play of the inner tube is not supported by the data (it fits to "
+          "0, see the choices above).",
         "- **Identifiability.** Curvatures, stiffness ratios and Poisson's ratio trade off "
         "against each other and against the base pose (see the standard errors and the "
         "correlations they imply); fits on different time blocks land on different, equally "
@@ -395,6 +443,9 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "sensor offset along the tangent (`[sensor]` table), for comparison.",
         "- `ha_dupont_calibrated_transitions.toml`: the not-shipped calibration with the inner "
         "tube's straight/curved transition fitted (`--fit ...,transitions`), for comparison.",
+        "- `ha_dupont_calibrated_backlash.toml`: the earlier shipped calibration (mechanics and "
+        "rotational backlash, `--fit base,curvature,stiffness,poisson,offsets,backlash`), for "
+        "comparison.",
         "",
     ]
     (out / "README.md").write_text("\n".join(lines))

@@ -51,14 +51,16 @@ def small_robot(k1=8.0, u2=(0.0, 14.0), ratio=0.5, base=Base()):
     return Robot(tubes=tubes, name="small", base=base)
 
 
-def synthetic(robot, alpha, beta, noise, rng, backlash=None, sensor=None, loads=None):
+def synthetic(robot, alpha, beta, noise, rng, backlash=None, sensor=None, loads=None,
+              dt=0.1):
     """Tips of ``robot`` (base pose applied; the sensor's point with ``sensor``) at the rows,
-    the actuation through ``backlash`` and under ``loads``, plus Gaussian noise."""
+    the actuation through ``backlash`` and under ``loads``, plus Gaussian noise; rows ``dt``
+    seconds apart."""
     data = Dataset(alpha=alpha, beta=beta, tip=np.zeros((len(alpha), 3)), tangent=None,
                    rows=np.arange(len(alpha)), lines=np.arange(2, len(alpha) + 2),
-                   source="synthetic")
+                   source="synthetic", history_time=dt * np.arange(len(alpha)))
     a = None if backlash is None else backlash.effective_alpha(data)[0]
-    b = None if backlash is None or not backlash.beta else backlash.effective_beta(data)[0]
+    b = None if backlash is None or not backlash.moves_beta else backlash.effective_beta(data)[0]
     sols = solve_rows(robot, data, alpha=a, beta=b, loads=loads, method=FAST, progress=False)
     assert all(s.converged for s in sols)
     tip, tangent = tips_of(robot, data, sols, sensor)
@@ -269,22 +271,22 @@ def test_jacobian_matches_central_differences():
     alpha, beta = back_and_forth(8)
     data = synthetic(robot, alpha, beta, 1e-3, rng)
     par = Parametrisation(robot, ("base", "curvature", "stiffness", "poisson", "offsets",
-                                  "lengths", "backlash", "play", "sensor", "gravity"), data,
-                          Backlash((0.02, 0.04), (0.0, 0.002)), Sensor((0.001, -0.002, 0.003)),
+                                  "lengths", "backlash", "play", "delay", "sensor", "gravity"),
+                          data, Backlash((0.02, 0.04), (0.0, 0.002), delay=0.03),
+                          Sensor((0.001, -0.002, 0.003)),
                           Loads(distributed_force=(0.05, -0.02, 0.1)))
     x = par.x0.copy()
     rot = np.asarray(robot.base.rotation)
 
     def evaluate(xv, guesses=None):
         rob = par.robot(xv, rot)
-        a, _, b, _ = par.actuation(xv, data)
-        sols = solve_rows(rob, data, alpha=a, beta=b, loads=par.loads(xv), method=FAST,
-                          guesses=guesses, progress=False)
+        act = par.actuation(xv, data)
+        sols = solve_rows(rob, data, alpha=act.alpha, beta=act.beta, loads=par.loads(xv),
+                          method=FAST, guesses=guesses, progress=False)
         return rob, sols, _residuals(rob, data, sols, 0.05, par.sensor(xv))
 
     rob, sols, _ = evaluate(x)
-    _, a_width, _, b_width = par.actuation(x, data)
-    J = _jacobian(par, x, rob, data, sols, 0.05, par.loads(x), False, a_width, b_width,
+    J = _jacobian(par, x, rob, data, sols, 0.05, par.loads(x), False, par.actuation(x, data),
                   par.sensor(x))
     for j in range(par.size):
         h = 1e-5 * max(1.0, abs(x[j]))
@@ -294,6 +296,54 @@ def test_jacobian_matches_central_differences():
         fd = (evaluate(plus, sols)[2] - evaluate(minus, sols)[2]) / (2 * h)
         np.testing.assert_allclose(J[:, j], fd, atol=2e-6 * max(1.0, np.abs(fd).max()),
                                    err_msg=par.params[j].name)
+
+
+def test_calibration_recovers_a_measurement_delay():
+    """Tips measured 45 ms after the commands beside them (rows 0.1 s apart): the fit from
+    no delay recovers it, with the inner tube's curvature."""
+    rng = np.random.default_rng(14)
+    truth = small_robot(u2=(0.0, 15.5))
+    alpha, beta = back_and_forth(40)
+    data = synthetic(truth, alpha, beta, 5e-5, rng, Backlash((0.0, 0.0), delay=0.045))
+    assert np.abs(synthetic(truth, alpha, beta, 0.0, rng).tip - data.tip).max() > 3e-3
+    result = calibrate(small_robot(), data, "curvature,delay", method=FAST, progress=False,
+                       max_iter=40)
+    fitted = {p["name"]: p for p in result.parameters}
+    for name, value in {"delay": 0.045, "curvature.inner.2.uy": 15.5}.items():
+        p = fitted[name]
+        assert abs(p["value"] - value) < 5 * p["std_error"] + 1e-9, (name, p, value)
+    assert fitted["delay"]["std_error"] < 2e-3  # s
+    assert result.backlash.delay == pytest.approx(0.045, abs=3e-3)
+    assert result.train.summary()["tip_error"]["rms"] < 1.5e-4
+
+
+def test_delay_interpolates_the_actuation_in_time():
+    alpha = np.array([[0.0, 0.0], [0.0, 0.2], [0.0, 0.6], [0.0, 0.6]])
+    beta = np.array([[0.0, -0.05], [0.0, -0.04], [0.0, -0.04], [0.0, -0.02]])
+    data = Dataset(alpha=alpha, beta=beta, tip=np.zeros((4, 3)), tangent=None,
+                   rows=np.arange(4), lines=np.arange(1, 5),
+                   history_time=np.array([0.0, 0.1, 0.3, 0.4]))
+    a, _, rate = Backlash((0.0, 0.0), delay=0.05).effective_alpha(data)
+    # Rows at 0, 0.1, 0.3, 0.4 s read at -0.05 (held at the first row), 0.05, 0.25, 0.35 s.
+    np.testing.assert_allclose(a[:, 1], [0.0, 0.1, 0.5, 0.6])
+    np.testing.assert_allclose(rate[:, 1], [0.0, -2.0, -2.0, 0.0])
+    b, _, brate = Backlash((0.0, 0.0), delay=0.05).effective_beta(data)
+    np.testing.assert_allclose(b[:, 1], [-0.05, -0.045, -0.04, -0.03])
+    np.testing.assert_allclose(brate[:, 1], [0.0, -0.1, 0.0, -0.2])
+    # At no delay: the commands, and the slope of the interval before each row.
+    a0, _, rate0 = Backlash((0.0, 0.0)).effective_alpha(data, delay_rate=True)
+    np.testing.assert_array_equal(a0, alpha)
+    np.testing.assert_allclose(rate0[:, 1], [0.0, -2.0, -2.0, 0.0])
+    # The play acts first, then the delay reads its output earlier.
+    a, _, _ = Backlash((0.0, 0.1), delay=0.05).effective_alpha(data)
+    np.testing.assert_allclose(a[:, 1], [0.0, 0.05, 0.4, 0.5])  # play: 0, 0.1, 0.5, 0.5
+    with pytest.raises(InputError, match="actuation.delay.*time stamp"):
+        Backlash((0.0, 0.0), delay=0.05).effective_alpha(replace(data, history_time=None))
+    with pytest.raises(InputError, match="actuation.delay.*increase"):
+        Backlash((0.0, 0.0), delay=0.05).effective_alpha(
+            replace(data, history_time=np.array([0.0, 0.1, 0.1, 0.2])))
+    with pytest.raises(InputError, match="--fit.*delay.*time stamps"):
+        Parametrisation(small_robot(), ("delay",), replace(data, history_time=None))
 
 
 def test_play_operator():
@@ -331,13 +381,14 @@ def test_robot_file_tables_roundtrip():
 [actuation]
 backlash = [0.0, 0.05]
 translational_play = [0.0, 0.001]
+delay = 0.08
 [sensor]
 offset = [0.0001, 0.0, 0.002]
 [loads]
 distributed_force = [0.0, -0.1, 0.0]
 """
     m = parse_measurement_model(text)
-    assert m.backlash == Backlash((0.0, 0.05), (0.0, 0.001))
+    assert m.backlash == Backlash((0.0, 0.05), (0.0, 0.001), 0.08)
     assert m.sensor == Sensor((0.0001, 0.0, 0.002))
     assert m.loads.distributed_force == (0.0, -0.1, 0.0)
     robot = parse_robot(text)
@@ -351,6 +402,8 @@ distributed_force = [0.0, -0.1, 0.0]
     ("[actuation]\nbacklash = [0.1, -0.2]", "actuation.backlash"),
     ("[actuation]\ntranslational_play = [0.0, 'x']", "actuation.translational_play"),
     ("[actuation]\nbacklash_deg = [0, 1]", "actuation.backlash_deg"),
+    ("[actuation]\ndelay = 'fast'", "actuation.delay"),
+    ("[actuation]\ndelay = nan", "actuation.delay"),
     ("[sensor]\noffset = [0.0, 0.001]", "sensor.offset"),
     ("[sensor]\noffset = [0.0, 0.001, inf]", "sensor.offset"),
     ("[sensor]\nlength = 0.001", "sensor.length"),
@@ -416,12 +469,15 @@ def test_malformed_ha_dupont_row_names_line_and_column(bad, where):
 def test_csv_format_roundtrip_and_errors(tmp_path):
     alpha, beta = trajectory(5)
     data = Dataset(alpha=alpha, beta=beta, tip=np.ones((5, 3)), tangent=None,
-                   rows=np.arange(5), lines=np.arange(5))
+                   rows=np.arange(5), lines=np.arange(5), history_time=0.1 * np.arange(5))
     path = tmp_path / "d.csv"
     write_csv(data, path)
     back = load_dataset(path, "csv")
     np.testing.assert_allclose(back.alpha, alpha)
     np.testing.assert_allclose(back.beta, beta)
+    np.testing.assert_allclose(back.history_time, data.history_time)
+    write_csv(replace(data, history_time=None), path)
+    assert load_dataset(path, "csv").history_time is None
     lines = path.read_text().splitlines()
     cells = lines[3].split(",")
     cells[3] = "oops"  # beta_2
