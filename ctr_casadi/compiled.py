@@ -48,7 +48,8 @@ When to compile (``CTR_CASADI_COMPILE``):
 ``CTR_CASADI_CC`` names the C compiler (default ``$CC``, else ``gcc`` or ``cc`` on the
 PATH); when it is not an executable, everything runs on the CasADi VM.
 ``CTR_CASADI_CFLAGS`` (default ``-O3``: ~10% faster kernels than -O2, the same arithmetic
-without -ffast-math or -march). The build cost is reported once per compilation
+without -ffast-math or -march); ``CTR_CASADI_NLP_CFLAGS`` (default ``-O1``) for the IPOPT
+problems (`cflags`). The build cost is reported once per compilation
 (one line on stderr) and kept in `BUILD_LOG`.
 """
 
@@ -112,7 +113,13 @@ def compile_after() -> float:
         return 0.3
 
 
-def cflags() -> list[str]:
+def cflags(nlp: bool = False) -> list[str]:
+    """The C compiler's flags: ``CTR_CASADI_CFLAGS`` (default ``-O3``) for the families,
+    ``CTR_CASADI_NLP_CFLAGS`` (default ``-O1``) for the IPOPT problems (`nlp`), whose C is
+    larger by far: gcc -O3 takes over ten minutes on a two-target design problem
+    (185,000 lines), -O1 under one."""
+    if nlp:
+        return shlex.split(os.environ.get("CTR_CASADI_NLP_CFLAGS", "-O1"))
     return shlex.split(os.environ.get("CTR_CASADI_CFLAGS", "-O3"))
 
 
@@ -182,7 +189,8 @@ def family_hash(family: tuple) -> str:
 
 def library_hash(name: str, cc: str) -> str:
     """The name of a family's compiled library: the family, the compiler and its flags."""
-    text = json.dumps({"family": name, "cc": cc, "cflags": cflags(), "platform": sys.platform,
+    text = json.dumps({"family": name, "cc": cc, "cflags": cflags(name.startswith(NLP_PREFIX)),
+                       "platform": sys.platform,
                        "machine": os.uname().machine}, sort_keys=True)
     return f"{name}_{digest(text)[:12]}"
 
@@ -889,7 +897,7 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
     c_file = tmp / f"{lib}.c"
     generate(c_file)
     codegen = time.perf_counter() - t0
-    so, tmp_so, flags = d / f"{lib}.so", tmp / f"{lib}.so", cflags()
+    so, tmp_so, flags = d / f"{lib}.so", tmp / f"{lib}.so", cflags(lib.startswith(NLP_PREFIX))
     argv = [cc, *flags, "-shared", "-fPIC", "-o", str(tmp_so), str(c_file), "-lm"]
     # On success the library is moved into place and the temporary directory removed (also
     # when this process has exited by then); on failure it keeps the C file and cc.log.

@@ -35,9 +35,9 @@ conditions evaluated at ``s`` with respect to the base unknowns, ``M(s) = J(s) J
 (``M(0) = I``) must not become singular. The test itself (an eigenvalue minimum over
 ``s``) is not smooth; the NLP uses a smooth proxy built symbolically from the same graph:
 ``r_j = det J(s_j) / det J(0)`` at the shooting nodes ``s_j`` (every RK4 step, up to
-`PROXY_NODES` of them spread over ``(0, L]``), computed by AD of the graph's node states
+`proxy.PROXY_NODES` of them spread over ``(0, L]``), computed by AD of the graph's node states
 and an exact (memoised Laplace) determinant, combined by a soft minimum
-``sigma = -log(sum_j exp(-rho r_j)) / rho`` (``rho =`` `SOFTMIN_RHO`). ``sigma <= min_j r_j``,
+``sigma = -log(sum_j exp(-rho r_j)) / rho`` (``rho =`` `proxy.SOFTMIN_RHO`). ``sigma <= min_j r_j``,
 so ``sigma >= delta_k`` forces ``det M(s_j) >= delta_k > 0`` at every node: no sign
 change of ``det M``, i.e. no simple conjugate point. The proxy cannot see an *even* number
 of conjugate points between two nodes or a double one (``det M`` touching zero without
@@ -69,10 +69,15 @@ The re-solve also catches a change of discretisation: graphs are rebuilt for the
 section lengths when their resolution no longer fits, and the NLP is re-solved on them.
 
 Cost: the proxy needs second derivatives of the shooting map (its gradient is the
-derivative of a Jacobian); per graph, the block of residual, tip, order margins and proxy
-is built once with its Jacobian and handed to CasADi as a ``custom_jacobian``, and IPOPT
-runs with a limited-memory Hessian. A two-tube design over three or four targets takes
-15-50 s, most of it in the inverse-kinematics starts and in building those blocks.
+derivative of a Jacobian). Each configuration's block of residual, tip, order margins and
+proxy (`proxy.block_function`) is built on its family's looped functions, with the RK4
+step counts and the node selection as inputs, once per family, with its Jacobian handed to
+CasADi as a ``custom_jacobian``; IPOPT runs with a limited-memory Hessian. The joint
+problem is built once per sequence of families (everything but the variables a parameter)
+and compiled when hot like the other IPOPT problems (`nlp`: about a minute of gcc -O1 for
+two targets of the two-tube robot, where the unrolled graphs made 177 MB of C). A two-tube
+design over two targets takes about 5 s on the VM and 1 s compiled, inverse-kinematics
+starts included (results/bench/ik.md).
 
 Limits: the event order of each target's graph is kept (a design that needs, e.g., a
 curved section to cross the base plane in one target's configuration is not found);
@@ -85,7 +90,6 @@ takes depends on the path it comes along).
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -95,9 +99,13 @@ import numpy as np
 from ._casadi import ca
 from .discretisation import Shooting
 from .errors import InputError
-from .graph import Graph, _load_dict
+from .cache import FunctionCache
+from .graph import Graph
 from .ik import _feasible_beta, inverse_kinematics, joint_bounds
 from .loads import Loads, check_actuation
+from .nlp import nlp_solver
+from . import proxy
+from .proxy import block_function, selection, stability_proxy
 from .result import Solution
 from .robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
 from .solve import graph_for, solve
@@ -107,10 +115,6 @@ from .stability import Stability, stability
 DESIGN_TOLERANCE = 1e-6
 #: Shortest straight or curved section a ``curved_length`` design may make (m).
 MIN_SECTION = 1e-3
-#: Sharpness of the soft minimum of the determinant ratios (its bias is <= log(N) / rho).
-SOFTMIN_RHO = 100.0
-#: Shooting nodes used by the stability proxy (spread evenly over the robot).
-PROXY_NODES = 64
 #: Initial lower bound delta on the stability proxy.
 PROXY_START = 0.02
 #: Its bound for the counter-rotated snap checks: well inside the stability region, since
@@ -118,7 +122,7 @@ PROXY_START = 0.02
 SNAP_PROXY = 0.25
 KINDS = ("curvature", "curved_length")
 OBJECTIVES = ("closest", "strain")
-_PROXY: dict = {}
+_NLPS = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -252,114 +256,6 @@ def design_robot(robot: Robot, variables, values) -> Robot:
 
 
 # ---------------------------------------------------------------------------------------
-# The stability proxy
-
-
-def _det_laplace(A) -> ca.SX:
-    """Exact determinant of a small square SX matrix by Laplace expansion along the rows,
-    memoised over column subsets (n 2^n products instead of n!)."""
-    n = A.shape[0]
-    memo = {(): ca.SX(1)}
-    for k in range(1, n + 1):
-        for cols in itertools.combinations(range(n), k):
-            total = ca.SX(0)
-            for idx, j in enumerate(cols):
-                term = A[k - 1, j] * memo[cols[:idx] + cols[idx + 1:]]
-                total = total + term if (k - 1 + idx) % 2 == 0 else total - term
-            memo[cols] = total
-    return memo[tuple(range(n))]
-
-
-_DET: dict = {}
-
-
-def _det_function(n: int) -> ca.Function:
-    """det of an n x n matrix as a Function (built once per size, inlined when called)."""
-    if n not in _DET:
-        A = ca.SX.sym("A", n, n)
-        _DET[n] = ca.Function(f"det{n}", [A], [_det_laplace(A)])
-    return _DET[n]
-
-
-def stability_proxy(graph: Graph, rho: float = SOFTMIN_RHO,
-                    max_nodes: int = PROXY_NODES) -> ca.Function:
-    """``(w, par) -> (sigma, r, s)``: soft minimum ``sigma`` of the determinant ratios
-    ``r_j = det J(s_j) / det J(0)`` at the nodes ``s_j`` (module docstring). Needs a
-    single-shooting graph (``w`` = the base unknowns)."""
-    key = (graph.key, rho, max_nodes)
-    if key in _PROXY:
-        return _PROXY[key]
-    if graph.nw != graph.nz:
-        raise InputError("method", "the design's stability proxy needs single shooting "
-                                   "(Shooting(condensed=True), the default)")
-    w = ca.SX.sym("w", graph.nw)
-    par = ca.SX.sym("par", graph.par.size)
-    out = graph.nodes(w=w, par=par)
-    X, S = out["x"], out["s"]
-    count = X.shape[1]
-    pick = sorted(set(np.linspace(0, count - 1, min(count, max_nodes + 1)).round().astype(int)))
-    model, layout = graph.model, graph.layout
-    loads = _load_dict(graph.par.split(par)[3])
-    ends = graph.tube_end_nodes
-    columns = []
-    for j in pick:  # b(s_j): free-end conditions (frozen once a tube has ended), tip conditions
-        parts = []
-        for i in range(layout.n - 1):
-            c = model.tube_end(X[:, min(j, ends[i])], i)
-            if c is not None:
-                parts.append(c)
-        parts.append(model.tip(X[:, j], loads))
-        columns.append(ca.vertcat(*parts))
-    B = ca.horzcat(*columns)
-    nb = B.shape[0]
-    J = ca.jacobian(ca.vec(B), w)
-    det = _det_function(nb)
-    dets = ca.vertcat(*[det(J[k * nb:(k + 1) * nb, :]) for k in range(len(pick))])
-    ratio = dets[1:] / dets[0]
-    sigma = -ca.logsumexp(-rho * ratio) / rho
-    s_nodes = ca.vertcat(*[S[j] for j in pick[1:]])
-    fn = ca.Function("stability_proxy", [w, par], [sigma, ratio, s_nodes],
-                     ["w", "par"], ["sigma", "ratio", "s"])
-    _PROXY[key] = fn
-    return fn
-
-
-_BLOCK: dict = {}
-
-
-def _block_function(graph: Graph, twist_tube: int | None = None):
-    """``(w, par) -> [residual; middle; event-order margins; sigma]`` of one configuration,
-    ``middle`` the tip position (a target) or, with ``twist_tube = k``, the relative twist
-    ``theta_k(d_k) - theta_1(d_1)`` of the tube ends (a snap check). Its Jacobian is built
-    once per graph and handed to CasADi (``custom_jacobian``), so every design NLP on this
-    graph reuses it instead of re-deriving the second-order terms of the stability proxy.
-    Returns the function and the number of order margins."""
-    key = (graph.key, twist_tube)
-    if key in _BLOCK:
-        return _BLOCK[key]
-    w = ca.SX.sym("w", graph.nw)
-    par = ca.SX.sym("par", graph.par.size)
-    if twist_tube is None:
-        middle, _ = graph.tip(w, par)
-    else:
-        theta = graph.nodes(w=w, par=par)["theta"]
-        ends = graph.tube_end_nodes
-        middle = theta[twist_tube, ends[twist_tube]] - theta[0, ends[0]]
-    first = ca.vertcat(graph.residual(w, par), middle, graph.order(par))
-    sigma = stability_proxy(graph)(w, par)[0]
-    y = ca.vertcat(first, sigma)
-    grad_w, grad_par = ca.gradient(sigma, w), ca.gradient(sigma, par)  # one reverse sweep
-    jac = ca.Function("jac_design_block", [w, par, ca.SX.sym("out_y", y.shape)],
-                      [ca.vertcat(ca.jacobian(first, w), grad_w.T),
-                       ca.vertcat(ca.jacobian(first, par), grad_par.T)],
-                      ["w", "par", "out_y"], ["jac_y_w", "jac_y_par"])
-    fn = ca.Function("design_block", [w, par], [y], ["w", "par"], ["y"],
-                     {"custom_jacobian": jac, "jac_penalty": 0, "never_inline": True})
-    _BLOCK[key] = (fn, first.numel() - middle.numel() - graph.nw)
-    return _BLOCK[key]
-
-
-# ---------------------------------------------------------------------------------------
 # Results
 
 
@@ -452,81 +348,123 @@ def _check_targets(targets) -> np.ndarray:
     return targets
 
 
-def _objective(variables, d, objective):
-    terms = []
-    for j, v in enumerate(variables):
+def _objective_terms(variables, objective) -> np.ndarray:
+    """(weight, centre, scale) per variable: the objective is
+    ``sum_j weight_j ((d_j - centre_j) / scale_j)^2`` (module docstring)."""
+    rows = []
+    for v in variables:
         if objective == "strain" and v.kind == "curvature":
-            scale = v.upper if math.isfinite(v.upper) else v.scale
-            terms.append((d[j] / scale) ** 2)
+            rows.append((1.0, 0.0, v.upper if math.isfinite(v.upper) else v.scale))
         else:
-            weight = 1.0 if objective == "closest" else 1e-4
-            terms.append(weight * ((d[j] - v.initial) / v.scale) ** 2)
-    return sum(terms) if terms else 0
+            rows.append((1.0 if objective == "closest" else 1e-4, v.initial, v.scale))
+    return np.array(rows, dtype=float).reshape(-1, 3)
 
 
-def _build(robot, variables, configs, targets_b, loads, objective, lo, hi, length):
-    """The IPOPT solver of the joint design NLP and its bounds (x = [d, (w, a, b) per k])."""
-    n = robot.n
-    c, A = param_map(robot, variables)
-    scale = np.array([v.scale for v in variables])
-    d_scaled = ca.MX.sym("d", len(variables))  # the NLP sees d / scale: all of order 1
-    d = d_scaled * ca.DM(scale)
-    P = ca.DM(c) + ca.mtimes(ca.DM(A), d)
-    load_vec = ca.DM(loads.vector())
-    x, lbx, ubx, g, lbg, ubg, kinds = [d_scaled], [], [], [], [], [], []
-    lbx += [v.lower / v.scale for v in variables]
-    ubx += [v.upper / v.scale if math.isfinite(v.upper) else np.inf for v in variables]
-    obj = _objective(variables, d, objective)
-    for k, cfg in enumerate(configs):
-        graph = cfg.graph
-        nw = graph.nw
-        fn, n_order = _block_function(graph, cfg.snap_tube)
+def _design_nlp(configs, nd: int):
+    """The joint design problem of ``configs`` (their graphs and snap flags) over ``nd``
+    design values: built once per sequence of (numerics, snap flag), on the families'
+    looped functions when every configuration has one (compiled when hot, `nlp`), and
+    re-called with everything else as parameters. Returns (solver, lbg, ubg, rows of the
+    stability proxies in g).
+
+    Variables ``x = [d / scale, (w_k, alpha_k, beta_k) per target]``; parameters ``p =
+    [scale, c, A (column-major), loads, tube lengths, L, objective (weight, centre, scale
+    per variable), then per configuration: its RK4 steps, node selection (`proxy`) and the
+    target with the initial IK answer (a target) or the fixed actuation (a snap check)]``,
+    the robot's parameters being ``c + A d`` (`param_map`)."""
+    graphs = [c.graph for c in configs]
+    K = len(configs)
+    key = (f"{K} configuration{'s' * (K != 1)}, {nd} design value{'s' * (nd != 1)}",
+           tuple((g.numeric.nlp_key, c.snap_tube) for g, c in zip(graphs, configs)))
+    if key in _NLPS:
+        return _NLPS[key]
+    pl = graphs[0].par
+    n, nr = pl.n, len(SECTION_PARAMS) * pl.n_sections  # tubes, robot parameters
+    nload = pl.size - 2 * n - nr
+    sym = ca.MX.sym
+    d_scaled, scale = sym("d", nd), sym("scale", nd)
+    c, A = sym("c", nr), sym("A", nr * nd)
+    load_p, lengths, length = sym("loads", nload), sym("tube_lengths", n), sym("length")
+    terms = sym("objective", nd * 3)
+    d = d_scaled * scale
+    P = c + ca.mtimes(ca.reshape(A, nr, nd), d)
+    weight, centre, spread = terms[:nd], terms[nd:2 * nd], terms[2 * nd:]
+    obj = ca.sum1(weight * ((d - centre) / spread) ** 2)
+    x, g, lbg, ubg, kinds = [d_scaled], [], [], [], []
+    params = [scale, c, A, load_p, lengths, length, terms]
+    for k, (cfg, graph) in enumerate(zip(configs, graphs)):
+        num, nw = graph.numeric, graph.nw
+        fn, n_order = block_function(graph, cfg.snap_tube)
+        steps, sel = sym(f"steps{k}", num.steps.size), sym(f"sel{k}", fn.numel_in(3))
+        params += [steps, sel]
         if cfg.snap_tube is not None:
             # A snap check: the counter-rotated equilibrium of an unloaded robot is w = 0 (no
             # torsion, no internal force or moment) for every design: only the event order and
             # the stability proxy constrain the design.
-            par = ca.vertcat(ca.DM(cfg.alpha), ca.DM(cfg.beta), P, load_vec)
-            y = fn(ca.DM.zeros(nw), par)
+            q = sym(f"q{k}", 2 * n)
+            params.append(q)
+            y = fn(ca.DM.zeros(nw), ca.vertcat(q, P, load_p), steps, sel)
             for expr, size, kind in ((y[nw + 1:nw + 1 + n_order], n_order, "other"),
                                      (y[nw + 1 + n_order], 1, "proxy")):
                 g.append(expr)
-                kinds += [(kind, k)] * size
+                kinds += [kind] * size
                 lbg += [0.0] * size
                 ubg += [np.inf] * size
             continue
-        w = ca.MX.sym(f"w{k}", nw)
-        a = ca.MX.sym(f"alpha{k}", n)
-        b = ca.MX.sym(f"beta{k}", n)
-        par = ca.vertcat(a, b, P, load_vec)
-        y = fn(w, par)
-        ends = b + ca.DM(robot.lengths)
+        target, ref = sym(f"target{k}", 3), sym(f"q_ref{k}", 2 * n)
+        params += [target, ref]
+        w, a, b = sym(f"w{k}", nw), sym(f"alpha{k}", n), sym(f"beta{k}", n)
+        y = fn(w, ca.vertcat(a, b, P, load_p), steps, sel)
+        ends = b + lengths
         parts = [(y[:nw], nw, 0.0, 0.0),
-                 (y[nw:nw + 3] - ca.DM(targets_b[k]), 3, 0.0, 0.0),
+                 (y[nw:nw + 3] - target, 3, 0.0, 0.0),
                  (y[nw + 3:nw + 3 + n_order], n_order, 0.0, np.inf),
                  (y[nw + 3 + n_order], 1, None, np.inf)]
         if n > 1:
             parts.append((ends[1:] - ends[:-1], n - 1, 0.0, np.inf))
         for expr, size, lb, ub in parts:
             g.append(expr)
-            kinds += [("proxy", k) if lb is None else ("other", k)] * size
+            kinds += ["proxy" if lb is None else "other"] * size
             lbg += [0.0 if lb is None else lb] * size
             ubg += [ub] * size
         x += [w, a, b]
-        lbx += [-np.inf] * (nw + n) + list(lo)
-        ubx += [np.inf] * (nw + n) + list(hi)
-        obj = obj + 1e-4 * (ca.sumsqr(a - ca.DM(cfg.alpha))
-                            + ca.sumsqr((b - ca.DM(cfg.beta)) / length))
-    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g)}
-    solver = ca.nlpsol("design", "ipopt", nlp, {
+        obj = obj + 1e-4 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
+    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g), "p": ca.vertcat(*params)}
+    solver = nlp_solver("design", nlp, {
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500,
         "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-11, "ipopt.acceptable_tol": 1e-5,
         "ipopt.acceptable_constr_viol_tol": 1e-10, "ipopt.acceptable_iter": 4,
         "ipopt.hessian_approximation": "limited-memory", "ipopt.honor_original_bounds": "yes",
-        "error_on_fail": False,
-        "show_eval_warnings": False})
-    proxy_rows = np.array([kk for kk, (kind, _) in enumerate(kinds) if kind == "proxy"])
-    return solver, np.array(lbx, float), np.array(ubx, float), np.array(lbg, float), \
-        np.array(ubg, float), proxy_rows
+        "error_on_fail": False, "show_eval_warnings": False},
+        key=key, looped=all(gr.numeric.looped for gr in graphs),
+        source=(__file__, proxy.__file__))
+    proxy_rows = np.array([kk for kk, kind in enumerate(kinds) if kind == "proxy"])
+    _NLPS[key] = (solver, np.array(lbg, float), np.array(ubg, float), proxy_rows)
+    return _NLPS[key]
+
+
+def _build(robot, variables, configs, targets_b, loads, objective, lo, hi, length):
+    """The design NLP of ``configs`` (`_design_nlp`) with its bounds and parameter values
+    (x = [d, (w, a, b) per target])."""
+    solver, lbg, ubg, proxy_rows = _design_nlp(configs, len(variables))
+    c, A = param_map(robot, variables)
+    scale = np.array([v.scale for v in variables])
+    p = [scale, c, A.ravel(order="F"), loads.vector(), robot.lengths, [length],
+         _objective_terms(variables, objective).ravel(order="F")]
+    lbx = [np.array([v.lower for v in variables]) / scale]
+    ubx = [np.array([v.upper / v.scale if math.isfinite(v.upper) else np.inf
+                     for v in variables])]
+    for k, cfg in enumerate(configs):
+        p += [cfg.graph.numeric.steps, selection(cfg.graph)]
+        if cfg.snap_tube is not None:
+            p.append(np.r_[cfg.alpha, cfg.beta])
+            continue
+        p += [targets_b[k], cfg.alpha, cfg.beta]
+        nw = cfg.graph.nw
+        lbx += [np.full(nw + robot.n, -np.inf), lo]
+        ubx += [np.full(nw + robot.n, np.inf), hi]
+    return solver, np.concatenate(lbx), np.concatenate(ubx), lbg, ubg, proxy_rows, \
+        np.concatenate([np.ravel(v) for v in p]).astype(float)
 
 
 def _pack(values, configs, variables):
@@ -650,11 +588,11 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
             built = _build(robot, variables, ref_cfgs, targets_b, loads, objective, lo, hi,
                            length)
             keys = new_keys
-        solver, lbx, ubx, lbg, ubg, proxy_rows = built
+        solver, lbx, ubx, lbg, ubg, proxy_rows, p = built
         lbg = lbg.copy()
         lbg[proxy_rows] = deltas
         x0 = np.clip(_pack(values, configs, variables), lbx, ubx)
-        out = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        out = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         stats = solver.stats()
         status = str(stats.get("return_status", ""))
         ipopt_ok = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"

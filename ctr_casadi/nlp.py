@@ -1,18 +1,18 @@
 """IPOPT problems on the compiled path: inverse kinematics (`ik`), planning's joint problem
-(`plan`) and the forward solve's feasibility fallback (`solve`). Design's problem is built
-on the unrolled graphs (its stability measure needs their node states), far too large to
-compile (177 MB of C for two targets of the two-tube robot), and stays on the VM.
+(`plan`), the forward solve's feasibility fallback (`solve`) and design's joint problem
+(`design`, its stability proxy on the family's node states, `proxy`).
 
 A problem built on a family's looped functions (`compiled.Numeric.symbolic_tip`, with
 the RK4 step counts a parameter) depends only on the family and on its own formulation,
 not on the resolution: `NlpSolver` solves it on the CasADi VM at first, and compiles its
 functions (the NLP, its gradient and constraint Jacobian, as IPOPT calls them) with the
 system C compiler into the disk cache once it has run `compiled.compile_after` seconds on
-the VM (``CTR_CASADI_COMPILE``, ``CTR_CASADI_CC`` and ``CTR_CASADI_CFLAGS`` as for the
-families; ``always`` compiles at once and waits). The compilation runs in the background
-(~50 s of gcc for an IK problem of three tubes, ~4 min for a plan of three
-waypoints); solves switch to the library when it is there, and later
-processes load it from the cache. The library's name hashes the problem's key (family,
+the VM (``CTR_CASADI_COMPILE`` and ``CTR_CASADI_CC`` as for the families; ``always``
+compiles at once and waits), with ``CTR_CASADI_NLP_CFLAGS`` (default ``-O1``: the C of a
+problem is large, and -O3 takes many times longer, `compiled.cflags`). The compilation
+runs in the background (~10 s of gcc for an IK problem, about a minute for a design of two
+targets; results/bench/ik.md has the plan's); solves switch to the library when it is
+there, and later processes load it from the cache. The library's name hashes the problem's key (family,
 variant), the source of the module that formulates it, the IPOPT options, the CasADi
 installation, the model sources, the compiler and its flags.
 """
@@ -39,7 +39,8 @@ class NlpSolver(compiled.Compilable):
         self.name, self._opts = name, opts
         self._vm = self._solver = ca.nlpsol(name, "ipopt", nlp, opts)
         text = json.dumps({"key": repr(key), "opts": repr(sorted(opts.items())),
-                           "source": compiled.digest(Path(source).read_bytes()),
+                           "source": compiled.digest(b"".join(
+                               Path(f).read_bytes() for f in _files(source))),
                            "casadi": compiled._casadi_identity(),
                            "models": compiled._fingerprint()}, sort_keys=True)
         self.lib_name = compiled.NLP_PREFIX + compiled.digest(text)[:20]
@@ -95,6 +96,10 @@ class NlpSolver(compiled.Compilable):
         return self._solver.stats()
 
 
+def _files(source) -> tuple:
+    return (source,) if isinstance(source, (str, Path)) else tuple(source)
+
+
 def compile_all() -> int:
     """Compile (and wait for) every IPOPT problem of this process still on the VM, whatever
     ``CTR_CASADI_COMPILE`` says; returns how many are compiled now."""
@@ -104,7 +109,8 @@ def compile_all() -> int:
 def nlp_solver(name: str, nlp: dict, opts: dict, *, key, looped: bool, source: str):
     """IPOPT on ``nlp``: an `NlpSolver` (compiled when hot) for a problem on a family's
     looped functions (``looped``), plain ``nlpsol`` otherwise (an unrolled graph is far too
-    large to compile). ``source``: the file of the module that formulates the problem."""
+    large to compile). ``source``: the file (or files) of the modules that formulate the
+    problem."""
     if looped:
         return NlpSolver(name, nlp, opts, key=key, source=source)
     return ca.nlpsol(name, "ipopt", nlp, opts)

@@ -11,7 +11,7 @@
 - planning (`ctr_casadi.plan.plan`) of a press-and-slide along a plane, time per waypoint,
   on the VM and again with its joint problem compiled (a build of a few minutes);
 - design (`ctr_casadi.design.design`) of the two_tube pair's curvatures for 1, 2 and 4
-  targets, time per target.
+  targets, time per target, on the VM and again with its problems compiled.
 
 The forward model's compiled libraries go to a fresh temporary cache (as scripts/bench_fk.py).
 """
@@ -121,23 +121,32 @@ def bench_plan(waypoints_count):
 def bench_design(counts):
     """Design of the two_tube pair's curvatures (one NLP with one actuation per target and
     the stability constraints; `ctr design`) for targets reached by a known pair: time per
-    target as the number of targets grows."""
+    target as the number of targets grows, on an empty cache (the problems on the VM until
+    their background compilations land) and again with every problem compiled."""
     robot = load_robot("two_tube")
     truth = design_robot(robot, design_variables(robot, ["curvature"]), (2.5, 9.0))
     qs = [([0.0, 0.0], [-0.03, -0.10]), ([0.0, 1.2], [-0.05, -0.12]),
           ([2.0, 2.6], [-0.02, -0.09]), ([-1.5, -2.3], [-0.06, -0.11])]
     tips = [solve(truth, a, b).tip_position for a, b in qs]
-    recs = []
-    for count in counts:
-        t = time.perf_counter()
-        res = design(robot, tips[:count], ["curvature"])
-        dt = time.perf_counter() - t
-        recs.append({"targets": count, "seconds": dt, "per_target_s": dt / count,
-                     "converged": bool(res.converged),
-                     "curvatures": [float(v) for v in res.values]})
-        print(f"  design, {count} target(s): {dt:.1f} s ({dt / count:.1f} s per target), "
-              f"converged {res.converged}", flush=True)
-    return {"robot": "two_tube", "vary": "curvature", "runs": recs}
+    out = {"robot": "two_tube", "vary": "curvature"}
+    for label in ("vm", "compiled"):
+        if label == "compiled":
+            before = len(compiled.BUILD_LOG)
+            nlp.compile_all()
+            out["builds"] = [b for b in compiled.BUILD_LOG[before:]
+                             if b["what"].startswith("the design problem")]
+        recs = []
+        for count in counts:
+            t = time.perf_counter()
+            res = design(robot, tips[:count], ["curvature"])
+            dt = time.perf_counter() - t
+            recs.append({"targets": count, "seconds": dt, "per_target_s": dt / count,
+                         "converged": bool(res.converged),
+                         "curvatures": [float(v) for v in res.values]})
+            print(f"  design, {count} target(s), {label}: {dt:.1f} s ({dt / count:.1f} s per "
+                  f"target), converged {res.converged}", flush=True)
+        out[label] = recs
+    return out
 
 
 def write_markdown(res, path: Path):
@@ -155,9 +164,12 @@ def write_markdown(res, path: Path):
         L.append(f"| plan per waypoint (three_tube, press-and-slide), {label} | "
                  f"{pl['waypoints']} | - | - | {pl[key]['per_waypoint_s']:.2f} | "
                  f"{pl[key]['converged']} |")
-    for r in res.get("design", {}).get("runs", []):
-        L.append(f"| design per target (two_tube curvatures, {r['targets']} target(s), one NLP) "
-                 f"| {r['targets']} | - | - | {r['per_target_s']:.2f} | {r['converged']} |")
+    des = res.get("design", {})
+    for label, key in (("on the VM, empty cache", "vm"), ("compiled", "compiled")):
+        for r in des.get(key, []):
+            L.append(f"| design per target (two_tube curvatures, {r['targets']} target(s), one "
+                     f"NLP), {label} | {r['targets']} | - | - | {r['per_target_s']:.2f} | "
+                     f"{r['converged']} |")
     L += ["",
          "The IK problem is built on the forward model's looped family functions, with the "
          "RK4 step counts a parameter: one problem per family (event order, model) and "
@@ -170,9 +182,13 @@ def write_markdown(res, path: Path):
          "(exact Hessian) on the waypoints' family functions, one problem per sequence of "
          "families, compiled the same way (build: "
          + (", ".join(f"{b['seconds']:.0f} s" for b in pl.get("builds", [])) or "none") +
-         "). A design solves one NLP over the curvatures and "
-         "one actuation per target, with stability constraints (VM), then re-checks every "
-         "configuration by the forward model and the Jacobi test.\n"]
+         "). A design solves one NLP over the curvatures and one actuation per target, "
+         "with the stability proxies on the families' node states (`ctr_casadi.proxy`), one "
+         "problem per sequence of families, compiled the same way (build: "
+         + (", ".join(f"{b['seconds']:.0f} s" for b in des.get("builds", [])) or "none") +
+         "), then re-checks every configuration by the forward model and the Jacobi test; "
+         "its time includes the inverse-kinematics starts. IPOPT problems compile with "
+         "gcc -O1 (`CTR_CASADI_NLP_CFLAGS`), the families with -O3.\n"]
     path.write_text("\n".join(L) + "\n")
 
 
@@ -180,7 +196,7 @@ def write_figure(res, path: Path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.5))
     for k, (label, run) in enumerate((("IK per target, VM (empty cache)", res["ik"]["vm"]),
                                       ("IK per target, compiled", res["ik"]["compiled"]))):
         ts = [r["seconds"] for r in run["targets"]]
@@ -191,6 +207,13 @@ def write_figure(res, path: Path):
     ax.set(xlabel="target", ylabel="seconds", title="IK and planning (three_tube, loaded)",
            yscale="log")
     ax.legend()
+    for label, key in (("VM (empty cache)", "vm"), ("compiled", "compiled")):
+        runs = res.get("design", {}).get(key, [])
+        ax2.plot([r["targets"] for r in runs], [r["per_target_s"] for r in runs], "o-",
+                 label=label)
+    ax2.set(xlabel="targets in one design NLP", ylabel="seconds per target",
+            title="design (two_tube curvatures)", yscale="log")
+    ax2.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 

@@ -46,6 +46,7 @@ def private_cache(tmp_path, monkeypatch):
     families left over between tests (the tests of the compiled path)."""
     monkeypatch.setenv("CTR_CASADI_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("CTR_CASADI_CFLAGS", "-O0")  # compiles ~3x faster; same arithmetic
+    monkeypatch.setenv("CTR_CASADI_NLP_CFLAGS", "-O0")
     monkeypatch.setenv("CTR_CASADI_COMPILE", "never")
     monkeypatch.delenv("CTR_CASADI_CC", raising=False)
     compiled.reset()

@@ -6,13 +6,16 @@ every target within 1e-5 m; the strain limit, the joint limits and stability hol
 
 import csv
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from ctr_casadi import Loads, Robot, Section, Tube, load_robot, solve
 from ctr_casadi.cli import main
+from ctr_casadi.compiled import GraphNumeric
 from ctr_casadi.design import design, design_robot, design_variables, param_map, stability_proxy
+from ctr_casadi.proxy import block_function, selection
 from ctr_casadi.robot import NITI_STRAIN_LIMIT
 from ctr_casadi.solve import graph_for
 from ctr_casadi.stability import stability
@@ -42,6 +45,36 @@ def test_stability_proxy_is_the_jacobi_determinant_of_the_two_tube_closed_form()
     sigma, ratio, s = (np.asarray(v).ravel() for v in stability_proxy(graph)(sol.w, par))
     assert np.max(np.abs(ratio - np.cos(np.sqrt(c) * s))) < 1e-6
     assert sigma[0] <= ratio.min() and sigma[0] < 0 and not stability(robot, sol).stable
+
+
+def test_design_block_on_the_family_equals_the_one_on_the_unrolled_graph():
+    """The design block (residual, tip or snap twist, order margins, stability proxy) and
+    its Jacobian, on the family's looped functions with the node selection a parameter,
+    against the same built on the graph's own unrolled functions: three tubes, where the
+    free-end conditions of two tubes freeze at their ends."""
+    robot = load_robot("three_tube")
+    alpha, beta = np.array([0.0, 2.5, -1.0]), np.array([0.0, -0.05, -0.09])
+    sol = solve(robot, alpha, beta)
+    looped = graph_for(robot, beta, Loads(), "multi", "shooting", previous=sol.graph_key)
+    unrolled = replace(looped, numeric=GraphNumeric(looped))
+    assert looped.numeric.looped and not unrolled.numeric.looped
+    par = looped.par.pack(alpha, beta, robot.params(), Loads().vector())
+    for twist in (None, 2):
+        outs = []
+        for graph in (looped, unrolled):
+            fn, n_order = block_function(graph, twist)
+            args = (sol.w, par, graph.numeric.steps, selection(graph))
+            y = fn(*args)
+            outs.append((np.asarray(y).ravel(), n_order,
+                         [np.asarray(j) for j in fn.jacobian()(*args, y)[:2]]))
+        (y1, n1, J1), (y2, n2, J2) = outs
+        assert n1 == n2 and y1.size == looped.nw + (3 if twist is None else 1) + n1 + 1
+        np.testing.assert_allclose(y1, y2, rtol=0, atol=1e-12)
+        assert abs(y1[-1] - float(stability_proxy(unrolled)(sol.w, par)[0])) < 1e-12
+        for a, b in zip(J1, J2):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * max(1.0, np.abs(b).max()))
+    # The proxy's picks: up to 64 running nodes besides s = 0.
+    assert 0 < selection(looped)[:len(selection(looped)) // 6].sum() <= 64
 
 
 def test_curved_length_variable_moves_the_boundary_and_keeps_the_tube_length():

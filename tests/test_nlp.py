@@ -125,3 +125,27 @@ def test_plan_problem_compiles_and_agrees_with_the_vm(cache):
         assert np.linalg.norm(solve(ROBOT, a, b, Loads(tip_force=tuple(f))).tip_position
                               - wp) <= 1e-6
     plan_module._NLPS.clear()
+
+
+def test_design_problem_compiles_and_agrees_with_the_vm(cache):
+    """Design's joint problem (curvatures, one actuation per target, stability proxies on
+    the family's node states): VM, then compiled, the same design; the designed robot
+    reaches the target and is stable there (re-solved and checked by `design`)."""
+    from ctr_casadi import design as design_module
+    from ctr_casadi.design import design, design_robot, design_variables
+    truth = design_robot(ROBOT, design_variables(ROBOT, ["curvature"]), (2.5, 9.0))
+    target = solve(truth, [0.0, 1.2], [-0.05, -0.12]).tip_position
+    design_module._NLPS.clear()
+    on_vm = design(ROBOT, [target], ["curvature"])
+    assert on_vm.converged and on_vm.configurations[0].stability.stable
+    (solver, *_), = design_module._NLPS._items.values()
+    assert isinstance(solver, NlpSolver) and solver.backend == "vm"
+    assert solver.compile(wait=True) and solver.backend == "compiled"
+    assert compiled.BUILD_LOG[-1]["what"].startswith("the design problem of 1 configuration,")
+    fast = design(ROBOT, [target], ["curvature"])
+    assert fast.converged and fast.configurations[0].stability.stable
+    assert np.allclose(fast.values, on_vm.values, rtol=1e-7)
+    for a, b in zip(fast.configurations, on_vm.configurations):
+        assert np.allclose(a.alpha, b.alpha, atol=1e-7) and np.allclose(a.beta, b.beta, atol=1e-9)
+        assert a.error <= 1e-6
+    design_module._NLPS.clear()
