@@ -33,9 +33,9 @@ precurvature vectors are given in (MODEL.md: tube i's material frame is ``R Rz(t
 
 Both are stored in the robot file (`robot_file.py`) as the optional tables
 ``[actuation]`` (``backlash``, rad, and ``translational_play``, m, one half-width per tube,
-outermost first; ``delay``, s) and ``[sensor]`` (``offset``, m); `ctr validate` applies them. The
-side file ``<stem>.actuation.json`` of earlier versions is still read when a robot file has
-no ``[actuation]`` table (`actuation_path`, `load_actuation`).
+outermost first; ``delay``, s) and ``[sensor]`` (``offset``, m); `ctr validate` applies
+them. The side file ``<stem>.actuation.json`` of earlier versions is still read when a
+robot file has no ``[actuation]`` table (`actuation_path`, `load_actuation`).
 """
 
 from __future__ import annotations

@@ -868,8 +868,8 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     base_rot = np.asarray(robot.base.rotation, dtype=float)
     current = par.robot(x, base_rot)
     act = par.actuation(x, train)
-    sols = solve_rows(current, train, alpha=act.alpha, beta=act.beta, loads=par.loads(x), model=model,
-                      method=method, progress=progress, desc="initial solves")
+    sols = solve_rows(current, train, alpha=act.alpha, beta=act.beta, loads=par.loads(x),
+                      model=model, method=method, progress=progress, desc="initial solves")
     ok = np.array([s.converged for s in sols])
     fit_data = train
     if not ok.all():

@@ -48,8 +48,8 @@ When to compile (``CTR_CASADI_COMPILE``):
 ``CTR_CASADI_CC`` names the C compiler (default ``$CC``, else ``gcc`` or ``cc`` on the
 PATH); when it is not an executable, everything runs on the CasADi VM.
 ``CTR_CASADI_CFLAGS`` (default ``-O3``: ~10% faster kernels than -O2, the same arithmetic
-without -ffast-math or -march); ``CTR_CASADI_NLP_CFLAGS`` (default ``-O1``) for the IPOPT
-problems (`cflags`). The build cost is reported once per compilation
+without -ffast-math or -march); ``CTR_CASADI_NLP_CFLAGS`` for the IPOPT problems (default:
+-O3 for small ones, -O1 for large ones, `cflags`). The build cost is reported once per compilation
 (one line on stderr) and kept in `BUILD_LOG`.
 """
 
@@ -89,6 +89,9 @@ _FINGERPRINT: list[str] = []
 _CASADI: list[str] = []
 #: Cache names of compiled IPOPT problems (`nlp`) begin with this (families: "ctr_" + hash).
 NLP_PREFIX = "ctr_nlp_"
+#: Generated C of an IPOPT problem below this size compiles with -O3, above it with -O1
+#: (`cflags`).
+NLP_O3_BYTES = 2_000_000
 _FAMILIES: dict = {}
 _JOBS: list["_Job"] = []
 _WARNED: set = set()
@@ -113,14 +116,20 @@ def compile_after() -> float:
         return 0.3
 
 
-def cflags(nlp: bool = False) -> list[str]:
+def cflags(nlp: bool = False, c_bytes: int | None = None) -> list[str]:
     """The C compiler's flags: ``CTR_CASADI_CFLAGS`` (default ``-O3``) for the families,
-    ``CTR_CASADI_NLP_CFLAGS`` (default ``-O1``) for the IPOPT problems (`nlp`), whose C is
-    larger by far: gcc -O3 takes over ten minutes on a two-target design problem
-    (185,000 lines), -O1 under one."""
-    if nlp:
-        return shlex.split(os.environ.get("CTR_CASADI_NLP_CFLAGS", "-O1"))
-    return shlex.split(os.environ.get("CTR_CASADI_CFLAGS", "-O3"))
+    ``CTR_CASADI_NLP_CFLAGS`` for the IPOPT problems (`nlp`). Their default depends on the
+    size of the generated C (``c_bytes``; without it, the rule itself, for the library's
+    hash): ``-O3`` below `NLP_O3_BYTES`, ``-O1`` above, where -O3 takes many times longer
+    (an IK problem: 1.4 MB of C, ~20 s of gcc -O3; a two-target design: 9.7 MB, over ten
+    minutes with -O3, under one with -O1)."""
+    if not nlp:
+        return shlex.split(os.environ.get("CTR_CASADI_CFLAGS", "-O3"))
+    if "CTR_CASADI_NLP_CFLAGS" in os.environ:
+        return shlex.split(os.environ["CTR_CASADI_NLP_CFLAGS"])
+    if c_bytes is None:
+        return [f"-O3 below {NLP_O3_BYTES} bytes of C, else -O1"]
+    return ["-O3" if c_bytes < NLP_O3_BYTES else "-O1"]
 
 
 def compiler() -> str | None:
@@ -897,7 +906,8 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
     c_file = tmp / f"{lib}.c"
     generate(c_file)
     codegen = time.perf_counter() - t0
-    so, tmp_so, flags = d / f"{lib}.so", tmp / f"{lib}.so", cflags(lib.startswith(NLP_PREFIX))
+    so, tmp_so = d / f"{lib}.so", tmp / f"{lib}.so"
+    flags = cflags(lib.startswith(NLP_PREFIX), c_file.stat().st_size)
     argv = [cc, *flags, "-shared", "-fPIC", "-o", str(tmp_so), str(c_file), "-lm"]
     # On success the library is moved into place and the temporary directory removed (also
     # when this process has exited by then); on failure it keeps the C file and cc.log.

@@ -8,13 +8,13 @@ not on the resolution: `NlpSolver` solves it on the CasADi VM at first, and comp
 functions (the NLP, its gradient and constraint Jacobian, as IPOPT calls them) with the
 system C compiler into the disk cache once it has run `compiled.compile_after` seconds on
 the VM (``CTR_CASADI_COMPILE`` and ``CTR_CASADI_CC`` as for the families; ``always``
-compiles at once and waits), with ``CTR_CASADI_NLP_CFLAGS`` (default ``-O1``: the C of a
-problem is large, and -O3 takes many times longer, `compiled.cflags`). The compilation
-runs in the background (~10 s of gcc for an IK problem, about a minute for a design of two
-targets; results/bench/ik.md has the plan's); solves switch to the library when it is
-there, and later processes load it from the cache. The library's name hashes the problem's key (family,
-variant), the source of the module that formulates it, the IPOPT options, the CasADi
-installation, the model sources, the compiler and its flags.
+compiles at once and waits), with ``CTR_CASADI_NLP_CFLAGS`` (default: -O3 for small
+problems, -O1 for large ones, where -O3 takes many times longer, `compiled.cflags`). The
+compilation runs in the background (~20 s of gcc for an IK problem, about a minute for a
+plan of four waypoints or a design of two targets); solves switch to the library when it
+is there, and later processes load it from the cache. The library's name hashes the
+problem's key (family, variant), the source of the modules that formulate it, the IPOPT
+options, the CasADi installation, the model sources, the compiler and its flags.
 """
 
 from __future__ import annotations

@@ -188,7 +188,8 @@ def write_markdown(res, path: Path):
          + (", ".join(f"{b['seconds']:.0f} s" for b in des.get("builds", [])) or "none") +
          "), then re-checks every configuration by the forward model and the Jacobi test; "
          "its time includes the inverse-kinematics starts. IPOPT problems compile with "
-         "gcc -O1 (`CTR_CASADI_NLP_CFLAGS`), the families with -O3.\n"]
+         "gcc -O3 when their C is small (IK), -O1 when it is large (plan, design; "
+         "`ctr_casadi.compiled.cflags`), the families with -O3.\n"]
     path.write_text("\n".join(L) + "\n")
 
 

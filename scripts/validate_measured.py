@@ -392,8 +392,9 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
            "closer than about half of it to both rows of a pair."
            if delayed is not None else
            " A history-free model cannot be closer than about half that to both rows.")
-        + (f" The shipped rotational play: {', '.join(f'{math.degrees(v):.1f}' for v in backlash.alpha)}"
-           " deg half-width per tube." if backlash is not None and any(backlash.alpha) else "")
+        + (" The shipped rotational play: "
+           + ", ".join(f"{math.degrees(v):.1f}" for v in backlash.alpha)
+           + " deg half-width per tube." if backlash is not None and any(backlash.alpha) else "")
         + " A translational play of the inner tube is not supported by the data (it fits to "
           "0, see the choices above).",
         "- **Identifiability.** Curvatures, stiffness ratios and Poisson's ratio trade off "

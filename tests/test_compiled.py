@@ -312,3 +312,21 @@ def test_compile_cache_leaves_metadata_of_another_version(cache, compiler_calls)
     (cache / "ctr_0123456789abcdef01234567.json").write_text(json.dumps({"functions": {}}))
     (cache / "ctr_0123456789abcdef01234567.casadi").write_text(ca.StringSerializer().encode())
     assert compiled.compile_cache() == 0 and not compiler_calls
+
+
+def test_ipopt_problems_compile_with_o3_when_small_and_o1_when_large(monkeypatch):
+    """The default flags of an IPOPT problem follow the size of its C (gcc -O3 takes many
+    times longer on the large ones); the rule, not the size, names the library; the
+    environment overrides it; the families keep their own flags."""
+    monkeypatch.delenv("CTR_CASADI_NLP_CFLAGS", raising=False)
+    monkeypatch.delenv("CTR_CASADI_CFLAGS", raising=False)
+    assert compiled.cflags(True, compiled.NLP_O3_BYTES - 1) == ["-O3"]
+    assert compiled.cflags(True, compiled.NLP_O3_BYTES) == ["-O1"]
+    rule = compiled.cflags(True)
+    assert rule != compiled.cflags() == ["-O3"]
+    name = compiled.NLP_PREFIX + "0" * 20
+    default = compiled.library_hash(name, "/usr/bin/gcc")
+    monkeypatch.setenv("CTR_CASADI_NLP_CFLAGS", "-O2 -g")
+    assert compiled.cflags(True, 10) == compiled.cflags(True) == ["-O2", "-g"]
+    assert compiled.library_hash(name, "/usr/bin/gcc") != default
+    assert compiled.cflags() == ["-O3"]
