@@ -131,6 +131,9 @@ def _run(argv) -> int:
     except KeyboardInterrupt:
         print("interrupted: finished rows are on disk (use --resume)", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout has gone (e.g. `| head`): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+        return EXIT_OK
     except Exception as exc:  # an internal error, not the user's: short message, no traceback
         if os.environ.get("CTR_DEBUG"):
             raise

@@ -477,3 +477,18 @@ def test_resume_refuses_another_batch(tmp_path, capsys):
     code, out_, err = run_cli(["solve", "two_tube", "--batch", src, "--out",
                                tmp_path / "junk.csv", "--resume"], capsys)
     assert_input_error(code, out_, err, "--resume", "header")
+
+
+def test_a_reader_that_closes_stdout_is_not_an_internal_error(monkeypatch, capsys):
+    """`ctr ... | head`: the output pipe closes early; the run ends quietly (exit 0), not as
+    an internal error."""
+    import os
+    from ctr_casadi.cli import main
+    read, write_end = os.pipe()
+    os.close(read)
+    with os.fdopen(write_end, "w", buffering=1) as closed:
+        monkeypatch.setattr(sys, "stdout", closed)
+        code = main(["solve", "three_tube", "--alpha=0,1,2", "--beta=-0.04,-0.1,-0.13", "--json"])
+        monkeypatch.undo()
+    assert code == 0
+    assert "internal error" not in capsys.readouterr().err
