@@ -35,10 +35,10 @@ conditions evaluated at ``s`` with respect to the base unknowns, ``M(s) = J(s) J
 (``M(0) = I``) must not become singular. The test itself (an eigenvalue minimum over
 ``s``) is not smooth; the NLP uses a smooth proxy built symbolically from the same graph:
 ``r_j = det J(s_j) / det J(0)`` at the shooting nodes ``s_j`` (every RK4 step, up to
-`proxy.PROXY_NODES` of them spread over ``(0, L]``), computed by AD of the graph's node states
+`proxy.PROXY_NODES` of them spread over ``(0, L]``), computed by AD of the node states
 and an exact (memoised Laplace) determinant, combined by a soft minimum
-``sigma = -log(sum_j exp(-rho r_j)) / rho`` (``rho =`` `proxy.SOFTMIN_RHO`). ``sigma <= min_j r_j``,
-so ``sigma >= delta_k`` forces ``det M(s_j) >= delta_k > 0`` at every node: no sign
+``sigma = -log(sum_j exp(-rho r_j)) / rho`` (``rho =`` `proxy.SOFTMIN_RHO`).
+``sigma <= min_j r_j``, so ``sigma >= delta_k`` forces ``det M(s_j) >= delta_k > 0`` at every node: no sign
 change of ``det M``, i.e. no simple conjugate point. The proxy cannot see an *even* number
 of conjugate points between two nodes or a double one (``det M`` touching zero without
 changing sign, e.g. a straight column buckling in two planes), so it is not trusted:
