@@ -38,14 +38,15 @@ conditions evaluated at ``s`` with respect to the base unknowns, ``M(s) = J(s) J
 `proxy.PROXY_NODES` of them spread over ``(0, L]``), computed by AD of the node states
 and an exact (memoised Laplace) determinant, combined by a soft minimum
 ``sigma = -log(sum_j exp(-rho r_j)) / rho`` (``rho =`` `proxy.SOFTMIN_RHO`).
-``sigma <= min_j r_j``, so ``sigma >= delta_k`` forces ``det M(s_j) >= delta_k > 0`` at every node: no sign
-change of ``det M``, i.e. no simple conjugate point. The proxy cannot see an *even* number
-of conjugate points between two nodes or a double one (``det M`` touching zero without
-changing sign, e.g. a straight column buckling in two planes), so it is not trusted:
-after every NLP solve each configuration is re-solved by the forward model (warm-started
-from the NLP's unknowns, the same equilibrium) and classified by the full Jacobi test
-(`stability.stability`). If one is unstable, its ``delta_k`` is raised (``2 delta + 0.05``,
-up to 0.9) and the NLP re-solved from where it stopped, up to ``rounds`` times. The design
+``sigma <= min_j r_j``, so ``sigma >= delta_k`` forces ``det M(s_j) >= delta_k > 0`` at
+every node: no sign change of ``det M``, i.e. no simple conjugate point. The proxy cannot
+see an *even* number of conjugate points between two nodes or a double one (``det M``
+touching zero without changing sign, e.g. a straight column buckling in two planes), so it
+is not trusted: after every NLP solve each configuration is re-solved by the forward model
+(warm-started from the NLP's unknowns, the same equilibrium) and classified by the full
+Jacobi test (`stability.stability`). If one is unstable, its ``delta_k`` is raised
+(``2 delta + 0.05``, up to 0.9) and the NLP re-solved from where it stopped, up to
+``rounds`` times. The design
 is reported ``converged`` only when every re-solved configuration is stable by the full
 test and reaches its target within `DESIGN_TOLERANCE` (and the design is within its bounds);
 if IPOPT stopped short of its optimality tolerance at such a point, ``message`` says so. (The two-tube
