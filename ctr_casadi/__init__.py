@@ -8,19 +8,26 @@ Public API::
     sol.tip_position, sol.theta, sol.converged
 """
 
-from .discretisation import Collocation, Shooting
-from .errors import ConvergenceError, CTRError, InputError
-from .loads import Loads, PointForce
-from .robot import Base, Robot, RobotWarning, Section, Tube
-from .robot_file import load_robot, parse_robot, robot_to_toml, shipped_robots
-from .result import Solution, SolverStats, TipSolution
-from .solve import solve, solve_tip
-from .batched import solve_tips
+from .backend.nlp import IpoptOptions
+from .backend.settings import BackendSettings, configure
+from .description.errors import ConvergenceError, CTRError, InputError
+from .description.loads import Loads, PointForce
+from .description.robot import Base, Robot, RobotWarning, Section, Tube
+from .description.robot_file import (
+    load_robot,
+    parse_robot,
+    robot_to_toml,
+    shipped_robots,
+)
+from .discretisation.strategies import Collocation, Shooting
+from .solvers.independent import solve_tips
+from .solvers.result import Solution, SolverStats, TipSolution
+from .solvers.solve import solve, solve_tip
 
 __all__ = [
-    "Base", "Collocation", "ConvergenceError", "CTRError", "InputError", "Loads", "PointForce",
-    "Robot", "RobotWarning", "Section", "Shooting", "Solution", "SolverStats", "TipSolution",
-    "Tube", "load_robot", "parse_robot", "robot_to_toml", "shipped_robots", "solve", "solve_tip",
-    "solve_tips",
+    "BackendSettings", "Base", "Collocation", "ConvergenceError", "CTRError", "InputError",
+    "IpoptOptions", "Loads", "PointForce", "Robot", "RobotWarning", "Section", "Shooting",
+    "Solution", "SolverStats", "TipSolution", "Tube", "configure", "load_robot", "parse_robot",
+    "robot_to_toml", "shipped_robots", "solve", "solve_tip", "solve_tips",
 ]
 __version__ = "0.1.0"

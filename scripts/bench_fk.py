@@ -50,9 +50,11 @@ os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)  # before ctr_casadi is imported
 
 from ctr_casadi import (Collocation, Loads, RobotWarning, Shooting, load_robot,  # noqa: E402
                         parse_robot, solve, solve_tip, solve_tips)
-from ctr_casadi import compiled, nlp  # noqa: E402
-from ctr_casadi.batched import cores  # noqa: E402
-from ctr_casadi.solve import graph_for  # noqa: E402
+from ctr_casadi.backend import compiled, nlp, settings  # noqa: E402
+from ctr_casadi.io.benchmark import (CTR, best_of, run_process,  # noqa: E402
+                                     wait_for_background_compiles)
+from ctr_casadi.solvers.independent import cores  # noqa: E402
+from ctr_casadi.solvers.solve import graph_for  # noqa: E402
 
 warnings.simplefilter("ignore", RobotWarning)
 warnings.simplefilter("ignore", FutureWarning)
@@ -215,15 +217,6 @@ class ScipyShooting:
 
 # ----------------------------------------------------------------------------- helpers
 
-def best_of(fn, repeats=3):
-    best, out = np.inf, None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
-
-
 def run_path(robot, rows, loads, method=None, warm=True):
     sols, prev = [], None
     for a, b in rows:
@@ -274,14 +267,14 @@ def machine():
                 break
     except OSError:
         pass
-    cc = compiled.compiler()
+    cc = settings.compiler()
     ccv = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0] \
         if cc else None
     import casadi
     import scipy
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
             "casadi": casadi.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
-            "cc": ccv, "cflags": compiled.cflags(), "load_average_start": os.getloadavg()}
+            "cc": ccv, "cflags": settings.cflags(), "load_average_start": os.getloadavg()}
 
 
 # ----------------------------------------------------------------------------- sections
@@ -515,17 +508,6 @@ def bench_accuracy(n_q, with_collocation):
     return out
 
 
-def _run_process(argv, env, workdir: Path):
-    """Wall time, exit code, stderr and max RSS (KB) of one child process."""
-    with (workdir / "stdout.txt").open("wb") as fo, (workdir / "stderr.txt").open("wb") as fe:
-        t = time.perf_counter()
-        proc = subprocess.Popen(argv, env=env, stdout=fo, stderr=fe)
-        _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return wall, proc.returncode, (workdir / "stderr.txt").read_text(), usage.ru_maxrss
-
-
 def _fsync_cost(workdir: Path, rows: int) -> float:
     """Seconds per appended, flushed and fsync'ed line (what `ctr solve --batch` does per row)."""
     path = workdir / "fsync_probe.csv"
@@ -538,13 +520,6 @@ def _fsync_cost(workdir: Path, rows: int) -> float:
         seconds = (time.perf_counter() - t) / rows
     path.unlink()
     return seconds
-
-
-def _wait_for_background_compiles(cache: Path, timeout=300):
-    """A background compilation left by an exited process leaves tmp-* until it is done."""
-    t = time.time()
-    while list(cache.glob("tmp-*")) and time.time() - t < timeout:
-        time.sleep(0.2)
 
 
 def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
@@ -564,23 +539,23 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
     shutil.rmtree(cache, ignore_errors=True)
     env = {**os.environ, "CTR_CASADI_CACHE": str(cache), "CTR_CASADI_COMPILE": "auto"}
     force = ",".join(str(v) for v in HEADLINE_FORCE)
-    argv = [sys.executable, "-m", "ctr_casadi.cli", "solve", "three_tube", "--batch", str(csv_in),
+    argv = [sys.executable, *CTR, "solve", "three_tube", "--batch", str(csv_in),
             "--out", str(workdir / f"out_{rows_kind}.csv"), f"--tip-force={force}"]
     runs = {}
     for label in ("cold", "warm", "warm2"):
         if label == "warm":  # finish what the cold run left: every family compiled
-            _wait_for_background_compiles(cache)
+            wait_for_background_compiles(cache)
             os.environ["CTR_CASADI_CACHE"] = str(cache)
             runs["compiled_after_cold"] = compiled.compile_cache(wait=True)
             os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)
-        wall, rc, err, rss = _run_process(argv, env, workdir)
+        wall, rc, err, rss = run_process(argv, env, workdir)
         runs[label] = {"seconds": wall, "exit": rc, "per_solve_s": wall / n_rows,
                        "stderr": err.strip().splitlines()[-3:], "max_rss_kb": rss,
                        "compiled_in_run": sum("compiled" in ln for ln in err.splitlines())}
         print(f"  batch ({rows_kind}, {label}): {wall:.2f} s whole process, exit {rc}", flush=True)
     # The same rows as independent ones (`--independent`: cold, mapped over the rows).
-    _wait_for_background_compiles(cache)
-    wall, rc, err, rss = _run_process(
+    wait_for_background_compiles(cache)
+    wall, rc, err, rss = run_process(
         argv[:-2] + [str(workdir / f"out_{rows_kind}_independent.csv"), argv[-1],
                      "--independent"], env, workdir)
     runs["warm_independent"] = {"seconds": wall, "exit": rc, "per_solve_s": wall / n_rows,
@@ -590,14 +565,14 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
     shm = Path("/dev/shm")
     if shm.is_dir() and os.access(shm, os.W_OK):
         tmp_out = Path(tempfile.mkdtemp(prefix="ctr_bench_", dir=shm))
-        wall, rc, err, rss = _run_process(argv[:-3] + ["--out", str(tmp_out / "out.csv"),
+        wall, rc, err, rss = run_process(argv[:-3] + ["--out", str(tmp_out / "out.csv"),
                                                        argv[-1]], env, workdir)
         shutil.rmtree(tmp_out, ignore_errors=True)
         runs["warm_out_on_tmpfs"] = {"seconds": wall, "exit": rc, "per_solve_s": wall / n_rows}
         print(f"  batch ({rows_kind}, warm, --out on tmpfs): {wall:.2f} s", flush=True)
     runs["fsync_per_row_s"] = _fsync_cost(workdir, n_rows)
     # The interpreter and imports alone (what no solver can go below).
-    t, _ = best_of(lambda: subprocess.run([sys.executable, "-c", "import ctr_casadi.cli"],
+    t, _ = best_of(lambda: subprocess.run([sys.executable, "-c", "import ctr_casadi.cli.main"],
                                           env=env, check=True), 3)
     runs["python_startup_and_imports_s"] = t
     # Results against a high-accuracy solution.

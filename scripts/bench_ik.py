@@ -3,14 +3,14 @@
     python scripts/bench_ik.py            # results/bench/ik.{json,md,png}, ~10 minutes
     python scripts/bench_ik.py --quick
 
-- IK (`ctr_casadi.ik.inverse_kinematics`) of the loaded ``three_tube`` robot to reachable
+- IK (`ctr_casadi.tasks.ik.inverse_kinematics`) of the loaded ``three_tube`` robot to reachable
   targets (tips of random actuations solved by the forward model), time per target: the
   first target (it builds the IPOPT problem) and the following ones, on an empty cache
   (the problem on the CasADi VM until its background compilation lands) and again with
-  every IK problem compiled (`ctr_casadi.nlp`);
-- planning (`ctr_casadi.plan.plan`) of a press-and-slide along a plane, time per waypoint,
+  every IK problem compiled (`ctr_casadi.backend.nlp`);
+- planning (`ctr_casadi.tasks.plan.plan`) of a press-and-slide along a plane, time per waypoint,
   on the VM and again with its joint problem compiled (a build of a few minutes);
-- design (`ctr_casadi.design.design`) of the two_tube pair's curvatures for 1, 2 and 4
+- design (`ctr_casadi.tasks.design.design`) of the two_tube pair's curvatures for 1, 2 and 4
   targets, time per target, on the VM and again with its problems compiled.
 
 The forward model's compiled libraries go to a fresh temporary cache (as scripts/bench_fk.py).
@@ -35,10 +35,11 @@ TMP_CACHE = Path(tempfile.mkdtemp(prefix="ctr_bench_cache_"))
 os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)
 
 from ctr_casadi import Loads, RobotWarning, load_robot, solve  # noqa: E402
-from ctr_casadi import compiled, nlp  # noqa: E402
-from ctr_casadi.design import design, design_robot, design_variables  # noqa: E402
-from ctr_casadi.ik import inverse_kinematics  # noqa: E402
-from ctr_casadi.plan import plan  # noqa: E402
+from ctr_casadi.backend import compile_jobs, nlp  # noqa: E402
+from ctr_casadi.backend import compiled
+from ctr_casadi.tasks.design import design, design_robot, design_variables  # noqa: E402
+from ctr_casadi.tasks.ik import inverse_kinematics  # noqa: E402
+from ctr_casadi.tasks.plan import plan  # noqa: E402
 
 warnings.simplefilter("ignore", RobotWarning)
 warnings.simplefilter("ignore", FutureWarning)
@@ -87,7 +88,7 @@ def bench_ik(count):
     compiled.wait_for_compilations()
     out["problems_compiled"] = nlp.compile_all()
     out["compiled"] = _ik_pass(robot, tips, "compiled")
-    out["builds"] = [e for e in compiled.BUILD_LOG if e["what"].startswith("the ik problem")]
+    out["builds"] = [e for e in compile_jobs.BUILD_LOG if e["what"].startswith("the ik problem")]
     return out
 
 
@@ -104,7 +105,7 @@ def bench_plan(waypoints_count):
         if label == "compiled":
             compiled.wait_for_compilations()
             out["problems_compiled"] = nlp.compile_all()
-            out["builds"] = [e for e in compiled.BUILD_LOG
+            out["builds"] = [e for e in compile_jobs.BUILD_LOG
                              if e["what"].startswith("the plan problem")]
         t = time.perf_counter()
         res = plan(robot, waypoints, normal, 0.02, 0.15)
@@ -131,9 +132,9 @@ def bench_design(counts):
     out = {"robot": "two_tube", "vary": "curvature"}
     for label in ("vm", "compiled"):
         if label == "compiled":
-            before = len(compiled.BUILD_LOG)
+            before = len(compile_jobs.BUILD_LOG)
             nlp.compile_all()
-            out["builds"] = [b for b in compiled.BUILD_LOG[before:]
+            out["builds"] = [b for b in compile_jobs.BUILD_LOG[before:]
                              if b["what"].startswith("the design problem")]
         recs = []
         for count in counts:
@@ -176,20 +177,20 @@ def write_markdown(res, path: Path):
          "variant serves every resolution. On an empty cache it runs on the CasADi VM and, "
          "once it has run 0.3 s there, compiles in the background (build: "
          + (", ".join(f"{b['seconds']:.0f} s" for b in ik["builds"]) or "none") +
-         "; `ctr_casadi.nlp`); the compiled rows are the same targets again with every IK "
+         "; `ctr_casadi.backend.nlp`); the compiled rows are the same targets again with every IK "
          "problem of the run compiled (what a later run loads from the cache). Planning runs "
          "sequential IK per waypoint (compiled when hot), then one joint IPOPT problem "
          "(exact Hessian) on the waypoints' family functions, one problem per sequence of "
          "families, compiled the same way (build: "
          + (", ".join(f"{b['seconds']:.0f} s" for b in pl.get("builds", [])) or "none") +
          "). A design solves one NLP over the curvatures and one actuation per target, "
-         "with the stability proxies on the families' node states (`ctr_casadi.proxy`), one "
+         "with the stability proxies on the families' node states (`ctr_casadi.tasks.design_block`), one "
          "problem per sequence of families, compiled the same way (build: "
          + (", ".join(f"{b['seconds']:.0f} s" for b in des.get("builds", [])) or "none") +
          "), then re-checks every configuration by the forward model and the Jacobi test; "
          "its time includes the inverse-kinematics starts. IPOPT problems compile with "
          "gcc -O3 when their C is small (IK), -O1 when it is large (plan, design; "
-         "`ctr_casadi.compiled.cflags`), the families with -O3.\n"]
+         "`ctr_casadi.backend.settings.cflags`), the families with -O3.\n"]
     path.write_text("\n".join(L) + "\n")
 
 

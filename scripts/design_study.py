@@ -3,14 +3,14 @@ without snapping.
 
 The targets are tips of a less curved pair (2.5 and 9 1/m). The shipped pair (8 and 12 1/m)
 snaps when its inner tube is rotated at full overlap. Two designs by
-`ctr_casadi.design.design` (``--vary curvature``, closest to the shipped curvatures):
+`ctr_casadi.tasks.design.design` (``--vary curvature``, closest to the shipped curvatures):
 
 - A: every target reached by a stable equilibrium (the default constraints);
 - B: as A, and the counter-rotated equilibrium at full overlap stable too
   (``snap_free_beta``, `ctr design --snap-free-at`): the pair rotates without snapping.
 
 Each design is re-solved by the independent scipy solver of the test suite
-(ctr_casadi/reference.py) and swept for snapping (`ctr_casadi.sweep`); a grid sweep over
+(tests/reference.py) and swept for snapping (`ctr_casadi.tasks.sweep`); a grid sweep over
 both curvatures maps the snap-free region. Writes results/design/: README.md, designs.md,
 designs.csv, targets.csv, design_map.png, snap_sweeps.png, shapes.png, sweep/ (sweep.csv,
 sweep.png) and the designed robot files. About 3-4 minutes on two cores.
@@ -18,6 +18,7 @@ sweep.png) and the designed robot files. About 3-4 minutes on two cores.
 
 import argparse
 import csv
+import importlib.util
 import json
 import sys
 import time
@@ -25,13 +26,26 @@ from pathlib import Path
 
 import numpy as np
 
+from ctr_casadi import load_robot, robot_to_toml, solve
+from ctr_casadi.analysis.stability import stability
+from ctr_casadi.tasks.design import design, design_robot, design_variables
+from ctr_casadi.tasks.ik import inverse_kinematics
+from ctr_casadi.tasks.sweep import SweepOptions, _follow, _snaps, nominal_beta, sweep
+
 ROOT = Path(__file__).resolve().parents[1]
-from ctr_casadi import load_robot, robot_to_toml, solve  # noqa: E402
-from ctr_casadi.design import design, design_robot, design_variables  # noqa: E402
-from ctr_casadi.ik import inverse_kinematics  # noqa: E402
-from ctr_casadi.reference import solve_reference, to_reference  # noqa: E402
-from ctr_casadi.stability import stability  # noqa: E402
-from ctr_casadi.sweep import SweepOptions, _follow, _snaps, nominal_beta, sweep  # noqa: E402
+
+
+def _test_oracle():
+    """The test suite's independent scipy solver (tests/reference.py: it imports nothing
+    from ctr_casadi), loaded from its file."""
+    spec = importlib.util.spec_from_file_location("reference", ROOT / "tests" / "reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_ORACLE = _test_oracle()
+solve_reference, to_reference = _ORACLE.solve_reference, _ORACLE.to_reference
 
 TRUTH = (2.5, 9.0)
 QS = [([0.0, 0.0], [-0.03, -0.10]), ([0.0, 1.2], [-0.05, -0.12]),
@@ -97,13 +111,13 @@ def main():
                "snap_free": snaps["snap_free"], "snap_up_deg": snaps["snap_up_deg"],
                "snap_down_deg": snaps["snap_down_deg"], "sweep_min_margin": snaps["min_margin"]}
         pi_sol = solve(rob, [0, np.pi], beta_snap)
-        row["counter_rotated_margin"] = stability(rob, pi_sol).margin
+        row["counter_rotated_margin"] = stability(pi_sol).margin
         errs, ref_errs, margins = [], [], []
         for k, target in enumerate(targets):
             if res is None:
                 ik = shipped_ik[k]
                 alpha, beta, err, sol = ik.alpha, ik.beta, ik.error, ik.solution
-                margin = stability(rob, sol).margin
+                margin = stability(sol).margin
             else:
                 cfg = res.configurations[k] if res.converged else None
                 if cfg is None:
@@ -309,7 +323,7 @@ relative tip twist jumps at {rows[0]['snap_up_deg']:.0f} deg, and back at
 `ctr design two_tube --targets targets.csv --vary curvature` (design A) and the same with
 `--snap-free-at={beta_snap[0]:g},{beta_snap[1]:.3f}` (design B); objective: the curvatures
 closest to the shipped ones. Each design is re-solved by the independent scipy solver of the
-test suite (`ctr_casadi/reference.py`, DOP853) at the returned actuations, started from the
+test suite (`tests/reference.py`, DOP853) at the returned actuations, started from the
 design's base unknowns so that it finds the same equilibrium ("scipy FK error"),
 classified by the Jacobi test at every target ("min margin at targets", > 0 stable) and swept
 for snapping: the inner tube rotated up until the tips have turned a full turn relative to
@@ -338,7 +352,7 @@ at their folds; it is negative where a sweep landed on an unstable equilibrium.
 
 ## How the stability constraint works
 
-The NLP (`ctr_casadi/design.py`) has the design parameters and, per target, the BVP unknowns
+The NLP (`ctr_casadi/tasks/design.py`) has the design parameters and, per target, the BVP unknowns
 and the actuation as variables, the BVP residual and the tip position as equality
 constraints, joint limits, event order and the strain limit (`kappa * OD / 2 <= 8 %`). The
 Jacobi test of an equilibrium is an eigenvalue minimum over arc length: not smooth. The NLP

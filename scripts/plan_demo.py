@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ctr_casadi import load_robot
-from ctr_casadi.plan import plan
-from ctr_casadi.plotting import plot_plan
+from ctr_casadi.tasks.plan import plan
+from ctr_casadi.io.robot_figures import plot_plan
 
 
 def main():

@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from ctr_casadi import load_robot
-from ctr_casadi.actuation import Backlash
-from ctr_casadi.calibrate import calibrate, error_stats, validate
-from ctr_casadi.data import load_dataset
-from ctr_casadi.robot_file import load_measurement_model
-from ctr_casadi.validation_plots import (plot_error_distributions, plot_tips_3d,
+from ctr_casadi.description.measurement import Backlash
+from ctr_casadi.calibration.calibrate import calibrate, error_stats, validate
+from ctr_casadi.calibration.datasets import load_dataset
+from ctr_casadi.description.robot_file import load_measurement_model
+from ctr_casadi.io.validation_figures import (plot_error_distributions, plot_tips_3d,
                                          plot_validation)
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,9 +1,16 @@
 """Shared fixtures: robot builders and the bridge to the independent scipy reference."""
 
+import sys
+
 import numpy as np
 import pytest
 
-from ctr_casadi import Robot, Section, Tube, compiled
+from ctr_casadi import Robot, Section, Tube
+from ctr_casadi.backend import compiled
+
+#: The `ctr` console script as a subprocess (what the installed ``ctr`` runs), isolated
+#: from the current directory.
+CTR = [sys.executable, "-I", "-c", "from ctr_casadi.cli.main import entry; entry()"]
 
 
 def straight_tube(length=0.2, kxy=0.02, kz=None):

@@ -6,7 +6,7 @@ import copy
 import json
 import math
 
-from ctr_casadi.cli import main
+from ctr_casadi.cli.main import main
 
 #: The shipped two_tube robot as plain data (outermost first).
 TWO_TUBE = [

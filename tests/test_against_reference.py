@@ -5,8 +5,9 @@ under tip forces up to 0.5 N, tip moments ~0.01 N m and distributed forces ~1 N/
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, PointForce, Robot, Section, Tube, solve
-from ctr_casadi.reference import reference_kwargs, solve_reference, to_reference
+from ctr_casadi import Loads, PointForce, Robot, Section, Tube
+from ctr_casadi import solve
+from reference import reference_kwargs, solve_reference, to_reference
 
 
 def _tube(name, length, curved, curvature, od, idia, E=55e9, nu=0.33, straight_kxy=None):

@@ -3,16 +3,16 @@ what a cold `solve_tip` of it gets, on the VM and compiled, on one thread or sev
 CLI's ``--independent`` batch. No timing here (that is scripts/bench_fk.py)."""
 
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from ctr_casadi import InputError, Loads, Shooting, compiled, load_robot, solve_tip, solve_tips
-from ctr_casadi import batched
-from ctr_casadi.solve import graph_for
+from ctr_casadi import InputError, Loads, Shooting, load_robot, solve_tip, solve_tips
+from ctr_casadi.backend import compiled
+from ctr_casadi.solvers import independent as batched
+from ctr_casadi.solvers.solve import graph_for
 
-from conftest import spy
+from conftest import CTR, spy
 
 ROBOT = load_robot("two_tube")
 COARSE = Shooting(max_step=1e-2)
@@ -105,7 +105,7 @@ def test_cli_independent_batch(tmp_path):
     lines.insert(4, "0.1,0.2,0.05,-0.05")  # beta_1 > 0
     rows.write_text("alpha_1,alpha_2,beta_1,beta_2\n" + "\n".join(lines) + "\n")
     out = tmp_path / "out.csv"
-    run = subprocess.run([sys.executable, "-m", "ctr_casadi.cli", "solve", "two_tube",
+    run = subprocess.run([*CTR, "solve", "two_tube",
                           "--batch", str(rows), "--out", str(out), "--independent",
                           "--tip-force=1,-1,0.5"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 1, run.stderr  # one failed row

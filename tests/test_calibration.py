@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,15 +24,16 @@ import numpy as np
 import pytest
 
 from ctr_casadi import Base, InputError, Robot, Section, Shooting, Tube
-from ctr_casadi.actuation import Backlash, Sensor, play
-from ctr_casadi.calibrate import (Parametrisation, _jacobian, _residuals, calibrate,
-                                  rotation_from_vector, rotation_vector, solve_rows, tips_of,
-                                  validate)
-from ctr_casadi.cli import main
-from ctr_casadi.data import Dataset, load_dataset, read_csv, read_ha_dupont, write_csv
-from ctr_casadi.loads import Loads
-from ctr_casadi.robot_file import (MeasurementModel, parse_measurement_model, parse_robot,
-                                   robot_to_toml)
+from ctr_casadi.description.measurement import Backlash, Sensor, play
+from ctr_casadi.calibration.calibrate import (Parametrisation, _jacobian, _residuals,
+                                             calibrate, rotation_from_vector, rotation_vector,
+                                             solve_rows, tips_of, validate)
+from ctr_casadi.cli.main import main
+from ctr_casadi.calibration.datasets import Dataset, load_dataset, read_csv, read_ha_dupont, write_csv
+from ctr_casadi.description.loads import Loads
+from ctr_casadi.description.robot_file import (MeasurementModel, parse_measurement_model,
+                                               parse_robot, robot_to_toml)
+from conftest import CTR
 
 REPO = Path(__file__).resolve().parents[1]
 MEASURED = REPO.parent / "shared" / "data" / "ha_dupont" / "measured_train.txt"
@@ -528,7 +528,7 @@ def test_validate_api_on_synthetic_csv():
 def test_cli_validate_calibrated_robot_on_measured_data():
     relative = Path("..") / "shared" / "data" / "ha_dupont" / "measured_train.txt"  # from REPO
     out = subprocess.run(
-        [sys.executable, "-m", "ctr_casadi.cli", "validate", "ha_dupont_calibrated", "--data",
+        [*CTR, "validate", "ha_dupont_calibrated", "--data",
          str(relative), "--format", "ha-dupont", "--json", "--every", "20"],
         capture_output=True, text=True, cwd=REPO, timeout=600)
     assert out.returncode == 0, out.stderr
@@ -539,19 +539,17 @@ def test_cli_validate_calibrated_robot_on_measured_data():
     assert report["actuation_source"] == "[actuation] table"
 
 
-def test_cli_validate_reads_an_old_actuation_side_file(tmp_path, capsys):
-    """A robot file without an [actuation] table still gets the backlash of a
-    ``<stem>.actuation.json`` next to it (the format of earlier versions)."""
+def test_cli_validate_no_actuation_switches_the_table_off(tmp_path, capsys):
+    """The [actuation] table's backlash is applied; --no-actuation solves at the commands."""
     rng = np.random.default_rng(15)
     robot = small_robot()
     alpha, beta = trajectory(12)
     write_csv(synthetic(robot, alpha, beta, 0.0, rng, Backlash((0.0, 0.08))), tmp_path / "d.csv")
-    (tmp_path / "r.toml").write_text(robot_to_toml(robot))
-    (tmp_path / "r.actuation.json").write_text('{"backlash": {"alpha": [0.0, 0.08]}}\n')
+    (tmp_path / "r.toml").write_text(robot_to_toml(robot, MeasurementModel(Backlash((0.0, 0.08)))))
     argv = ["validate", str(tmp_path / "r.toml"), "--data", str(tmp_path / "d.csv"), "--json"]
     assert main(argv) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["tip_error"]["max"] < 1e-6
-    assert report["actuation_source"].endswith("r.actuation.json")
+    assert report["actuation_source"] == "[actuation] table"
     assert main(argv + ["--no-actuation"]) == 0
     assert json.loads(capsys.readouterr().out)["tip_error"]["mean"] > 3e-4

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from ctr_casadi import Collocation, Loads, Shooting, solve
+from ctr_casadi import Collocation, Loads, Shooting
+from ctr_casadi import solve
 from conftest import curved_tubes, straight_tube
-from ctr_casadi.reference import pendulum_psi0
+from reference import pendulum_psi0
 
 METHODS = [Shooting(), Shooting(condensed=False), Collocation(), Collocation(scheme="radau")]
 IDS = ["single-shooting", "multiple-shooting", "collocation-legendre", "collocation-radau"]

@@ -12,11 +12,14 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, PointForce, Shooting, load_robot, solve, solve_tip
-from ctr_casadi import compiled, graph as graph_module, kernels
-from ctr_casadi.solve import graph_for
+from ctr_casadi import Loads, PointForce, Shooting, load_robot, solve_tip
+from ctr_casadi import solve
+from ctr_casadi.backend import compile_jobs, compiled, disk_cache, settings
+from ctr_casadi.model import graph as graph_module
+from ctr_casadi.backend import newton_kernels as kernels
+from ctr_casadi.solvers.solve import graph_for
 
-from conftest import spy
+from conftest import CTR, spy
 
 ROBOT = load_robot("two_tube")
 ALPHA, BETA = np.array([0.3, 2.0]), np.array([-0.08, -0.05])
@@ -32,7 +35,7 @@ def cache(private_cache):
 
 @pytest.fixture
 def compiler_calls(monkeypatch):
-    return spy(monkeypatch, compiled, "_run_compiler")
+    return spy(monkeypatch, compile_jobs, "run_compiler")
 
 
 def _graph(model="multi", loads=LOADS, method=COARSE):
@@ -88,7 +91,7 @@ def test_compiled_equals_vm(model, compiler_calls):
     again = solve(ROBOT, ALPHA, BETA, LOADS, model=model, method=COARSE)
     assert again.converged
     assert np.allclose(again.tip_position, sol.tip_position, rtol=0, atol=1e-12)
-    assert compiled.BUILD_LOG[-1]["seconds"] > 0  # the build cost is reported
+    assert compile_jobs.BUILD_LOG[-1]["seconds"] > 0  # the build cost is reported
 
 
 def test_family_serves_every_resolution():
@@ -128,11 +131,13 @@ def test_disk_cache_is_reused_by_another_process(cache):
     assert compiled.compile_graph(g)
     script = textwrap.dedent(f"""
         import json, numpy as np
-        from ctr_casadi import compiled, Loads, PointForce, Shooting, load_robot, solve
-        from ctr_casadi.solve import graph_for
+        from ctr_casadi import Loads, PointForce, Shooting, load_robot
+        from ctr_casadi.backend import compile_jobs
+        from ctr_casadi import solve
+        from ctr_casadi.solvers.solve import graph_for
         def no_compiler(*a, **k):
             raise AssertionError("the compiler was called")
-        compiled._run_compiler = no_compiler
+        compile_jobs.run_compiler = no_compiler
         robot = load_robot("two_tube")
         loads = Loads(tip_force=(0.2, -0.1, 0.05), distributed_force=(0.0, 0.3, -0.2),
                       distributed_moment=(0.01, 0.0, 0.02),
@@ -187,7 +192,7 @@ def test_cli_batch_uses_the_cache(tmp_path, cache, monkeypatch):
         f"{0.3 + 0.01 * k},{2.0 - 0.01 * k},-0.08,-0.05\n" for k in range(5)))
     env = {**os.environ, "CTR_CASADI_CC": "/nonexistent/cc", "CTR_CASADI_COMPILE": "auto"}
     before = {p.name for p in cache.iterdir()}
-    out = subprocess.run([sys.executable, "-m", "ctr_casadi.cli", "solve", "two_tube",
+    out = subprocess.run([*CTR, "solve", "two_tube",
                           "--batch", str(rows), "--out", str(tmp_path / "out.csv"),
                           "--tip-force=0.2,-0.1,0.05"], env=env, capture_output=True, text=True,
                          timeout=120)
@@ -210,7 +215,7 @@ def test_warm_batch_does_not_import_casadi(tmp_path, cache):
     out_csv = tmp_path / "out.csv"
     script = textwrap.dedent(f"""
         import json, sys
-        from ctr_casadi import cli
+        from ctr_casadi.cli import main as cli
         code = cli.main(["solve", "two_tube", "--batch", {str(rows)!r}, "--out",
                          {str(out_csv)!r}, "--tip-force=0.2,-0.1,0.05"])
         print(json.dumps({{"code": code, "casadi": "casadi" in sys.modules}}))
@@ -287,7 +292,7 @@ def test_exiting_cli_compiles_what_ran_on_the_vm(tmp_path, cache, monkeypatch):
     monkeypatch.setenv("CTR_CASADI_COMPILE", "auto")
     rows = tmp_path / "in.csv"
     rows.write_text("alpha_1,alpha_2,beta_1,beta_2\n0.3,2.0,-0.08,-0.05\n0.31,1.99,-0.08,-0.05\n")
-    argv = [sys.executable, "-m", "ctr_casadi.cli", "solve", "two_tube", "--batch", str(rows),
+    argv = [*CTR, "solve", "two_tube", "--batch", str(rows),
             "--out", str(tmp_path / "out.csv")]
     out = subprocess.run(argv, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -320,13 +325,13 @@ def test_ipopt_problems_compile_with_o3_when_small_and_o1_when_large(monkeypatch
     environment overrides it; the families keep their own flags."""
     monkeypatch.delenv("CTR_CASADI_NLP_CFLAGS", raising=False)
     monkeypatch.delenv("CTR_CASADI_CFLAGS", raising=False)
-    assert compiled.cflags(True, compiled.NLP_O3_BYTES - 1) == ["-O3"]
-    assert compiled.cflags(True, compiled.NLP_O3_BYTES) == ["-O1"]
-    rule = compiled.cflags(True)
-    assert rule != compiled.cflags() == ["-O3"]
-    name = compiled.NLP_PREFIX + "0" * 20
-    default = compiled.library_hash(name, "/usr/bin/gcc")
+    assert settings.cflags(True, settings.NLP_O3_BYTES - 1) == ["-O3"]
+    assert settings.cflags(True, settings.NLP_O3_BYTES) == ["-O1"]
+    rule = settings.cflags(True)
+    assert rule != settings.cflags() == ["-O3"]
+    name = settings.NLP_PREFIX + "0" * 20
+    default = disk_cache.library_hash(name, "/usr/bin/gcc")
     monkeypatch.setenv("CTR_CASADI_NLP_CFLAGS", "-O2 -g")
-    assert compiled.cflags(True, 10) == compiled.cflags(True) == ["-O2", "-g"]
-    assert compiled.library_hash(name, "/usr/bin/gcc") != default
-    assert compiled.cflags() == ["-O3"]
+    assert settings.cflags(True, 10) == settings.cflags(True) == ["-O2", "-g"]
+    assert disk_cache.library_hash(name, "/usr/bin/gcc") != default
+    assert settings.cflags() == ["-O3"]

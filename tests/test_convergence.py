@@ -4,8 +4,9 @@ solution by the independent scipy solver)."""
 import numpy as np
 import pytest
 
-from ctr_casadi import Collocation, Loads, Robot, Section, Shooting, Tube, solve
-from ctr_casadi.reference import reference_kwargs, solve_reference, to_reference
+from ctr_casadi import Collocation, Loads, Robot, Section, Shooting, Tube
+from ctr_casadi import solve
+from reference import reference_kwargs, solve_reference, to_reference
 
 L = 0.192  # so that the step counts below are exact (no rounding of interval counts)
 ROBOT = Robot(tubes=(Tube("t", (Section(L, (15.0, 4.0), 0.02, 0.02 / 1.3),)),))

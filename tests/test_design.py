@@ -11,16 +11,17 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, Robot, Section, Tube, load_robot, solve
-from ctr_casadi.cli import main
-from ctr_casadi.compiled import GraphNumeric
-from ctr_casadi.design import design, design_robot, design_variables, param_map, stability_proxy
-from ctr_casadi.proxy import block_function, selection
-from ctr_casadi.robot import NITI_STRAIN_LIMIT
-from ctr_casadi.solve import graph_for
-from ctr_casadi.stability import stability
-from ctr_casadi.sweep import nominal_beta, sweep
-from ctr_casadi.reference import solve_reference, to_reference
+from ctr_casadi import Loads, Robot, Section, Tube, load_robot
+from ctr_casadi import solve
+from ctr_casadi.cli.main import main
+from ctr_casadi.backend.compiled import GraphNumeric
+from ctr_casadi.tasks.design import design, design_robot, design_variables, param_map, stability_proxy
+from ctr_casadi.tasks.design_block import block_function, selection
+from ctr_casadi.description.robot import NITI_STRAIN_LIMIT
+from ctr_casadi.solvers.solve import graph_for
+from ctr_casadi.analysis.stability import stability
+from ctr_casadi.tasks.sweep import nominal_beta, sweep
+from reference import solve_reference, to_reference
 
 TWO = load_robot("two_tube")  # curvatures 8 and 12 1/m
 
@@ -44,7 +45,7 @@ def test_stability_proxy_is_the_jacobi_determinant_of_the_two_tube_closed_form()
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), Loads().vector())
     sigma, ratio, s = (np.asarray(v).ravel() for v in stability_proxy(graph)(sol.w, par))
     assert np.max(np.abs(ratio - np.cos(np.sqrt(c) * s))) < 1e-6
-    assert sigma[0] <= ratio.min() and sigma[0] < 0 and not stability(robot, sol).stable
+    assert sigma[0] <= ratio.min() and sigma[0] < 0 and not stability(sol).stable
 
 
 def test_design_block_on_the_family_equals_the_one_on_the_unrolled_graph():
@@ -118,7 +119,7 @@ def test_designed_robot_reaches_every_target_by_an_independent_solver(tmp_path, 
         assert cfg["stability"]["stable"] and cfg["stability"]["margin"] > 0
         again = solve(designed, alpha, beta)  # a cold forward solve finds the same equilibrium
         assert np.linalg.norm(again.tip_position - target) < 1e-5
-        assert stability(designed, again).stable
+        assert stability(again).stable
 
 
 def test_unreachable_target_is_not_converged_exit_1_and_writes_no_robot(tmp_path, capsys):
@@ -211,13 +212,13 @@ def test_snap_free_design_makes_the_counter_rotated_pair_stable():
     """--snap-free-at: the shipped pair is unstable counter-rotated at full overlap (it
     snaps); the design lowers kappa_1 kappa_2 until that equilibrium is stable."""
     beta = nominal_beta(TWO)
-    assert not stability(TWO, solve(TWO, [0, np.pi], beta)).stable
+    assert not stability(solve(TWO, [0, np.pi], beta)).stable
     res = design(TWO, _targets()[:1], ["curvature"], snap_free_beta=beta)
     assert res.converged, res.message
     assert res.snap_checks and all(c["stability"]["stable"] for c in res.snap_checks)
     counter = solve(res.robot, [0, np.pi], beta)
     assert abs(counter.twist_tip[1] - counter.twist_tip[0] - np.pi) < 1e-9
-    assert stability(res.robot, counter).margin > 0
+    assert stability(counter).margin > 0
     assert np.prod(res.values) < 8 * 12
     cfg = res.configurations[0]
     assert cfg.error < 1e-6 and cfg.stability.stable

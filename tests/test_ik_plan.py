@@ -4,11 +4,12 @@ returned actuation hits the target; limits and force bounds hold."""
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, load_robot, solve
-from ctr_casadi.cli import main
-from ctr_casadi.ik import inverse_kinematics
-from ctr_casadi.plan import plan
-from ctr_casadi.reference import reference_kwargs, solve_reference, to_reference
+from ctr_casadi import Loads, load_robot
+from ctr_casadi import solve
+from ctr_casadi.cli.main import main
+from ctr_casadi.tasks.ik import inverse_kinematics
+from ctr_casadi.tasks.plan import plan
+from reference import reference_kwargs, solve_reference, to_reference
 
 ROBOT = load_robot("three_tube")
 LOADS = Loads(tip_force=(0.1, 0.0, -0.05), distributed_force=(0.0, -0.3, 0.0))

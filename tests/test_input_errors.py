@@ -2,8 +2,8 @@
 solves say so (exit 1, ``converged: false``, nothing result-like written); batches write every
 row in order, mark bad rows and resume without recomputing finished rows.
 
-Every CLI case runs ``ctr_casadi.cli.main`` in-process (`run_cli`); one runs ``python -m
-ctr_casadi.cli`` in a subprocess for the real exit code."""
+Every CLI case runs ``ctr_casadi.cli.main.main`` in-process (`run_cli`); one runs ``python -m
+ctr_casadi.cli.main`` in a subprocess for the real exit code."""
 
 from __future__ import annotations
 
@@ -16,9 +16,10 @@ from unittest import mock
 
 import pytest
 
-import ctr_casadi.cli_solve
-from ctr_casadi import (ConvergenceError, InputError, Loads, PointForce, Robot, Section, Tube,
-                        load_robot, parse_robot, solve)
+import ctr_casadi.cli.solve
+from ctr_casadi import ConvergenceError, InputError, Loads, PointForce, Robot, Section, Tube, load_robot, parse_robot
+from ctr_casadi import solve
+from conftest import CTR
 from robot_text import Raw, TWO_TUBE, robot_toml, run_cli, two_tube
 
 Q = ["--alpha=0,0", "--beta=-0.1,-0.1"]
@@ -251,13 +252,13 @@ def test_strain_beyond_limit_warns_and_solves(tmp_path, capsys):
 
 def test_subprocess_exit_code_and_no_traceback(tmp_path):
     path = write(tmp_path, robot_toml(two_tube(**{"2.outer_diameter": 1.7e-3})))
-    proc = subprocess.run([sys.executable, "-m", "ctr_casadi.cli", "solve", str(path), *Q],
+    proc = subprocess.run([*CTR, "solve", str(path), *Q],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stdout + proc.stderr
     assert "tube[2]" in proc.stderr and "outer_diameter" in proc.stderr
     assert proc.stdout == ""
-    proc = subprocess.run([sys.executable, "-m", "ctr_casadi.cli", "solve", "two_tube", *Q,
+    proc = subprocess.run([*CTR, "solve", "two_tube", *Q,
                            "--bogus"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "--bogus" in proc.stderr
     assert "Traceback" not in proc.stdout + proc.stderr
@@ -340,7 +341,7 @@ def read_out(path):
 def counting_solve(fail_at=None):
     """A spy on the batch's per-row solve (cli_solve.solve_tip); raises KeyboardInterrupt at
     call number ``fail_at``."""
-    real = ctr_casadi.cli_solve.solve_tip
+    real = ctr_casadi.cli.solve.solve_tip
     calls = []
 
     def spy(*args, **kwargs):
@@ -392,13 +393,13 @@ def test_batch_all_good_exits_0(tmp_path, capsys):
 
 def test_batch_row_internal_error_is_marked(tmp_path, capsys):
     src, out = write_batch(tmp_path), tmp_path / "out.csv"
-    real = ctr_casadi.cli_solve.solve_tip
+    real = ctr_casadi.cli.solve.solve_tip
 
     def flaky(robot, alpha, *a, **k):
         if alpha == [0.5, 1.0]:
             raise ZeroDivisionError("boom\nsecond line of a long message")
         return real(robot, alpha, *a, **k)
-    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", flaky):
+    with mock.patch.object(ctr_casadi.cli.solve, "solve_tip", flaky):
         code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
     assert code == 1 and "Traceback" not in err
     rows = read_out(out)
@@ -408,7 +409,7 @@ def test_batch_row_internal_error_is_marked(tmp_path, capsys):
     assert rows[3]["converged"] == "True"
     assert len(out.read_text().splitlines()) == len(BATCH) + 1  # one line per row
     spy, calls = counting_solve()
-    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", spy):
+    with mock.patch.object(ctr_casadi.cli.solve, "solve_tip", spy):
         code, _, _ = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
                              capsys)
     assert calls == [] and code == 1
@@ -440,7 +441,7 @@ def test_batch_resume(tmp_path, capsys, torn):
     run_cli(["solve", "two_tube", "--batch", src, "--out", clean], capsys)
 
     spy, calls = counting_solve(fail_at=3)  # Ctrl-C during row 4 (row 3 fails before solving)
-    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", spy):
+    with mock.patch.object(ctr_casadi.cli.solve, "solve_tip", spy):
         code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
     assert code == 130 and "resume" in err and "Traceback" not in err
     assert len(read_out(out)) == 3  # the finished rows are on disk
@@ -449,7 +450,7 @@ def test_batch_resume(tmp_path, capsys, torn):
             fh.write("1.0,2.0,-0.05,-0.1,0.0123")
 
     spy, calls = counting_solve()
-    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", spy):
+    with mock.patch.object(ctr_casadi.cli.solve, "solve_tip", spy):
         code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
                                capsys)
     assert code == 1, err  # rows 3 and 5 failed
@@ -459,7 +460,7 @@ def test_batch_resume(tmp_path, capsys, torn):
     same_rows(rows, read_out(clean))
 
     spy, calls = counting_solve()  # resuming a finished batch recomputes nothing
-    with mock.patch.object(ctr_casadi.cli_solve, "solve_tip", spy):
+    with mock.patch.object(ctr_casadi.cli.solve, "solve_tip", spy):
         code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
                                capsys)
     assert calls == [] and code == 1  # its rows 3 and 5 still failed
@@ -483,7 +484,7 @@ def test_a_reader_that_closes_stdout_is_not_an_internal_error(monkeypatch, capsy
     """`ctr ... | head`: the output pipe closes early; the run ends quietly (exit 0), not as
     an internal error."""
     import os
-    from ctr_casadi.cli import main
+    from ctr_casadi.cli.main import main
     read, write_end = os.pipe()
     os.close(read)
     with os.fdopen(write_end, "w", buffering=1) as closed:

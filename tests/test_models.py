@@ -6,7 +6,8 @@ properties of the `lock_pair` robot used by scripts/reproduce_paper.py."""
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, PointForce, Robot, Section, Tube, load_robot, solve
+from ctr_casadi import Loads, PointForce, Robot, Section, Tube, load_robot
+from ctr_casadi import solve
 
 TIP_ATOL = 1e-9  # m
 

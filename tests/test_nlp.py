@@ -1,4 +1,4 @@
-"""IPOPT problems on the compiled path (ctr_casadi.nlp): the IK problem of a family runs on
+"""IPOPT problems on the compiled path (ctr_casadi.backend.nlp): the IK problem of a family runs on
 the VM, compiles into the disk cache, gives the same answer compiled, and another process
 loads it without compiling."""
 
@@ -11,11 +11,13 @@ import textwrap
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, load_robot, solve
-from ctr_casadi import compiled, ik
-from ctr_casadi.ik import ik_nlp, inverse_kinematics
-from ctr_casadi.nlp import NlpSolver
-from ctr_casadi.solve import graph_for
+from ctr_casadi import Loads, load_robot
+from ctr_casadi import solve
+from ctr_casadi.backend import compile_jobs, compiled, settings
+from ctr_casadi.tasks import ik
+from ctr_casadi.tasks.ik import ik_nlp, inverse_kinematics
+from ctr_casadi.backend.nlp import NlpSolver
+from ctr_casadi.solvers.solve import graph_for
 
 ROBOT = load_robot("two_tube")
 LOADS = Loads(tip_force=(0.1, -0.05, 0.02))
@@ -47,8 +49,8 @@ def test_ik_problem_of_a_family_compiles_and_agrees_with_the_vm(cache, monkeypat
     solver, _, _ = ik_nlp(graph, False, False)
     assert isinstance(solver, NlpSolver) and solver.backend == "vm"
     assert solver.compile(wait=True) and solver.backend == "compiled"
-    assert list(cache.glob(f"{compiled.NLP_PREFIX}*.so"))
-    assert compiled.BUILD_LOG[-1]["what"].startswith("the ik problem")
+    assert list(cache.glob(f"{settings.NLP_PREFIX}*.so"))
+    assert compile_jobs.BUILD_LOG[-1]["what"].startswith("the ik problem")
     fast = inverse_kinematics(ROBOT, target, loads=LOADS, q0=Q)
     _check(fast, target)
     assert np.allclose(fast.alpha, on_vm.alpha, atol=1e-7)
@@ -61,12 +63,13 @@ def test_another_process_loads_the_compiled_problem_without_compiling(cache, mon
     assert ik_nlp(graph, False, False)[0].compile(wait=True)
     script = textwrap.dedent(f"""
         import json, numpy as np
-        from ctr_casadi import compiled, Loads, load_robot
-        from ctr_casadi.ik import ik_nlp, inverse_kinematics
-        from ctr_casadi.solve import graph_for
+        from ctr_casadi import Loads, load_robot
+        from ctr_casadi.backend import compile_jobs
+        from ctr_casadi.tasks.ik import ik_nlp, inverse_kinematics
+        from ctr_casadi.solvers.solve import graph_for
         def no_compiler(*a, **k):
             raise AssertionError("the compiler was called")
-        compiled._run_compiler = no_compiler
+        compile_jobs.run_compiler = no_compiler
         robot = load_robot("two_tube")
         loads = Loads(tip_force=(0.1, -0.05, 0.02))
         q = ({Q[0].tolist()}, {Q[1].tolist()})
@@ -94,7 +97,7 @@ def test_a_hot_problem_compiles_in_the_background_unless_never(cache, monkeypatc
     _check(inverse_kinematics(ROBOT, target, loads=LOADS, q0=Q), target)
     graph = graph_for(ROBOT, Q[1], LOADS, "multi", "shooting")
     solver, _, _ = ik_nlp(graph, False, False)
-    libraries = list(cache.glob(f"{compiled.NLP_PREFIX}*.so"))
+    libraries = list(cache.glob(f"{settings.NLP_PREFIX}*.so"))
     if mode == "never":
         assert solver.backend == "vm" and not libraries
     else:
@@ -104,7 +107,7 @@ def test_a_hot_problem_compiles_in_the_background_unless_never(cache, monkeypatc
 def test_plan_problem_compiles_and_agrees_with_the_vm(cache):
     """The joint planning problem of a sequence of families: VM, then compiled, the same
     plan (and its waypoints reached: FK of the plan with its forces)."""
-    from ctr_casadi import plan as plan_module
+    from ctr_casadi.tasks import plan as plan_module
     normal = np.array([0.0, 0.3, -1.0]) / np.linalg.norm([0.0, 0.3, -1.0])
     waypoints = np.array([solve(ROBOT, [0.4 + 0.15 * k, 1.9], [-0.07, -0.04],
                                 Loads(tip_force=tuple(0.05 * normal))).tip_position
@@ -115,7 +118,7 @@ def test_plan_problem_compiles_and_agrees_with_the_vm(cache):
     (solver, _, _), = plan_module._NLPS._items.values()
     assert isinstance(solver, NlpSolver) and solver.backend == "vm"
     assert solver.compile(wait=True) and solver.backend == "compiled"
-    assert compiled.BUILD_LOG[-1]["what"] == "the plan problem of 2 waypoints"
+    assert compile_jobs.BUILD_LOG[-1]["what"] == "the plan problem of 2 waypoints"
     fast = plan_module.plan(ROBOT, waypoints, normal, 0.02, 0.1)
     assert fast.converged and not fast.message
     assert np.allclose(fast.alpha, on_vm.alpha, atol=1e-7)
@@ -131,8 +134,8 @@ def test_design_problem_compiles_and_agrees_with_the_vm(cache):
     """Design's joint problem (curvatures, one actuation per target, stability proxies on
     the family's node states): VM, then compiled, the same design; the designed robot
     reaches the target and is stable there (re-solved and checked by `design`)."""
-    from ctr_casadi import design as design_module
-    from ctr_casadi.design import design, design_robot, design_variables
+    from ctr_casadi.tasks import design as design_module
+    from ctr_casadi.tasks.design import design, design_robot, design_variables
     truth = design_robot(ROBOT, design_variables(ROBOT, ["curvature"]), (2.5, 9.0))
     target = solve(truth, [0.0, 1.2], [-0.05, -0.12]).tip_position
     design_module._NLPS.clear()
@@ -141,7 +144,7 @@ def test_design_problem_compiles_and_agrees_with_the_vm(cache):
     (solver, *_), = design_module._NLPS._items.values()
     assert isinstance(solver, NlpSolver) and solver.backend == "vm"
     assert solver.compile(wait=True) and solver.backend == "compiled"
-    assert compiled.BUILD_LOG[-1]["what"].startswith("the design problem of 1 configuration,")
+    assert compile_jobs.BUILD_LOG[-1]["what"].startswith("the design problem of 1 configuration,")
     fast = design(ROBOT, [target], ["curvature"])
     assert fast.converged and fast.configurations[0].stability.stable
     assert np.allclose(fast.values, on_vm.values, rtol=1e-7)

@@ -15,7 +15,9 @@ import pytest
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
-from ctr_casadi import ConvergenceError, InputError, Loads, compiled, parse_robot, solve
+from ctr_casadi import ConvergenceError, InputError, Loads, parse_robot
+from ctr_casadi.backend import compiled
+from ctr_casadi import solve
 from robot_text import robot_toml, run_cli
 
 #: CTR_PROPERTY_SCALE=20 multiplies every example count (a longer, offline search).

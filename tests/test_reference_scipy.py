@@ -6,7 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from ctr_casadi.reference import pendulum_psi0, solve_reference
+from reference import pendulum_psi0, solve_reference
 
 EI, L = 0.05, 0.2  # N m^2, m
 

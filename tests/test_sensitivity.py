@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, load_robot, solve
-from ctr_casadi.sensitivity import jacobian_and_compliance
+from ctr_casadi import Loads, load_robot, solve, solve_tip
+from ctr_casadi.analysis.sensitivity import jacobian_and_compliance
+from ctr_casadi.backend.compiled import GraphNumeric, Numeric
+from ctr_casadi.solvers.solve import graph_for
 
 ROBOT = load_robot("three_tube")
 # No two transition points coincide at Q (at a tie the map q -> tip has a kink).
@@ -19,7 +21,7 @@ def _tip(alpha, beta, loads, guess):
 @pytest.mark.parametrize("method", ["shooting", "collocation"])
 def test_kinematic_jacobian_matches_finite_differences(method):
     sol = solve(ROBOT, *Q, LOADS, method=method)
-    jac = jacobian_and_compliance(ROBOT, sol, LOADS)["jacobian"]
+    jac = jacobian_and_compliance(sol)["jacobian"]
     assert jac.shape == (6, 6)
     h = 1e-6
     q = np.concatenate(Q)
@@ -33,7 +35,7 @@ def test_kinematic_jacobian_matches_finite_differences(method):
 
 def test_compliance_matches_finite_differences_and_is_symmetric():
     sol = solve(ROBOT, *Q, LOADS)
-    comp = jacobian_and_compliance(ROBOT, sol, LOADS)["compliance"]
+    comp = jacobian_and_compliance(sol)["compliance"]
     h = 1e-5
     for j in range(6):
         wrench = np.r_[LOADS.tip_force, LOADS.tip_moment]
@@ -52,7 +54,7 @@ def test_compliance_matches_finite_differences_and_is_symmetric():
 
 
 def test_cli_jacobian_json_matches_api(capsys):
-    from ctr_casadi.cli import main
+    from ctr_casadi.cli.main import main
     import json
     code = main(["solve", "three_tube", "--alpha=0.2,1,2", "--beta=-0.04,-0.1,-0.13",
                  "--tip-force=0.1,-0.05,0.02", "--tip-moment=0.002,0,0.001", "--json",
@@ -60,6 +62,47 @@ def test_cli_jacobian_json_matches_api(capsys):
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     sol = solve(ROBOT, *Q, LOADS)
-    expected = jacobian_and_compliance(ROBOT, sol, LOADS)
+    expected = jacobian_and_compliance(sol)
     np.testing.assert_allclose(report["jacobian"], expected["jacobian"], atol=1e-10)
     np.testing.assert_allclose(report["compliance"], expected["compliance"], atol=1e-12)
+
+
+def test_family_sensitivity_equals_the_unrolled_graphs():
+    """The Jacobians the IFT takes (of g and of the tip outputs, in w and par) from the
+    family's looped functions equal those of the graph's own SX functions."""
+    sol = solve(ROBOT, *Q, LOADS)
+    graph = graph_for(ROBOT, sol.beta, LOADS, "multi", "shooting", previous=sol.graph_key)
+    assert isinstance(graph.numeric, Numeric)
+    par = graph.par.pack(sol.alpha, sol.beta, ROBOT.params(), LOADS.vector())
+    got = graph.numeric.sensitivity(sol.w, par)
+    want = GraphNumeric(graph).sensitivity(sol.w, par)
+    for key in ("g_w", "g_par", "y_w", "y_par"):
+        ref = np.asarray(want[key], dtype=float)
+        np.testing.assert_allclose(got[key], ref, atol=1e-10 * np.abs(ref).max(), err_msg=key)
+
+
+def test_tip_solution_and_batch_columns_carry_the_same_jacobian(tmp_path):
+    """The tip solve's Jacobian and compliance equal the shape solve's, and a batch with
+    --jacobian writes them row by row (output frame, row-major)."""
+    from ctr_casadi.cli.main import main
+    from ctr_casadi.cli.solve import jacobian_columns
+    rows = [(Q[0] + 0.05 * k, Q[1]) for k in range(3)]
+    inp = tmp_path / "in.csv"
+    inp.write_text("alpha_1,alpha_2,alpha_3,beta_1,beta_2,beta_3\n" + "".join(
+        ",".join(f"{v:.12g}" for v in np.concatenate(q)) + "\n" for q in rows))
+    out = tmp_path / "out.csv"
+    assert main(["solve", "three_tube", "--batch", str(inp), "--out", str(out), "--jacobian",
+                 "--tip-force=0.1,-0.05,0.02", "--tip-moment=0.002,0,0.001"]) == 0
+    lines = out.read_text().splitlines()
+    header = lines[0].split(",")
+    for line, q in zip(lines[1:], rows):
+        cells = dict(zip(header, line.split(",")))
+        expected = jacobian_and_compliance(solve(ROBOT, *q, LOADS))
+        tip = jacobian_and_compliance(solve_tip(ROBOT, *q, LOADS))
+        for key in ("jacobian", "compliance"):
+            np.testing.assert_allclose(tip[key], expected[key], rtol=1e-7,
+                                       atol=1e-9 * np.abs(expected[key]).max())
+        values = np.array([float(cells[c]) for c in jacobian_columns(ROBOT.n)])
+        np.testing.assert_allclose(values, np.concatenate([expected["jacobian"].ravel(),
+                                                           expected["compliance"].ravel()]),
+                                   rtol=1e-7, atol=1e-9 * np.abs(values).max())

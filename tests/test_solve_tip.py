@@ -4,8 +4,9 @@ Newton (Broyden updates from a previous solution's matrix) against cold solves."
 import numpy as np
 import pytest
 
-from ctr_casadi import Base, Collocation, Loads, Shooting, TipSolution, load_robot, solve, solve_tip
-from ctr_casadi.solve import TOLERANCE
+from ctr_casadi import Base, Collocation, Loads, Shooting, TipSolution, load_robot, solve_tip
+from ctr_casadi import solve
+from ctr_casadi.solvers.solve import TOLERANCE
 
 ROBOT = load_robot("three_tube")
 LOADS = Loads(tip_force=(0.2, -0.1, 0.05), distributed_force=(0.0, 0.0, -0.3))
@@ -70,7 +71,7 @@ def test_a_far_guess_still_finds_the_equilibrium():
 def test_warm_full_solves_equal_cold_ones(monkeypatch):
     """solve(guess=...) starts from the guess's inverse Newton matrix (Broyden updates, no
     new Jacobian while |g| halves per step) and reaches the cold solve's equilibrium."""
-    from ctr_casadi import compiled
+    from ctr_casadi.backend import compiled
     jacobians = []
     real = compiled.Numeric.residual_jacobian
     monkeypatch.setattr(compiled.Numeric, "residual_jacobian",
@@ -103,7 +104,7 @@ def test_a_coarse_solution_warm_starts_a_fine_one():
     """Base unknowns carry over between discretisations: refining a solution stays on its
     equilibrium. The shipped pair is bistable at alpha_2 = 4 rad (fully overlapped):
     sweeping up from 0 and down from 2 pi land 5 cm apart; each refines to itself."""
-    from ctr_casadi.sweep import nominal_beta
+    from ctr_casadi.tasks.sweep import nominal_beta
     robot = load_robot("two_tube")
     beta = nominal_beta(robot)
     branches = []
@@ -123,7 +124,7 @@ def test_continuation_turns_the_short_way():
     """Past the fold of the up-sweep (alpha_2 = 4.36 rad the robot has snapped), Newton from
     the last solution fails; continuation from the aligned robot turning the short way
     (-1.92 rad, no fold on the way) finds the equilibrium the down-sweep reaches."""
-    from ctr_casadi.sweep import nominal_beta
+    from ctr_casadi.tasks.sweep import nominal_beta
     robot = load_robot("two_tube")
     beta = nominal_beta(robot)
     down = None

@@ -3,9 +3,12 @@
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, Robot, Section, Tube, solve
-from ctr_casadi.cli import main
-from ctr_casadi.stability import solve_stable, stability
+from ctr_casadi import Loads, PointForce, Robot, Section, Tube, load_robot
+from ctr_casadi.backend.compiled import GraphNumeric, Numeric
+from ctr_casadi.solvers.solve import graph_for
+from ctr_casadi import solve
+from ctr_casadi.cli.main import main
+from ctr_casadi.analysis.stability import solve_stable, stability
 from conftest import straight_tube
 
 KAPPA, KXY, NU = 10.0, 0.02, 0.3
@@ -28,7 +31,7 @@ def _untwisted(robot, beta=(0.0, 0.0)):
 def test_margin_of_untwisted_pair_is_the_jacobi_field_slope(L_sqrt_c):
     """psi = pi: h = sin(sqrt(c) s), so the margin is h'(L) = cos(L sqrt(c))."""
     robot = _pair(L_sqrt_c / np.sqrt(C))
-    st = stability(robot, _untwisted(robot))
+    st = stability(_untwisted(robot))
     assert st.margin == pytest.approx(np.cos(L_sqrt_c), abs=1e-6)
     assert st.stable == (L_sqrt_c < np.pi / 2)
     if not st.stable:
@@ -42,21 +45,21 @@ def test_boundary_with_transmission_length():
     margins = []
     for L in (0.97 * L_star, 1.03 * L_star):
         robot = _pair(L, transmission=beta_bar)
-        margins.append(stability(robot, _untwisted(robot, (-beta_bar, -beta_bar))).margin)
+        margins.append(stability(_untwisted(robot, (-beta_bar, -beta_bar))).margin)
     assert margins[0] > 0 > margins[1]
 
 
 def test_done_criterion_two_tube_at_relative_rotation_pi():
     robot = _pair(2.0 / np.sqrt(C))
-    assert not stability(robot, _untwisted(robot)).stable  # tip twist pi: unstable
+    assert not stability(_untwisted(robot)).stable  # tip twist pi: unstable
     sol = None
     for a in np.linspace(0, np.pi, 17):  # follow the stable branch: it twists
         sol = solve(robot, [0, a], [0, 0], guess=sol)
     assert abs(sol.twist_tip[1] - sol.twist_tip[0] - np.pi) > 0.5
-    assert stability(robot, sol).stable
+    assert stability(sol).stable
     robot = _pair(1.0 / np.sqrt(C))  # L sqrt(c) = 1: every answer is stable
     for a in np.linspace(0, 2 * np.pi, 9):
-        assert stability(robot, solve(robot, [0, a], [0, 0])).stable
+        assert stability(solve(robot, [0, a], [0, 0])).stable
 
 
 @pytest.mark.parametrize("fraction", [0.9, 1.1])
@@ -65,7 +68,7 @@ def test_straight_tube_buckles_at_the_euler_load(fraction):
     P = fraction * np.pi ** 2 * EI / (4 * L ** 2)
     robot = straight_tube(L, EI)
     sol = solve(robot, [0], [0], Loads(tip_force=(0, 0, -P)))
-    st = stability(robot, sol)
+    st = stability(sol)
     assert st.stable == (fraction < 1)
     assert st.margin == pytest.approx(np.cos(np.sqrt(P / EI) * L), abs=1e-5)
 
@@ -86,7 +89,7 @@ def test_cli_reports_stability(capsys):
 
 
 def test_snap_map_has_hysteresis_exactly_beyond_the_critical_length():
-    from ctr_casadi.snap import snap_map
+    from ctr_casadi.analysis.snap import snap_map
     snappy = snap_map(_pair(2.0 / np.sqrt(C)), [0, 0], step=0.12, sweep_steps=36)
     assert snappy.hysteresis and len(snappy.folds) == 2
     assert snappy.snaps_up[0] > np.pi > snappy.snaps_down[0]  # up snaps late, down early
@@ -95,3 +98,19 @@ def test_snap_map_has_hysteresis_exactly_beyond_the_critical_length():
     assert unstable_tip.min() < np.pi < unstable_tip.max()  # the middle branch is unstable
     calm = snap_map(_pair(1.2 / np.sqrt(C)), [0, 0], step=0.12, sweep_steps=36)
     assert not calm.hysteresis and not calm.folds and calm.stable.all()
+
+
+@pytest.mark.parametrize("loads", [Loads(tip_force=(0.1, 0.0, -0.05)),
+                                   Loads(point_forces=(PointForce(0.1, (0.05, 0.0, 0.0)),))])
+def test_family_jacobi_matrices_equal_the_unrolled_graphs(loads):
+    """J(s) from the family's looped variational equations (what `stability` uses) equals the
+    Jacobi test shot on the graph's own segment functions, node for node."""
+    robot = load_robot("three_tube")
+    sol = solve(robot, [0, 1, 2], [-0.05, -0.1, -0.15], loads)
+    graph = graph_for(robot, sol.beta, loads, "multi", "shooting", previous=sol.graph_key)
+    par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
+    assert isinstance(graph.numeric, Numeric)
+    s, J = graph.numeric.jacobi(sol.w, par)
+    s_ref, J_ref = GraphNumeric(graph).jacobi(sol.w, par)
+    np.testing.assert_allclose(s, s_ref, atol=1e-14)
+    np.testing.assert_allclose(J, J_ref, atol=1e-10 * np.abs(J_ref).max())

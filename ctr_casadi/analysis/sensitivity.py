@@ -1,0 +1,91 @@
+"""Derivatives of a solution from the graph, by the implicit function theorem.
+
+At a solution ``g(w, par) = 0`` the discretised unknowns move with the parameters as
+``dw/dpar = -(dg/dw)^-1 dg/dpar`` (CasADi AD for both Jacobians, no finite
+differences), so any output ``y(w, par)`` has ``dy/dpar = y_par + y_w dw/dpar``. The
+parameter vector holds ``alpha, beta``, every section parameter and every load
+(`graph.ParLayout`), so the same function gives the kinematic Jacobian, the tip
+compliance and the sensitivities a calibration needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model.graph import Graph
+from ..solvers.result import Solution, TipSolution
+from ..solvers.solve import graph_for, linear_solve
+
+@dataclass(frozen=True)
+class TipSensitivity:
+    """d(tip)/d(par) at a solution, in the robot's base frame."""
+
+    position: np.ndarray
+    """(3, npar) d p(L) / d par."""
+    rotation: np.ndarray
+    """(3, npar) small-rotation (base-frame axis-angle) of R(L) per unit par."""
+    twist: np.ndarray
+    """(npar,) d theta_n(L) / d par: the innermost tube's twist at its tip."""
+    graph: Graph
+
+    def columns(self, start: int, stop: int) -> np.ndarray:
+        """(6, stop - start) rows [position; rotation] for parameters start..stop."""
+        return np.vstack([self.position[:, start:stop], self.rotation[:, start:stop]])
+
+
+def tip_sensitivity(sol: Solution | TipSolution) -> TipSensitivity:
+    """IFT sensitivities of the tip pose of ``sol`` (a `solve` or `solve_tip` result; of the
+    robot and loads it carries)."""
+    robot, loads = sol.problem()
+    graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2],
+                      previous=sol.graph_key)  # differentiate the graph that solved it
+    par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
+    dy = implicit_derivative(graph.numeric.sensitivity(sol.w, par))
+    R = sol.R[-1] if isinstance(sol, Solution) else \
+        np.asarray(robot.base.rotation).T @ sol.tip_rotation  # the robot's frame
+    rot = rotation_rates(dy[3:12].reshape(3, 3, -1, order="F"), R)  # R column-major
+    return TipSensitivity(dy[:3], rot, dy[12], graph)
+
+
+def implicit_derivative(out: dict) -> np.ndarray:
+    """d y / d par at a solution, by the implicit function theorem on g(w, par) = 0:
+    ``y_par - y_w g_w^-1 g_par``, from the Jacobians ``g_w, g_par, y_w, y_par`` of a graph's
+    numerics (`sensitivity`: numpy arrays, or CasADi matrices, sparse for large systems)."""
+    g_w = out["g_w"]
+    g_par, y_w, y_par = (_dense(out[k]) for k in ("g_par", "y_w", "y_par"))
+    if isinstance(g_w, np.ndarray) or g_w.size1() <= 300:
+        dw = -np.linalg.solve(_dense(g_w), g_par)
+    else:
+        dw = -np.column_stack([linear_solve(g_w, g_par[:, j]) for j in range(g_par.shape[1])])
+    return y_par + y_w @ dw
+
+
+def _dense(m) -> np.ndarray:
+    return np.asarray(m, dtype=float)
+
+
+def rotation_rates(dR: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(3, k): the small rotations d phi_j of the frame ``R`` with ``dR_j = hat(d phi_j) R``
+    (``dR``: (3, 3, k) derivatives of R)."""
+    W = np.einsum("ijk,lj->ilk", dR, R)  # dR_j R^T = hat(d phi_j)
+    return 0.5 * np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+
+
+def jacobian_and_compliance(sol: Solution | TipSolution) -> dict:
+    """The kinematic Jacobian d tip / d q (6 x 2n: rows position then rotation, columns
+    alpha_1..n then beta_1..n) and the tip compliance d tip pose / d tip wrench (6 x 6:
+    columns base-frame tip force then tip moment), both in the output frame."""
+    sens = tip_sensitivity(sol)
+    robot = sol.robot
+    n = robot.n
+    k = 2 * n + len(robot.params())
+    Rb = np.asarray(robot.base.rotation)
+    to_out = np.kron(np.eye(2), Rb)
+    jac = to_out @ sens.columns(0, 2 * n)
+    comp = to_out @ sens.columns(k, k + 6) @ np.kron(np.eye(2), Rb.T)
+    return {"jacobian": jac, "compliance": comp}
+
+
+__all__ = ["TipSensitivity", "tip_sensitivity", "jacobian_and_compliance"]

@@ -1,0 +1,211 @@
+"""Snap maps: tip twist against base twist over a full turn, with its unstable branches.
+
+Tube ``k`` is rotated by ``a`` relative to the others (``alpha_k = alpha0_k + a``). Two
+curves are computed on the forward model's graph:
+
+- the *equilibrium curve*, by pseudo-arclength continuation in the plane of (base
+  twist ``a``, tip relative twist ``theta_k(d_k) - theta_1(d_1)``): each step predicts along
+  the secant and corrects with Newton on ``[g(w, a); t . (point - predicted) = 0]``, so the
+  curve is followed through its folds and its unstable middle branch; every point is
+  classified by the Jacobi test (`stability.stability`);
+- the *sweeps* a robot makes: ``a`` stepped up from 0 to 2 pi and back, each solve
+  warm-started from the last, so the robot follows a stable branch until it folds and
+  then snaps. The folds of the equilibrium curve (local extrema of ``a``) are the snap
+  angles; the hysteresis is the gap between the up and down snaps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..backend.function_cache import FunctionCache
+from ..description.loads import Loads, check_actuation
+from ..description.robot import Robot
+from ..model.lazy_casadi import ca
+from ..solvers.solve import TOLERANCE, graph_for, linear_solve, solve
+from .stability import snap_target, stability
+
+_TWIST = FunctionCache()
+
+
+@dataclass(frozen=True)
+class SnapMap:
+    tube: int
+    base_twist: np.ndarray
+    """(N,) equilibrium curve: rotation of tube k (rad, relative to its start)."""
+    tip_twist: np.ndarray
+    """(N,) relative tip twist theta_k(d_k) - theta_1(d_1) on the curve (rad)."""
+    stable: np.ndarray
+    """(N,) Jacobi-stable points of the curve."""
+    sweep_up: tuple[np.ndarray, np.ndarray]
+    sweep_down: tuple[np.ndarray, np.ndarray]
+    snaps_up: tuple[float, ...]
+    """Base twists where the upward sweep jumps (rad)."""
+    snaps_down: tuple[float, ...]
+    folds: tuple[float, ...]
+    """Base twists of the folds of the equilibrium curve (rad)."""
+
+    @property
+    def hysteresis(self) -> bool:
+        return bool(self.snaps_up or self.snaps_down)
+
+    def to_dict(self) -> dict:
+        return {"tube": self.tube + 1, "snap_free": not self.hysteresis,
+                "snaps_up_deg": np.degrees(self.snaps_up).tolist(),
+                "snaps_down_deg": np.degrees(self.snaps_down).tolist(),
+                "folds_deg": np.degrees(self.folds).tolist(),
+                "unstable_points": int(np.count_nonzero(~self.stable)),
+                "curve_points": int(self.stable.size)}
+
+
+def _twist_function(graph, k):
+    key = (graph.key, k)
+    if key not in _TWIST:
+        w = ca.SX.sym("w", graph.nw)
+        par = ca.SX.sym("par", graph.par.size)
+        theta = graph.nodes(w=w, par=par)["theta"]
+        ends = graph.tube_end_nodes
+        tw = theta[k, ends[k]] - theta[0, ends[0]]
+        _TWIST[key] = ca.Function("tip_twist", [w, par], [tw, ca.jacobian(tw, w),
+                                                          ca.jacobian(tw, par)])
+    return _TWIST[key]
+
+
+def _tip_twist(sol, k):
+    return float(sol.twist_tip[k] - sol.twist_tip[0])
+
+
+def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
+             loads: Loads | None = None, model: str = "multi", step: float = 0.06,
+             sweep_steps: int = 72, max_points: int = 600) -> SnapMap:
+    """The snap map of rotating tube ``tube`` (0-based; default the innermost) a full turn."""
+    loads = Loads() if loads is None else loads
+    k = robot.n - 1 if tube is None else int(tube)
+    alpha0, beta = check_actuation(robot, np.zeros(robot.n) if alpha is None else alpha, beta)
+    e_k = np.eye(robot.n)[k]
+
+    # The sweeps a robot would make (stable branches, snaps where they fold).
+    angles = np.linspace(0, 2 * np.pi, sweep_steps + 1)
+    sweeps = []
+    for path in (angles, angles[::-1]):
+        sol, twists = None, []
+        for a in path:
+            new = solve(robot, alpha0 + a * e_k, beta, loads, model=model, guess=sol,
+                        raise_on_failure=False)
+            if not new.converged:  # the branch folded: find where the robot snaps to
+                found = snap_target(robot, alpha0 + a * e_k, beta, loads, model, "shooting", sol)
+                new = found[0] if found else new
+            twists.append(_tip_twist(new, k) if new.converged else np.nan)
+            sol = new if new.converged else sol
+        sweeps.append((path.copy(), np.array(twists)))
+    snaps_up = _jumps(*sweeps[0], step=2 * np.pi / sweep_steps)
+    snaps_down = _jumps(*sweeps[1], step=2 * np.pi / sweep_steps)
+
+    # The equilibrium curve by pseudo-arclength continuation in (a, tip twist).
+    sol0 = solve(robot, alpha0, beta, loads, model=model)
+    graph = graph_for(robot, beta, loads, model, "shooting", previous=sol0.graph_key)
+    sens = graph.numeric.sensitivity
+    twist = _twist_function(graph, k)
+    ia = k  # index of alpha_k in par
+    par0 = graph.par.pack(alpha0, beta, robot.params(), loads.vector())
+
+    def par_at(a):
+        p = par0.copy()
+        p[ia] += a
+        return p
+
+    def plane(w, a):
+        return np.array([a, float(twist(w, par_at(a))[0])])
+
+    second = solve(robot, alpha0 + 1e-3 * e_k, beta, loads, model=model, guess=sol0)
+    pts = [(sol0.w, 0.0), (second.w, 1e-3)]
+    curve = [plane(*pts[0]), plane(*pts[1])]
+    while len(pts) < max_points and curve[-1][0] < 2 * np.pi:
+        (w1, a1), (w0, a0) = pts[-1], pts[-2]
+        d = curve[-1] - curve[-2]
+        t = d / np.linalg.norm(d)
+        h = step
+        for _ in range(8):
+            frac = h / np.linalg.norm(d)
+            w, a = w1 + frac * (w1 - w0), a1 + frac * (a1 - a0)
+            target = curve[-1] + h * t
+            ok = False
+            for _ in range(12):
+                out = sens(w, par_at(a))
+                g = np.asarray(graph.residual(w, par_at(a))).ravel()
+                tw, tw_w, tw_p = (np.asarray(v.full()) for v in twist(w, par_at(a)))
+                arc = t @ (np.array([a, tw.item()]) - target)
+                F = np.r_[g, arc]
+                if np.max(np.abs(g)) <= TOLERANCE and abs(arc) < 1e-10:
+                    ok = True
+                    break
+                jac = np.block([[np.asarray(out["g_w"]), np.asarray(out["g_par"])[:, ia:ia + 1]],
+                                [t[1] * tw_w, np.array([[t[0] + t[1] * tw_p[0, ia]]])]])
+                delta = linear_solve(ca.DM(jac), -F)
+                w, a = w + delta[:-1], a + delta[-1]
+            if ok:
+                break
+            h /= 2
+        if not ok:
+            break
+        pts.append((w, a))
+        curve.append(plane(w, a))
+    curve = np.array(curve)
+    stable = []
+    for w, a in pts:
+        sol = _as_solution(robot, alpha0 + a * e_k, beta, loads, model, w, sol0)
+        stable.append(sol is not None and stability(sol).stable)
+    a_curve = curve[:, 0]
+    folds = tuple(float(a_curve[i]) for i in range(1, len(a_curve) - 1)
+                  if (a_curve[i] - a_curve[i - 1]) * (a_curve[i + 1] - a_curve[i]) < 0)
+    return SnapMap(k, a_curve, curve[:, 1], np.array(stable, dtype=bool), sweeps[0], sweeps[1],
+                   snaps_up, snaps_down, folds)
+
+
+def _as_solution(robot, alpha, beta, loads, model, w, like):
+    """The converged equilibrium with unknowns ``w`` as a Solution (a zero-step solve)."""
+    from dataclasses import replace
+    sol = solve(robot, alpha, beta, loads, model=model, guess=replace(like, w=w),
+                raise_on_failure=False)
+    return sol if sol.converged else None
+
+
+def _jumps(angles, twists, step):
+    """Base twists where the tip twist jumps by much more than a smooth step allows."""
+    ok = np.isfinite(twists)
+    a, t = angles[ok], twists[ok]
+    d = np.abs(np.diff(t))
+    typical = np.median(d) if d.size else 0.0
+    return tuple(float(a[i + 1]) for i in np.nonzero(d > max(10 * typical, 0.5))[0])
+
+
+def plot_snap_map(snap: SnapMap, path, title: str = ""):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    deg = np.degrees
+    a, tw, st = snap.base_twist, snap.tip_twist, snap.stable
+    for mask, style, label in ((st, "-", "equilibria, stable"), (~st, "--", "equilibria, unstable")):
+        y = np.where(mask, tw, np.nan)
+        ax.plot(deg(a), deg(y), style, color="tab:blue" if style == "-" else "tab:red", lw=2,
+                label=label)
+    ax.plot(deg(snap.sweep_up[0]), deg(snap.sweep_up[1]), "^", ms=3, color="k",
+            label="sweep up (warm-started)")
+    ax.plot(deg(snap.sweep_down[0]), deg(snap.sweep_down[1]), "v", ms=3, color="tab:green",
+            label="sweep down")
+    for x in snap.snaps_up + snap.snaps_down:
+        ax.axvline(deg(x), color="gray", lw=0.8, ls=":")
+    ax.plot([0, 360], [0, 360], color="gray", lw=0.8, label="torsionally rigid")
+    ax.set_xlabel(f"base rotation of tube {snap.tube + 1} (deg)")
+    ax.set_ylabel(f"tip relative twist, tube {snap.tube + 1} vs tube 1 (deg)")
+    ax.set_title(title or ("snap-free" if not snap.hysteresis else
+                           "snaps at " + ", ".join(f"{deg(x):.0f}" for x in
+                                                   snap.snaps_up + snap.snaps_down) + " deg"))
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path

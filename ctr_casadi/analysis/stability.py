@@ -1,0 +1,158 @@
+"""Elastic stability of an equilibrium: the Jacobi (conjugate-point) test on the BVP.
+
+Shoot from the base with the base unknowns ``z`` and evaluate, at every arc length ``s``,
+the boundary conditions the robot would have if it ended there: ``b(s) = [tau_i at the
+distal end of each non-tip tube (at s while the tube is still present), tip conditions
+(n, m and, for the single-tube model, the unloaded moment) at s]``. ``J(s) = db(s)/dz``
+is the Jacobian of the shooting map from the base; ``J(0)`` is non-singular. A
+*conjugate point* is an ``s`` in ``(0, L]`` where ``det J(s) = 0``; an equilibrium is
+stable when there is none (Gilbert, Hendrick & Webster 2016; Ha, Park & Dupont 2016).
+The test holds with external loads (dead loads in the base frame and tip-frame follower
+loads enter through ``b``) and includes the transmission behind the base, since
+``theta_i(0)`` depends on ``z``.
+
+At a conjugate point ``M(s) = J(s) J(0)^-1`` (``M(0) = I``; its eigenvalues do not depend
+on the units of ``z`` or ``b``) has a zero eigenvalue, which turns negative past it. The
+reported ``margin`` is the smallest eigenvalue modulus of ``M(s)`` over ``s in (0, L]``,
+signed negative where that eigenvalue is a negative real: positive for a stable equilibrium, it passes through zero when a conjugate point enters
+at the tip (the stability boundary) and is negative beyond. Counting eigenvalues rather
+than the sign of ``det J`` also catches double conjugate points (a straight column buckles
+in two planes at once, where ``det J = cos^2`` never changes sign).
+
+Worked example (two equal, fully curved tubes, ``beta = 0``, MODEL.md): the relative twist
+obeys ``psi'' = c sin psi``; its Jacobi field ``h'' = c cos(psi) h``, ``h(0) = 0``. The free
+end makes ``h'(s) = 0`` the conjugate-point condition. For the untwisted solution
+``psi = pi``: ``h = sin(sqrt(c) s)``, so ``h' = 0`` at ``sqrt(c) s = pi / 2``: the robot is
+unstable at relative base rotation pi exactly when ``L sqrt(c) > pi / 2``. With transmission
+length ``beta_bar`` behind the base, ``h(0) = beta_bar h'(0)`` moves the boundary to
+``sqrt(c) beta_bar tan(sqrt(c) L) = 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..description.loads import Loads
+from ..description.robot import Robot
+from ..discretisation.strategies import Shooting, make_method
+from ..solvers.result import Solution
+from ..solvers.solve import graph_for
+
+
+@dataclass(frozen=True)
+class Stability:
+    stable: bool
+    margin: float
+    """Smallest (signed) eigenvalue of J(s) J(0)^-1 over s in (0, L] (module docstring)."""
+    conjugate_point: float | None
+    """Arc length of the first conjugate point (m), None if stable."""
+    method: str = "jacobi-conjugate-point"
+
+    def to_dict(self) -> dict:
+        return {"stable": self.stable, "margin": self.margin,
+                "conjugate_point": self.conjugate_point, "method": self.method}
+
+
+def stability(sol: Solution) -> Stability:
+    """Jacobi conjugate-point test of the equilibrium ``sol`` (any model and method; of the
+    robot and loads it carries)."""
+    robot, loads = sol.problem()
+    method = make_method(sol.graph_key[2])
+    # The test shoots from the base: use single shooting on the same layout.
+    shooting = method if isinstance(method, Shooting) else Shooting()
+    shooting = Shooting(max_step=shooting.max_step, substeps=shooting.substeps, condensed=True)
+    graph = graph_for(robot, sol.beta, loads, sol.model, shooting, previous=sol.graph_key)
+    par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
+    s, J = graph.numeric.jacobi(sol.w[:graph.nz], par)
+    M = J @ np.linalg.inv(J[0])  # M(0) = I; invariant to the units of z and of b
+    lowest = np.array([_lowest_real_eigenvalue(m) for m in M])
+    inside = s > 0
+    margin = float(np.min(lowest[inside]))
+    stable = margin > 0
+    conj = None
+    if not stable:
+        k = int(np.argmax((lowest <= 0) & inside))
+        conj = float(s[k])
+        if k > 0 and lowest[k - 1] > 0:  # interpolate the crossing
+            conj = float(s[k - 1] + (s[k] - s[k - 1]) * lowest[k - 1] / (lowest[k - 1] - lowest[k]))
+    return Stability(bool(stable), margin, conj)
+
+
+def _lowest_real_eigenvalue(m: np.ndarray) -> float:
+    """Smallest eigenvalue modulus of m, negative when that eigenvalue is a negative real.
+    (A complex pair cannot reach zero without first meeting on the real axis.)"""
+    ev = np.linalg.eigvals(m)
+    is_real = np.abs(ev.imag) <= 1e-9 * np.maximum(1.0, np.abs(ev))
+    signed = np.where(is_real & (ev.real < 0), -np.abs(ev), np.abs(ev))
+    return float(signed.min())
+
+
+__all__ = ["Stability", "stability"]
+
+
+@dataclass(frozen=True)
+class StablePath:
+    """The result of following the actuation path to a stable equilibrium."""
+
+    solution: Solution
+    stability: Stability
+    snaps: tuple[dict, ...]
+    """Where the followed branch lost stability or folded: ``t`` along the path, the
+    actuation there and the tip jump (m) to the branch the robot snapped to."""
+
+    def to_dict(self) -> dict:
+        return {"snaps": list(self.snaps)}
+
+
+def solve_stable(robot: Robot, alpha, beta, loads: Loads | None = None, *,
+                 model: str = "multi", method="shooting", steps: int = 24) -> StablePath:
+    """Follow the path from the unloaded robot with aligned tubes (alpha_i = alpha_1, a
+    unique stable equilibrium) to ``(alpha, beta, loads)``, warm-starting each step and
+    testing its stability. Where the branch folds or turns unstable, the robot snaps: the
+    step is re-solved from other starts and the stable equilibrium found is followed on."""
+    from ..solvers.solve import solve
+    loads = Loads() if loads is None else loads
+    alpha = np.asarray(alpha, dtype=float)
+    aligned = np.full_like(alpha, alpha[0])
+    snaps = []
+    sol = None
+    for t in np.linspace(0, 1, steps + 1):
+        a_t, l_t = aligned + t * (alpha - aligned), loads.scaled(t)
+        cand = solve(robot, a_t, beta, l_t, model=model, method=method, guess=sol,
+                     raise_on_failure=False)
+        st = stability(cand) if cand.converged else None
+        if st is None or not st.stable:
+            found = snap_target(robot, a_t, beta, l_t, model, method, sol)
+            if found is None:
+                last = cand if cand.converged else sol
+                return StablePath(last, st or stability(sol), tuple(snaps + [
+                    {"t": float(t), "alpha": a_t.tolist(), "tip_jump": None,
+                     "message": "no stable equilibrium found after the fold"}]))
+            jump = None if sol is None else float(np.linalg.norm(found[0].tip_position
+                                                                 - sol.tip_position))
+            snaps.append({"t": float(t), "alpha": a_t.tolist(), "tip_jump": jump})
+            cand, st = found
+        sol = cand
+    return StablePath(sol, st, tuple(snaps))
+
+
+def snap_target(robot, alpha, beta, loads, model, method, previous):
+    """A stable equilibrium at q from starts other than the lost branch."""
+    from ..solvers.solve import solve
+    guesses = [None]
+    for da in (0.5, -0.5, 1.0, -1.0, 2.0, -2.0):  # approach q from both sides in rotation
+        bent = alpha + da * (np.arange(len(alpha)) > 0)
+        g = solve(robot, bent, beta, loads, model=model, method=method, guess=previous,
+                  raise_on_failure=False)
+        if g.converged:
+            guesses.append(g)
+    for g in guesses:
+        cand = solve(robot, alpha, beta, loads, model=model, method=method, guess=g,
+                     raise_on_failure=False)
+        if cand.converged:
+            st = stability(cand)
+            if st.stable:
+                return cand, st
+    return None

@@ -1,0 +1,696 @@
+"""Families: the numerics a graph is evaluated with, looped, compiled to C, cached on disk;
+and `get_graph`, the graph of a key with its numerics.
+
+`solve` evaluates a graph through its `Graph.numeric` (``residual``, ``residual_jacobian``,
+``guess``, ``nodes``, ``tip``: numpy in, numpy out) via CasADi function buffers (compiled
+libraries: through ctypes, without importing casadi), about 1 us
+of overhead per call instead of ~80 us for a plain ``Function`` call.
+
+**Families.** For the default condensed shooting (`Shooting(condensed=True)`) the numerics
+do not come from the graph's unrolled SX functions but from one *looped* form
+(`discretisation.looped_shooting`) per *family* = (event order, model, capacity), the RK4
+step counts per segment a runtime *input*. Every resolution and every robot of the same structure and
+event order shares one family, so a batch whose rows change the segment lengths (and hence
+the step counts: 140 graph keys, but 4 families, in 200 random rows of ``three_tube``)
+builds and compiles a handful of functions instead of one per key. A family also holds the
+root-finding loops of `newton_kernels`, compiled with it. The unrolled SX
+graph itself is far too large for a C compiler (~17 MB of C, minutes of gcc).
+Other discretisations run the graph's own functions on the VM.
+
+**The disk cache** (`disk_cache`; ``$CTR_CASADI_CACHE``, default ``~/.cache/ctr_casadi``; ``off``
+disables it) holds per family ``<family>.json`` (metadata), ``<family>.casadi`` (the
+serialized VM functions, written when the family is first made) and, once compiled,
+``<family>_<compiler>.so`` (the functions as C from CasADi's ``CodeGenerator``, built with
+the system C compiler). The family name hashes the family, the CasADi installation
+and the source of the modules that build graphs; the library name adds the compiler, its
+flags and the platform. A process that finds them builds no SX graph: it loads the library
+(milliseconds) or the serialized functions (tens of ms), and a graph's unrolled SX
+functions (used by IK, planning, IPOPT, sensitivities) are built on first use. A new
+family is made from a graph of its event order with one interval per segment (~0.1 s).
+Files appear atomically (written aside, then renamed), so concurrent processes are safe.
+The cache keeps at most ``CTR_CASADI_CACHE_MB`` (default 1000) MB: `prune_cache` removes the
+least recently used families when a new one is written.
+
+When to compile (`settings.BackendSettings.compile`, ``CTR_CASADI_COMPILE``):
+
+- ``auto`` (default): once a family has spent ``CTR_CASADI_COMPILE_AFTER`` seconds
+  (default 0.3) on the VM, compile it in the background; the process keeps solving on the
+  VM and switches when the library is ready (~3-5 s of gcc for three tubes). A compilation
+  still running at exit finishes and lands in the cache for the next process. One-off
+  solves never wait for a compiler.
+- ``always``: compile a family as soon as it is made or loaded, and wait.
+- ``never``: the VM only (no compiler is run and no library loaded).
+
+``CTR_CASADI_CC`` names the C compiler (default ``$CC``, else ``gcc`` or ``cc`` on the
+PATH); when it is not an executable, everything runs on the CasADi VM.
+``CTR_CASADI_CFLAGS`` (default ``-O3``: ~10% faster kernels than -O2, the same arithmetic
+without -ffast-math or -march); ``CTR_CASADI_NLP_CFLAGS`` for the IPOPT problems (default:
+-O3 for small ones, -O1 for large ones, `cflags`). The build cost is reported once per compilation
+(one line on stderr) and kept in `BUILD_LOG`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import threading
+import time
+from dataclasses import fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..discretisation.looped_shooting import looped_functions
+from ..discretisation.strategies import Shooting, rk4
+from ..model import graph as symbolic
+from ..model.graph import N_LOAD, Graph, ParLayout, load_dict
+from ..model.lazy_casadi import ca
+from ..model.mechanics import make_model
+from . import newton_kernels as kernels
+from .compile_jobs import LOCK, Compilable, start_library_compile, wait_for_jobs
+from .disk_cache import (
+    casadi_identity,
+    digest,
+    entry_paths,
+    library_hash,
+    prune,
+    source_fingerprint,
+    warn_cache,
+    write_atomic,
+)
+from .evaluators import FunctionEvaluator, Library
+from .function_cache import FunctionCache, clear_all, memoised
+from .settings import NLP_PREFIX, cache_dir, cache_enabled, compiler, mode, say
+
+#: A family of capacity ``b`` (bits) runs up to 2**b - 1 RK4 steps per segment, as blocks
+#: of 1, 2, 4, ... steps, each on or off (the bits of the step count).
+CAPACITIES = (5, 7, 10)
+_FAMILIES: dict = {}
+_JACOBI = FunctionCache()
+_SENS = FunctionCache()
+#: What `Numeric.sensitivity` returns, in order.
+SENSITIVITY_OUTPUTS = ("g_w", "g_par", "y_w", "y_par")
+_WARNED: set = set()
+
+
+def family_of(layout, model_name: str, method, intervals) -> tuple | None:
+    """The family ``(layout, model, capacity)`` of a graph key, or None when the key has no
+    looped form (not condensed shooting, or more steps per segment than the capacity)."""
+    if not (isinstance(method, Shooting) and method.condensed):
+        return None
+    steps = max(intervals) * method.substeps
+    for bits in CAPACITIES:
+        if steps < 2 ** bits:
+            return (layout, model_name, bits)
+    return None
+
+
+def family_hash(family: tuple) -> str:
+    """The name of a family (its functions, metadata and serialized VM form in the cache)."""
+    text = json.dumps({"family": repr(family), "casadi": casadi_identity(),
+                       "source": source_fingerprint()}, sort_keys=True)
+    return "ctr_" + digest(text)[:24]
+
+
+class Family(Compilable):
+    """The looped numerics of one family, on the VM or compiled; shared by its graph keys."""
+
+    def __init__(self, family: tuple, name: str, functions: dict, meta: dict, *,
+                 backend: str, path: Path | None = None):
+        self.family, self.name, self.meta = family, name, meta
+        self.backend, self.path = backend, path
+        self._sensitivity = None
+        # ``functions``: CasADi Functions on the VM (kept to generate C from), or a compiled
+        # `Library`.
+        self._vm_functions = functions if backend == "vm" else None
+        self._fn = functions if backend == "compiled" else \
+            {k: FunctionEvaluator(f) for k, f in functions.items()}
+
+    def call(self, name: str, *args):
+        if self.backend == "compiled":
+            return self._fn[name](*args)
+        t = time.perf_counter()
+        out = self._fn[name](*args)
+        self._ran_on_vm(time.perf_counter() - t)
+        return out
+
+    def _use(self, job) -> bool:
+        self._fn = Library(job.so, job.names)
+        self.backend, self.path = "compiled", job.so
+        return True
+
+    def _start(self, wait: bool):
+        return _start_compile(self, wait)
+
+    def sensitivity_evaluator(self) -> FunctionEvaluator:
+        """``(w, par, steps) -> (g_w, g_par, y_w, y_par)``, built once from the family's
+        ``residual`` and ``outputs`` (`Numeric.sensitivity`)."""
+        with LOCK:
+            if self._sensitivity is None:
+                w, par, steps = (ca.MX.sym(k, self.symbolic("residual").size_in(i))
+                                 for i, k in enumerate(("w", "par", "steps")))
+                g = self.symbolic("residual")(w, par, steps)
+                y = self.symbolic("outputs")(w, par, steps)
+                self._sensitivity = FunctionEvaluator(ca.Function(
+                    f"{self.name}_sensitivity", [w, par, steps],
+                    [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w),
+                     ca.jacobian(y, par)], ["w", "par", "steps"], list(SENSITIVITY_OUTPUTS)))
+            return self._sensitivity
+
+    def symbolic(self, name: str) -> ca.Function:
+        """A family function on the VM (differentiable), also for a compiled family."""
+        with LOCK:
+            if self._vm_functions is None:
+                de = ca.StringDeserializer(entry_paths(self.name)["vm"].read_text())
+                self._vm_functions = {key: de.unpack() for key in sorted(self.meta["functions"])}
+            return self._vm_functions[name]
+
+    def _load(self) -> bool:
+        """Use this compiler's library of the family if it is in the cache already (another
+        process may have compiled it)."""
+        cc = compiler()
+        if cc is None or not cache_enabled():
+            return False
+        so = cache_dir() / f"{library_hash(self.name, cc)}.so"
+        if not so.is_file():
+            return False
+        try:
+            self._fn = Library(so, self.meta["functions"])
+        except Exception:  # noqa: BLE001 - a damaged library: compile a new one
+            return False
+        self.backend, self.path = "compiled", so
+        return True
+
+
+class Numeric:
+    """The numeric functions `solve` evaluates for one graph key: its family's functions
+    with this key's step counts."""
+
+    def __init__(self, family: Family, intervals, substeps: int):
+        self.family = family
+        meta = family.meta
+        self.nx, self.n = meta["nx"], meta["n"]
+        steps = [c * substeps for c in intervals]
+        self.steps = np.array(steps, dtype=float)
+        index, present = [0], [meta["presence"][0]]
+        col = 1
+        for k, st in enumerate(steps):
+            for bit in range(family.family[2]):  # the blocks of 2**bit steps, those that run
+                if st >> bit & 1:
+                    index += list(range(col, col + 2 ** bit))
+                col += 2 ** bit
+            present += [meta["presence"][k]] * st
+        self.node_index = np.array(index)
+        self.present = np.array(present, dtype=float).T
+        last = np.cumsum(steps)
+        self.tube_end_nodes = tuple(int(last[k]) for k in meta["tube_end_segments"])
+
+    @property
+    def backend(self) -> str:
+        return self.family.backend
+
+    def residual(self, w, par):
+        return self.family.call("residual", w, par, self.steps)[0]
+
+    def residual_jacobian(self, w, par):
+        return tuple(self.family.call("residual_jacobian", w, par, self.steps))
+
+    def guess(self, z, par):
+        return self.family.call("guess", z, par)[0]
+
+    def quasi_newton(self, w, inv, par, tol):
+        """The family's compiled quasi-Newton kernel (`kernels.quasi_newton_kernel`):
+        ``(w, inv, max |g| (inf if not finite), iterations, tip position, tip rotation)``."""
+        w, inv, g, its, tip = self.family.call("quasi_newton", w, inv.ravel(order="F"), par,
+                                               self.steps, tol)
+        gmax = float(np.abs(g).max())  # NaN propagates: reported as inf
+        return w, inv, gmax if gmax <= np.inf else np.inf, int(its[0]), tip[:3], tip[3:].reshape(3, 3).T
+
+    def nodes(self, w, par) -> dict:
+        m = self.family.call("nodes", w, par, self.steps)[0][:, self.node_index]
+        nx, n = self.nx, self.n
+        return {"s": m[:1], "x": m[1:1 + nx], "u": m[1 + nx:4 + nx],
+                "theta": m[4 + nx:4 + nx + n], "u_z": m[4 + nx + n:4 + nx + 2 * n],
+                "present": self.present}
+
+    def jacobi(self, z, par):
+        """The Jacobi test's matrices along the shooting nodes (`analysis.stability`): arc
+        lengths ``s`` (N,) and ``J(s) = db(s)/dz`` (N, rows of b, nz), the rows of a tube
+        that has ended frozen at its end."""
+        cols, ended = self.family.call("jacobi", z, par, self.steps)
+        cols = cols[:, self.node_index]
+        nb, nz = self.family.meta["jacobi_rows"], len(z)
+        # column-major vec(J) per node -> (N, nb, nz)
+        J = cols[1:].T.reshape(-1, nz, nb).transpose(0, 2, 1).copy()
+        for r, tube in enumerate(self.family.meta["jacobi_tubes"]):
+            J[self.tube_end_nodes[tube] + 1:, r] = ended[r]
+        return cols[0].copy(), J
+
+    def sensitivity(self, w, par) -> dict:
+        """Jacobians of the residual g and of the outputs y = [p(L); vec R(L) (column-major);
+        theta_n(L)] in ``w`` and ``par`` at ``(w, par)``: ``g_w, g_par, y_w, y_par`` (AD of
+        the family's looped functions, on the VM: its derivatives would multiply the
+        family's compile time)."""
+        return dict(zip(SENSITIVITY_OUTPUTS,
+                        self.family.sensitivity_evaluator()(w, par, self.steps)))
+
+    def tip(self, w, par):
+        """Tip position and frame: the rod part of the last node (as `Graph.tip`)."""
+        x = self.nodes(w, par)["x"][:, -1]
+        off = self.nx - 18  # p, R (column-major), n, m close every model's state
+        return x[off:off + 3].copy(), x[off + 3:off + 12].reshape(3, 3).T.copy()
+
+    def compile(self, wait: bool = True) -> bool:
+        return self.family.compile(wait)
+
+    #: The IPOPT problems of a family are built on MX (its looped functions).
+    looped = True
+
+    @property
+    def nlp_key(self) -> str:
+        """What an IPOPT problem built on `symbolic_tip` depends on (with its step counts
+        as a parameter): the family, whatever the resolution."""
+        return self.family.name
+
+    def symbolic_tip(self, w, par, steps):
+        """``(g, p(L), R(L))`` as expressions of the family's looped functions, the RK4 step
+        counts per segment ``steps`` a symbol (pass `steps` when solving): an IPOPT problem
+        built on them serves every resolution of the family (and is compiled once, `nlp`)."""
+        g, tip = self.family.symbolic("residual_tip")(w, par, steps)
+        return g, tip[:3], ca.reshape(tip[3:12], 3, 3)
+
+    def symbolic_order(self, par):
+        """Margins of the event order (all >= 0 while ``q`` keeps this layout)."""
+        return self.family.symbolic("order")(par)
+
+
+class GraphNumeric:
+    """A graph's own Functions through function buffers (keys without a family)."""
+
+    backend = "vm"
+
+    def __init__(self, graph: Graph):
+        self._graph = graph
+        self._fn = {name: FunctionEvaluator(getattr(graph, name))
+                    for name in ("residual", "guess", "nodes", "tip")}
+        # Small Newton systems: a dense numpy Jacobian; large sparse ones keep the DM.
+        self._jac = FunctionEvaluator(graph.residual_jacobian) if graph.nw <= 300 else None
+
+    def residual(self, w, par):
+        return self._fn["residual"](w, par)[0]
+
+    def residual_jacobian(self, w, par):
+        if self._jac is None:
+            return tuple(self._graph.residual_jacobian(w, par))
+        return tuple(self._jac(w, par))
+
+    def guess(self, z, par):
+        return self._fn["guess"](z, par)[0]
+
+    def nodes(self, w, par) -> dict:
+        return dict(zip(self._fn["nodes"].names, self._fn["nodes"](w, par)))
+
+    def tip(self, w, par):
+        return tuple(self._fn["tip"](w, par))
+
+    def compile(self, wait: bool = True) -> bool:
+        return False
+
+    looped = False
+    steps = np.zeros(0)  # no step-count parameter: the graph's own (unrolled) functions
+
+    @property
+    def nlp_key(self):
+        return self._graph.key
+
+    def symbolic_tip(self, w, par, steps):
+        return (self._graph.residual(w, par), *self._graph.tip(w, par))
+
+    def symbolic_order(self, par):
+        return self._graph.order(par)
+
+    def jacobi(self, z, par):
+        """As `Numeric.jacobi`, shooting the graph's own segment functions from the base."""
+        return _shooting_matrices(self._graph, z, par)
+
+    def sensitivity(self, w, par) -> dict:
+        """As `Numeric.sensitivity` (CasADi matrices: sparse for large systems)."""
+        return _sensitivity_function(self._graph)(w=w, par=par)
+
+
+def _sensitivity_function(graph: Graph):
+    """(w, par) -> the Jacobians of the residual g and of the outputs y (as
+    `Numeric.sensitivity`) on a graph's own functions (`GraphNumeric.sensitivity`)."""
+    if graph.key not in _SENS:
+        w = ca.SX.sym("w", graph.nw)
+        par = ca.SX.sym("par", graph.par.size)
+        g = graph.residual(w, par)
+        p, R = graph.tip(w, par)
+        theta = graph.nodes(w, par)[3]
+        y = ca.vertcat(p, ca.reshape(R, 9, 1), theta[graph.par.n - 1, theta.shape[1] - 1])
+        _SENS[graph.key] = ca.Function(
+            "tip_sensitivity", [w, par],
+            [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w), ca.jacobian(y, par)],
+            ["w", "par"], ["g_w", "g_par", "y_w", "y_par"])
+    return _SENS[graph.key]
+
+
+def _jacobi_functions(graph: Graph):
+    """Per segment, one RK4 step and its state Jacobian; the base map and its z-Jacobian;
+    per node kind, the Jacobian of the boundary conditions b with respect to the state (the
+    Jacobi test on a graph's own functions, `GraphNumeric.jacobi`)."""
+    if graph.key in _JACOBI:
+        return _JACOBI[graph.key]
+    model, n = graph.model, graph.layout.n
+    x = ca.SX.sym("x", model.nx)
+    z = ca.SX.sym("z", graph.nz)
+    h = ca.SX.sym("h")
+    par = ca.SX.sym("par", graph.par.size)
+    steps = []
+    for f in graph.rhs:
+        nxt = rk4(lambda xx, f=f: f(xx, par), x, h)
+        steps.append(ca.Function("step", [x, par, h], [nxt, ca.jacobian(nxt, x)]))
+    x0 = graph.initial(z, par)
+    init = ca.Function("init", [z, par], [x0, ca.jacobian(x0, z)])
+    loads = load_dict(graph.par.split(par)[3])
+    tip = model.tip(x, loads)
+    tip_jac = ca.Function("tip_jac", [x, par], [ca.jacobian(tip, x)])
+    tube_rows = []
+    for i in range(n - 1):
+        c = model.tube_end(x, i)
+        tube_rows.append(None if c is None else ca.Function("end_jac", [x], [ca.jacobian(c, x)]))
+    _JACOBI[graph.key] = (steps, init, tip_jac, tube_rows)
+    return _JACOBI[graph.key]
+
+
+def _shooting_matrices(graph: Graph, z, par):
+    """Arc lengths s_j and J(s_j) = db(s_j)/dz along the single-shooting nodes (as the
+    family's ``jacobi``, `looped_shooting`)."""
+    steps, init, tip_jac, tube_rows = _jacobi_functions(graph)
+    layout, method = graph.layout, graph.method
+    x, phi = (np.asarray(v.full()) for v in init(z, par))
+    x = x.ravel()
+    lengths = np.asarray(graph.segment_lengths(par)).ravel()
+    ends = {layout.tube_end_segment(i): i for i in range(layout.n - 1)}
+    fixed = {}  # rows of tubes that have ended: their condition at their end
+    s_all, J_all = [0.0], []
+    s = 0.0
+
+    def rows(xx, ph):
+        parts = []
+        for i in range(layout.n - 1):
+            if tube_rows[i] is None:
+                continue
+            parts.append(fixed[i] if i in fixed else np.asarray(tube_rows[i](xx).full()) @ ph)
+        parts.append(np.asarray(tip_jac(xx, par).full()) @ ph)
+        return np.vstack(parts)
+
+    J_all.append(rows(x, phi))
+    for k, (step, count) in enumerate(zip(steps, graph.intervals)):
+        m = count * method.substeps
+        h = lengths[k] / m
+        for _ in range(m):
+            nxt, A = step(x, par, h)
+            x, phi = np.asarray(nxt).ravel(), np.asarray(A.full()) @ phi
+            s += h
+            s_all.append(s)
+            J_all.append(rows(x, phi))
+        if k in ends and tube_rows[ends[k]] is not None:
+            fixed[ends[k]] = np.asarray(tube_rows[ends[k]](x).full()) @ phi
+        ev = layout.events[k]
+        if ev.kind == "point":  # the jump in n is constant in z: only the state moves
+            f = graph.par.split(par)[3][N_LOAD + 4 * ev.index + 1:N_LOAD + 4 * ev.index + 4]
+            x = x.copy()
+            x[graph.model.nx - 6:graph.model.nx - 3] -= np.asarray(f).ravel()
+    return np.array(s_all), np.array(J_all)
+
+
+class _Builder:
+    """Builds the SX graph of a key once, on demand."""
+
+    def __init__(self, build, args):
+        self._build, self._args, self._graph = build, args, None
+        self._lock = threading.Lock()
+
+    def graph(self) -> Graph:
+        with self._lock:
+            if self._graph is None:
+                self._graph = self._build(*self._args)
+            return self._graph
+
+
+class LazyFunction:
+    """Stands in for one of a graph's `casadi.Function`s (or a tuple of them) until it is
+    needed: the SX graph is built on first use (a call, an index, an iteration, any
+    attribute)."""
+
+    def __init__(self, builder: _Builder, name: str):
+        self._builder, self._name = builder, name
+
+    def function(self):
+        return getattr(self._builder.graph(), self._name)
+
+    def __call__(self, *args, **kwargs):
+        return self.function()(*args, **kwargs)
+
+    def __getattr__(self, attr):
+        if attr.startswith("_"):
+            raise AttributeError(attr)
+        return getattr(self.function(), attr)
+
+    def __iter__(self):
+        return iter(self.function())
+
+    def __len__(self):
+        return len(self.function())
+
+    def __getitem__(self, item):
+        return self.function()[item]
+
+    def __repr__(self):
+        return f"LazyFunction({self._name!r})"
+
+
+# --------------------------------------------------------------------------- get_graph
+
+@memoised(maxsize=64)
+def get_graph(layout, model_name: str, method, intervals: tuple[int, ...]) -> Graph:
+    """The graph of ``model_name`` on ``layout`` discretised by ``method`` with ``intervals``
+    per segment (`model.graph.build_graph`), built once per key, with its numerics
+    (`cached_graph`: compiled from the disk cache when they exist, then the SX functions are
+    built on first use)."""
+    return cached_graph(layout, model_name, method, intervals, symbolic.build_graph)
+
+
+def cached_graph(layout, model_name: str, method, intervals, build) -> Graph:
+    """The `Graph` of a key with its `Graph.numeric` (`get_graph`'s, uncached).
+
+    The graph's own (unrolled SX) Functions are `LazyFunction`s, built on first use (IK,
+    planning, IPOPT, sensitivities); the Newton loop runs on the family. A family comes from
+    this process, from the disk cache (compiled, or serialized for the VM), or is made
+    from a graph of the same event order with one interval per segment (cheap to build:
+    the family does not depend on the resolution) and saved to the disk cache."""
+    intervals = tuple(intervals)
+    fam = family_of(layout, model_name, method, intervals)
+    if fam is None:
+        graph = build(layout, model_name, method, intervals)
+        return replace(graph, numeric=GraphNumeric(graph))
+    with LOCK:
+        family = _FAMILIES.get(fam) or _load_family(fam)
+        if family is None:
+            family = _new_family(fam, build(layout, model_name, method, (1,) * len(intervals)))
+        _FAMILIES[fam] = family
+    num = Numeric(family, intervals, method.substeps)
+    n = layout.n
+    model = make_model(model_name, n)
+    values = {"layout": layout, "model": model, "method": method,
+              "par": ParLayout(n, sum(layout.structure), layout.n_point), "nw": model.nz,
+              "nz": model.nz, "tube_end_nodes": num.tube_end_nodes, "intervals": intervals,
+              "source": None, "numeric": num}
+    builder = _Builder(build, (layout, model_name, method, intervals))
+    for f in fields(Graph):
+        if f.name not in values:
+            values[f.name] = LazyFunction(builder, f.name)
+    graph = Graph(**values)
+    if mode() == "always" and family.backend == "vm":
+        family.compile(wait=True)
+    return graph
+
+
+def _new_family(fam: tuple, graph: Graph) -> Family:
+    """A family made from a freshly built graph: on the VM, saved to the disk cache."""
+    name = family_hash(fam)
+    functions, meta = family_functions(graph, name, fam[2])
+    meta["functions"] = {k: f.name() for k, f in functions.items()}
+    if mode() == "always" and compiler() is None and "cc" not in _WARNED:
+        _WARNED.add("cc")
+        say("no C compiler found (CTR_CASADI_CC, CC, gcc, cc): using the CasADi VM")
+    if cache_enabled():
+        try:
+            paths = entry_paths(name)
+            paths["meta"].parent.mkdir(parents=True, exist_ok=True)
+            ser = ca.StringSerializer()
+            for key in sorted(functions):
+                ser.pack(functions[key])
+            write_atomic(paths["vm"], ser.encode())
+            write_atomic(paths["meta"], json.dumps(meta, indent=1))
+        except OSError as exc:
+            warn_cache(exc)
+    family = Family(fam, name, functions, meta, backend="vm")
+    _FAMILIES[fam] = family  # in use: never pruned by this process
+    prune_cache()
+    return family
+
+
+def _load_family(fam: tuple) -> Family | None:
+    """The family from the disk cache: its compiled library when there is one for this
+    compiler, else its serialized VM functions; None when neither is there."""
+    if not cache_enabled():
+        return None
+    name = family_hash(fam)
+    paths = entry_paths(name)
+    try:
+        meta = json.loads(paths["meta"].read_text())
+        if meta.get("family") != repr(fam):
+            return None
+        os.utime(paths["meta"])  # last use, for prune_cache
+    except (OSError, ValueError):
+        return None
+    so = None
+    if mode() != "never":
+        cc = compiler()
+        if cc is not None:
+            so = cache_dir() / f"{library_hash(name, cc)}.so"
+        else:  # no compiler now: a library compiled earlier (by any compiler) still works
+            found = sorted(cache_dir().glob(f"{name}_*.so"), key=lambda p: p.stat().st_mtime)
+            so = found[-1] if found else None
+    if so is not None and so.is_file():
+        try:
+            return Family(fam, name, Library(so, meta["functions"]), meta,
+                          backend="compiled", path=so)
+        except Exception:  # noqa: BLE001 - a damaged library: fall back to the VM form
+            pass
+    try:
+        de = ca.StringDeserializer(paths["vm"].read_text())
+        functions = {key: de.unpack() for key in sorted(meta["functions"])}
+        return Family(fam, name, functions, meta, backend="vm")
+    except Exception:  # noqa: BLE001 - a damaged or foreign entry: rebuild it
+        return None
+
+
+def reset():
+    """Forget the families of this process and empty every in-process cache
+    (`function_cache.clear_all`: graphs, IPOPT problems, sensitivity and stability
+    functions, mapped kernels); the disk cache stays."""
+    with LOCK:
+        _FAMILIES.clear()
+    clear_all()
+
+
+def _start_compile(family: Family, wait: bool):
+    cc = compiler()
+    if cc is None or not cache_enabled():
+        return None
+    if not entry_paths(family.name)["meta"].is_file():  # the cache was cleared meanwhile
+        try:
+            entry_paths(family.name)["meta"].parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(entry_paths(family.name)["meta"], json.dumps(family.meta, indent=1))
+        except OSError as exc:
+            warn_cache(exc)
+            return None
+
+    def generate(c_file: Path):
+        cg = ca.CodeGenerator(c_file.name, {"with_header": False})
+        for f in family._vm_functions.values():
+            cg.add(f)
+        cg.generate(str(c_file.parent) + os.sep)
+    meta = family.meta
+    what = (f"{meta['model']} model, {meta['n']} tubes, {len(meta['presence'])} segments "
+            f"(family {family.name})")
+    return start_library_compile(library_hash(family.name, cc), generate, what, wait,
+                                 dict(meta["functions"]))
+
+
+def compile_cache(wait: bool = True, names=None) -> int:
+    """Compile every family in the disk cache (or those of ``names``) that has no library for
+    this compiler yet, one after the other (e.g. after a run that made them; ``wait=False``
+    starts only the first). Returns the number of compilations started."""
+    cc = compiler()
+    if cc is None or not cache_enabled():
+        return 0
+    started = 0
+    for meta_path in sorted(cache_dir().glob("ctr_*.json")):
+        name = meta_path.stem
+        if name.startswith(NLP_PREFIX) or (names is not None and name not in names) or \
+                (cache_dir() / f"{library_hash(name, cc)}.so").is_file():
+            continue
+        try:
+            meta = json.loads(meta_path.read_text())
+            de = ca.StringDeserializer(entry_paths(name)["vm"].read_text())
+            functions = {key: de.unpack() for key in sorted(meta["functions"])}
+            family = Family((None, meta["model"], meta["bits"]), name, functions, meta,
+                            backend="vm")
+        except Exception:  # noqa: BLE001 - not a family of this version: leave it
+            continue
+        job = _start_compile(family, wait)
+        if job is not None:
+            started += 1
+            if wait:
+                job.ok()
+            else:
+                break
+    return started
+
+
+def compile_in_background() -> int:
+    """Start one detached process that compiles, one after the other, the families this
+    process ran on the CasADi VM without compiling them (``auto`` mode), so that the next
+    process finds them compiled: a short run never reaches `compile_after` seconds of VM
+    time. The `ctr` command calls it when it exits. Returns the number of families."""
+    if mode() != "auto" or compiler() is None or not cache_enabled():
+        return 0
+    names = [f.name for f in _FAMILIES.values() if f.backend == "vm" and f._job is None
+             and not f.compile_failed and f._vm_seconds > 0]
+    if names:
+        import subprocess
+        # -I: isolated mode, so nothing from the current directory or the environment is
+        # imported in place of the package (a `shlex.py` beside the user's files, say)
+        code = (f"from {__package__}.compiled import compile_cache; "
+                "import sys; compile_cache(wait=True, names=set(sys.argv[1:]))")
+        subprocess.Popen([sys.executable, "-I", "-c", code, *names], start_new_session=True,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    return len(names)
+
+
+def compile_graph(graph: Graph, wait: bool = True) -> bool:
+    """Compile ``graph``'s family now, whatever ``CTR_CASADI_COMPILE`` says. True when the
+    compiled functions are in use (``wait=False``: or being compiled)."""
+    num = graph.numeric
+    return bool(num is not None and num.compile(wait))
+
+
+def prune_cache(limit: int | None = None) -> int:
+    """Remove the least recently used cache entries until the cache holds at most ``limit``
+    bytes (default `settings.cache_limit`), never a family in use by this process
+    (`disk_cache.prune`). Returns the entries removed."""
+    return prune(limit, {f.name for f in _FAMILIES.values()})
+
+
+def wait_for_compilations(timeout: float | None = None):
+    """Wait for the background compilations started by this process, and use them."""
+    wait_for_jobs(timeout)
+    for family in list(_FAMILIES.values()):
+        family.poll()
+
+
+def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
+    """A family's functions (`looped_shooting.looped_functions`) with its root-finding loops
+    (`newton_kernels`: ``quasi_newton`` and ``newton``), and their metadata."""
+    fns, meta = looped_functions(graph, prefix, bits)
+    nz, npar, nseg = graph.nz, graph.par.size, len(meta["presence"])
+    fns["quasi_newton"] = kernels.quasi_newton_kernel(fns["residual_tip"], prefix, nz, npar, nseg)
+    fns["newton"] = kernels.newton_kernel(fns["residual_tip"], fns["residual_jacobian"], prefix,
+                                          nz, npar, nseg)
+    return fns, meta

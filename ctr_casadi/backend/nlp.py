@@ -1,0 +1,184 @@
+"""IPOPT problems on the compiled path: inverse kinematics (`ik`), planning's joint problem
+(`plan`), the forward solve's feasibility fallback (`solve`) and design's joint problem
+(`design`, its stability proxy on the family's node states, `proxy`).
+
+A problem built on a family's looped functions (`compiled.Numeric.symbolic_tip`, with
+the RK4 step counts a parameter) depends only on the family and on its own formulation,
+not on the resolution: `NlpSolver` solves it on the CasADi VM at first, and compiles its
+functions (the NLP, its gradient and constraint Jacobian, as IPOPT calls them) with the
+system C compiler into the disk cache once it has run `compiled.compile_after` seconds on
+the VM (``CTR_CASADI_COMPILE`` and ``CTR_CASADI_CC`` as for the families; ``always``
+compiles at once and waits), with ``CTR_CASADI_NLP_CFLAGS`` (default: -O3 for small
+problems, -O1 for large ones, where -O3 takes many times longer, `compiled.cflags`). The
+compilation runs in the background (~20 s of gcc for an IK problem, about a minute for a
+plan of four waypoints or a design of two targets); solves switch to the library when it
+is there, and later processes load it from the cache. The library's name hashes the
+problem's key (family, variant), the source of the modules that formulate it, the IPOPT
+options, the CasADi installation, the model sources, the compiler and its flags.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import weakref
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from ..description.errors import InputError
+from ..model.lazy_casadi import ca
+from .compile_jobs import Compilable, start_library_compile
+from .disk_cache import (
+    casadi_identity,
+    digest,
+    library_hash,
+    source_fingerprint,
+    write_atomic,
+)
+from .settings import NLP_PREFIX, cache_dir, cache_enabled, compiler, mode
+
+_SOLVERS: weakref.WeakSet = weakref.WeakSet()  # every NlpSolver of this process
+#: The options every problem of the package is solved with: quiet, and a failed solve is a
+#: result (its status says so), not an exception.
+QUIET = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "error_on_fail": False,
+         "show_eval_warnings": False}
+HESSIANS = ("exact", "limited-memory")
+
+
+@dataclass(frozen=True)
+class IpoptOptions:
+    """IPOPT options a caller sets for a task's problem (IK, planning, design); a field left
+    None keeps the task's own default."""
+
+    max_iter: int | None = None
+    """Most IPOPT iterations of one solve."""
+    tol: float | None = None
+    """IPOPT's overall convergence tolerance (``tol``)."""
+    constr_viol_tol: float | None = None
+    """Largest constraint violation accepted as converged (the BVP residual among them)."""
+    hessian_approximation: str | None = None
+    """'exact' (second derivatives by AD) or 'limited-memory' (L-BFGS)."""
+    print_level: int | None = None
+    """IPOPT's output, 0 (none, the default) to 12."""
+
+    def __post_init__(self):
+        if self.max_iter is not None and (isinstance(self.max_iter, bool) or
+                                          not isinstance(self.max_iter, int) or self.max_iter < 1):
+            raise InputError("ipopt.max_iter", f"must be an integer >= 1, got {self.max_iter!r}")
+        for name in ("tol", "constr_viol_tol"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                      and math.isfinite(v) and v > 0):
+                raise InputError(f"ipopt.{name}", f"must be a number > 0, got {v!r}")
+        if self.hessian_approximation not in (None, *HESSIANS):
+            raise InputError("ipopt.hessian_approximation",
+                             f"unknown value {self.hessian_approximation!r}; allowed: "
+                             f"{', '.join(HESSIANS)}")
+        if self.print_level is not None and self.print_level not in range(13):
+            raise InputError("ipopt.print_level", f"must be 0..12, got {self.print_level!r}")
+
+    def options(self, defaults: dict) -> dict:
+        """The nlpsol options: `QUIET`, a task's ``defaults`` (IPOPT names without the
+        ``ipopt.`` prefix), then the fields that are set."""
+        out = {**QUIET, **{f"ipopt.{k}": v for k, v in defaults.items()}}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is not None:
+                out[f"ipopt.{f.name}"] = value
+        return out
+
+    def key(self, base):
+        """A problem cache key: ``base`` for the default options, else with them."""
+        return base if self == IpoptOptions() else (base, self)
+
+
+DEFAULT_IPOPT = IpoptOptions()
+
+
+class NlpSolver(Compilable):
+    """``nlpsol(name, 'ipopt', nlp, opts)``, called the same way, compiled when hot."""
+
+    def __init__(self, name: str, nlp: dict, opts: dict, *, key, source: str):
+        _SOLVERS.add(self)
+        self.name, self._opts = name, opts
+        self._vm = self._solver = ca.nlpsol(name, "ipopt", nlp, opts)
+        text = json.dumps({"key": repr(key), "opts": repr(sorted(opts.items())),
+                           "source": digest(b"".join(
+                               Path(f).read_bytes() for f in _files(source))),
+                           "casadi": casadi_identity(),
+                           "models": source_fingerprint()}, sort_keys=True)
+        self.lib_name = NLP_PREFIX + digest(text)[:20]
+        self._what = f"the {name} problem of {key[0] if isinstance(key, tuple) else key}"
+        if mode() != "never" and not self._load() and mode() == "always":
+            self.compile(wait=True)
+
+    def _library(self) -> Path | None:
+        cc = compiler()
+        if cc is None or not cache_enabled():
+            return None
+        return cache_dir() / f"{library_hash(self.lib_name, cc)}.so"
+
+    def _load(self) -> bool:
+        so = self._library()
+        if so is None or not so.is_file():
+            return False
+        try:
+            self._solver = ca.nlpsol(self.name, "ipopt", str(so), self._opts)
+        except RuntimeError:  # a damaged library: compile a new one
+            return False
+        self.backend = "compiled"
+        try:  # last use, for disk_cache.prune
+            write_atomic(so.with_name(f"{self.lib_name}.json"), json.dumps({"what": self._what}))
+        except OSError:
+            pass
+        return True
+
+    def _start(self, wait: bool):
+        so, solver = self._library(), self._vm
+        if so is None:
+            return None
+
+        def generate(c_file: Path):
+            cg = ca.CodeGenerator(c_file.name, {"with_header": False})
+            cg.add(solver.oracle())  # "nlp": (x, p) -> (f, g), and what IPOPT calls
+            for fname in solver.get_function():
+                cg.add(solver.get_function(fname))
+            cg.generate(str(c_file.parent) + "/")
+        return start_library_compile(so.stem, generate, self._what, wait)
+
+    def _use(self, job) -> bool:
+        return self._load()
+
+    def __call__(self, **kwargs) -> dict:
+        t = time.perf_counter()
+        out = self._solver(**kwargs)
+        if self.backend == "vm":
+            self._ran_on_vm(time.perf_counter() - t)
+        return out
+
+    def stats(self) -> dict:
+        return self._solver.stats()
+
+
+def _files(source) -> tuple:
+    return (source,) if isinstance(source, (str, Path)) else tuple(source)
+
+
+def compile_all() -> int:
+    """Compile (and wait for) every IPOPT problem of this process still on the VM, whatever
+    ``CTR_CASADI_COMPILE`` says; returns how many are compiled now."""
+    return sum(solver.compile(wait=True) for solver in list(_SOLVERS))
+
+
+def nlp_solver(name: str, nlp: dict, defaults: dict, *, key, looped: bool, source: str,
+               ipopt: IpoptOptions | None = None):
+    """IPOPT on ``nlp``: an `NlpSolver` (compiled when hot) for a problem on a family's
+    looped functions (``looped``), plain ``nlpsol`` otherwise (an unrolled graph is far too
+    large to compile). ``defaults``: the task's IPOPT options (names without ``ipopt.``),
+    which ``ipopt`` may override (`IpoptOptions.options`). ``source``: the file (or files)
+    of the modules that formulate the problem."""
+    opts = (ipopt or DEFAULT_IPOPT).options(defaults)
+    if looped:
+        return NlpSolver(name, nlp, opts, key=key, source=source)
+    return ca.nlpsol(name, "ipopt", nlp, opts)

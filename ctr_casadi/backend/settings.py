@@ -1,0 +1,193 @@
+"""The backend's settings: when to compile, with which compiler and flags, and where the disk
+cache is, as one frozen `BackendSettings`.
+
+The environment supplies the defaults (read when `settings()` is asked, so a variable set
+before a call takes effect); `configure` overrides them for this process. Every part of
+the backend reads its settings through `settings()`:
+
+======================  =========================  ===========================================
+field                   environment variable       default
+======================  =========================  ===========================================
+``compile``             ``CTR_CASADI_COMPILE``     ``auto``
+``compile_after``       ``CTR_CASADI_COMPILE_AFTER``  ``0.3`` (s on the VM)
+``cc``                  ``CTR_CASADI_CC``, ``CC``  ``gcc`` or ``cc`` on the PATH
+``cflags``              ``CTR_CASADI_CFLAGS``      ``-O3``
+``nlp_cflags``          ``CTR_CASADI_NLP_CFLAGS``  ``-O3`` below `NLP_O3_BYTES` of C, else ``-O1``
+``cache``               ``CTR_CASADI_CACHE``       ``$XDG_CACHE_HOME/ctr_casadi`` or
+                                                   ``~/.cache/ctr_casadi``; ``off``: none
+``cache_mb``            ``CTR_CASADI_CACHE_MB``    ``1000``
+======================  =========================  ===========================================
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shlex
+import shutil
+import sys
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+from ..description.errors import InputError
+
+#: Values of ``compile``.
+COMPILE_MODES = ("auto", "always", "never")
+_ALIASES = {"1": "always", "yes": "always", "true": "always", "0": "never", "no": "never",
+            "false": "never", "off": "never", "": "auto"}
+#: Cache names of compiled IPOPT problems (`nlp`) begin with this (families: "ctr_" + hash).
+NLP_PREFIX = "ctr_nlp_"
+#: Generated C of an IPOPT problem below this size compiles with -O3, above it with -O1.
+NLP_O3_BYTES = 2_000_000
+
+
+@dataclass(frozen=True)
+class BackendSettings:
+    """How the backend evaluates, compiles and caches (module docstring: the defaults)."""
+
+    compile: str = "auto"
+    """'auto': compile a family or IPOPT problem in the background once it has run
+    ``compile_after`` seconds on the CasADi VM; 'always': compile at once and wait;
+    'never': the VM only."""
+    compile_after: float = 0.3
+    """Seconds on the VM after which 'auto' starts compiling."""
+    cc: str | None = None
+    """Path of the C compiler; None: no compiler (everything runs on the VM)."""
+    cflags: tuple[str, ...] = ("-O3",)
+    """Flags of the families' compilations."""
+    nlp_cflags: tuple[str, ...] | None = None
+    """Flags of the IPOPT problems' compilations; None: by the size of their C (`cflags`)."""
+    cache: Path | None = None
+    """The disk cache's directory; None: no disk cache (nothing read or written)."""
+    cache_mb: float = 1000.0
+    """Megabytes the disk cache may hold; beyond it the least recently used go first."""
+
+    def __post_init__(self):
+        if self.compile not in COMPILE_MODES:
+            raise InputError("compile", f"unknown mode {self.compile!r}; allowed: "
+                                        f"{', '.join(COMPILE_MODES)}")
+        for name in ("compile_after", "cache_mb"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not math.isfinite(value) or value < 0:
+                raise InputError(name, f"must be a finite number >= 0, got {value!r}")
+
+    @classmethod
+    def from_environment(cls, env=None) -> BackendSettings:
+        """The settings the environment ``env`` (default `os.environ`) asks for."""
+        env = os.environ if env is None else env
+        mode = env.get("CTR_CASADI_COMPILE", "auto").strip().lower()
+        mode = _ALIASES.get(mode, mode)
+        cc_name = env.get("CTR_CASADI_CC") or env.get("CC")
+        cc = shutil.which(cc_name) if cc_name else (shutil.which("gcc") or shutil.which("cc"))
+        cache_env = env.get("CTR_CASADI_CACHE")
+        if cache_env and cache_env.strip().lower() in ("off", "none", "0"):
+            cache = None
+        elif cache_env:
+            cache = Path(cache_env).expanduser()
+        else:
+            cache = Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ctr_casadi"
+        nlp = env.get("CTR_CASADI_NLP_CFLAGS")
+        return cls(compile=mode if mode in COMPILE_MODES else "auto",
+                   compile_after=_number(env, "CTR_CASADI_COMPILE_AFTER", 0.3),
+                   cc=cc, cflags=tuple(shlex.split(env.get("CTR_CASADI_CFLAGS", "-O3"))),
+                   nlp_cflags=None if nlp is None else tuple(shlex.split(nlp)),
+                   cache=cache, cache_mb=_number(env, "CTR_CASADI_CACHE_MB", 1000.0,
+                                                 strict=True))
+
+
+def _number(env, name: str, default: float, strict: bool = False) -> float:
+    """``env[name]`` as a number >= 0 (``default`` when unset; when not a number: the
+    default, or with ``strict`` an error naming the variable)."""
+    text = env.get(name)
+    if text is None:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if math.isfinite(value) and value >= 0:
+        return value
+    if strict:
+        raise InputError(name, f"must be a finite number >= 0, got {text!r}")
+    return default
+
+
+_OVERRIDES: dict = {}
+
+
+def settings() -> BackendSettings:
+    """The settings in force: the environment's, with what `configure` set on top."""
+    base = BackendSettings.from_environment()
+    return replace(base, **_OVERRIDES) if _OVERRIDES else base
+
+
+def configure(**changes) -> BackendSettings:
+    """Override fields of the settings for this process (``configure()`` with no arguments
+    goes back to the environment's); returns the settings then in force."""
+    names = {f.name for f in fields(BackendSettings)}
+    unknown = sorted(set(changes) - names)
+    if unknown:
+        raise InputError(unknown[0], f"not a backend setting; allowed: {', '.join(sorted(names))}")
+    replace(BackendSettings.from_environment(), **changes)  # validates the values
+    if not changes:
+        _OVERRIDES.clear()
+    _OVERRIDES.update(changes)
+    return settings()
+
+
+# The accessors the backend uses (one field each).
+
+def mode() -> str:
+    """'auto', 'always' or 'never' (`BackendSettings.compile`)."""
+    return settings().compile
+
+
+def compile_after() -> float:
+    return settings().compile_after
+
+
+def compiler() -> str | None:
+    """The C compiler's path, or None (then everything runs on the CasADi VM)."""
+    return settings().cc
+
+
+def cflags(nlp: bool = False, c_bytes: int | None = None) -> list[str]:
+    """The C compiler's flags: `BackendSettings.cflags` for the families,
+    `BackendSettings.nlp_cflags` for the IPOPT problems (`nlp`). Their default depends on
+    the size of the generated C (``c_bytes``; without it, the rule itself, for the library's
+    hash): ``-O3`` below `NLP_O3_BYTES`, ``-O1`` above, where -O3 takes many times longer
+    (an IK problem: 1.4 MB of C, ~20 s of gcc -O3; a two-target design: 9.7 MB, over ten
+    minutes with -O3, under one with -O1)."""
+    s = settings()
+    if not nlp:
+        return list(s.cflags)
+    if s.nlp_cflags is not None:
+        return list(s.nlp_cflags)
+    if c_bytes is None:
+        return [f"-O3 below {NLP_O3_BYTES} bytes of C, else -O1"]
+    return ["-O3" if c_bytes < NLP_O3_BYTES else "-O1"]
+
+
+def cache_enabled() -> bool:
+    """False when there is no disk cache (``CTR_CASADI_CACHE=off``)."""
+    return settings().cache is not None
+
+
+def cache_dir() -> Path:
+    """The disk cache's directory (where it would be, when it is off)."""
+    s = settings()
+    if s.cache is not None:
+        return s.cache
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ctr_casadi"
+
+
+def cache_limit() -> int:
+    """Bytes the disk cache may hold: beyond it the least recently used families are
+    removed."""
+    return int(settings().cache_mb * 2 ** 20)
+
+
+def say(text: str):
+    """One line of the backend's news on stderr."""
+    print(f"ctr_casadi: {text}", file=sys.stderr, flush=True)

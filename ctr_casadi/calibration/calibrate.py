@@ -1,0 +1,1002 @@
+"""Validation against measured tips, and calibration on the same graph.
+
+Validation (`validate`) solves every configuration of a `Dataset` in time order, each
+warm-started from the previous one (the physical history: near a snapping region the
+branch a real robot is on depends on where it came from), and compares the model's tip
+(the robot's ``base`` pose applied) with the measured one.
+
+Calibration (`calibrate`) is a nonlinear least-squares fit of the tip positions over a
+training set of configurations, by Levenberg-Marquardt (Gauss-Newton with Marquardt
+damping). The Jacobian of every residual comes from the implicit-function-theorem
+sensitivities of the forward solutions (`sensitivity.tip_sensitivity`: CasADi AD of the
+discretised BVP) chained onto the fitted parameters, whose map to the robot's parameter
+vector is itself a CasADi expression differentiated by AD: no finite differences.
+
+Fitted parameter groups (``groups``):
+
+``base``
+    the 6 rigid degrees of freedom of the robot base in the measurement frame
+    (a small rotation vector, left-multiplied, and the translation); written as ``[base]``.
+``curvature``
+    per tube, the precurvature vector ``(ux, uy)`` of each curved section. When ``base``
+    is fitted too, the direction of the outer tube's first curved section is held (only
+    its magnitude is fitted): a common rotation of every tube about z is the base's
+    rotation about z (a gauge freedom).
+``gradient``
+    per tube whose distal curved section is cut into pieces of equal precurvature (a robot
+    prepared so), a precurvature that varies linearly along it, piecewise constant: piece k
+    (midpoint at fraction f_k of the run) has ``u (1 + g (f_k - 1/2))``, ``g`` the relative
+    change from the run's proximal to its distal end; the pieces share one fitted curvature
+    vector ``u`` (``curvature``).
+``stiffness``
+    bending stiffness ratios ``kxy_i / kxy_1`` of tubes 2..n (each tube's sections
+    scaled together; ``kz`` scales with ``kxy``). Unloaded shapes depend on ratios only.
+``poisson``
+    one Poisson ratio ``nu`` for every tube, ``kz = kxy / (1 + nu)``.
+``offsets``
+    actuator zero offsets per tube: ``alpha`` (rad) and ``beta`` (m). An alpha offset of
+    tube i is exactly a rotation of all its precurvature vectors by that angle (the model
+    depends on ``Rz(theta_i) uhat_i`` only), so it is written into the robot file that way;
+    it is not fitted for tubes whose curvature vectors are fitted (it would be the same
+    freedom twice), nor for the outer tube when ``base`` is fitted. A beta offset of tube i
+    moves the tube distally by ``b_i`` and is written as a change of the length of its
+    proximal section (its proximal end, and so the transmission length behind the base,
+    stays where the data put it). Beta offsets are fitted only for tubes whose beta varies
+    in the training data: for a tube held at one beta, the offset is a tube-length change.
+``lengths``
+    per tube whose distal section is curved, that section's length (m; the manufacturing
+    tolerance of shape setting moves the straight/curved transition). Where the straight
+    section before it has its end (the transition) in front of the base in some training
+    row, the straight section gives up what the curved one gains: the tube's length (and
+    so its distal end) is held and the transition moves. Where the tube has no straight
+    section before the curved one, or the transition lies at or behind the base in every
+    training row (moving it proximally would not be seen, a kink at the nominal), only the
+    curved length changes: the tube's distal end moves. With the tube's beta offset fitted
+    (``offsets``) the two are the same freedom (the offset is a change of the proximal
+    section's length). Steps that would break the telescoping of the distal ends over the
+    training rows are projected back onto it (an outer tube never ends beyond the next).
+``transitions``
+    as ``lengths``, only for the tubes whose transition moves (a straight section before the
+    curved one, its end in front of the base in some training row): tube lengths held.
+``backlash``
+    the half-width of each tube's rotational play (`actuation.Backlash`: the tube lags its
+    commanded rotation until the command has moved that far back), run over the data's time
+    history; fitted for tubes whose alpha varies, kept >= 0 by projecting the steps. It is
+    not robot mechanics: `ctr calibrate` writes it to the robot file's ``[actuation]`` table.
+``play``
+    the half-width (m) of each tube's translational play (the play operator on ``beta``),
+    for tubes whose beta varies; kept >= 0; written to ``[actuation]`` as
+    ``translational_play``.
+``delay``
+    the delay (s) of the measured tips behind the recorded commands (`actuation.Backlash`:
+    the model is solved at the actuation of ``delay`` earlier, interpolated in time between
+    the rows); one value for all tubes, written to ``[actuation]`` as ``delay``. Needs the
+    data's time stamps.
+``sensor``
+    the tracker sensor's offset ``d`` from the tube tip, in the innermost tube's material
+    frame at its distal end (`actuation.Sensor`): the measured point is
+    ``p(L) + R(L) Rz(theta_n(L)) d``; 3 components. ``sensor_axial`` fits only the
+    component along the tip tangent. Written to the robot file's ``[sensor]`` table.
+``gravity``
+    a distributed force (N/m, base frame, uniform along the robot: its weight, in the
+    robot file's stiffness scale, which unloaded data do not fix). Written to the robot
+    file's ``[loads]`` table.
+
+The fit minimises the squared tip position errors ('l2') or, with ``loss='soft-l1'``, about
+the sum of the tip errors; ``tangent_weight`` adds the tip tangents. The standard errors
+are those of the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` with
+``sigma^2 = SSR / (m - p)``; they assume independent residuals, which model error (correlated
+along the trajectory) violates: read them as lower bounds.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+import numpy as np
+from tqdm import tqdm
+
+from ..analysis.sensitivity import tip_sensitivity
+from ..description.errors import InputError
+from ..description.loads import Loads
+from ..description.measurement import Backlash, Sensor, drz, rz
+from ..description.robot import SECTION_PARAMS, Base, Robot
+from ..model.lazy_casadi import ca
+from ..solvers.solve import graph_for, solve
+from .datasets import Dataset
+
+FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "lengths", "transitions",
+              "gradient", "backlash", "play", "delay",
+              "sensor", "sensor_axial", "gravity")
+NP = len(SECTION_PARAMS)
+
+
+# --------------------------------------------------------------------------- rotations
+
+def hat(v) -> np.ndarray:
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]], dtype=float)
+
+
+def rotation_from_vector(phi) -> np.ndarray:
+    """Rodrigues: exp(hat(phi))."""
+    phi = np.asarray(phi, dtype=float)
+    angle = float(np.linalg.norm(phi))
+    K = hat(phi)
+    if angle < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(angle) / angle * K + (1 - math.cos(angle)) / angle ** 2 * K @ K
+
+
+def rotation_vector(R) -> np.ndarray:
+    """log of a rotation matrix as an axis-angle vector."""
+    R = np.asarray(R, dtype=float)
+    cos = np.clip((np.trace(R) - 1) / 2, -1, 1)
+    angle = math.acos(cos)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
+    if angle < 1e-9:
+        return w
+    if math.pi - angle < 1e-6:  # near pi: from the symmetric part
+        axis = np.sqrt(np.clip((np.diag(R) + 1) / 2, 0, None))
+        k = int(np.argmax(axis))
+        axis = (R[:, k] + R[k, :]) / 2 / max(axis[k], 1e-12)
+        axis[k] = np.sqrt(max((R[k, k] + 1) / 2, 0))
+        return angle * axis / np.linalg.norm(axis)
+    return angle / math.sin(angle) * w
+
+
+# --------------------------------------------------------------------------- errors
+
+def error_stats(values) -> dict:
+    """mean, median, rms and max of ``values`` (NaN ignored)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"mean": math.nan, "median": math.nan, "rms": math.nan, "max": math.nan}
+    return {"mean": float(v.mean()), "median": float(np.median(v)),
+            "rms": float(np.sqrt(np.mean(v ** 2))), "max": float(v.max())}
+
+
+def angle_deg(a, b) -> np.ndarray:
+    """Angle (deg) between unit vectors, row by row."""
+    a, b = np.asarray(a), np.asarray(b)
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1)))
+
+
+# --------------------------------------------------------------------------- forward solves
+
+def _row_error(data: Dataset, k: int, exc: InputError) -> InputError:
+    return InputError(f"{data.source} line {data.lines[k]}",
+                      f"configuration rejected by the robot ({exc.field}: {exc.message})")
+
+
+def _own_graph_guess(robot: Robot, beta, guess, model, method, loads=None):
+    """``guess`` such that the solve lands on the default-resolution graph of ``beta``.
+
+    `solve` keeps a warm start's graph when its resolution is close enough, so a solution's
+    discretisation would depend on the path to it (and `tip_sensitivity`, which rebuilds the
+    graph from the default resolution, would differentiate another discretisation). A guess
+    from another graph is handed over by its base unknowns only, which solves on the
+    default graph."""
+    if guess is None or guess.graph_key is None:
+        return guess
+    key = graph_for(robot, beta, Loads() if loads is None else loads, model, method).key
+    if guess.graph_key == key:
+        return guess
+    return replace(guess, graph_key=(None,) + tuple(guess.graph_key[1:]))
+
+
+def solve_rows(robot: Robot, data: Dataset, *, alpha=None, beta=None, loads: Loads | None = None,
+               model: str = "multi", method="shooting", guesses=None, first_guess=None,
+               progress: bool = True, desc: str = "solve"):
+    """Solve every configuration of ``data`` for ``robot``, in order.
+
+    Each solve warm-starts from ``guesses[k]`` when given (the same configuration solved
+    for nearby parameters), else from the previous row's solution (the physical history;
+    the first row from ``first_guess``). A failed warm start is retried cold. ``alpha``
+    (N, n) replaces the data's rotations, ``beta`` its translations (e.g. after a play
+    model); ``loads`` act on every row. Returns the list of solutions (``converged`` tells).
+    """
+    if data.n != robot.n:
+        raise InputError("--data", f"'{data.source}' has {data.n} tubes per configuration, the "
+                                   f"robot '{robot.name}' has {robot.n}")
+    alpha = data.alpha if alpha is None else alpha
+    beta = data.beta if beta is None else beta
+    loads = Loads() if loads is None else loads
+    sols, prev = [], first_guess
+    for k in tqdm(range(len(data)), desc=desc, unit="row", disable=None if progress else True,
+                  leave=False):
+        first = guesses[k] if guesses is not None and guesses[k] is not None else prev
+        starts = [first] + ([prev] if prev is not None and prev is not first else []) + [None]
+        try:
+            for start in starts:  # the warm start, the previous row, then cold
+                sol = solve(robot, alpha[k], beta[k], loads, model=model, method=method,
+                            guess=_own_graph_guess(robot, beta[k], start, model, method, loads),
+                            raise_on_failure=False)
+                if sol.converged:
+                    break
+        except InputError as exc:
+            raise _row_error(data, k, exc) from None
+        sols.append(sol)
+        if sol.converged:
+            prev = sol
+    return sols
+
+
+def sensor_points(robot: Robot, sols, sensor: Sensor | None) -> np.ndarray:
+    """(N, 3) offset of the measured point from the tip, base frame: R(L) Rz(theta_n(L)) d."""
+    if sensor is None or sensor.is_zero:
+        return np.zeros((len(sols), 3))
+    d = np.asarray(sensor.offset)
+    return np.array([s.R[-1] @ rz(s.twist_tip[robot.n - 1]) @ d if s.converged
+                     else np.full(3, np.nan) for s in sols])
+
+
+def tips_of(robot: Robot, data: Dataset, sols, sensor: Sensor | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Model tip positions (the sensor's point, with ``sensor``) and tangents in the
+    measurement frame, (N, 3) each."""
+    Rb = np.asarray(robot.base.rotation)
+    tb = np.asarray(robot.base.position)
+    p = np.array([s.p[-1] for s in sols]) + np.outer(data.axial_shift, [0, 0, 1])
+    p = p + sensor_points(robot, sols, sensor)
+    t = np.array([s.R[-1][:, 2] for s in sols])
+    return p @ Rb.T + tb, t @ Rb.T
+
+
+def _measurement_fields(backlash: Backlash | None, sensor: Sensor | None,
+                        loads: Loads | None) -> dict:
+    """The measurement model's values for JSON (None where there is none)."""
+    return {"backlash": None if backlash is None else list(backlash.alpha),
+            "translational_play": None if backlash is None else list(backlash.beta_widths),
+            "delay": None if backlash is None else backlash.delay,
+            "sensor_offset": None if sensor is None else list(sensor.offset),
+            "distributed_force": None if loads is None else list(loads.distributed_force)}
+
+
+@dataclass(frozen=True, eq=False)
+class ValidationResult:
+    """Model against measurement, row by row (SI: m, deg)."""
+
+    robot: Robot
+    data: Dataset
+    predicted: np.ndarray
+    """(N, 3) model tips, measurement frame, NaN where the solve failed."""
+    predicted_tangent: np.ndarray
+    converged: np.ndarray
+    tip_error: np.ndarray
+    """(N,) |model tip - measured tip|, m (NaN where the solve failed)."""
+    tangent_error: np.ndarray | None
+    """(N,) angle between model and measured tip tangents, deg (None without tangents)."""
+    seconds: float
+    solutions: list = field(repr=False, default_factory=list)
+    backlash: Backlash | None = None
+    sensor: Sensor | None = None
+    loads: Loads | None = None
+
+    def summary(self) -> dict:
+        out = {"robot": self.robot.name, "data": self.data.source, "rows": int(len(self.data)),
+               "failed": int((~self.converged).sum()),
+               **_measurement_fields(self.backlash, self.sensor, self.loads),
+               "tip_error": error_stats(self.tip_error)}
+        out["tangent_error_deg"] = None if self.tangent_error is None else \
+            error_stats(self.tangent_error)
+        out["seconds"] = self.seconds
+        return out
+
+
+def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
+             sensor: Sensor | None = None, loads: Loads | None = None,
+             model: str = "multi", method="shooting", first_guess=None, progress: bool = True,
+             desc: str = "validate") -> ValidationResult:
+    """Solve every row of ``data`` in time order (warm-started) and compare tips.
+    ``backlash``: the tubes' rotational and translational play (`actuation.Backlash`), run
+    over the data's whole time history; ``sensor``: the measured point's offset from the tip
+    (`actuation.Sensor`); ``loads``: acting on every row (e.g. a fitted weight)."""
+    t0 = time.perf_counter()
+    alpha = None if backlash is None else backlash.effective_alpha(data)[0]
+    beta = None if backlash is None or not backlash.moves_beta else \
+        backlash.effective_beta(data)[0]
+    sols = solve_rows(robot, data, alpha=alpha, beta=beta, loads=loads, model=model,
+                      method=method, first_guess=first_guess, progress=progress, desc=desc)
+    pred, tang = tips_of(robot, data, sols, sensor)
+    ok = np.array([s.converged for s in sols])
+    pred[~ok] = np.nan
+    tang[~ok] = np.nan
+    err = np.linalg.norm(pred - data.tip, axis=1)
+    terr = None if data.tangent is None else angle_deg(tang, data.tangent)
+    if terr is not None:
+        terr[~ok] = np.nan
+    return ValidationResult(robot, data, pred, tang, ok, err, terr, time.perf_counter() - t0,
+                            sols, backlash, sensor, loads)
+
+
+# --------------------------------------------------------------------------- parametrisation
+
+@dataclass(frozen=True)
+class FitParameter:
+    name: str
+    group: str
+    unit: str
+    """SI unit of ``value``."""
+    display: tuple[str, float]
+    """(unit, factor) for human-readable output: value * factor in unit."""
+
+
+def parse_fit(text) -> tuple[str, ...]:
+    """'base,curvature,...' (or a list) -> validated group names, in canonical order."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    items = [s.strip() for s in items if s.strip()]
+    aliases = {"poisson_ratio": "poisson", "stiffness_ratios": "stiffness", "offset": "offsets"}
+    out = []
+    for item in items:
+        item = aliases.get(item, item)
+        if item not in FIT_GROUPS:
+            raise InputError("--fit", f"unknown parameter group '{item}'; allowed: "
+                                      f"{', '.join(FIT_GROUPS)}")
+        out.append(item)
+    if not out:
+        raise InputError("--fit", f"give at least one of {', '.join(FIT_GROUPS)}")
+    return tuple(g for g in FIT_GROUPS if g in out)
+
+
+class Parametrisation:
+    """The fitted vector ``x = [base (6), mechanics, extras]`` and its map onto a `Robot`.
+
+    The base part is a left-multiplied small rotation (re-anchored after every accepted
+    step, so it is 0 at the current iterate) and the translation (m). The mechanics map onto
+    ``Robot.params()`` by a CasADi expression (so its Jacobian is AD, exact). The extras
+    (``self.extras``: play widths, sensor offset components, distributed force components)
+    act on the actuation (`actuation`), the measured point (`sensor`) and the loads
+    (`loads`).
+    """
+
+    def __init__(self, robot: Robot, groups, data: Dataset, backlash: Backlash | None = None,
+                 sensor: Sensor | None = None, loads: Loads | None = None):
+        self.robot0 = robot
+        self.groups = tuple(groups)
+        self.notes: list[str] = []
+        self.params: list[FitParameter] = []
+        x0: list[float] = []
+        nominal = robot.params().reshape(-1, NP)
+        if "base" in self.groups:
+            for c in "xyz":
+                self.params.append(FitParameter(f"base.rotation.{c}", "base", "rad",
+                                                ("deg", 180 / math.pi)))
+                x0.append(0.0)
+            for j, c in enumerate("xyz"):
+                self.params.append(FitParameter(f"base.position.{c}", "base", "m", ("mm", 1e3)))
+                x0.append(float(robot.base.position[j]))
+        self.n_base = len(x0)
+        syms: list[ca.SX] = []
+
+        def new(name, group, unit, display, value):
+            self.params.append(FitParameter(name, group, unit, display))
+            x0.append(float(value))
+            s = ca.SX.sym(name.replace(".", "_").replace("'", ""))
+            syms.append(s)
+            return s
+
+        # Section parameters as expressions, starting from the nominal numbers.
+        secs = [[[ca.SX(float(v)) for v in nominal[k]] for k in self._section_indices(i)]
+                for i in range(robot.n)]
+        curved = [[j for j, sec in enumerate(t.sections) if sec.curvature != (0.0, 0.0)]
+                  for t in robot.tubes]
+        # Runs of curved sections fitted as one: with 'gradient', consecutive sections of
+        # equal nominal precurvature (one curved section cut into pieces) share one vector.
+        runs: list[list[list[int]]] = []
+        for i, tube in enumerate(robot.tubes):
+            runs.append([])
+            for j in curved[i]:
+                if "gradient" in self.groups and runs[i] and runs[i][-1][-1] == j - 1 and \
+                        tube.sections[j].curvature == tube.sections[j - 1].curvature:
+                    runs[i][-1].append(j)
+                else:
+                    runs[i].append([j])
+        if "curvature" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                for run in runs[i]:
+                    j = run[0]
+                    ux, uy = tube.sections[j].curvature
+                    label = f"curvature.{tube.name}.{j + 1}"
+                    if i == 0 and j == curved[0][0] and "base" in self.groups:
+                        mag = math.hypot(ux, uy)
+                        k = new(f"{label}.magnitude", "curvature", "1/m", ("1/m", 1.0), mag)
+                        vx, vy = k * (ux / mag), k * (uy / mag)
+                        self.notes.append(f"the direction of {tube.name}'s curvature (section "
+                                          f"{j + 1}) is held: with the base fitted, a common "
+                                          "rotation of all tubes about z is the base's")
+                    else:
+                        vx = new(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux)
+                        vy = new(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy)
+                    for jj in run:
+                        secs[i][jj][1], secs[i][jj][2] = vx, vy
+        if "gradient" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                run = runs[i][-1] if runs[i] else []
+                if len(run) < 2 or run[-1] != len(tube.sections) - 1:
+                    self.notes.append(f"curvature gradient of {tube.name} not fitted: its "
+                                      "distal curved run is one section (cut it into pieces)")
+                    continue
+                g = new(f"curvature_gradient.{tube.name}", "gradient", "1", ("", 1.0), 0.0)
+                lens = [tube.sections[jj].length for jj in run]
+                total = sum(lens)
+                ends = np.cumsum(lens)
+                for jj, mid in zip(run, ends - np.array(lens) / 2):
+                    factor = 1 + g * (mid / total - 0.5)
+                    secs[i][jj][1] = secs[i][jj][1] * factor
+                    secs[i][jj][2] = secs[i][jj][2] * factor
+        if "stiffness" in self.groups:
+            k1 = robot.tubes[0].sections[0].bending_stiffness
+            for i in range(1, robot.n):
+                tube = robot.tubes[i]
+                ratio0 = tube.sections[0].bending_stiffness / k1
+                r = new(f"stiffness_ratio.{tube.name}", "stiffness", "1", ("", 1.0), ratio0)
+                for sec in secs[i]:
+                    sec[3] = sec[3] * (r / ratio0)
+                    sec[4] = sec[4] * (r / ratio0)
+        if "poisson" in self.groups:
+            ratios = [s.bending_stiffness / s.torsional_stiffness - 1
+                      for t in robot.tubes for s in t.sections]
+            nu = new("poisson_ratio", "poisson", "1", ("", 1.0), float(np.mean(ratios)))
+            for tube_secs in secs:
+                for sec in tube_secs:
+                    sec[4] = sec[3] / (1 + nu)
+        if "offsets" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                if "curvature" in self.groups and curved[i]:
+                    self.notes.append(f"alpha offset of {tube.name} not fitted: it is the "
+                                      "direction of its fitted curvature vector(s)")
+                elif i == 0 and "base" in self.groups:
+                    self.notes.append(f"alpha offset of {tube.name} not fitted: with the base "
+                                      "fitted it is the base's rotation about z")
+                elif curved[i]:
+                    a = new(f"alpha_offset.{tube.name}", "offsets", "rad",
+                            ("deg", 180 / math.pi), 0.0)
+                    c, s = ca.cos(a), ca.sin(a)
+                    for j in curved[i]:
+                        ux, uy = secs[i][j][1], secs[i][j][2]
+                        secs[i][j][1] = c * ux - s * uy
+                        secs[i][j][2] = s * ux + c * uy
+            for i, tube in enumerate(robot.tubes):
+                column = data.beta[:, i]
+                if np.ptp(column) <= 1e-9:
+                    self.notes.append(f"beta offset of {tube.name} not fitted: its beta is "
+                                      f"constant ({column[0]:.6g} m) in the training data, so an "
+                                      "offset is a change of the tube's length")
+                    continue
+                b = new(f"beta_offset.{tube.name}", "offsets", "m", ("mm", 1e3), 0.0)
+                secs[i][0][0] = secs[i][0][0] + b
+        # Distal-end-moving curved lengths: (tube, index of the parameter in x).
+        self._distal_lengths: dict[int, int] = {}
+        if {"lengths", "transitions"} & set(self.groups):
+            only_transitions = "lengths" not in self.groups
+            for i, tube in enumerate(robot.tubes):
+                j = len(tube.sections) - 1
+                if not curved[i] or curved[i][-1] != j:
+                    self.notes.append(f"curved length of {tube.name} not fitted: its distal "
+                                      "section is straight")
+                    continue
+                L0 = tube.sections[j].length
+                straight = j >= 1 and tube.sections[j - 1].curvature == (0.0, 0.0)
+                transition = float(np.max(data.beta[:, i])) + \
+                    sum(sec.length for sec in tube.sections[:j])
+                moves = straight and transition > 1e-12
+                if only_transitions and not moves:
+                    self.notes.append(f"curved length of {tube.name} not fitted (transitions):"
+                                      " its straight/curved transition is not in front of the "
+                                      "base in any training row")
+                    continue
+                lc = new(f"curved_length.{tube.name}", "lengths", "m", ("mm", 1e3), L0)
+                secs[i][j][0] = secs[i][j][0] + (lc - L0)
+                if moves:
+                    secs[i][j - 1][0] = secs[i][j - 1][0] - (lc - L0)
+                    self.notes.append(f"curved length of {tube.name}: its straight section "
+                                      "gives up what the curved one gains (the transition "
+                                      "moves, the tube's length is held)")
+                else:
+                    self._distal_lengths[i] = len(x0) - 1
+                    why = "it has no straight section before it" if not straight else \
+                        (f"its transition lies at or behind the base in every training row "
+                         f"(at most {1e3 * transition:.4g} mm)")
+                    self.notes.append(f"curved length of {tube.name}: {why}, so only the "
+                                      "curved length changes (the tube's distal end moves)")
+        # Telescoping over the training rows: max over rows of d_i - d_{i+1} is
+        # gap[i] + L_i - L_{i+1}.
+        self._gap = [float(np.max(data.beta[:, i] - data.beta[:, i + 1]))
+                     for i in range(robot.n - 1)]
+        self.n_map = len(syms)
+        theta = ca.vertcat(*syms) if syms else ca.SX(0, 1)
+        vec = ca.vertcat(*[v for tube_secs in secs for sec in tube_secs for v in sec])
+        self._map = ca.Function("fit_params", [theta], [vec, ca.jacobian(vec, theta)])
+        # The rest acts on the actuation, the measured point or the loads, not on
+        # Robot.params(): play widths, sensor offset, distributed force come last, each
+        # entry ``(kind, index)`` in ``self.extras``.
+        self.backlash0 = np.zeros(robot.n) if backlash is None else np.array(backlash.alpha)
+        self.play0 = np.zeros(robot.n) if backlash is None else \
+            np.array(backlash.beta_widths)
+        self.delay0 = np.zeros(1) if backlash is None else np.array([backlash.delay])
+        self.sensor0 = np.zeros(3) if sensor is None else np.array(sensor.offset)
+        self.force0 = np.zeros(3) if loads is None else np.array(loads.distributed_force)
+        self.extras: list[tuple[str, int]] = []
+        if "backlash" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                column = np.unwrap(data.alpha[:, i])
+                if np.ptp(column) <= 1e-9:
+                    self.notes.append(f"backlash of {tube.name} not fitted: its alpha is "
+                                      "constant in the training data")
+                    continue
+                self.params.append(FitParameter(f"backlash.{tube.name}", "backlash", "rad",
+                                                ("deg", 180 / math.pi)))
+                x0.append(float(self.backlash0[i]))
+                self.extras.append(("backlash", i))
+        if "play" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                if np.ptp(data.beta[:, i]) <= 1e-9:
+                    self.notes.append(f"translational play of {tube.name} not fitted: its beta "
+                                      "is constant in the training data")
+                    continue
+                self.params.append(FitParameter(f"play.{tube.name}", "play", "m", ("mm", 1e3)))
+                x0.append(float(self.play0[i]))
+                self.extras.append(("play", i))
+        if "delay" in self.groups:
+            if data.history_time is None:
+                raise InputError("--fit", f"delay needs the data's time stamps, and "
+                                          f"'{data.source}' has none (csv format: a 'time' "
+                                          "column, s)")
+            self.params.append(FitParameter("delay", "delay", "s", ("ms", 1e3)))
+            x0.append(float(self.delay0[0]))
+            self.extras.append(("delay", 0))
+        if "sensor" in self.groups and "sensor_axial" in self.groups:
+            raise InputError("--fit", "give sensor (all 3 offset components) or sensor_axial "
+                                      "(the one along the tip tangent), not both")
+        comps = (0, 1, 2) if "sensor" in self.groups else (2,) if "sensor_axial" in \
+            self.groups else ()
+        for c in comps:
+            self.params.append(FitParameter(f"sensor.offset.{'xyz'[c]}", "sensor", "m",
+                                            ("mm", 1e3)))
+            x0.append(float(self.sensor0[c]))
+            self.extras.append(("sensor", c))
+        if "gravity" in self.groups:
+            for c in range(3):
+                self.params.append(FitParameter(f"distributed_force.{'xyz'[c]}", "gravity",
+                                                "N/m", ("N/m", 1.0)))
+                x0.append(float(self.force0[c]))
+                self.extras.append(("gravity", c))
+        self.x0 = np.array(x0, dtype=float)
+        if not self.params:
+            raise InputError("--fit", "nothing to fit")
+
+    def _section_indices(self, i):
+        start = sum(len(t.sections) for t in self.robot0.tubes[:i])
+        return range(start, start + len(self.robot0.tubes[i].sections))
+
+    @property
+    def size(self) -> int:
+        return len(self.params)
+
+    def robot_params(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """(Robot.params() vector, its Jacobian w.r.t. the non-base part of x)."""
+        vec, jac = self._map(np.asarray(x[self.n_base:self.n_base + self.n_map], dtype=float))
+        return np.asarray(vec).ravel(), np.asarray(jac)
+
+    def _extra(self, x, kind, initial):
+        out = initial.copy()
+        start = self.n_base + self.n_map
+        for k, (kk, i) in enumerate(self.extras):
+            if kk == kind:
+                out[i] = x[start + k]
+        return out
+
+    def project(self, x) -> np.ndarray:
+        """``x`` with its bounded entries (the play widths, >= 0) clipped to the bounds."""
+        x = np.array(x, dtype=float)
+        start = self.n_base + self.n_map
+        for k, (kind, _) in enumerate(self.extras):
+            if kind in ("backlash", "play"):
+                x[start + k] = max(x[start + k], 0.0)
+        if self._distal_lengths:
+            x = self._telescope(x)
+        return x
+
+    def _tube_lengths(self, x) -> np.ndarray:
+        vec, _ = self.robot_params(x)
+        vec = vec.reshape(-1, NP)
+        return np.array([vec[list(self._section_indices(i)), 0].sum()
+                         for i in range(self.robot0.n)])
+
+    def _telescope(self, x) -> np.ndarray:
+        """``x`` with the distal-end-moving curved lengths moved (the least, in x) so that
+        no tube ends beyond the next one in any training row."""
+        for _ in range(self.robot0.n):  # a pass per tube pair settles a chain of ties
+            moved = False
+            for i in range(self.robot0.n - 1):
+                L = self._tube_lengths(x)
+                v = self._gap[i] + L[i] - L[i + 1]
+                if v <= 0:
+                    continue
+                own = [k for k in (self._distal_lengths.get(i), self._distal_lengths.get(i + 1))
+                       if k is not None]
+                if not own:
+                    continue  # not ours to fix: the step is rejected as before
+                if len(own) == 2:
+                    x[own[0]] -= v / 2
+                    x[own[1]] += v / 2
+                elif i in self._distal_lengths:
+                    x[own[0]] -= v
+                else:
+                    x[own[0]] += v
+                moved = True
+            if not moved:
+                break
+        return x
+
+    def backlash(self, x) -> Backlash:
+        """The tubes' rotational and translational play at ``x`` (InputError if a width is
+        negative)."""
+        play = self._extra(x, "play", self.play0)
+        return Backlash(tuple(self._extra(x, "backlash", self.backlash0)),
+                        tuple(play) if any(play) or "play" in self.groups else (),
+                        float(self._extra(x, "delay", self.delay0)[0]))
+
+    def sensor(self, x) -> Sensor:
+        return Sensor(tuple(self._extra(x, "sensor", self.sensor0)))
+
+    def loads(self, x) -> Loads:
+        return Loads(distributed_force=tuple(self._extra(x, "gravity", self.force0)))
+
+    def actuation(self, x, data: Dataset) -> Actuated:
+        """The actuation the model sees at the rows of ``data`` at ``x``, with its
+        derivatives."""
+        bl = self.backlash(x)
+        rate = "delay" in self.groups
+        a, da, a_delay = bl.effective_alpha(data, rate)
+        if bl.beta or bl.delay or rate:  # play widths fitted (even at 0), or a delay
+            b, db, b_delay = bl.effective_beta(data, rate)
+        else:
+            b, db, b_delay = data.beta, np.zeros_like(data.beta), None
+        return Actuated(a, da, b, db, a_delay, b_delay)
+
+    def robot(self, x, base_rotation: np.ndarray) -> Robot:
+        """The robot at ``x``; the base rotation is ``exp(x_rot) base_rotation``."""
+        vec, _ = self.robot_params(x)
+        robot = self.robot0.with_params(vec)
+        if self.n_base:
+            rot = rotation_from_vector(x[:3]) @ base_rotation
+            u, _, vt = np.linalg.svd(rot)  # re-orthonormalise
+            rot = u @ vt
+            robot = replace(robot, base=Base(tuple(float(v) for v in x[3:6]),
+                                             tuple(tuple(float(v) for v in r) for r in rot)))
+        return robot
+
+
+class Actuated(NamedTuple):
+    """The effective actuation at the rows of a dataset, (N, n) each."""
+
+    alpha: np.ndarray
+    alpha_width: np.ndarray
+    """d alpha / d backlash width (per tube)."""
+    beta: np.ndarray
+    beta_width: np.ndarray
+    """d beta / d translational play width (per tube)."""
+    alpha_delay: np.ndarray | None
+    """d alpha / d delay (None unless the delay is fitted or non-zero)."""
+    beta_delay: np.ndarray | None
+
+
+# --------------------------------------------------------------------------- calibration
+
+@dataclass(frozen=True, eq=False)
+class CalibrationResult:
+    robot: Robot
+    """The calibrated robot (offsets folded in, see the module docstring)."""
+    parameters: list
+    """Per fitted parameter: dict(name, group, unit, value, initial, std_error, display)."""
+    groups: tuple[str, ...]
+    notes: list
+    train: ValidationResult
+    test: ValidationResult | None
+    history: list
+    """Per accepted LM iteration: dict(iteration, cost, tip_rms, tip_mean, lambda, seconds)."""
+    sigma: float
+    """Residual standard deviation per coordinate (m; of the loss's residual for soft-l1)."""
+    seconds: float
+    fit_rows: int
+    split: str
+    loss: str = "l2"
+    backlash: Backlash | None = None
+    """The fitted (or given) rotational and translational play of the tubes; None without."""
+    sensor: Sensor | None = None
+    """The fitted (or given) sensor offset; None without one."""
+    loads: Loads | None = None
+    """The fitted (or given) distributed force; None without one."""
+
+    def to_dict(self) -> dict:
+        return {"robot": self.robot.name, "groups": list(self.groups), "split": self.split,
+                "fit_rows": self.fit_rows, "loss": self.loss,
+                **_measurement_fields(self.backlash, self.sensor, self.loads),
+                "parameters": self.parameters, "notes": self.notes,
+                "sigma": self.sigma, "train": self.train.summary(),
+                "test": None if self.test is None else self.test.summary(),
+                "iterations": len(self.history) - 1, "history": self.history,
+                "seconds": self.seconds}
+
+
+LOSSES = ("l2", "soft-l1")
+
+
+def _residuals(robot: Robot, data: Dataset, sols, tangent_weight: float,
+               sensor: Sensor | None = None):
+    pred, tang = tips_of(robot, data, sols, sensor)
+    r = [(pred - data.tip).ravel()]
+    if tangent_weight and data.tangent is not None:
+        r.append(tangent_weight * (tang - data.tangent).ravel())
+    return np.concatenate(r)
+
+
+def _robust(r, J, loss: str, scale: float):
+    """The least-squares form of ``loss`` on each 3-vector block of ``r``: 'l2' leaves it;
+    'soft-l1' maps a block e to rho = e (|e|^2 + scale^2)^(-1/4), so that |rho|^2 is about
+    |e| for |e| >> scale (the sum then is the sum of the tip errors, whose mean is what a
+    user reads), with the exact Jacobian of that map."""
+    if loss == "l2":
+        return r, J
+    e = r.reshape(-1, 3)
+    q = np.sum(e ** 2, axis=1) + scale ** 2
+    f = q ** -0.25
+    rho = (e * f[:, None]).ravel()
+    if J is None:
+        return rho, None
+    Jb = J.reshape(e.shape[0], 3, -1)
+    proj = np.einsum("ki,kj->kij", e, e) / (2 * q)[:, None, None]
+    M = (np.eye(3)[None] - proj) * f[:, None, None]
+    return rho, np.einsum("kij,kjp->kip", M, Jb).reshape(J.shape)
+
+
+def point_sensitivity(sol, sensor: Sensor | None):
+    """IFT sensitivities at ``sol`` (base frame, per unit of each graph parameter):
+    (d measured point / d par (3, npar), d tip tangent / d par (3, npar)). The measured
+    point is ``p(L) + R(L) Rz(theta_n(L)) d``; ``R`` moves by a small rotation ``dphi``
+    (``dR = hat(dphi) R``) and the innermost tube's twist by ``dtheta``."""
+    sens = tip_sensitivity(sol)
+    R, rot = sol.R[-1], sens.rotation
+    point = sens.position.copy()
+    if sensor is not None and not sensor.is_zero:
+        d = np.asarray(sensor.offset)
+        theta = sol.twist_tip[sol.robot.n - 1]
+        v = R @ rz(theta) @ d
+        point += -hat(v) @ rot + np.outer(R @ drz(theta) @ d, sens.twist)
+    tangent = np.cross(rot, R[:, 2], axis=0)
+    return point, tangent
+
+
+def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangent_weight: float,
+              loads: Loads, progress: bool, act: Actuated, sensor: Sensor | None = None):
+    """d residual / d x, (3N [+ 3N], p), by IFT/AD sensitivities and the chain rule.
+    ``act``: the effective actuation at ``x`` with its derivatives w.r.t. the play widths
+    and the delay; ``sensor``: the measured point's offset at ``x``."""
+    n = robot.n
+    _, dparams = par.robot_params(x)
+    Rb = np.asarray(robot.base.rotation)
+    N = len(sols)
+    use_t = bool(tangent_weight) and data.tangent is not None
+    Jp = np.zeros((N, 3, par.size))
+    Jt = np.zeros((N, 3, par.size))
+    k0 = 2 * n
+    kl = 2 * n + len(robot.params())  # the loads; the distributed force at kl + 12..15
+    offsets = sensor_points(robot, sols, sensor)
+    start = par.n_base + par.n_map
+    for k, sol in enumerate(tqdm(sols, desc="sensitivities", unit="row", leave=False,
+                                 disable=None if progress else True)):
+        P, T = point_sensitivity(sol, sensor)
+        p_base = sol.p[-1] + np.array([0, 0, data.axial_shift[k]]) + offsets[k]
+        t_base = sol.R[-1][:, 2]
+        if par.n_base:
+            Jp[k, :, 0:3] = -hat(Rb @ p_base)
+            Jp[k, :, 3:6] = np.eye(3)
+            Jt[k, :, 0:3] = -hat(Rb @ t_base)
+        if dparams.shape[1]:
+            cols = slice(par.n_base, start)
+            Jp[k, :, cols] = Rb @ P[:, k0:k0 + dparams.shape[0]] @ dparams
+            Jt[k, :, cols] = Rb @ T[:, k0:k0 + dparams.shape[0]] @ dparams
+        frame = sol.R[-1] @ rz(sol.twist_tip[n - 1])
+        for c, (kind, i) in enumerate(par.extras):
+            col = start + c
+            if kind == "backlash":  # d tip / d alpha_i * d alpha_i / d width_i
+                Jp[k, :, col] = Rb @ P[:, i] * act.alpha_width[k, i]
+                Jt[k, :, col] = Rb @ T[:, i] * act.alpha_width[k, i]
+            elif kind == "play":  # d tip / d beta_i * d beta_i / d width_i
+                Jp[k, :, col] = Rb @ P[:, n + i] * act.beta_width[k, i]
+                Jt[k, :, col] = Rb @ T[:, n + i] * act.beta_width[k, i]
+            elif kind == "delay":  # sum over tubes of d tip / d (alpha, beta) * d . / d delay
+                rate = np.concatenate([act.alpha_delay[k], act.beta_delay[k]])
+                Jp[k, :, col] = Rb @ P[:, :2 * n] @ rate
+                Jt[k, :, col] = Rb @ T[:, :2 * n] @ rate
+            elif kind == "sensor":
+                Jp[k, :, col] = Rb @ frame[:, i]
+            elif kind == "gravity":
+                Jp[k, :, col] = Rb @ P[:, kl + 12 + i]
+                Jt[k, :, col] = Rb @ T[:, kl + 12 + i]
+    J = [Jp.reshape(3 * N, -1)]
+    if use_t:
+        J.append(tangent_weight * Jt.reshape(3 * N, -1))
+    return np.vstack(J)
+
+
+def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = None,
+              model: str = "multi", method="shooting", tangent_weight: float = 0.0,
+              loss: str = "l2", loss_scale: float = 1e-3, backlash: Backlash | None = None,
+              sensor: Sensor | None = None, loads: Loads | None = None, max_iter: int = 30, tol: float = 1e-6, progress: bool = True, log=None,
+              name: str | None = None, split: str = "") -> CalibrationResult:
+    """Fit ``groups`` of ``robot`` to the measured tips of ``train`` (Levenberg-Marquardt,
+    AD sensitivities); validate the result on ``train`` and ``test``.
+
+    ``tangent_weight`` (m per rad) adds the tip tangents to the residual. ``loss``: 'l2'
+    (least squares of the tip position errors) or 'soft-l1' (about the sum of the tip errors,
+    less pulled by the rows no quasistatic model reproduces; ``loss_scale``, m, is where
+    it turns from quadratic to linear). ``backlash``: the tubes' rotational play to start
+    from (fitted with the groups 'backlash' and 'play', else held); ``sensor``, ``loads``:
+    the sensor offset and distributed force to start from (fitted with 'sensor' or
+    'sensor_axial', and 'gravity', else held). ``log`` takes one line of progress
+    text (default: stderr when ``progress``).
+    """
+    t_start = time.perf_counter()
+    groups = parse_fit(groups)
+    if log is None:
+        log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 0:
+        raise InputError("--max-iter", f"must be an integer >= 0, got {max_iter!r}")
+    if not (isinstance(tangent_weight, (int, float)) and math.isfinite(tangent_weight)
+            and tangent_weight >= 0):
+        raise InputError("--tangent-weight", f"must be a number >= 0, got {tangent_weight!r}")
+    if loss not in LOSSES:
+        raise InputError("--loss", f"unknown loss '{loss}'; allowed: {', '.join(LOSSES)}")
+    if not (isinstance(loss_scale, (int, float)) and loss_scale > 0):
+        raise InputError("--loss-scale", f"must be a number > 0 (m), got {loss_scale!r}")
+    if len(train) == 0:
+        raise InputError("--data", "no training configurations")
+    par = Parametrisation(robot, groups, train, backlash, sensor, loads)
+    x = par.x0.copy()
+    base_rot = np.asarray(robot.base.rotation, dtype=float)
+    current = par.robot(x, base_rot)
+    act = par.actuation(x, train)
+    sols = solve_rows(current, train, alpha=act.alpha, beta=act.beta, loads=par.loads(x),
+                      model=model, method=method, progress=progress, desc="initial solves")
+    ok = np.array([s.converged for s in sols])
+    fit_data = train
+    if not ok.all():
+        log(f"dropping {int((~ok).sum())} training rows whose solve failed at the start "
+            f"(lines {', '.join(str(v) for v in train.lines[~ok][:10])})")
+        fit_data = train.subset(ok)
+        sols = [s for s, o in zip(sols, ok) if o]
+    N = len(fit_data)
+    if 3 * N <= par.size:
+        raise InputError("--data", f"{N} configurations cannot determine {par.size} parameters")
+
+    def objective(rob, sol_list, with_jacobian, xv):
+        r = _residuals(rob, fit_data, sol_list, tangent_weight, par.sensor(xv))
+        J = None
+        if with_jacobian:
+            J = _jacobian(par, xv, rob, fit_data, sol_list, tangent_weight, par.loads(xv),
+                          progress, par.actuation(xv, fit_data), par.sensor(xv))
+        rho, Jrho = _robust(r, J, loss, loss_scale)
+        return r, rho, Jrho
+
+    r, rho, J = objective(current, sols, True, x)
+    cost = float(rho @ rho)
+    m = rho.size
+    history = [{"iteration": 0, "cost": cost, "tip_rms": _tip_rms(r, N),
+                "tip_mean": _tip_mean(r, N), "lambda": None,
+                "seconds": time.perf_counter() - t_start}]
+    log(f"calibrate: {par.size} parameters, {N} configurations, loss {loss}; initial tip "
+        f"error mean {1e3 * _tip_mean(r, N):.3f} mm, RMS {1e3 * _tip_rms(r, N):.3f} mm")
+    lam = 1e-3
+    for it in range(1, max_iter + 1):
+        A = J.T @ J
+        g = J.T @ rho
+        D = np.diag(np.maximum(np.diag(A), 1e-12 * max(float(np.max(np.diag(A))), 1e-300)))
+        accepted = False
+        while lam < 1e10:
+            try:
+                step = -np.linalg.solve(A + lam * D, g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            x_new = par.project(x + step)  # backlash widths stay >= 0
+            step = x_new - x
+            predicted = -(2 * g @ step + step @ A @ step)
+            try:
+                trial = par.robot(x_new, base_rot)
+                act = par.actuation(x_new, fit_data)
+                trial_sols = solve_rows(trial, fit_data, alpha=act.alpha, beta=act.beta,
+                                        loads=par.loads(x_new), model=model, method=method,
+                                        guesses=sols, progress=progress,
+                                        desc=f"iteration {it}")
+                good = all(s.converged for s in trial_sols)
+            except InputError:
+                good = False  # e.g. a step that breaks the tubes' telescoping
+            if good:
+                r_new, rho_new, _ = objective(trial, trial_sols, False, x_new)
+                cost_new = float(rho_new @ rho_new)
+                if cost_new < cost:
+                    accepted = True
+                    break
+            lam *= 4
+        if not accepted:
+            log(f"iteration {it}: no decrease (lambda {lam:.1e}); stopping")
+            break
+        rel = (cost - cost_new) / cost
+        ratio = (cost - cost_new) / predicted if predicted > 0 else 0.0
+        if par.n_base:  # re-anchor the base rotation: its increment is 0 at the iterate
+            base_rot = np.asarray(trial.base.rotation)
+            x_new = x_new.copy()
+            x_new[:3] = 0
+        x, current, sols, cost = x_new, trial, trial_sols, cost_new
+        lam = max(lam / (3 if ratio > 0.25 else 1), 1e-9)
+        small = np.max(np.abs(step) / np.maximum(np.abs(x), 1e-3)) < 1e-3
+        done = rel < tol or small  # the cost or the parameters stopped moving
+        r, rho, J = objective(current, sols, True, x)
+        history.append({"iteration": it, "cost": cost, "tip_rms": _tip_rms(r, N),
+                        "tip_mean": _tip_mean(r, N), "lambda": lam,
+                        "seconds": time.perf_counter() - t_start})
+        log(f"iteration {it}: tip error mean {1e3 * _tip_mean(r, N):.4f} mm, RMS "
+            f"{1e3 * _tip_rms(r, N):.4f} mm; relative decrease {rel:.2e}, lambda {lam:.1e}")
+        if done:
+            break
+    dof = max(m - par.size, 1)
+    sigma2 = cost / dof
+    cov = sigma2 * np.linalg.pinv(J.T @ J)
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    final = current if name is None else replace(current, name=name)
+    parameters = []
+    rv_final = rotation_vector(final.base.rotation)
+    rv_initial = rotation_vector(robot.base.rotation)
+    for k, p in enumerate(par.params):
+        value, initial = float(x[k]), float(par.x0[k])
+        if p.name.startswith("base.rotation"):
+            c = "xyz".index(p.name[-1])
+            value, initial = float(rv_final[c]), float(rv_initial[c])
+        parameters.append({"name": p.name, "group": p.group, "unit": p.unit, "value": value,
+                           "initial": initial, "std_error": float(se[k]),
+                           "display_unit": p.display[0], "display_factor": p.display[1]})
+    log("validating the calibrated robot (time order, warm-started)")
+    final_backlash = par.backlash(x) if {"backlash", "play", "delay"} & set(groups) or \
+        backlash is not None else None
+    final_sensor = par.sensor(x) if {"sensor", "sensor_axial"} & set(groups) or \
+        sensor is not None else None
+    final_loads = par.loads(x) if "gravity" in groups or loads is not None else None
+    extra = dict(backlash=final_backlash, sensor=final_sensor, loads=final_loads)
+    train_val = validate(final, train, **extra, model=model, method=method,
+                         progress=progress, desc="train")
+    test_val = None
+    if test is not None and len(test):
+        last = next((s for s in reversed(train_val.solutions) if s.converged), None)
+        test_val = validate(final, test, **extra, model=model, method=method,
+                            first_guess=last,
+                            progress=progress, desc="held-out")
+    return CalibrationResult(final, parameters, groups, par.notes, train_val, test_val, history,
+                             math.sqrt(sigma2), time.perf_counter() - t_start, N, split,
+                             loss, final_backlash, final_sensor, final_loads)
+
+
+def _tip_mean(r, N):
+    return float(np.mean(np.linalg.norm(r[:3 * N].reshape(-1, 3), axis=1)))
+
+
+def _tip_rms(r, N):
+    return math.sqrt(float(np.mean(r[:3 * N] ** 2)) * 3)
+
+
+def format_parameters(parameters) -> list[str]:
+    """Human-readable lines: name, value +- standard error (display units), initial."""
+    lines = []
+    for p in parameters:
+        f = p["display_factor"]
+        unit = p["display_unit"]
+        lines.append(f"  {p['name']:<34} {p['value'] * f:12.5g} +- {p['std_error'] * f:<10.3g}"
+                     f"{unit:<4} (initial {p['initial'] * f:.5g})")
+    return lines

@@ -1,0 +1,238 @@
+"""Measured robot data: readers into one typed `Dataset` (SI units, MODEL.md conventions).
+
+Two formats:
+
+``ha-dupont``
+    The whitespace-separated file of Ha & Dupont (``shared/data/ha_dupont/README.md``):
+    19 columns per row, time stamp (s), ``alpha_1..3`` (rad), ``t_1..3`` (mm),
+    tip ``x, y, z`` (mm), the tracker's sensor axes X, Y, Z (9 values). Mapped as
+    ``beta_i = (t_i - t_1) / 1000`` m, measured tip in m, measured tip tangent
+    ``= -X`` (normalised), and the model tip in the data frame is
+    ``p(L) + (0, 0, t_1)``: the base plane moves with the outer tube's translation
+    (`Dataset.axial_shift`, m, along the robot's base z axis).
+
+``csv``
+    A comma-separated file with a header row naming the columns
+    ``alpha_1..alpha_n`` (rad), ``beta_1..beta_n`` (m, <= 0), ``x, y, z`` (m, the
+    measured tip in the output frame) and, optionally, ``tx, ty, tz`` (the measured tip
+    tangent; normalised on reading). ``n`` is the number of ``alpha_*`` columns; other
+    columns (e.g. ``time``) are ignored. Blank lines and lines starting with ``#`` are
+    skipped.
+
+Any malformed row (a non-numeric or non-finite value, the wrong number of columns)
+raises `InputError` naming the file, its line number and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..description.errors import InputError
+
+FORMATS = ("ha-dupont", "csv")
+
+#: Column map of the ha-dupont format (README of the data set).
+HA_DUPONT_COLUMNS = (
+    ["time (s)"] + [f"alpha_{i} (rad)" for i in (1, 2, 3)] + [f"t_{i} (mm)" for i in (1, 2, 3)]
+    + [f"{c} (mm)" for c in "xyz"] + [f"sensor {a}{c}" for a in "XYZ" for c in "xyz"])
+
+
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """Configurations with measured tips, in file (time) order. SI units."""
+
+    alpha: np.ndarray
+    """(N, n) tube rotations, rad."""
+    beta: np.ndarray
+    """(N, n) tube translations, m (MODEL.md: <= 0)."""
+    tip: np.ndarray
+    """(N, 3) measured tip position, m, in the measurement frame."""
+    tangent: np.ndarray | None
+    """(N, 3) measured unit tip tangent, or None when the file has none."""
+    rows: np.ndarray
+    """(N,) 0-based index of each configuration among the file's data rows."""
+    lines: np.ndarray
+    """(N,) 1-based line number of each configuration in the file (for messages)."""
+    axial_shift: np.ndarray = field(default=None)
+    """(N,) shift (m) of the base plane along the robot's base z axis (ha-dupont: t_1)."""
+    source: str = ""
+    format: str = "csv"
+    history_alpha: np.ndarray = field(default=None, repr=False)
+    """(rows of the file, n) alpha of every data row of the file, in time order: the
+    actuation history that `rows` index into (hysteresis models need all of it, also when
+    this dataset is a subsample)."""
+    history_beta: np.ndarray = field(default=None, repr=False)
+    """(rows of the file, n) beta of every data row of the file, in time order (as
+    ``history_alpha``)."""
+    history_time: np.ndarray | None = field(default=None, repr=False)
+    """(rows of the file,) time stamp (s) of every data row of the file, or None when the
+    file has none."""
+
+    def __post_init__(self):
+        if self.axial_shift is None:
+            object.__setattr__(self, "axial_shift", np.zeros(len(self.rows)))
+        if self.history_alpha is None:
+            full = np.full((int(self.rows.max()) + 1 if len(self.rows) else 0, self.alpha.shape[1]),
+                           np.nan)
+            full[self.rows] = self.alpha
+            object.__setattr__(self, "history_alpha", full)
+        if self.history_beta is None:
+            full = np.full((int(self.rows.max()) + 1 if len(self.rows) else 0, self.beta.shape[1]),
+                           np.nan)
+            full[self.rows] = self.beta
+            object.__setattr__(self, "history_beta", full)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    @property
+    def n(self) -> int:
+        return self.alpha.shape[1]
+
+    def subset(self, index) -> "Dataset":
+        """The configurations ``index`` (an index array, slice or boolean mask), in order."""
+        index = np.arange(len(self))[index]
+        return replace(self, alpha=self.alpha[index], beta=self.beta[index], tip=self.tip[index],
+                       tangent=None if self.tangent is None else self.tangent[index],
+                       rows=self.rows[index], lines=self.lines[index],
+                       axial_shift=self.axial_shift[index])
+
+    def every(self, k: int) -> "Dataset":
+        """Every ``k``-th configuration (time order kept)."""
+        if not isinstance(k, (int, np.integer)) or k < 1:
+            raise InputError("--every", f"must be an integer >= 1, got {k!r}")
+        return self.subset(slice(None, None, int(k)))
+
+    def split(self, train_fraction: float = 0.7) -> tuple["Dataset", "Dataset"]:
+        """Contiguous time split: the first ``train_fraction`` of the rows, and the rest."""
+        if not (isinstance(train_fraction, (int, float)) and 0 < train_fraction < 1):
+            raise InputError("--train-fraction", f"must be in (0, 1), got {train_fraction!r}")
+        cut = int(round(train_fraction * len(self)))
+        cut = min(max(cut, 1), len(self) - 1)
+        return self.subset(slice(0, cut)), self.subset(slice(cut, None))
+
+
+def load_dataset(path: str | Path, fmt: str = "csv", *, option: str = "--data") -> Dataset:
+    """Read measured data in format ``fmt`` ('ha-dupont' or 'csv')."""
+    path = Path(path)
+    if fmt not in FORMATS:
+        raise InputError("--format", f"unknown format '{fmt}'; allowed: {', '.join(FORMATS)}")
+    if not path.is_file():
+        raise InputError(option, f"no such file '{path}'")
+    text = path.read_text()
+    data = read_ha_dupont(text, str(path)) if fmt == "ha-dupont" else read_csv(text, str(path))
+    if len(data) == 0:
+        raise InputError(option, f"'{path}' holds no data rows")
+    return data
+
+
+def _cell(value: str, where: str) -> float:
+    try:
+        out = float(value)
+    except ValueError:
+        raise InputError(where, f"not a number: {value!r}") from None
+    if not math.isfinite(out):
+        raise InputError(where, f"must be finite, got {value!r}")
+    return out
+
+
+def read_ha_dupont(text: str, source: str = "<text>") -> Dataset:
+    """Parse the ha-dupont format (see the module docstring)."""
+    ncol = len(HA_DUPONT_COLUMNS)
+    values, lines = [], []
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        cells = stripped.split()
+        if len(cells) != ncol:
+            raise InputError(f"{source} line {number}",
+                             f"expected {ncol} whitespace-separated columns (time, alpha_1..3, "
+                             f"t_1..3, x, y, z, sensor X, Y, Z axes), got {len(cells)}")
+        values.append([_cell(c, f"{source} line {number} column {j} ({HA_DUPONT_COLUMNS[j]})")
+                       for j, c in enumerate(cells)])
+        lines.append(number)
+    arr = np.array(values, dtype=float).reshape(-1, ncol)
+    t = arr[:, 4:7] / 1000.0
+    beta = t - t[:, :1]
+    sensor_x = arr[:, 10:13]
+    norm = np.linalg.norm(sensor_x, axis=1, keepdims=True)
+    for k in np.flatnonzero(norm.ravel() == 0):
+        raise InputError(f"{source} line {lines[k]} columns 10-12 (sensor X)", "zero vector")
+    return Dataset(alpha=arr[:, 1:4], beta=beta, tip=arr[:, 7:10] / 1000.0,
+                   tangent=-sensor_x / norm, rows=np.arange(len(lines)), lines=np.array(lines),
+                   axial_shift=t[:, 0].copy(), source=source, format="ha-dupont",
+                   history_time=arr[:, 0].copy())
+
+
+def read_csv(text: str, source: str = "<text>") -> Dataset:
+    """Parse the generic CSV format (see the module docstring)."""
+    numbered = [(k, ln) for k, ln in enumerate(text.splitlines(), start=1)
+                if ln.strip() and not ln.lstrip().startswith("#")]
+    if not numbered:
+        raise InputError(source, "empty file: needs a header row alpha_1..n, beta_1..n, x, y, z")
+    header_line, header_text = numbered[0]
+    header = [h.strip() for h in next(csv.reader([header_text]))]
+    n = 0
+    while f"alpha_{n + 1}" in header:
+        n += 1
+    if n == 0:
+        raise InputError(f"{source} line {header_line}",
+                         "the header names no alpha_1 column (needs alpha_1..n, beta_1..n, "
+                         "x, y, z)")
+    needed = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
+        + ["x", "y", "z"]
+    missing = [c for c in needed if c not in header]
+    if missing:
+        raise InputError(f"{source} line {header_line}", f"missing columns {', '.join(missing)}")
+    tangent_cols = ["tx", "ty", "tz"]
+    has_tangent = any(c in header for c in tangent_cols)
+    if has_tangent and not all(c in header for c in tangent_cols):
+        raise InputError(f"{source} line {header_line}", "give all of tx, ty, tz or none")
+    wanted = needed + (tangent_cols if has_tangent else []) + \
+        (["time"] if "time" in header else [])
+    index = {c: header.index(c) for c in wanted}
+    values, lines = [], []
+    for number, line in numbered[1:]:
+        cells = next(csv.reader([line]))
+        if len(cells) != len(header):
+            raise InputError(f"{source} line {number}",
+                             f"expected {len(header)} comma-separated columns (as the header), "
+                             f"got {len(cells)}")
+        values.append([_cell(cells[index[c]].strip(), f"{source} line {number} column '{c}'")
+                       for c in wanted])
+        lines.append(number)
+    arr = np.array(values, dtype=float).reshape(-1, len(wanted))
+    tangent = None
+    if has_tangent:
+        tangent = arr[:, 2 * n + 3:2 * n + 6]
+        norm = np.linalg.norm(tangent, axis=1, keepdims=True)
+        for k in np.flatnonzero(norm.ravel() == 0):
+            raise InputError(f"{source} line {lines[k]} columns 'tx, ty, tz'", "zero vector")
+        tangent = tangent / norm
+    times = arr[:, -1].copy() if "time" in header else None
+    return Dataset(alpha=arr[:, :n], beta=arr[:, n:2 * n], tip=arr[:, 2 * n:2 * n + 3],
+                   tangent=tangent, rows=np.arange(len(lines)), lines=np.array(lines),
+                   source=source, format="csv", history_time=times)
+
+
+def write_csv(data: Dataset, path: str | Path) -> None:
+    """Write ``data`` in the generic CSV format (the model's base frame is not involved)."""
+    n = data.n
+    header = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
+        + ["x", "y", "z"] + (["tx", "ty", "tz"] if data.tangent is not None else []) \
+        + (["time"] if data.history_time is not None else [])
+    lines = [",".join(header)]
+    for k in range(len(data)):
+        vals = list(data.alpha[k]) + list(data.beta[k]) + list(data.tip[k])
+        if data.tangent is not None:
+            vals += list(data.tangent[k])
+        if data.history_time is not None:
+            vals.append(data.history_time[data.rows[k]])
+        lines.append(",".join(f"{v:.12g}" for v in vals))
+    Path(path).write_text("\n".join(lines) + "\n")

@@ -1,0 +1,152 @@
+"""`ctr ik` and `ctr plan`: inverse kinematics and force-constrained planning."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from ..description.errors import InputError
+from ..description.robot_file import load_robot
+from ..discretisation.strategies import METHODS
+from ..io.batch_files import number, read_rows, run_batch
+from ..model.mechanics import MODELS
+from ..tasks.ik import inverse_kinematics
+from .main import (
+    EXIT_NOT_CONVERGED,
+    EXIT_OK,
+    add_load_options,
+    floats,
+    loads_from_args,
+    print_json,
+)
+
+
+def register(sub):
+    p = sub.add_parser("ik", help="inverse kinematics under load",
+                       description="Find q = (alpha, beta) that puts the tip at a target under "
+                                   "the given loads. Among redundant solutions: closest to q0.")
+    p.add_argument("robot", metavar="ROBOT")
+    p.add_argument("--target", metavar="X,Y,Z", help="tip target, m")
+    p.add_argument("--direction", metavar="DX,DY,DZ", help="tip tangent target (unit vector)")
+    _common(p)
+    p.add_argument("--batch", metavar="TARGETS.csv", help="columns x,y,z (optional dx,dy,dz)")
+    p.add_argument("--out", metavar="OUT.csv")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
+    p.set_defaults(run=run_ik)
+
+    p = sub.add_parser("plan", help="tip-force constrained planning along surface waypoints",
+                       description="At every waypoint the tip touches the surface, which pushes "
+                                   "along NORMAL with a force in [FMIN, FMAX] N (a decision "
+                                   "variable); one NLP keeps consecutive actuations close.")
+    p.add_argument("robot", metavar="ROBOT")
+    p.add_argument("--waypoints", metavar="WP.csv", required=True, help="columns x,y,z (m)")
+    p.add_argument("--normal", metavar="NX,NY,NZ", required=True,
+                   help="unit surface normal, from the surface toward the robot")
+    p.add_argument("--force-min", type=float, required=True, metavar="FMIN")
+    p.add_argument("--force-max", type=float, required=True, metavar="FMAX")
+    _common(p)
+    p.add_argument("--plot", metavar="FILE.png", help="the robot at each waypoint with its force")
+    p.set_defaults(run=run_plan)
+
+
+def _common(p):
+    add_load_options(p)
+    p.add_argument("--q0", metavar="A1,..,An,B1,..,Bn", help="start / reference actuation")
+    p.add_argument("--beta-min", metavar="B1,..,Bn", help="lower bounds on beta, m")
+    p.add_argument("--beta-max", metavar="B1,..,Bn", help="upper bounds on beta, m")
+    p.add_argument("--model", default="multi", choices=list(MODELS))
+    p.add_argument("--method", default="shooting", choices=list(METHODS))
+    p.add_argument("--json", action="store_true")
+
+
+def _options(robot, args):
+    q0 = floats(args.q0, "--q0", 2 * robot.n)
+    return dict(q0=None if q0 is None else (q0[:robot.n], q0[robot.n:]),
+                beta_min=floats(args.beta_min, "--beta-min", robot.n),
+                beta_max=floats(args.beta_max, "--beta-max", robot.n),
+                model=args.model, method=args.method)
+
+
+def run_ik(args) -> int:
+    robot = load_robot(args.robot)
+    loads = loads_from_args(args)
+    options = _options(robot, args)
+    if args.batch:
+        if not args.out:
+            raise InputError("--out", "a batch needs --out OUT.csv")
+        return _ik_batch(robot, loads, options, args)
+    if args.target is None:
+        raise InputError("--target", "give --target=X,Y,Z or --batch TARGETS.csv --out OUT.csv")
+    res = inverse_kinematics(robot, floats(args.target, "--target", 3),
+                             direction=floats(args.direction, "--direction", 3), loads=loads,
+                             **options)
+    if args.json:
+        print_json(res.to_dict())
+    else:
+        state = "reached" if res.converged else "NOT reached"
+        print(f"target {state}: error {res.error:.3g} m after {res.starts} start(s), "
+              f"{res.seconds:.2f} s")
+        print("alpha " + " ".join(f"{v:.6f}" for v in res.alpha) + " rad")
+        print("beta  " + " ".join(f"{v:.6f}" for v in res.beta) + " m")
+        print("tip   " + " ".join(f"{v:.6f}" for v in res.tip_position) + " m")
+    if not res.converged:
+        print(f"not converged: {res.message}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK
+
+
+def _ik_batch(robot, loads, options, args) -> int:
+    header, rows = read_rows(args.batch)
+    missing = [c for c in ("x", "y", "z") if c not in header]
+    if missing:
+        raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)}")
+    n = robot.n
+    q_cols = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
+    fields = header + [c for c in q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "converged",
+                                            "error"] if c not in header]
+
+    def evaluate(row, previous):
+        target = [number(row, c) for c in ("x", "y", "z")]
+        direction = None
+        if all(c in row and str(row[c]).strip() for c in ("dx", "dy", "dz")):
+            direction = [number(row, c) for c in ("dx", "dy", "dz")]
+        opts = dict(options)
+        if previous is not None:
+            opts["q0"] = previous  # warm start from the previous row
+        res = inverse_kinematics(robot, target, direction=direction, loads=loads, **opts)
+        out = {**row, **dict(zip(q_cols, (f"{v:.12g}" for v in np.r_[res.alpha, res.beta]))),
+               **dict(zip(("tip_x", "tip_y", "tip_z"), (f"{v:.12g}" for v in res.tip_position))),
+               "error_m": f"{res.error:.3g}", "converged": res.converged, "error": res.message}
+        return out, (res.alpha, res.beta) if res.converged else previous
+
+    counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="ik")
+    print(f"{counts['converged']} reached, {counts['failed']} failed, {counts['skipped']} "
+          f"already done; wrote {args.out}", file=sys.stderr)
+    return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED
+
+
+def run_plan(args) -> int:
+    from ..tasks.plan import plan
+    robot = load_robot(args.robot)
+    loads = loads_from_args(args)
+    header, rows = read_rows(args.waypoints)
+    if any(c not in header for c in ("x", "y", "z")):
+        raise InputError("--waypoints", f"'{args.waypoints}' needs columns x,y,z")
+    waypoints = np.array([[number(r, c) for c in ("x", "y", "z")] for r in rows])
+    opts = _options(robot, args)
+    res = plan(robot, waypoints, floats(args.normal, "--normal", 3), args.force_min,
+               args.force_max, loads=loads, **opts)
+    if args.plot and res.converged:
+        from ..io.robot_figures import plot_plan
+        plot_plan(res, args.plot, loads)
+    if args.json:
+        print_json(res.to_dict())
+    else:
+        for k, (a, b, f, e) in enumerate(zip(res.alpha, res.beta, res.forces, res.errors), 1):
+            print(f"waypoint {k}: force {f:.4f} N, error {e:.2e} m, alpha "
+                  + " ".join(f"{v:.4f}" for v in a) + ", beta " + " ".join(f"{v:.4f}" for v in b))
+    if not res.converged:
+        print(f"not converged: {res.message}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK

@@ -1,0 +1,155 @@
+"""The `ctr` command line.
+
+Exit codes: 0 success; 1 a solve did not converge (or, in a batch, some rows
+failed: every row is still written); 2 bad input (the message names the field);
+3 an internal error (set CTR_DEBUG=1 for the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import warnings
+
+import numpy as np
+
+from ..description.errors import ConvergenceError, InputError
+from ..description.loads import Loads, PointForce
+
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with errors that name the option and exit with code 2 (no traceback)."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_INPUT, f"error: {message}\n")
+
+
+def floats(text: str | None, option: str, size: int | None = None) -> np.ndarray | None:
+    """Parse 'A,B,C' for ``option``; InputError naming the option otherwise."""
+    if text is None:
+        return None
+    try:
+        values = np.array([float(v) for v in text.split(",")], dtype=float)
+    except ValueError:
+        raise InputError(option, f"must be comma-separated numbers, got '{text}' "
+                                 f"(write negative values as {option}=-0.01,-0.02)") from None
+    if not np.all(np.isfinite(values)):
+        raise InputError(option, f"must be finite numbers, got '{text}'")
+    if size is not None and values.size != size:
+        raise InputError(option, f"needs {size} comma-separated values, got {values.size}")
+    return values
+
+
+def add_load_options(p: argparse.ArgumentParser):
+    p.add_argument("--tip-force", metavar="FX,FY,FZ", help="tip force, N (base frame)")
+    p.add_argument("--tip-moment", metavar="MX,MY,MZ", help="tip moment, N m (base frame)")
+    p.add_argument("--tip-frame", action="store_true",
+                   help="read --tip-force/--tip-moment in the tip frame R(L)")
+    p.add_argument("--distributed-force", metavar="FX,FY,FZ", help="force per length, N/m")
+    p.add_argument("--distributed-moment", metavar="MX,MY,MZ", help="moment per length, N m/m")
+    p.add_argument("--point-force", metavar="S,FX,FY,FZ", action="append", default=[],
+                   help="force (N) at arc length S (m); repeatable")
+
+
+def loads_from_args(args) -> Loads:
+    vec = lambda name, opt: floats(getattr(args, name), opt, 3)  # noqa: E731
+    zero = (0.0, 0.0, 0.0)
+    points = []
+    for text in args.point_force:
+        v = floats(text, "--point-force", 4)
+        points.append(PointForce(float(v[0]), tuple(v[1:])))
+    return Loads(
+        tip_force=_or(vec("tip_force", "--tip-force"), zero),
+        tip_moment=_or(vec("tip_moment", "--tip-moment"), zero),
+        distributed_force=_or(vec("distributed_force", "--distributed-force"), zero),
+        distributed_moment=_or(vec("distributed_moment", "--distributed-moment"), zero),
+        point_forces=tuple(points), tip_frame=args.tip_frame)
+
+
+def _or(value, default):
+    return default if value is None else tuple(value)
+
+
+def print_json(obj):
+    print(json.dumps(obj, indent=2, default=_json_default))
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    raise TypeError(type(o).__name__)
+
+
+#: Each command's module (its `register` adds the subparser).
+COMMANDS = {"solve": "solve", "ik": "ik", "plan": "ik", "snap": "snap",
+            "validate": "validate", "calibrate": "validate", "design": "design",
+            "sweep": "design"}
+
+
+def build_parser(command: str | None = None) -> Parser:
+    """The parser; for a known ``command`` only its module is imported (a short batch
+    should not pay for importing every command)."""
+    from importlib import import_module
+    parser = Parser(prog="ctr", description="Concentric tube robot mechanics (ctr_casadi).")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    names = [COMMANDS[command]] if command in COMMANDS else dict.fromkeys(COMMANDS.values())
+    for name in names:
+        import_module(f".{name}", __package__).register(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    saved = warnings.showwarning
+    warnings.showwarning = lambda msg, cat, *a, **k: print(f"warning: {msg}", file=sys.stderr)
+    try:
+        return _run(argv)
+    finally:
+        warnings.showwarning = saved
+
+
+def _run(argv) -> int:
+    try:
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = build_parser(argv[0] if argv else None).parse_args(argv)
+    except SystemExit as exc:  # argparse: usage errors exit 2, --help exits 0
+        return int(exc.code or 0)
+    try:
+        return int(args.run(args) or EXIT_OK)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except ConvergenceError as exc:
+        print(f"not converged: {exc}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    except KeyboardInterrupt:
+        print("interrupted: finished rows are on disk (use --resume)", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # the reader of stdout has gone (e.g. `| head`): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+        return EXIT_OK
+    except Exception as exc:  # an internal error, not the user's: short message, no traceback
+        if os.environ.get("CTR_DEBUG"):
+            raise
+        print(f"internal error: {type(exc).__name__}: {exc} (set CTR_DEBUG=1 for the traceback)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def entry():
+    """The `ctr` console script: `main`, then the compiled numerics of what ran on the VM
+    are built in the background for the next run (`compiled.compile_in_background`)."""
+    code = main()
+    from ..backend import compiled
+    compiled.compile_in_background()
+    # Everything is written and closed: skip the interpreter's teardown (~30 ms of
+    # freeing CasADi and numpy objects, a tenth of a short batch's run).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -1,0 +1,55 @@
+"""`ctr snap`: the snap map of rotating one tube a full turn."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..description.errors import InputError
+from ..description.robot_file import load_robot
+from ..model.mechanics import MODELS
+from .main import EXIT_OK, add_load_options, floats, loads_from_args, print_json
+
+
+def register(sub):
+    p = sub.add_parser("snap", help="snap map: tip twist vs base twist over a full turn",
+                       description="Rotate one tube (default: the innermost) a full turn "
+                                   "relative to the others, up and down, and report where the "
+                                   "robot snaps (hysteresis) and the unstable branches.")
+    p.add_argument("robot", metavar="ROBOT")
+    p.add_argument("--beta", metavar="B1,..,Bn", required=True, help="tube translations, m")
+    p.add_argument("--alpha", metavar="A1,..,An", help="rotations at the start (default 0)")
+    p.add_argument("--tube", type=int, metavar="K", help="tube to rotate, 1-based")
+    add_load_options(p)
+    p.add_argument("--model", default="multi", choices=list(MODELS))
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="FILE.png", help="tip twist vs base twist (paper Fig. 7 "
+                                                      "style), unstable branches dashed")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from ..analysis.snap import plot_snap_map, snap_map
+    robot = load_robot(args.robot)
+    tube = None
+    if args.tube is not None:
+        if not 2 <= args.tube <= robot.n:
+            raise InputError("--tube", f"must be 2..{robot.n} (tube 1 is the reference)")
+        tube = args.tube - 1
+    snap = snap_map(robot, floats(args.beta, "--beta", robot.n),
+                    alpha=floats(args.alpha, "--alpha", robot.n), tube=tube,
+                    loads=loads_from_args(args), model=args.model)
+    if args.plot:
+        plot_snap_map(snap, args.plot)
+    if args.json:
+        print_json(snap.to_dict())
+    else:
+        d = snap.to_dict()
+        print("snap-free" if d["snap_free"] else
+              f"snaps: sweeping up at {', '.join(f'{v:.1f}' for v in d['snaps_up_deg'])} deg, "
+              f"down at {', '.join(f'{v:.1f}' for v in d['snaps_down_deg'])} deg")
+        if d["folds_deg"]:
+            print("folds of the equilibrium curve at "
+                  + ", ".join(f"{v:.1f}" for v in d["folds_deg"]) + " deg")
+        print(f"{d['unstable_points']} of {d['curve_points']} equilibria on the curve unstable; "
+              f"max tip twist lag {np.degrees(np.max(np.abs(snap.tip_twist - snap.base_twist))):.1f} deg")
+    return EXIT_OK

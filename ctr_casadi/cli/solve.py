@@ -1,0 +1,244 @@
+"""`ctr solve`: one forward solve, or a batch of them."""
+
+from __future__ import annotations
+
+import sys
+import warnings
+
+import numpy as np
+
+from ..analysis.sensitivity import jacobian_and_compliance
+from ..description.errors import InputError
+from ..description.loads import Loads
+from ..description.robot import RobotWarning
+from ..description.robot_file import load_robot
+from ..discretisation.strategies import METHODS
+from ..io.batch_files import iter_columns, number, read_rows, run_batch
+from ..model.mechanics import MODELS
+from ..solvers.independent import solve_tips
+from ..solvers.solve import solve, solve_tip
+from .main import (
+    EXIT_NOT_CONVERGED,
+    EXIT_OK,
+    add_load_options,
+    floats,
+    loads_from_args,
+    print_json,
+)
+
+LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
+                "distributed_force": "distributed_force"}
+
+
+def register(sub):
+    p = sub.add_parser("solve", help="forward solve: shape, tip pose and twist under loads",
+                       description="Solve the robot's equilibrium at q = (alpha, beta) under loads. "
+                                   "Write negative values with '=': --beta=-0.02,-0.05.")
+    p.add_argument("robot", metavar="ROBOT", help="robot file (.toml) or a shipped robot's name")
+    p.add_argument("--alpha", metavar="A1,..,An", help="tube rotations, rad (outermost first)")
+    p.add_argument("--beta", metavar="B1,..,Bn", help="tube translations, m (<= 0)")
+    add_load_options(p)
+    p.add_argument("--model", default="multi", choices=list(MODELS))
+    p.add_argument("--method", default="shooting", choices=list(METHODS))
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the robot in 3D")
+    p.add_argument("--jacobian", action="store_true",
+                   help="add the kinematic Jacobian d tip / d q and the tip compliance "
+                        "d tip pose / d tip wrench (IFT on the graph) to the JSON; with "
+                        "--batch, as columns (d<x|y|z|rx|ry|rz>_d<alpha_i|beta_i|fx|..|mz>, "
+                        "output frame, rotations as small-rotation vectors)")
+    p.add_argument("--stable", action="store_true",
+                   help="follow the actuation path from the aligned, unloaded robot and return "
+                        "the stable equilibrium reached (reports snaps on the way)")
+    p.add_argument("--batch", metavar="IN.csv", help="solve every row of IN.csv")
+    p.add_argument("--out", metavar="OUT.csv", help="batch output (required with --batch)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
+    p.add_argument("--independent", action="store_true",
+                   help="batch rows are unrelated (e.g. workspace samples): solve each from a "
+                        "cold start, many at once (the model mapped over the rows on every "
+                        "core); the default follows the rows in order, each warm-started "
+                        "from the previous one (a path: faster there, and it keeps the "
+                        "physical history where the robot can snap)")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", RobotWarning)  # every run, not once per process
+        robot = load_robot(args.robot)
+    loads = loads_from_args(args)
+    if args.batch:
+        if not args.out:
+            raise InputError("--out", "a batch needs --out OUT.csv")
+        return _batch(robot, loads, args)
+    if args.alpha is None or args.beta is None:
+        raise InputError("--alpha/--beta", f"give --alpha and --beta ({robot.n} values each), "
+                                           "or --batch IN.csv --out OUT.csv")
+    alpha = floats(args.alpha, "--alpha")
+    beta = floats(args.beta, "--beta")
+    path = None
+    if args.stable:
+        from ..analysis.stability import solve_stable
+        path = solve_stable(robot, alpha, beta, loads, model=args.model, method=args.method)
+        sol = path.solution
+    else:
+        sol = solve(robot, alpha, beta, loads, model=args.model, method=args.method,
+                    raise_on_failure=False)
+    if not sol.converged:
+        report = {"converged": False, "model": sol.model, "error": sol.solver.message,
+                  "solver": sol.to_dict()["solver"]}
+        if args.json:
+            print_json(report)
+        print(f"not converged: {sol.solver.message}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    from ..analysis.stability import stability
+    stab = path.stability if path else stability(sol)
+    if args.plot:
+        from ..io.robot_figures import plot_robot
+        plot_robot(sol, args.plot, loads)
+    if args.json:
+        report = sol.to_dict()
+        report["stability"] = stab.to_dict()
+        if path is not None:
+            report["snaps"] = list(path.snaps)
+        if args.jacobian:
+            report.update(jacobian_and_compliance(sol))
+            report["jacobian_layout"] = {
+                "rows": ["x", "y", "z", "rot_x", "rot_y", "rot_z"],
+                "jacobian_columns": [f"alpha_{i}" for i in range(1, robot.n + 1)]
+                + [f"beta_{i}" for i in range(1, robot.n + 1)],
+                "compliance_columns": ["f_x", "f_y", "f_z", "m_x", "m_y", "m_z"]}
+        print_json(report)
+    else:
+        _print_text(sol)
+        print(f"stability: {'stable' if stab.stable else 'UNSTABLE'} (margin {stab.margin:.4g}"
+              + ("" if stab.stable else f", conjugate point at s = {stab.conjugate_point:.4g} m")
+              + ")" + ("" if stab.stable else "; try --stable"))
+        if path is not None:
+            for snap in path.snaps:
+                print(f"snap on the way at t = {snap['t']:.3f}, alpha = {snap['alpha']}")
+    if args.stable and not stab.stable:
+        print("no stable equilibrium reached at the requested q", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK
+
+
+def _print_text(sol):
+    tip = 1e3 * sol.tip_position
+    print(f"{sol.model} model, converged in {sol.solver.iterations} iterations "
+          f"({sol.solver.method}, {1e3 * sol.solver.seconds:.1f} ms)")
+    print(f"tip position  {tip[0]:.4f} {tip[1]:.4f} {tip[2]:.4f} mm")
+    print("tip tangent   " + " ".join(f"{v:.6f}" for v in sol.tip_tangent))
+    for name, tb, tt in zip(sol.tube_names, sol.twist_base, sol.twist_tip):
+        print(f"tube {name:>10}: twist at base {np.degrees(tb):9.3f} deg, "
+              f"at its end {np.degrees(tt):9.3f} deg")
+
+
+def _row_loads(row: dict, default: Loads) -> Loads:
+    values = {}
+    for name in ("tip_force", "tip_moment", "distributed_force"):
+        base = getattr(default, name)
+        values[name] = tuple(number(row, f"{name}_{c}", default=b) if f"{name}_{c}" in row else b
+                             for c, b in zip("xyz", base))
+    return Loads(values["tip_force"], values["tip_moment"], values["distributed_force"],
+                 default.distributed_moment, default.point_forces, default.tip_frame)
+
+
+class _Chunks:
+    """`run_batch`'s ``evaluate`` for independent rows: on the first row of a chunk, solves
+    the next `SIZE` rows at once (`solve_tips`); then hands out their results in order (a
+    row that does not parse fails on its own, with its message; if the solver refuses a
+    row, every row of the chunk is solved alone, cold, `solve_one`)."""
+
+    SIZE = 64
+
+    def __init__(self, rows, parse, output, solve_many, solve_one):
+        self._index = {id(row): k for k, row in enumerate(rows)}
+        self._rows, self._parse, self._output = rows, parse, output
+        self._solve_many, self._solve_one = solve_many, solve_one
+        self._done: dict = {}
+
+    def __call__(self, row, state):
+        k = self._index[id(row)]
+        if k not in self._done:
+            self._done.clear()
+            good, qs = [], []
+            for j in range(k, min(k + self.SIZE, len(self._rows))):
+                try:
+                    qs.append(self._parse(self._rows[j]))
+                    good.append(j)
+                except InputError as exc:
+                    self._done[j] = exc
+            try:
+                sols = self._solve_many(qs) if qs else []
+            except InputError:  # a row the solver refuses: each row alone, with its message
+                sols = [None] * len(qs)
+            self._done.update(zip(good, sols))
+        sol = self._done[k]
+        if isinstance(sol, InputError):
+            raise sol
+        if sol is None:
+            sol = self._solve_one(self._parse(row))
+        return self._output(row, sol), None
+
+
+POSE_ROWS = ("x", "y", "z", "rx", "ry", "rz")
+
+
+def jacobian_columns(n: int) -> list[str]:
+    """Batch columns of the Jacobian (6 x 2n, row-major) and the compliance (6 x 6)."""
+    qs = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
+    wrench = ["fx", "fy", "fz", "mx", "my", "mz"]
+    return [f"d{r}_d{c}" for r in POSE_ROWS for c in qs] + \
+        [f"d{r}_d{c}" for r in POSE_ROWS for c in wrench]
+
+
+def _batch(robot, loads, args) -> int:
+    header, rows = read_rows(args.batch)
+    needed = list(iter_columns("alpha", robot.n)) + list(iter_columns("beta", robot.n))
+    missing = [c for c in needed if c not in header]
+    if missing:
+        raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)} "
+                                    f"(needs {', '.join(needed)})")
+    jac_columns = jacobian_columns(robot.n) if args.jacobian else []
+    fields = header + [c for c in ("x", "y", "z", "converged", "iterations", "error",
+                                   *jac_columns) if c not in header]
+
+    alpha_columns, beta_columns = needed[:robot.n], needed[robot.n:]
+    row_loads = any(key.startswith(tuple(LOAD_COLUMNS)) for key in header)
+
+    def parse(row):
+        if row.get(None):
+            raise InputError("row", f"has {len(row[None])} more cell(s) than the header of "
+                                    f"'{args.batch}' (a decimal comma?); one value per column")
+        alpha = [number(row, c) for c in alpha_columns]
+        beta = [number(row, c) for c in beta_columns]
+        return alpha, beta, _row_loads(row, loads) if row_loads else loads
+
+    def output(row, sol):
+        out = {**row, "converged": sol.converged, "iterations": sol.solver.iterations,
+               "error": "" if sol.converged else sol.solver.message}
+        if sol.converged:
+            out.update(zip("xyz", (f"{v:.12g}" for v in sol.tip_position)))
+            if jac_columns:
+                d = jacobian_and_compliance(sol)
+                values = np.concatenate([d["jacobian"].ravel(), d["compliance"].ravel()])
+                out.update(zip(jac_columns, (f"{v:.12g}" for v in values)))
+        return out
+
+    def warm(row, previous):
+        sol = solve_tip(robot, *parse(row), model=args.model, method=args.method,
+                        guess=previous, raise_on_failure=False)
+        return output(row, sol), sol if sol.converged else previous
+
+    evaluate = warm if not args.independent else _Chunks(
+        rows, parse, output,
+        lambda qs: solve_tips(robot, [q[0] for q in qs], [q[1] for q in qs],
+                              [q[2] for q in qs], model=args.model, method=args.method),
+        lambda q: solve_tip(robot, *q, model=args.model, method=args.method,
+                            raise_on_failure=False))
+    counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="solve")
+    kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
+    print(f"{counts['rows']} rows: {counts['converged']} converged, {counts['failed']} failed"
+          f"{kept}; wrote {args.out}", file=sys.stderr)
+    return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED

@@ -1,0 +1,231 @@
+"""Condensed shooting in looped form: the transcription `Shooting(condensed=True)` makes of a
+graph, restated with loops so that it is small enough to compile and serves every
+resolution (the RK4 step counts per segment are an input).
+
+One RK4 step function per set of tubes present (at most ``n`` of them), and blocks of 1, 2,
+4, 8, ... of its steps (each built by doubling the one before); a segment runs the blocks
+whose bit is set in its step count. The Jacobian comes from forward sensitivities (RK4
+applied to the variational equations, which is forward-mode AD of the RK4 recursion). The
+functions are built from a graph's own ingredients (`Graph.source`: the `Problem`, the
+segment parameters, the model's right-hand side, `strategies.rk4`) and reproduce the
+graph's numbers to rounding (tests/test_compiled.py). `backend.compiled` makes a *family*
+of them per (event order, model, capacity).
+"""
+
+from __future__ import annotations
+
+from ..model.graph import N_LOAD, Graph, load_dict
+from ..model.lazy_casadi import ca
+from .strategies import rk4
+
+
+def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
+    """The looped numerics of ``graph``'s family and their metadata.
+
+    Functions (``steps``: RK4 steps per segment, integers as floats):
+    ``residual(w, par, steps) -> g``, ``residual_jacobian(w, par, steps) -> (g, jac_g_w)``,
+    ``guess(z, par) -> w`` and ``nodes(w, par, steps) -> rows [s; x; u; theta; u_z]`` of
+    every node slot (`backend.compiled.Numeric` picks the key's nodes and takes the tip from the last);
+    for the IPOPT problems ``residual_tip(w, par, steps) -> (g, [p(L); R(L)])`` and
+    ``order(par)``. A segment of ``steps < 2**bits`` steps runs the blocks of ``2**j`` steps (``j < bits``)
+    whose bit is set in ``steps``."""
+    src = graph.source
+    if src is None:
+        raise ValueError("looped_functions needs a built graph (Graph.source)")
+    prob, par_sx, z_sx, seg_sp = src["problem"], src["par"], src["z"], src["segments"]
+    model, pl, layout = graph.model, graph.par, graph.layout
+    n, nx, nz, nseg = pl.n, prob.nx, prob.nz, len(prob.lengths)
+    assert graph.nw == nz, "condensed shooting: w = z"
+    nn = 1 + nx + 3 + 2 * n  # node rows: s, x, u, theta, u_z
+    alpha_sx, _, _, load_sx = pl.split(par_sx)
+    xs = ca.SX.sym("x", nx)
+    Xs = ca.SX.sym("X", nx, nz)
+    patterns: dict = {}
+    # The Jacobi test's boundary conditions b(s) (`analysis.stability`): the end condition
+    # of every non-tip tube that has one, then the tip conditions.
+    end_tubes = [i for i in range(n - 1) if model.tube_end(xs, i) is not None]
+    end_rows = {i: ca.jacobian(model.tube_end(xs, i), xs) for i in end_tubes}
+    nb = len(end_tubes) + prob.tip(xs).numel()
+
+    def looped(step, ny, name, nodes_rows=0):
+        """(y, qh, bits of the step count) -> y, or (y, node columns), for a step
+        (y, qh) -> y, or (y, column): blocks of 2**j steps, by doubling, each run or not."""
+        y = ca.MX.sym("y", ny)
+        qh = ca.MX.sym("qh", step.size1_in(1))
+        block, conds = step, []
+        for j in range(bits):
+            if j:  # two blocks of 2**(j-1) steps
+                outs = block.call([y, qh])
+                outs2 = block.call([outs[0], qh])
+                cols = [ca.horzcat(outs[1], outs2[1])] if nodes_rows else []
+                block = ca.Function(f"{name}_{2 ** j}", [y, qh], [outs2[0]] + cols)
+            skip = [y, ca.DM.zeros(nodes_rows, 2 ** j)] if nodes_rows else [y]
+            conds.append(ca.Function.conditional(
+                f"{name}_c{2 ** j}", [ca.Function(f"{name}_skip{2 ** j}", [y, qh], skip)], block))
+        on = ca.MX.sym("on", bits)
+        yk, cols = y, []
+        for j, cond in enumerate(conds):
+            outs = cond.call([on[j], yk, qh])
+            yk = outs[0]
+            cols += outs[1:]
+        return ca.Function(name, [y, qh, on], [yk] + ([ca.horzcat(*cols)] if cols else []))
+
+    def pattern(sp):
+        """Looped segment functions for one set of tubes present."""
+        present = tuple(s is not None for s in sp)
+        if present in patterns:
+            return patterns[present]
+        i = len(patterns)
+        spv = [ca.SX.sym(f"sp{j}", 4) if s is not None else None for j, s in enumerate(sp)]
+        al = ca.SX.sym("alpha", n)
+        ld = ca.SX.sym("load", N_LOAD)
+        q = ca.vertcat(*[v for v in spv if v is not None], al, ld)
+        sp_sym = [None if v is None else tuple(v[j] for j in range(4)) for v in spv]
+        f = model.rhs(xs, sp_sym, al, load_dict(ld))  # as graph.build_graph's rhs_k
+        rhs = ca.Function(f"{prefix}_rhs{i}", [xs, q], [f], {"cse": True})
+        rhs_j = ca.Function(f"{prefix}_rhsj{i}", [xs, Xs, q], [f, ca.jtimes(f, xs, Xs)],
+                            {"cse": True})
+        # Node outputs as graph.build_graph's `nodes`: curvature, twist, torsion u_z.
+        th, tau = model.twist(xs, al)
+        uz = ca.vertcat(*[0 if s is None else tau[j] / s[1] for j, s in enumerate(sp_sym)])
+        out = ca.Function(f"{prefix}_out{i}", [xs, q],
+                          [ca.densify(ca.vertcat(model.curvature(xs, sp_sym, al), th, uz))],
+                          {"cse": True})
+        nq = q.numel()
+        qh = ca.MX.sym("qh", nq + 1)
+        qm, h = qh[:nq], qh[nq]
+        y = ca.MX.sym("y", nx)
+        step = ca.Function(f"{prefix}_step{i}", [y, qh], [rk4(lambda v: rhs(v, qm), y, h)])
+        yj = ca.MX.sym("yj", nx * (1 + nz))
+
+        def augmented(v):  # the variational equations: d/dz of x' = f(x)
+            fv, fj = rhs_j(v[:nx], ca.reshape(v[nx:], nx, nz), qm)
+            return ca.vertcat(fv, ca.vec(fj))
+        step_j = ca.Function(f"{prefix}_stepj{i}", [yj, qh], [rk4(augmented, yj, h)])
+        ys = ca.MX.sym("ys", nx + 1)  # [x; s]
+        x1 = rk4(lambda v: rhs(v, qm), ys[:nx], h)
+        s1 = ys[nx] + h
+        step_n = ca.Function(f"{prefix}_stepn{i}", [ys, qh],
+                             [ca.vertcat(x1, s1), ca.vertcat(s1, x1, out(x1, qm))])
+        # db/dx with the rows of the tubes present (those of ended tubes are zero here; their
+        # condition at their end is `jacobi`'s second output).
+        b_x = ca.Function(f"{prefix}_bx{i}", [xs, q], [ca.densify(ca.vertcat(
+            *[end_rows[t] if present[t] else ca.SX(1, nx) for t in end_tubes],
+            ca.jacobian(model.tip(xs, load_dict(ld)), xs)))], {"cse": True})
+        yb = ca.MX.sym("yb", nx * (1 + nz) + 1)  # [x; vec(dx/dz); s]
+        yb1 = rk4(augmented, yb[:-1], h)
+        X1 = ca.reshape(yb1[nx:], nx, nz)
+        step_b = ca.Function(f"{prefix}_stepb{i}", [yb, qh], [
+            ca.vertcat(yb1, yb[-1] + h),
+            ca.vertcat(yb[-1] + h, ca.vec(ca.mtimes(b_x(yb1[:nx], qm), X1)))])
+        patterns[present] = {
+            "seg": looped(step, nx, f"{prefix}_seg{i}"),
+            "segj": looped(step_j, nx * (1 + nz), f"{prefix}_segj{i}"),
+            "segn": looped(step_n, nx + 1, f"{prefix}_segn{i}", nodes_rows=nn),
+            "segb": looped(step_b, nx * (1 + nz) + 1, f"{prefix}_segb{i}",
+                           nodes_rows=1 + nb * nz),
+            "b_x": b_x, "out": out, "present": [1 if p else 0 for p in present]}
+        return patterns[present]
+
+    # Per segment: [section parameters of the tubes present, alpha, loads, step h].
+    steps_sx = ca.SX.sym("steps", nseg)
+    seg_q = [ca.vertcat(*[ca.vertcat(*s) for s in sp if s is not None], alpha_sx,
+                        load_sx[:N_LOAD], length / steps_sx[k])
+             for k, (length, sp) in enumerate(zip(prob.lengths, seg_sp))]
+    segpar = ca.Function(f"{prefix}_segpar", [par_sx, steps_sx], seg_q, {"cse": True})
+    x0 = prob.x0(z_sx)
+    init = ca.Function(f"{prefix}_x0", [z_sx, par_sx],
+                       [ca.densify(x0), ca.densify(ca.jacobian(x0, z_sx))])
+    afters = []
+    for k in range(nseg):
+        xa, conds = prob.after[k](xs)
+        c = ca.vertcat(*conds) if conds else ca.SX(0, 1)
+        afters.append(ca.Function(f"{prefix}_after{k}", [xs, par_sx],
+                                  [xa, c, ca.jacobian(xa, xs), ca.jacobian(c, xs)]))
+    tip_c = prob.tip(xs)
+    tipf = ca.Function(f"{prefix}_tipc", [xs, par_sx], [tip_c, ca.jacobian(tip_c, xs)])
+
+    w = ca.MX.sym("w", nz)
+    par = ca.MX.sym("par", pl.size)
+    steps = ca.MX.sym("steps", nseg)
+    qs = segpar.call([par, steps])  # a list, also for one segment
+    # The bits of each segment's step count (which blocks of 2**j steps run).
+    on = [ca.vertcat(*[ca.fmod(ca.floor(steps[k] / 2 ** j), 2) for j in range(bits)])
+          for k in range(nseg)]
+    x, X = init(w, par)
+    xr = xn = x
+    sn = ca.MX(0)
+    g, G, gr, cols = [], [], [], []
+    p0 = pattern(seg_sp[0])
+    cols.append(ca.vertcat(0, x, p0["out"](x, qs[0][:-1])))
+    # The Jacobi test's pass: the state and dx/dz, b's Jacobian J(s) = db/dz at every node.
+    xb, Xb, sb = x, X, ca.MX(0)
+    cols_b = [ca.vertcat(0, ca.vec(ca.mtimes(p0["b_x"](x, qs[0][:-1]), X)))]
+    fixed = {}
+    for k, sp in enumerate(seg_sp):
+        pat = pattern(sp)
+        yj = pat["segj"](ca.vertcat(x, ca.vec(X)), qs[k], on[k])
+        x, X = yj[:nx], ca.reshape(yj[nx:], nx, nz)
+        xa, c, Ja, Jc = afters[k](x, par)
+        g.append(c)
+        G.append(ca.mtimes(Jc, X))
+        x, X = xa, ca.mtimes(Ja, X)
+        xr = pat["seg"](xr, qs[k], on[k])
+        xr, cr = afters[k](xr, par)[:2]
+        gr.append(cr)
+        yn, c_k = pat["segn"](ca.vertcat(xn, sn), qs[k], on[k])
+        cols.append(c_k)
+        xn, sn = afters[k](yn[:nx], par)[0], yn[nx]
+        yb, c_b = pat["segb"](ca.vertcat(xb, ca.vec(Xb), sb), qs[k], on[k])
+        cols_b.append(c_b)
+        xb, Xb, sb = yb[:nx], ca.reshape(yb[nx:-1], nx, nz), yb[-1]
+        for t in end_tubes:  # a tube ending here: its condition's rows stay as they are now
+            if layout.tube_end_segment(t) == k:
+                fixed[t] = ca.mtimes(ca.Function(f"{prefix}_end{t}", [xs], [end_rows[t]])(xb),
+                                     Xb)
+        xa_b, _, Ja_b, _ = afters[k](xb, par)
+        xb, Xb = xa_b, ca.mtimes(Ja_b, Xb)
+    t, Jt = tipf(x, par)
+    g.append(t)
+    G.append(ca.mtimes(Jt, X))
+    gr.append(tipf(xr, par)[0])
+    names = ["w", "par", "steps"]
+    fns = {
+        "residual": ca.Function(f"{prefix}_residual", [w, par, steps],
+                                [ca.densify(ca.vertcat(*gr))], names, ["g"]),
+        "residual_jacobian": ca.Function(
+            f"{prefix}_residual_jacobian", [w, par, steps],
+            [ca.densify(ca.vertcat(*g)), ca.densify(ca.vertcat(*G))], names, ["g", "jac_g_w"]),
+        # per node slot [s; vec(J(s))], J with zero rows for the tubes that have ended, and
+        # those rows (each tube's condition at its end, end_tubes order)
+        "jacobi": ca.Function(f"{prefix}_jacobi", [w, par, steps],
+                              [ca.densify(ca.horzcat(*cols_b)),
+                               ca.densify(ca.vertcat(*[fixed[t] for t in end_tubes])
+                                          if end_tubes else ca.MX(0, nz))],
+                              names, ["nodes", "ended"]),
+        "nodes": ca.Function(f"{prefix}_nodes", [w, par, steps],
+                             [ca.densify(ca.horzcat(*cols))], names, ["nodes"]),
+    }
+    # For the IPOPT problems (`nlp`): g and the tip [p(L); R(L) column-major], and the
+    # margins of the event order (>= 0 while q keeps this family's layout).
+    fns["residual_tip"] = ca.Function(f"{prefix}_residual_tip", [w, par, steps],
+                                      [ca.densify(ca.vertcat(*gr)),
+                                       ca.densify(xr[nx - 18:nx - 6])], names, ["g", "tip"])
+    fns["order"] = ca.Function(f"{prefix}_order", [par_sx], [ca.densify(graph.order(par_sx))],
+                               ["par"], ["margin"])
+    # The outputs the implicit-function-theorem derivatives are taken of
+    # (`analysis.sensitivity`): y = [p(L); vec R(L) (column-major); theta_n(L)].
+    fns["outputs"] = ca.Function(
+        f"{prefix}_outputs", [w, par, steps],
+        [ca.densify(ca.vertcat(xr[nx - 18:nx - 6], model.twist(xr, pl.split(par)[0])[0][n - 1]))],
+        names, ["y"])
+    zg = ca.MX.sym("z", nz)
+    fns["guess"] = ca.Function(f"{prefix}_guess", [zg, par], [ca.densify(graph.guess(zg, par))],
+                               ["z", "par"], ["w"])
+    meta = {"family": repr((layout, model.name, bits)), "model": model.name, "bits": bits,
+            "nx": nx, "nz": nz, "n": n,
+            "presence": [[1 if s is not None else 0 for s in sp] for sp in seg_sp],
+            "tube_end_segments": [layout.tube_end_segment(i) for i in range(n)],
+            "jacobi_tubes": end_tubes, "jacobi_rows": nb,
+            "casadi": ca.__version__}
+    return fns, meta

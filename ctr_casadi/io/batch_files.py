@@ -1,0 +1,172 @@
+"""Batch runs over CSV rows that never lose finished work.
+
+Every input row gets one output row, in order. Each output row is appended with one
+write and flushed, so a crash, a kill or Ctrl-C of the process leaves every finished row
+in the file; the file is fsync'ed at least once a second and at the end, so even a crash
+of the machine loses at most the last second of rows (an fsync per row would cost more
+than a warm solve).
+``resume=True`` keeps the finished rows of an existing output file (dropping a torn
+last line), checks that they belong to the same input rows, and continues after them.
+A row whose evaluation raises a `CTRError` (bad cell, invalid q, ...) is written with
+``converged = False`` and the message in ``error``; so is one that hits an internal
+error (``error`` starts with "internal error"; set CTR_DEBUG=1 to stop with the
+traceback instead). The batch goes on either way.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import time
+from pathlib import Path
+from typing import Callable, Iterable
+
+from ..description.errors import CTRError, InputError
+from .progress import progress
+
+#: Longest time between fsyncs of a batch's output (s).
+SYNC_SECONDS = 1.0
+
+
+def read_rows(path: str | Path) -> tuple[list[str], list[dict]]:
+    """Header and rows of a CSV file (values left as strings)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("--batch", f"no such file '{path}'")
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            if not reader.fieldnames:
+                raise InputError("--batch", f"'{path}' has no header row")
+            header = [h.strip() for h in reader.fieldnames]
+            rows = [{k.strip() if k else k: v for k, v in r.items()} for r in reader]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError("--batch", f"cannot read '{path}': {exc}") from None
+    return header, rows
+
+
+def number(row: dict, key: str, *, default=None) -> float:
+    """A float cell of a batch row; `InputError` naming the column otherwise."""
+    value = row.get(key)
+    if value is None or str(value).strip() == "":
+        if default is not None:
+            return default
+        raise InputError(key, "missing value")
+    try:
+        out = float(value)
+    except ValueError:
+        raise InputError(key, f"not a number: {value!r}") from None
+    if out != out or out in (float("inf"), float("-inf")):
+        raise InputError(key, f"must be finite, got {value!r}")
+    return out
+
+
+def _one_line(value):
+    """A cell without line breaks, so that every output row is exactly one line."""
+    if isinstance(value, str):
+        return " ".join(value.splitlines()) if ("\n" in value or "\r" in value) else value
+    return value
+
+
+def _line(fields: list[str], row: dict) -> str:
+    """One CSV line of ``row``'s ``fields`` (missing ones empty)."""
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow([_one_line(row.get(k, "")) for k in fields])
+    return buf.getvalue()
+
+
+def _finished_rows(out: Path, fields: list[str], rows: list[dict]) -> list[dict]:
+    """Rows already complete in ``out``; rewrites it atomically without a torn last line.
+
+    Every kept row must repeat its input row (the columns of the input file), otherwise
+    ``out`` belongs to another batch and resuming would mix the two.
+    """
+    if not out.is_file():
+        return []
+    try:
+        text = out.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError("--resume", f"cannot read '{out}': {exc}") from None
+    lines = [ln + "\n" for ln in text.split("\n")[:-1]]  # rows end with \n; cells have none
+    if text and not text.endswith("\n"):
+        lines.append(text.rsplit("\n", 1)[-1])  # a torn last row
+    if not lines or [h.strip() for h in next(csv.reader([lines[0]]))] != fields:
+        raise InputError("--resume", f"'{out}' was not written by this batch (its header differs "
+                                     f"from {','.join(fields)}); remove it or give another --out")
+    keep = [lines[0]]
+    for k, ln in enumerate(lines[1:], start=2):
+        whole = ln.endswith("\n") and len(next(csv.reader([ln]))) == len(fields)
+        if not whole and k < len(lines):  # only the last row can be torn by a crash
+            raise InputError("--resume", f"line {k} of '{out}' is damaged ({len(fields)} cells "
+                                         "expected); fix or remove it")
+        if whole:
+            keep.append(ln)
+    finished = list(csv.DictReader(io.StringIO("".join(keep))))
+    if len(finished) > len(rows):
+        raise InputError("--resume", f"'{out}' has {len(finished)} rows but the input has only "
+                                     f"{len(rows)}: it was written for another input file")
+    for k, (done, row) in enumerate(zip(finished, rows), start=1):
+        differ = [c for c in row if c in done and _one_line(row[c] or "") != done[c]]
+        if differ:
+            raise InputError("--resume", f"row {k} of '{out}' does not match row {k} of the input "
+                                         f"(column {differ[0]}: {done[differ[0]]!r} vs "
+                                         f"{row[differ[0]]!r}): it was written for another input")
+    if len(keep) != len(lines):
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text("".join(keep))
+        os.replace(tmp, out)
+    return finished
+
+
+def run_batch(rows: list[dict], out: str | Path, fields: list[str],
+              evaluate: Callable[[dict, object], tuple[dict, object]], *, resume: bool = False,
+              desc: str = "batch") -> dict:
+    """Evaluate ``rows`` in order, writing ``fields`` of each result to ``out`` as it goes.
+
+    ``evaluate(row, state) -> (output_row, new_state)`` carries a warm-start state from row
+    to row. Returns counts over every row of the output (``converged``, ``failed``), of
+    which ``skipped`` were kept from a previous run (``resume=True``).
+    """
+    out = Path(out)
+    finished = _finished_rows(out, fields, rows) if resume else []
+    done = len(finished)
+    if not resume or not out.is_file():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(_line(fields, dict(zip(fields, fields))))
+        os.replace(tmp, out)
+    ok_before = sum(_converged(r) for r in finished)
+    counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
+              "failed": done - ok_before}
+    state = None
+    synced = time.monotonic()
+    with out.open("a", newline="") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
+        for row in progress(rows[done:], desc=desc, unit="row", initial=done, total=len(rows),
+                            leave=False):
+            try:
+                result, state = evaluate(row, state)
+            except CTRError as exc:
+                result = {**row, "converged": False, "error": str(exc)}
+            except Exception as exc:  # an internal error: keep the batch going, say so
+                if os.environ.get("CTR_DEBUG"):
+                    raise
+                result = {**row, "converged": False,
+                          "error": f"internal error: {type(exc).__name__}: {exc}"}
+            counts["converged" if _converged(result) else "failed"] += 1
+            writer.writerow([_one_line(result.get(k, "")) for k in fields])
+            fh.flush()
+            if time.monotonic() - synced >= SYNC_SECONDS:
+                os.fsync(fh.fileno())
+                synced = time.monotonic()
+        os.fsync(fh.fileno())
+    return counts
+
+
+def _converged(row: dict) -> bool:
+    return str(row.get("converged")) == "True"
+
+
+def iter_columns(prefix: str, n: int) -> Iterable[str]:
+    return (f"{prefix}_{i}" for i in range(1, n + 1))

@@ -1,0 +1,43 @@
+"""What the benchmark scripts share: timing a call at its best of several runs, and one child
+process's wall time, exit code, stderr and peak memory."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from pathlib import Path
+
+
+def best_of(fn, repeats: int = 3):
+    """``(fastest seconds, last result)`` of ``repeats`` calls of ``fn()``."""
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def run_process(argv, env, workdir: Path):
+    """Wall time, exit code, stderr and max RSS (KB) of one child process (its stdout in
+    ``workdir/stdout.txt``)."""
+    with (workdir / "stdout.txt").open("wb") as fo, (workdir / "stderr.txt").open("wb") as fe:
+        t = time.perf_counter()
+        proc = subprocess.Popen(argv, env=env, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t
+    return wall, os.waitstatus_to_exitcode(status), (workdir / "stderr.txt").read_text(), \
+        usage.ru_maxrss
+
+
+def wait_for_background_compiles(cache: Path, timeout: float = 300):
+    """Wait until no compilation left by an exited process runs in ``cache`` (each leaves a
+    ``tmp-*`` directory until it is done)."""
+    t = time.time()
+    while list(cache.glob("tmp-*")) and time.time() - t < timeout:
+        time.sleep(0.2)
+
+
+#: The `ctr` command as a child process, isolated from the current directory.
+CTR = ("-I", "-c", "from ctr_casadi.cli.main import entry; entry()")

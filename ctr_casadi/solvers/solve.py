@@ -1,0 +1,387 @@
+"""Forward solves: the entry functions `solve` (the shape) and `solve_tip` (the tip only).
+
+The discretised BVP ``g(w; par) = 0`` is solved by a Newton root-finder on the same
+residual (dense or sparse LU, backtracking line search, Broyden updates between
+Jacobians); a warm start from a previous solution of the same event order begins with
+its inverse Newton matrix. When Newton fails, from the guess and from a cold start, the
+solve follows the path from the unloaded, aligned robot to the requested rotations and
+loads (continuation); when that fails too, IPOPT solves the feasibility problem
+``min 0 s.t. g = 0`` from the same start."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from functools import lru_cache
+
+import numpy as np
+
+from ..backend.compiled import get_graph
+from ..backend.function_cache import FunctionCache
+from ..backend.nlp import nlp_solver
+from ..description.errors import ConvergenceError, InputError
+from ..description.loads import Loads, check_actuation
+from ..description.robot import Robot
+from ..discretisation.strategies import make_method
+from ..model.graph import Graph
+from ..model.layout import layout_and_segments
+from ..model.lazy_casadi import ca
+from .result import Solution, SolverStats, TipSolution
+
+#: Max-norm of the residual accepted as converged (N, N m and state units).
+TOLERANCE = 1e-10
+
+_IPOPT = FunctionCache()
+
+
+def _ipopt(graph: Graph):
+    """The feasibility problem ``min 0 s.t. g(w) = 0`` of ``graph``, parametric in ``(par,
+    RK4 steps)``: on the family's looped residual when there is one (small, exact AD; one
+    problem per family, compiled when hot, `nlp`), else on the graph's own."""
+    num = graph.numeric
+    key = (num.nlp_key if num is not None else graph.key, "forward")
+    if key not in _IPOPT:
+        w = ca.MX.sym("w", graph.nw)
+        par = ca.MX.sym("par", graph.par.size)
+        steps = ca.MX.sym("steps", 0 if num is None else num.steps.size)
+        g = graph.residual(w, par) if num is None else num.symbolic_tip(w, par, steps)[0]
+        nlp = {"x": w, "p": ca.vertcat(par, steps), "f": 0, "g": g}
+        _IPOPT[key] = nlp_solver(
+            "forward_ipopt", nlp, {"tol": 1e-12, "constr_viol_tol": TOLERANCE, "max_iter": 300},
+            key=key, looped=num is not None and num.looped, source=__file__)
+    return _IPOPT[key]
+
+
+def graph_for(robot: Robot, beta, loads: Loads, model: str, method, previous=None) -> Graph:
+    """The cached graph for this robot structure, transition-point order, model and method.
+
+    ``previous`` (a graph key, e.g. of a warm-start solution) is reused when it has the
+    same layout and its resolution is still within 1.5x of the requested step: nearby
+    ``q`` then share one graph (batches, IK, planning) instead of re-rounding the counts."""
+    layout, seg = layout_and_segments(robot.structure, beta, robot.section_lengths,
+                                      [p.s for p in loads.point_forces])
+    method = make_method(method)
+    intervals = method.resolution(seg)
+    if previous is not None and previous[3] != intervals and \
+            previous[:3] == (layout, model, method):
+        relaxed = _relaxed(method).resolution(seg)
+        if all(old >= new for old, new in zip(previous[3], relaxed)):
+            intervals = previous[3]
+    return get_graph(layout, model, method, intervals)
+
+
+@lru_cache(maxsize=32)
+def _relaxed(method):
+    """``method`` with a 1.5x coarser resolution (the reuse limit of `graph_for`)."""
+    return replace(method, **{method.resolution_field: 1.5 * getattr(method,
+                                                                     method.resolution_field)})
+
+
+def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str = "multi",
+          method="shooting", guess: Solution | TipSolution | None = None,
+          raise_on_failure: bool = True) -> Solution:
+    """Solve the quasistatic equilibrium of ``robot`` at ``q = (alpha, beta)`` under ``loads``.
+
+    ``model``: 'multi' (torsionally compliant multi-tube, the default), 'single'
+    (single-tube approximation) or 'rigid' (torsionally rigid). ``method``: 'shooting',
+    'collocation' or a `Shooting`/`Collocation` object. ``guess``: a previous solution to
+    warm-start from. A solve that does not converge raises `ConvergenceError` (carrying
+    the last iterate) unless ``raise_on_failure=False``, which returns it with
+    ``converged=False``.
+    """
+    loads, alpha, beta, graph = prepare_solve(robot, alpha, beta, loads, model, method, guess)
+    t0 = time.perf_counter()
+    par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+    w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
+    stats = solver_stats(graph, how, iters, res, t0)
+    sol = _solution(robot, loads, graph, w, par, alpha, beta, stats, matrix)
+    if not sol.converged and raise_on_failure:
+        raise ConvergenceError(stats.message, sol)
+    return sol
+
+
+def solve_tip(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str = "multi",
+              method="shooting", guess: Solution | TipSolution | None = None,
+              raise_on_failure: bool = True) -> TipSolution:
+    """The tip pose of the equilibrium `solve` finds (same arguments, same tolerance),
+    without the shape: the fast path for batches and loops over many ``q``.
+
+    Warm-started from a ``guess`` of the same transition-point order, the whole Newton
+    iteration is one call of the compiled quasi-Newton kernel (`compiled`); if that does
+    not converge, or without such a guess, it falls back on `solve`'s sequence (Newton,
+    cold start, continuation, IPOPT)."""
+    loads, alpha, beta, graph = prepare_solve(robot, alpha, beta, loads, model, method, guess)
+    t0 = time.perf_counter()
+    par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+    num = _numeric(graph)
+    tip = None
+    matrix = _warm_matrix(guess, graph)
+    if matrix is not None and hasattr(num, "quasi_newton"):
+        w, matrix, res, iters, *tip = num.quasi_newton(guess.w, matrix, par, TOLERANCE)
+        how = "quasi-newton"
+    if tip is None or not res <= TOLERANCE:
+        w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
+        tip = num.tip(w, par)
+    sol = tip_solution(robot, loads, graph, alpha, beta, w, tip[0], tip[1],
+                        solver_stats(graph, how, iters, res, t0), matrix)
+    if not sol.converged and raise_on_failure:
+        raise ConvergenceError(sol.solver.message, sol)
+    return sol
+
+
+def tip_solution(robot, loads, graph: Graph, alpha, beta, w, p_tip, r_tip,
+                 stats: SolverStats, matrix) -> TipSolution:
+    """The `TipSolution` of ``w`` with tip ``p_tip, r_tip`` in the base frame (output frame)."""
+    p_tip, r_tip = robot.base.apply_pose(np.asarray(p_tip, dtype=float).reshape(3),
+                                         np.asarray(r_tip, dtype=float).reshape(3, 3))
+    return TipSolution(model=graph.model.name, converged=stats.residual <= TOLERANCE,
+                       alpha=alpha, beta=beta, tip_position=p_tip, tip_rotation=r_tip,
+                       solver=stats, w=w, graph_key=graph.key, newton_matrix=matrix,
+                       robot=robot, loads=loads)
+
+
+def prepare_solve(robot, alpha, beta, loads, model, method, guess):
+    """Validated inputs and the graph of a solve."""
+    loads = Loads() if loads is None else loads
+    if not isinstance(loads, Loads):
+        raise InputError("loads", "must be a ctr_casadi.Loads")
+    if guess is not None and not isinstance(guess, (Solution, TipSolution)):
+        raise InputError("guess", "must be a Solution from a previous solve")
+    alpha, beta = check_actuation(robot, alpha, beta)
+    graph = graph_for(robot, beta, loads, model, method,
+                      previous=None if guess is None else guess.graph_key)
+    return loads, alpha, beta, graph
+
+
+def _equilibrium(robot, alpha, beta, loads, graph: Graph, par, guess):
+    """Newton from the guess, a cold start, continuation, IPOPT, until one converges:
+    ``(w, iterations, max |g|, how, inverse Newton matrix)``."""
+    w0 = _initial_guess(graph, par, guess)
+    w, iters, res, matrix = _newton(graph, w0, par, _warm_matrix(guess, graph))
+    how = "newton"
+    if not res <= TOLERANCE and guess is not None:  # the branch may have folded: start cold
+        w0 = _initial_guess(graph, par, None)
+        w_cold, it_cold, res_cold, m_cold = _newton(graph, w0, par)
+        iters += it_cold
+        if res_cold < res:
+            w, res, how, matrix = w_cold, res_cold, "newton (cold start)", m_cold
+    if not res <= TOLERANCE:
+        return fallbacks(robot, alpha, beta, loads, graph, par, w0, (w, iters, res, how, matrix))
+    return w, iters, res, how, matrix
+
+
+def fallbacks(robot, alpha, beta, loads, graph: Graph, par, w0, best, short_tried=False):
+    """After Newton failed (``best``: its ``(w, iterations, max |g|, how, matrix)``):
+    continuation, then IPOPT from the cold start ``w0``; the same tuple, of the best.
+    ``short_tried``: the continuation's first path was followed already (`batched`)."""
+    w, iters, res, how, matrix = best
+    # continuation first: a few ms, where IPOPT takes ~0.1 s (compiled) to 0.5 s
+    w_ct, it_ct, res_ct = _continuation(robot, alpha, beta, loads, graph, short_tried=short_tried)
+    iters += it_ct
+    if res_ct < res:
+        w, res, how, matrix = w_ct, res_ct, "newton+continuation", None
+    if not res <= TOLERANCE:
+        w_ip, it_ip = _feasibility(graph, w0, par)
+        iters += it_ip
+        res_ip = _residual(graph, w_ip, par)
+        if res_ip < res:
+            w, res, how, matrix = w_ip, res_ip, "ipopt", None
+    return w, iters, res, how, matrix
+
+
+def solver_stats(graph: Graph, how: str, iters: int, res: float, t0: float) -> SolverStats:
+    return SolverStats(
+        method=f"{graph.method.name}/{how}", iterations=int(iters), residual=float(res),
+        seconds=time.perf_counter() - t0,
+        message="" if res <= TOLERANCE else
+        (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, load "
+         "continuation and IPOPT; try a warm start from a nearby solved q, smaller loads, or "
+         "a finer discretisation (Shooting(max_step=...))"))
+
+
+def _warm_matrix(guess, graph: Graph):
+    """The guess's inverse Newton matrix where it applies to ``graph``'s unknowns: the same
+    event order, model and method, or (condensed shooting, w = z) the same model and
+    method across event orders: the Jacobian changes continuously when two events pass
+    each other. None otherwise."""
+    if guess is None or guess.graph_key is None or guess.newton_matrix is None:
+        return None
+    if guess.graph_key[:3] == graph.key[:3] or (guess.graph_key[1:3] == graph.key[1:3]
+                                                 and graph.nw == graph.nz == guess.w.size):
+        return guess.newton_matrix
+    return None
+
+
+def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
+    if guess is not None and guess.graph_key == graph.key and guess.w is not None:
+        return guess.w
+    z = np.zeros(graph.nz)
+    if guess is not None and guess.graph_key is not None and guess.graph_key[1] == graph.key[1]:
+        # Same model, another layout or discretisation: every strategy puts the base
+        # unknowns z first in w, so they carry over (a coarse solution refined, say).
+        z = guess.w[:graph.nz]
+    return np.asarray(_numeric(graph).guess(z, par)).ravel()
+
+
+def _residual(graph: Graph, w, par) -> float:
+    return _max_abs(np.asarray(_numeric(graph).residual(w, par)).ravel())
+
+
+def _newton(graph: Graph, w0, par, matrix=None, max_iter: int = 40):
+    """Newton on g(w) = 0: ``(w, iterations, max |g(w)|, inverse iteration matrix)``.
+
+    A step with a fresh Jacobian is damped by a backtracking line search on |g|. Between
+    Jacobians (each costs about as much as six residuals), steps reuse the last inverse
+    matrix with Broyden's update (Sherman-Morrison form) while they at least halve |g|;
+    ``matrix`` (the inverse matrix of a nearby solve) starts that way. Dense systems only:
+    sparse ones take a Jacobian every step."""
+    num = _numeric(graph)
+    w = np.asarray(w0, dtype=float).copy()
+    g = np.asarray(num.residual(w, par)).ravel()
+    norm = np.linalg.norm(g) if np.all(np.isfinite(g)) else np.inf
+    inv = matrix if isinstance(matrix, np.ndarray) and matrix.shape == (w.size, w.size) else None
+    quasi = False  # the last step was a quasi-Newton one
+    for it in range(max_iter):
+        gmax = _max_abs(g)
+        if gmax <= TOLERANCE:
+            if quasi:  # one more step: converging superlinearly, not quadratically, a
+                # quasi-Newton iterate just inside the tolerance is less exact than a Newton
+                # one (finite differences of solutions would see it)
+                trial = w - inv @ g
+                g_trial = np.asarray(num.residual(trial, par)).ravel()
+                if _max_abs(g_trial) < gmax:
+                    w, gmax = trial, _max_abs(g_trial)
+            return w, it, gmax, inv
+        if inv is not None:  # a quasi-Newton step, kept only if |g| falls fast
+            step = -inv @ g
+            trial = w + step
+            g_trial = np.asarray(num.residual(trial, par)).ravel()
+            n_trial = np.linalg.norm(g_trial)
+            if np.isfinite(n_trial) and n_trial <= 0.5 * norm:
+                inv = _broyden(inv, step, g_trial - g)
+                w, g, norm, quasi = trial, g_trial, n_trial, True
+                continue
+        _, jac = num.residual_jacobian(w, par)
+        try:
+            if isinstance(jac, np.ndarray):
+                inv = np.linalg.inv(jac)
+                step = -inv @ g
+            else:
+                inv, step = None, -linear_solve(jac, g)
+        except (np.linalg.LinAlgError, RuntimeError):
+            break
+        t = 1.0
+        while t > 1e-4:
+            trial = w + t * step
+            g_trial = np.asarray(num.residual(trial, par)).ravel()
+            n_trial = np.linalg.norm(g_trial)
+            if np.isfinite(n_trial) and n_trial <= (1 - 1e-4 * t) * norm:
+                break
+            t /= 2
+        else:
+            break
+        # Far from the solution (a damped step) the next step takes a new Jacobian.
+        inv = _broyden(inv, step, g_trial - g) if inv is not None and t == 1.0 else None
+        w, g, norm, quasi = trial, g_trial, n_trial, False
+    return w, max_iter, _max_abs(g), None
+
+
+def _max_abs(g) -> float:
+    return float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
+
+
+def _broyden(inv, step, dg):
+    """Broyden's update of an inverse Jacobian after the step ``step`` changed g by ``dg``."""
+    h_dg = inv @ dg
+    denom = step @ h_dg
+    if not np.isfinite(denom) or abs(denom) < 1e-300:
+        return None
+    return inv + np.outer(step - h_dg, step @ inv) / denom
+
+
+def _numeric(graph: Graph):
+    """Where the Newton loop evaluates ``graph``: its `compiled.Numeric` (compiled C or the VM
+    through function buffers), else the graph's own Functions."""
+    return graph.numeric if graph.numeric is not None else graph
+
+
+def linear_solve(jac: ca.DM, rhs: np.ndarray) -> np.ndarray:
+    """Solve jac x = rhs: dense LU for small systems, sparse LU (SuperLU) for large ones."""
+    if isinstance(jac, np.ndarray):  # dense, from compiled.Numeric
+        return np.linalg.solve(jac, rhs)
+    if jac.size1() <= 300:
+        return np.linalg.solve(jac.full(), rhs)
+    from scipy.sparse import csc_matrix
+    from scipy.sparse.linalg import splu
+    rows, cols = jac.sparsity().get_triplet()
+    mat = csc_matrix((np.array(jac.nonzeros()), (rows, cols)), shape=jac.shape)
+    return splu(mat).solve(rhs)
+
+
+def _feasibility(graph: Graph, w0, par):
+    solver = _ipopt(graph)
+    steps = np.zeros(0) if graph.numeric is None else graph.numeric.steps
+    out = solver(x0=w0, p=np.concatenate([par, steps]), lbg=0, ubg=0)
+    return np.asarray(out["x"]).ravel(), solver.stats().get("iter_count", 0)
+
+
+def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False):
+    """Follow the path from the unloaded robot with all tubes aligned (alpha_i = alpha_1, a
+    configuration with a unique, stable equilibrium) to the requested alpha and loads, in
+    ``steps`` Newton solves, each warm-started from the last: ``(w, iterations, max |g|)``
+    at the requested q (``(None, iterations, inf)`` if no path gets there). The equations
+    are 2 pi-periodic in each alpha_i: the rotations go the short way first (relative
+    rotations wrapped to [-pi, pi)), then, if a fold (a snap) stops that path, the way the
+    alpha are written (only that one with ``short_tried``)."""
+    iters = 0
+    aligned = np.full_like(alpha, alpha[0])
+    short = np.mod(alpha - aligned + np.pi, 2 * np.pi) - np.pi
+    turns = ([] if short_tried else [short]) + \
+        ([alpha - aligned] if not np.allclose(short, alpha - aligned) else [])
+    num = _numeric(graph)
+    par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+    for turn in turns:
+        w = None
+        for t in np.linspace(0, 1, steps + 1):
+            par_t = graph.par.pack(aligned + t * turn, beta, robot.params(),
+                                   loads.scaled(t).vector())
+            start = np.asarray(num.guess(np.zeros(graph.nz), par_t)).ravel() if w is None else w
+            w, it, res, _ = _newton(graph, start, par_t)
+            iters += it
+            if not res <= TOLERANCE:
+                break
+        else:  # the path's end is the requested q, up to whole turns: the same equilibrium
+            w, it, res, _ = _newton(graph, np.asarray(num.guess(w[:graph.nz], par)).ravel(), par)
+            iters += it
+            if res <= TOLERANCE:
+                return w, iters, res
+    return None, iters, np.inf
+
+
+def _solution(robot, loads, graph: Graph, w, par, alpha, beta, stats, matrix=None) -> Solution:
+    out = {k: np.asarray(v) for k, v in _numeric(graph).nodes(w=w, par=par).items()}
+    s = out["s"].ravel()
+    full_theta = out["theta"].T
+    twist_tip = np.array([full_theta[k, i] for i, k in enumerate(graph.tube_end_nodes)])
+    # Zero-length segments (tied transition points) repeat a node: keep its first copy.
+    keep = np.r_[True, np.diff(s) > 0]
+    X = out["x"].T[keep]
+    p, R, nf, m = _rod_arrays(graph, X)
+    present = out["present"].T[keep].astype(bool)
+    return Solution(
+        model=graph.model.name, converged=stats.residual <= TOLERANCE, alpha=alpha, beta=beta,
+        s=s[keep], p=p, R=R,
+        n=nf, m=m, u=out["u"].T[keep], theta=np.where(present, full_theta[keep], np.nan),
+        u_z=np.where(present, out["u_z"].T[keep], np.nan),
+        tube_ends=beta + robot.lengths, twist_base=full_theta[0].copy(), twist_tip=twist_tip,
+        solver=stats, tube_names=tuple(t.name for t in robot.tubes),
+        base_position=np.asarray(robot.base.position, dtype=float),
+        base_rotation=np.asarray(robot.base.rotation, dtype=float), w=w, graph_key=graph.key,
+        newton_matrix=matrix, robot=robot, loads=loads)
+
+
+def _rod_arrays(graph: Graph, X):
+    off = graph.model.nx - 18
+    p = X[:, off:off + 3]
+    R = X[:, off + 3:off + 12].reshape(-1, 3, 3).transpose(0, 2, 1)  # stored column-major
+    return p, R, X[:, off + 12:off + 15], X[:, off + 15:off + 18]

@@ -1,0 +1,692 @@
+"""Design of tube pre-curvature (and curved length) so that a robot reaches a set of
+targets, stably, within its material's strain limit.
+
+**The NLP.** One IPOPT problem over the design parameters ``d`` and, per target ``k``,
+the BVP unknowns ``w_k`` (single shooting: the base unknowns) and the actuation
+``q_k = (alpha_k, beta_k)``. The robot's parameter vector is an affine function of ``d``
+(``Robot.params()`` with the design entries replaced), so every target's graph
+(`solve.graph_for`) is evaluated with the same symbolic robot. Constraints, per target:
+the BVP residual ``g(w_k; q_k, d) = 0`` (the forward model, exactly), the tip at the
+target, the joint limits (``-L_i < beta_i <= 0`` as bounds, telescoping distal ends), the
+graph's event order (``graph.order >= 0``: the transition points keep the order the graph
+was built for) and the stability proxy below. On the design: the strain limit
+``curvature * outer_diameter / 2 <= EPS`` (a bound; default `robot.NITI_STRAIN_LIMIT`),
+``curvature >= 0`` (the magnitude; the direction ``(ux, uy) / |u|`` of the curved section
+is kept) and, for ``curved_length``, at least `MIN_SECTION` of straight and of curved
+tube (the tube length is kept: the boundary between the straight and the curved section
+moves).
+
+Design parameters, per tube: ``curvature`` is the magnitude of the precurvature of the
+tube's *curved section*, its last (distal) section; ``curved_length`` is that section's
+length, taken from (or given to) the straight section just proximal to it, which must
+exist (a fully curved tube has none: give it a straight part in the robot file).
+
+**Objective.** ``objective="closest"`` (default): the design closest to the initial one,
+``sum_j ((d_j - d0_j) / scale_j)^2`` (curvature scaled by its initial value, curved
+length by the tube length), so a design that already works is returned unchanged.
+``objective="strain"``: the least bending strain, ``sum (curvature_j / kmax_j)^2``
+(``kmax`` the strain-limited curvature). Both add ``1e-4 * sum_k |alpha_k - alpha0_k|^2 +
+|(beta_k - beta0_k) / L|^2`` (the distance to the initial inverse-kinematics answers) to
+pick one actuation among the redundant ones.
+
+**Stability as a constraint.** An equilibrium is stable when its shooting Jacobian has no
+conjugate point on ``(0, L]`` (`stability`): with ``J(s)`` the Jacobian of the boundary
+conditions evaluated at ``s`` with respect to the base unknowns, ``M(s) = J(s) J(0)^-1``
+(``M(0) = I``) must not become singular. The test itself (an eigenvalue minimum over
+``s``) is not smooth; the NLP uses a smooth proxy built symbolically from the same graph:
+``r_j = det J(s_j) / det J(0)`` at the shooting nodes ``s_j`` (every RK4 step, up to
+`proxy.PROXY_NODES` of them spread over ``(0, L]``), computed by AD of the node states
+and an exact (memoised Laplace) determinant, combined by a soft minimum
+``sigma = -log(sum_j exp(-rho r_j)) / rho`` (``rho =`` `proxy.SOFTMIN_RHO`).
+``sigma <= min_j r_j``, so ``sigma >= delta_k`` forces ``det M(s_j) >= delta_k > 0`` at
+every node: no sign change of ``det M``, i.e. no simple conjugate point. The proxy cannot
+see an *even* number of conjugate points between two nodes or a double one (``det M``
+touching zero without changing sign, e.g. a straight column buckling in two planes), so it
+is not trusted: after every NLP solve each configuration is re-solved by the forward model
+(warm-started from the NLP's unknowns, the same equilibrium) and classified by the full
+Jacobi test (`stability.stability`). If one is unstable, its ``delta_k`` is raised
+(``2 delta + 0.05``, up to 0.9) and the NLP re-solved from where it stopped, up to
+``rounds`` times. The design
+is reported ``converged`` only when every re-solved configuration is stable by the full
+test and reaches its target within `DESIGN_TOLERANCE` (and the design is within its bounds);
+if IPOPT stopped short of its optimality tolerance at such a point, ``message`` says so. (The two-tube
+closed form ``L sqrt(c) < pi / 2`` is the special case: for two equal fully curved tubes at
+relative rotation pi, ``det M(s) = cos(sqrt(c) s)``.)
+
+**Snap-freedom** (``snap_free_beta``, `ctr design --snap-free-at`): stability at the
+targets does not stop a robot from snapping while it rotates between them. For an unloaded
+robot at a given ``beta``, the equilibrium with tube ``k`` counter-rotated against the
+others (curvatures opposed, ``alpha_k = pi`` for equal directions) is known exactly for
+every design: no torsion, no internal force or moment (``w = 0``). It is the configuration
+of a pair that loses stability first (two-tube closed form: unstable at relative rotation
+pi once ``L sqrt(c) > pi / 2``, ``c = kappa_1 kappa_2 (1 + nu)``; the pitchfork where the
+rotation starts to fold), so requiring its proxy ``sigma >= 0.25`` (`SNAP_PROXY`, well
+inside the stable region: near the boundary the twist follows the base steeply) keeps a
+pair snap-free at that ``beta``. It adds no variables, only a constraint on the design, and
+is re-checked by the Jacobi test like the targets. For more tubes it is a necessary
+condition; `ctr sweep` checks the whole rotation range.
+
+The re-solve also catches a change of discretisation: graphs are rebuilt for the new
+section lengths when their resolution no longer fits, and the NLP is re-solved on them.
+
+Cost: the proxy needs second derivatives of the shooting map (its gradient is the
+derivative of a Jacobian). Each configuration's block of residual, tip, order margins and
+proxy (`proxy.block_function`) is built on its family's looped functions, with the RK4
+step counts and the node selection as inputs, once per family, with its Jacobian handed to
+CasADi as a ``custom_jacobian``; IPOPT runs with a limited-memory Hessian. The joint
+problem is built once per sequence of families (everything but the variables a parameter)
+and compiled when hot like the other IPOPT problems (`nlp`: about a minute of gcc -O1 for
+two targets of the two-tube robot, where the unrolled graphs made 177 MB of C). A two-tube
+design over two targets takes about 5 s on the VM and 1 s compiled, inverse-kinematics
+starts included (results/bench/ik.md).
+
+Limits: the event order of each target's graph is kept (a design that needs, e.g., a
+curved section to cross the base plane in one target's configuration is not found);
+stability is required at the target configurations (and, with ``snap_free_beta``, at the
+counter-rotated one), not along the whole path between them (`ctr sweep` checks snapping
+over the actuation range); the design guarantees a stable equilibrium at each returned
+``q`` reaching its target, while other equilibria may coexist there (which one the robot
+takes depends on the path it comes along).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..analysis.stability import Stability, stability
+from ..backend.function_cache import FunctionCache
+from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
+from ..description.errors import InputError
+from ..description.loads import Loads, check_actuation
+from ..description.robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
+from ..discretisation.strategies import Shooting
+from ..model.graph import Graph
+from ..model.lazy_casadi import ca
+from ..solvers.result import Solution
+from ..solvers.solve import graph_for, solve
+from . import design_block as proxy
+from .design_block import block_function, selection, stability_proxy
+from .ik import feasible_beta, inverse_kinematics, joint_bounds
+
+#: Tip error (m) of every re-solved configuration for a design to count as converged.
+DESIGN_TOLERANCE = 1e-6
+#: Shortest straight or curved section a ``curved_length`` design may make (m).
+MIN_SECTION = 1e-3
+#: Initial lower bound delta on the stability proxy.
+PROXY_START = 0.02
+#: Its bound for the counter-rotated snap checks: well inside the stability region, since
+#: near the boundary the twist follows the base rotation steeply (a near-snap).
+SNAP_PROXY = 0.25
+KINDS = ("curvature", "curved_length")
+OBJECTIVES = ("closest", "strain")
+_NLPS = FunctionCache()
+
+
+@dataclass(frozen=True)
+class DesignVariable:
+    """One design parameter: ``kind`` of tube ``tube`` (0-based)."""
+
+    tube: int
+    kind: str
+    section: int
+    """Index (within the tube) of the curved section, its last one."""
+    straight: int | None
+    """Index of the straight section proximal to it (``curved_length`` only)."""
+    direction: tuple[float, float]
+    """Unit direction (ux, uy) of the curved section's precurvature."""
+    lower: float
+    upper: float
+    initial: float
+    tube_name: str = ""
+
+    @property
+    def name(self) -> str:
+        return f"t{self.tube + 1}.{self.kind}"
+
+    @property
+    def scale(self) -> float:
+        if self.kind == "curved_length":
+            return max(self.upper + MIN_SECTION, 1e-3)
+        if self.initial > 0:
+            return self.initial
+        return self.upper if math.isfinite(self.upper) else 10.0
+
+
+def _tube_index(robot: Robot, token: str, option: str) -> int:
+    names = [t.name for t in robot.tubes]
+    if token in names:
+        return names.index(token)
+    if token[:1] in "tT" and token[1:].isdigit() and 1 <= int(token[1:]) <= robot.n:
+        return int(token[1:]) - 1
+    raise InputError(option, f"unknown tube '{token}': use t1..t{robot.n} or a tube name "
+                             f"({', '.join(names)})")
+
+
+def design_variables(robot: Robot, specs, *, strain_limit: float | None = NITI_STRAIN_LIMIT,
+                     option: str = "--vary") -> list[DesignVariable]:
+    """Design variables from ``specs``: ``curvature`` / ``curved_length`` (every tube) or
+    ``TUBE.curvature`` / ``TUBE.curved_length`` (``TUBE`` = ``t1``.. or a tube name)."""
+    if isinstance(specs, str):
+        specs = [specs]
+    specs = list(specs or [])
+    if not specs:
+        raise InputError(option, f"give at least one of {', '.join(KINDS)} "
+                                 "(or TUBE.curvature, e.g. t1.curvature)")
+    if strain_limit is not None and not (math.isfinite(strain_limit) and strain_limit > 0):
+        raise InputError("--strain-limit", f"must be a number > 0 (or 'none'), got {strain_limit}")
+    wanted = []
+    for spec in specs:
+        spec = str(spec).strip()
+        tube_part, _, kind = spec.rpartition(".")
+        if kind not in KINDS:
+            raise InputError(option, f"unknown design parameter '{spec}'; allowed: "
+                                     f"{', '.join(KINDS)}, optionally prefixed by a tube "
+                                     "(t1.curvature, inner.curved_length)")
+        tubes = range(robot.n) if not tube_part else [_tube_index(robot, tube_part, option)]
+        for i in tubes:
+            if (i, kind) not in wanted:
+                wanted.append((i, kind))
+    out = []
+    for i, kind in sorted(wanted, key=lambda v: (KINDS.index(v[1]), v[0])):
+        tube = robot.tubes[i]
+        where = f"tube[{i + 1}] ('{tube.name}')"
+        last = len(tube.sections) - 1
+        sec = tube.sections[last]
+        u = np.asarray(sec.curvature, dtype=float)
+        if kind == "curvature":
+            if not np.any(u) and last > 0:
+                raise InputError(option, f"{where}: its last section is straight, so it has no "
+                                         "curved section whose curvature could vary")
+            mag = float(np.hypot(*u))
+            direction = tuple(u / mag) if mag > 0 else (1.0, 0.0)
+            upper = math.inf
+            if strain_limit is not None:
+                if tube.outer_diameter is None:
+                    raise InputError("--strain-limit", f"{where} has no outer_diameter: the strain "
+                                                       "limit curvature * outer_diameter / 2 <= "
+                                                       f"{strain_limit:g} needs it; add "
+                                                       "outer_diameter to the robot file or pass "
+                                                       "--strain-limit=none")
+                upper = 2 * strain_limit / tube.outer_diameter
+            out.append(DesignVariable(i, kind, last, None, direction, 0.0, upper, mag, tube.name))
+        else:
+            if last == 0 or np.any(tube.sections[last - 1].curvature):
+                raise InputError(option, f"{where}: curved_length needs a straight section just "
+                                         "proximal to the curved (last) one; this tube has none "
+                                         "(give it curved_length < length in the robot file)")
+            total = tube.sections[last - 1].length + sec.length
+            if total < 2 * MIN_SECTION:
+                raise InputError(option, f"{where}: its straight + curved sections are shorter "
+                                         f"than {2 * MIN_SECTION} m")
+            out.append(DesignVariable(i, kind, last, last - 1, (1.0, 0.0), MIN_SECTION,
+                                      total - MIN_SECTION, sec.length, tube.name))
+    return out
+
+
+def _section_offsets(robot: Robot) -> list[int]:
+    return list(np.cumsum([0] + list(robot.structure))[:-1])
+
+
+def param_map(robot: Robot, variables) -> tuple[np.ndarray, np.ndarray]:
+    """``(c, A)`` with ``robot params = c + A d`` for design values ``d``."""
+    c = robot.params().copy()
+    A = np.zeros((c.size, len(variables)))
+    offsets = _section_offsets(robot)
+    k = len(SECTION_PARAMS)
+    for j, v in enumerate(variables):
+        base = k * (offsets[v.tube] + v.section)
+        if v.kind == "curvature":
+            c[base + 1] = c[base + 2] = 0.0
+            A[base + 1, j], A[base + 2, j] = v.direction
+        else:
+            sbase = k * (offsets[v.tube] + v.straight)
+            total = c[sbase] + c[base]
+            c[base], c[sbase] = 0.0, total
+            A[base, j], A[sbase, j] = 1.0, -1.0
+    return c, A
+
+
+def design_robot(robot: Robot, variables, values) -> Robot:
+    """A copy of ``robot`` with the design ``values`` (one per variable) applied."""
+    c, A = param_map(robot, variables)
+    return robot.with_params(c + A @ np.asarray(values, dtype=float))
+
+
+# ---------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass(frozen=True)
+class Configuration:
+    target: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    tip_position: np.ndarray
+    """Tip re-solved by the forward model with the designed robot (output frame)."""
+    error: float
+    stability: Stability
+    proxy: float
+    """The soft-minimum determinant ratio sigma at the NLP's answer."""
+    solution: Solution
+
+    def to_dict(self) -> dict:
+        return {"target": self.target.tolist(), "alpha": self.alpha.tolist(),
+                "beta": self.beta.tolist(), "tip": {"position": self.tip_position.tolist()},
+                "error": self.error, "stability": self.stability.to_dict(),
+                "stability_proxy": self.proxy}
+
+
+@dataclass(frozen=True)
+class DesignResult:
+    converged: bool
+    robot: Robot
+    """The designed robot (diameters and names kept)."""
+    initial_robot: Robot
+    variables: tuple[DesignVariable, ...]
+    values: np.ndarray
+    configurations: tuple[Configuration, ...]
+    objective: str
+    strain_limit: float | None
+    rounds: int
+    seconds: float
+    status: str
+    message: str = ""
+    snap_checks: tuple = ()
+    """With ``snap_free_beta``: per inner tube, the counter-rotated equilibrium's check."""
+
+    def tubes(self) -> list[dict]:
+        out = []
+        for tube in self.robot.tubes:
+            u = np.asarray(tube.sections[-1].curvature, dtype=float)
+            kappa = float(np.hypot(*u))
+            d = {"name": tube.name, "curvature": kappa, "curvature_vector": u.tolist(),
+                 "curved_length": tube.curved_length, "length": tube.length}
+            if tube.outer_diameter is not None:
+                d["strain"] = max(float(np.hypot(*s.curvature)) for s in tube.sections) \
+                    * tube.outer_diameter / 2
+            out.append(d)
+        return out
+
+    def to_dict(self) -> dict:
+        return {"converged": self.converged, "objective": self.objective,
+                "strain_limit": self.strain_limit,
+                "design": {v.name: float(x) for v, x in zip(self.variables, self.values)},
+                "initial_design": {v.name: v.initial for v in self.variables},
+                "tubes": self.tubes(),
+                "configurations": [c.to_dict() for c in self.configurations],
+                "stability": [c.stability.to_dict() for c in self.configurations],
+                "snap_checks": list(self.snap_checks),
+                "rounds": self.rounds, "status": self.status, "seconds": self.seconds,
+                "message": self.message}
+
+
+# ---------------------------------------------------------------------------------------
+# The NLP
+
+
+@dataclass
+class _Config:
+    graph: Graph
+    w: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    like: Solution  # a solution whose fields a warm start can borrow
+    snap_tube: int | None = None  # a snap check (tube k rotated by pi), not a target
+
+
+def _check_targets(targets) -> np.ndarray:
+    targets = np.asarray(targets, dtype=float)
+    if targets.ndim == 1 and targets.size == 3:
+        targets = targets[None, :]
+    if targets.ndim != 2 or targets.shape[1] != 3 or len(targets) == 0:
+        raise InputError("--targets", "needs rows of x,y,z (m)")
+    if not np.all(np.isfinite(targets)):
+        raise InputError("--targets", "must be finite numbers")
+    return targets
+
+
+def _objective_terms(variables, objective) -> np.ndarray:
+    """(weight, centre, scale) per variable: the objective is
+    ``sum_j weight_j ((d_j - centre_j) / scale_j)^2`` (module docstring)."""
+    rows = []
+    for v in variables:
+        if objective == "strain" and v.kind == "curvature":
+            rows.append((1.0, 0.0, v.upper if math.isfinite(v.upper) else v.scale))
+        else:
+            rows.append((1.0 if objective == "closest" else 1e-4, v.initial, v.scale))
+    return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+def _design_nlp(configs, nd: int, ipopt: IpoptOptions | None = None):
+    """The joint design problem of ``configs`` (their graphs and snap flags) over ``nd``
+    design values: built once per sequence of (numerics, snap flag), on the families'
+    looped functions when every configuration has one (compiled when hot, `nlp`), and
+    re-called with everything else as parameters. Returns (solver, lbg, ubg, rows of the
+    stability proxies in g).
+
+    Variables ``x = [d / scale, (w_k, alpha_k, beta_k) per target]``; parameters ``p =
+    [scale, c, A (column-major), loads, tube lengths, L, objective (weight, centre, scale
+    per variable), then per configuration: its RK4 steps, node selection (`proxy`) and the
+    target with the initial IK answer (a target) or the fixed actuation (a snap check)]``,
+    the robot's parameters being ``c + A d`` (`param_map`)."""
+    graphs = [c.graph for c in configs]
+    K = len(configs)
+    key = (ipopt or DEFAULT_IPOPT).key((
+        f"{K} configuration{'s' * (K != 1)}, {nd} design value{'s' * (nd != 1)}",
+        tuple((g.numeric.nlp_key, c.snap_tube) for g, c in zip(graphs, configs))))
+    if key in _NLPS:
+        return _NLPS[key]
+    pl = graphs[0].par
+    n, nr = pl.n, len(SECTION_PARAMS) * pl.n_sections  # tubes, robot parameters
+    nload = pl.size - 2 * n - nr
+    sym = ca.MX.sym
+    d_scaled, scale = sym("d", nd), sym("scale", nd)
+    c, A = sym("c", nr), sym("A", nr * nd)
+    load_p, lengths, length = sym("loads", nload), sym("tube_lengths", n), sym("length")
+    terms = sym("objective", nd * 3)
+    d = d_scaled * scale
+    P = c + ca.mtimes(ca.reshape(A, nr, nd), d)
+    weight, centre, spread = terms[:nd], terms[nd:2 * nd], terms[2 * nd:]
+    obj = ca.sum1(weight * ((d - centre) / spread) ** 2)
+    x, g, lbg, ubg, kinds = [d_scaled], [], [], [], []
+    params = [scale, c, A, load_p, lengths, length, terms]
+    for k, (cfg, graph) in enumerate(zip(configs, graphs)):
+        num, nw = graph.numeric, graph.nw
+        fn, n_order = block_function(graph, cfg.snap_tube)
+        steps, sel = sym(f"steps{k}", num.steps.size), sym(f"sel{k}", fn.numel_in(3))
+        params += [steps, sel]
+        if cfg.snap_tube is not None:
+            # A snap check: the counter-rotated equilibrium of an unloaded robot is w = 0 (no
+            # torsion, no internal force or moment) for every design: only the event order and
+            # the stability proxy constrain the design.
+            q = sym(f"q{k}", 2 * n)
+            params.append(q)
+            y = fn(ca.DM.zeros(nw), ca.vertcat(q, P, load_p), steps, sel)
+            for expr, size, kind in ((y[nw + 1:nw + 1 + n_order], n_order, "other"),
+                                     (y[nw + 1 + n_order], 1, "proxy")):
+                g.append(expr)
+                kinds += [kind] * size
+                lbg += [0.0] * size
+                ubg += [np.inf] * size
+            continue
+        target, ref = sym(f"target{k}", 3), sym(f"q_ref{k}", 2 * n)
+        params += [target, ref]
+        w, a, b = sym(f"w{k}", nw), sym(f"alpha{k}", n), sym(f"beta{k}", n)
+        y = fn(w, ca.vertcat(a, b, P, load_p), steps, sel)
+        ends = b + lengths
+        parts = [(y[:nw], nw, 0.0, 0.0),
+                 (y[nw:nw + 3] - target, 3, 0.0, 0.0),
+                 (y[nw + 3:nw + 3 + n_order], n_order, 0.0, np.inf),
+                 (y[nw + 3 + n_order], 1, None, np.inf)]
+        if n > 1:
+            parts.append((ends[1:] - ends[:-1], n - 1, 0.0, np.inf))
+        for expr, size, lb, ub in parts:
+            g.append(expr)
+            kinds += ["proxy" if lb is None else "other"] * size
+            lbg += [0.0 if lb is None else lb] * size
+            ubg += [ub] * size
+        x += [w, a, b]
+        obj = obj + 1e-4 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
+    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g), "p": ca.vertcat(*params)}
+    solver = nlp_solver("design", nlp, {
+        "max_iter": 500, "tol": 1e-8, "constr_viol_tol": 1e-11, "acceptable_tol": 1e-5,
+        "acceptable_constr_viol_tol": 1e-10, "acceptable_iter": 4,
+        "hessian_approximation": "limited-memory", "honor_original_bounds": "yes"},
+        key=key, looped=all(gr.numeric.looped for gr in graphs),
+        source=(__file__, proxy.__file__), ipopt=ipopt)
+    proxy_rows = np.array([kk for kk, kind in enumerate(kinds) if kind == "proxy"])
+    _NLPS[key] = (solver, np.array(lbg, float), np.array(ubg, float), proxy_rows)
+    return _NLPS[key]
+
+
+def _build(robot, variables, configs, targets_b, loads, objective, lo, hi, length, ipopt):
+    """The design NLP of ``configs`` (`_design_nlp`) with its bounds and parameter values
+    (x = [d, (w, a, b) per target])."""
+    solver, lbg, ubg, proxy_rows = _design_nlp(configs, len(variables), ipopt)
+    c, A = param_map(robot, variables)
+    scale = np.array([v.scale for v in variables])
+    p = [scale, c, A.ravel(order="F"), loads.vector(), robot.lengths, [length],
+         _objective_terms(variables, objective).ravel(order="F")]
+    lbx = [np.array([v.lower for v in variables]) / scale]
+    ubx = [np.array([v.upper / v.scale if math.isfinite(v.upper) else np.inf
+                     for v in variables])]
+    for k, cfg in enumerate(configs):
+        p += [cfg.graph.numeric.steps, selection(cfg.graph)]
+        if cfg.snap_tube is not None:
+            p.append(np.r_[cfg.alpha, cfg.beta])
+            continue
+        p += [targets_b[k], cfg.alpha, cfg.beta]
+        nw = cfg.graph.nw
+        lbx += [np.full(nw + robot.n, -np.inf), lo]
+        ubx += [np.full(nw + robot.n, np.inf), hi]
+    return solver, np.concatenate(lbx), np.concatenate(ubx), lbg, ubg, proxy_rows, \
+        np.concatenate([np.ravel(v) for v in p]).astype(float)
+
+
+def _pack(values, configs, variables):
+    return np.concatenate([np.asarray(values, float) / [v.scale for v in variables]]
+                          + [np.r_[c.w, c.alpha, c.beta] for c in configs if c.snap_tube is None])
+
+
+def _unpack(x, configs, n, variables):
+    nd = len(variables)
+    values = x[:nd] * np.array([v.scale for v in variables])
+    out, off = [], nd
+    for c in configs:
+        nw = c.graph.nw
+        if c.snap_tube is not None:
+            out.append((np.zeros(nw), c.alpha, c.beta))
+            continue
+        out.append((x[off:off + nw], x[off + nw:off + nw + n], x[off + nw + n:off + nw + 2 * n]))
+        off += nw + 2 * n
+    return values, out
+
+
+def _start(robot, target, loads, model, method, q_prev, beta_min, beta_max):
+    """A start for one target: inverse kinematics on the initial robot (closest point if
+    out of reach), preferring a stable answer."""
+    best = None
+    for seed in (0, 1, 2):
+        res = inverse_kinematics(robot, target, loads=loads, q0=q_prev, model=model,
+                                 method=method, beta_min=beta_min, beta_max=beta_max,
+                                 starts=2, seed=seed)
+        if not res.solution.converged:
+            continue
+        st = stability(res.solution)
+        score = (not res.converged, not st.stable, res.error)
+        if best is None or score < best[0]:
+            best = (score, res)
+        if st.stable or not res.converged:  # out of reach: the design NLP takes it from here
+            break
+    return None if best is None else best[1]
+
+
+def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = None,
+           strain_limit: float | None = NITI_STRAIN_LIMIT, objective: str = "closest",
+           beta_min=None, beta_max=None, snap_free_beta=None, model: str = "multi",
+           rounds: int = 6, tolerance: float = DESIGN_TOLERANCE,
+           require_stability: bool = True,
+           ipopt: IpoptOptions | None = None) -> DesignResult:
+    """Design parameters (``vary``: see `design_variables`) and one actuation per target
+    (output frame, m) so that the robot reaches every target stably; module docstring.
+
+    ``snap_free_beta``: also require stability of the *counter-rotated* equilibrium at
+    this ``beta``: for every inner tube ``k``, ``alpha_k = pi`` (the others 0) with the
+    relative twist of the tube ends pinned to pi (the untwisted, symmetric equilibrium of
+    an unloaded pair). For a pair that is the worst case of a relative rotation: where it
+    is stable the rotation has no fold, so the robot rotates through a full turn without
+    snapping (MODEL.md; the closed form ``L sqrt(c) < pi / 2``). Checked like the targets
+    (re-solved and classified by the Jacobi test); for robots under load or with more
+    tubes it is a necessary condition only (`ctr sweep` checks the whole range).
+    ``require_stability=False`` drops the stability constraints (for comparison: the
+    stability of every configuration is still reported, and ``converged`` then only means
+    the targets are reached). ``ipopt``: options of the design problem (`IpoptOptions`)."""
+    t0 = time.perf_counter()
+    loads = Loads() if loads is None else loads
+    if objective not in OBJECTIVES:
+        raise InputError("--objective", f"unknown objective '{objective}'; allowed: "
+                                        f"{', '.join(OBJECTIVES)}")
+    targets = _check_targets(targets)
+    variables = design_variables(robot, vary, strain_limit=strain_limit)
+    method = Shooting()
+    lo, hi = joint_bounds(robot, beta_min, beta_max)
+    Rb, pb = np.asarray(robot.base.rotation), np.asarray(robot.base.position)
+    targets_b = (targets - pb) @ Rb
+    n, K = robot.n, len(targets)
+    length = float(robot.lengths[-1])
+    if snap_free_beta is not None:
+        if n < 2:
+            raise InputError("--snap-free-at", "needs at least two tubes")
+        if not loads.is_zero:
+            raise InputError("--snap-free-at", "the snap check is for the unloaded robot (its "
+                                               "counter-rotated equilibrium is then exact); "
+                                               "drop the loads or check snapping with ctr sweep")
+        snap_free_beta = check_actuation(robot, np.zeros(n), snap_free_beta)[1]
+
+    # Starts: the initial design (clipped into its bounds) and per-target IK answers.
+    values = np.clip([v.initial for v in variables], [v.lower for v in variables],
+                     [v.upper for v in variables])
+    current = design_robot(robot, variables, values)
+    configs, q_prev = [], None
+    for k, target in enumerate(targets):
+        res = _start(current, target, loads, model, method, q_prev, beta_min, beta_max)
+        if res is None:
+            beta = feasible_beta(current, lo, hi, 0.5)
+            sol = solve(current, np.zeros(n), beta, loads, model=model, method=method)
+            alpha = np.zeros(n)
+        else:
+            sol, alpha, beta = res.solution, res.alpha, res.beta
+            if res.converged:
+                q_prev = (alpha, beta)
+        configs.append(_config(current, sol, alpha, beta, loads, model, method))
+    if snap_free_beta is not None:
+        for k in range(1, n):
+            alpha = _counter_rotated(current, k)
+            sol = solve(current, alpha, snap_free_beta, loads, model=model, method=method)
+            twist = sol.twist_tip[k] - sol.twist_tip[0] - (alpha[k] - alpha[0])
+            if np.max(np.abs(sol.w)) > 1e-9 or abs(twist) > 1e-9:
+                raise InputError("--snap-free-at", "the counter-rotated equilibrium is not the "
+                                                   "untwisted one: each tube's curvature must "
+                                                   "have one direction")
+            configs.append(_config(current, sol, alpha, snap_free_beta, loads, model, method,
+                                   snap_tube=k))
+    refs = [(c.alpha.copy(), c.beta.copy()) for c in configs]
+
+    deltas = np.array([PROXY_START if c.snap_tube is None else SNAP_PROXY for c in configs])
+    if not require_stability:
+        deltas[:] = -np.inf
+    built, keys = None, None
+    status, message, evaluated = "", "", []
+    ok = False
+    for rnd in range(1, rounds + 1):
+        new_keys = tuple(c.graph.key for c in configs)
+        if new_keys != keys:
+            ref_cfgs = [replace(c, alpha=a, beta=b) for c, (a, b) in zip(configs, refs)]
+            built = _build(robot, variables, ref_cfgs, targets_b, loads, objective, lo, hi,
+                           length, ipopt)
+            keys = new_keys
+        solver, lbx, ubx, lbg, ubg, proxy_rows, p = built
+        lbg = lbg.copy()
+        lbg[proxy_rows] = deltas
+        x0 = np.clip(_pack(values, configs, variables), lbx, ubx)
+        out = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        stats = solver.stats()
+        status = str(stats.get("return_status", ""))
+        ipopt_ok = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"
+        x = np.asarray(out["x"]).ravel()
+        values, per = _unpack(x, configs, n, variables)
+        # The model is 2 pi-periodic in every alpha_i: report rotations in (-pi, pi].
+        per = [(w, a if c.snap_tube is not None else np.mod(a + np.pi, 2 * np.pi) - np.pi, b)
+               for c, (w, a, b) in zip(configs, per)]
+        values = np.clip(values, [v.lower for v in variables], [v.upper for v in variables])
+        sigma = np.asarray(out["g"]).ravel()[proxy_rows]
+        current = design_robot(robot, variables, values)
+        evaluated, unstable = [], []
+        for k, (cfg, (w, a, b)) in enumerate(zip(configs, per)):
+            if cfg.snap_tube is None:  # IPOPT's bounds hold to ~1e-11: make them exact
+                b = np.clip(b, lo, hi)
+                ends = np.maximum.accumulate(b + robot.lengths)
+                b = np.minimum(ends - robot.lengths, hi)
+            guess = replace(cfg.like, w=w, graph_key=cfg.graph.key, alpha=a, beta=b)
+            try:
+                sol = solve(current, a, b, loads, model=model, method=method, guess=guess,
+                            raise_on_failure=False)
+            except InputError as exc:  # e.g. an actuation outside the limits
+                sol, message = None, str(exc)
+            if sol is None or not sol.converged:
+                evaluated.append(None)
+                continue
+            st = stability(sol)
+            if cfg.snap_tube is None:
+                err = float(np.linalg.norm(sol.tip_position - targets[k]))
+                tip = sol.tip_position
+            else:  # "error" of a snap check: the twist off the base's counter-rotation
+                err = abs(float(sol.twist_tip[cfg.snap_tube] - sol.twist_tip[0])
+                          - float(a[cfg.snap_tube] - a[0]))
+                tip = sol.tip_position
+            evaluated.append(Configuration(targets[k] if k < K else np.full(3, np.nan), a, b,
+                                           tip, err, st, float(sigma[k]), sol))
+            if not st.stable and require_stability:
+                unstable.append(k)
+            # Continue from the re-solved equilibrium, on the graph the forward model uses for
+            # the new design (the NLP is rebuilt when any graph changed).
+            configs[k] = _config(current, sol, a, b, loads, model, method, cfg.snap_tube)
+        complete = all(e is not None for e in evaluated)
+        if complete and not unstable and all(e.error <= tolerance for e in evaluated):
+            ok = True
+            message = "" if ipopt_ok else (
+                f"IPOPT stopped ({status}) at a design that meets every constraint (re-solved "
+                "and checked); it may not be the optimum of the objective")
+            break
+        if not ipopt_ok:
+            message = f"the design NLP did not converge (IPOPT: {status}): the targets may be " \
+                      "out of reach of any design within the bounds, strain limit and " \
+                      "stability requirement"
+            break
+        if not complete:
+            message = "a designed configuration could not be re-solved by the forward model"
+            continue
+        for k in unstable:
+            deltas[k] = min(2 * deltas[k] + 0.05, 0.9)
+        names = [f"target {k + 1}" if k < K else f"snap check of tube {configs[k].snap_tube + 1}"
+                 for k in unstable]
+        message = (f"{', '.join(names)} unstable by the Jacobi test after {rnd} round(s)"
+                   if unstable else "tips off target after re-solving: rebuilt the "
+                                    "discretisation")
+    if len(evaluated) != len(configs) or any(e is None for e in evaluated):
+        ok = False
+    done = [e for e in evaluated if e is not None]
+    return DesignResult(ok, current, robot, tuple(variables), np.asarray(values, float),
+                        tuple(done[:K]) if len(done) == len(configs) else tuple(done),
+                        objective, strain_limit, rnd, time.perf_counter() - t0, status, message,
+                        tuple(
+                            {"tube": configs[K + j].snap_tube + 1, "beta": e.beta.tolist(),
+                             "alpha": e.alpha.tolist(), "twist_error": e.error,
+                             "stability": e.stability.to_dict()}
+                            for j, e in enumerate(done[K:]) if len(done) == len(configs)))
+
+
+def _counter_rotated(robot: Robot, k: int) -> np.ndarray:
+    """alpha with tube k's curvature opposite to the others' (which are aligned)."""
+    phi = [math.atan2(*reversed(next((s.curvature for s in reversed(t.sections)
+                                      if any(s.curvature)), (1.0, 0.0)))) for t in robot.tubes]
+    alpha = np.array([phi[0] - p for p in phi])
+    alpha[k] += np.pi
+    return alpha
+
+
+def _config(robot, sol, alpha, beta, loads, model, method, snap_tube=None) -> _Config:
+    """A configuration of the NLP from a forward solution (on its graph for ``robot``)."""
+    graph = graph_for(robot, beta, loads, model, method, previous=sol.graph_key)
+    w = sol.w if sol.graph_key == graph.key else np.asarray(graph.guess(
+        sol.w[:graph.nz], graph.par.pack(alpha, beta, robot.params(), loads.vector()))).ravel()
+    return _Config(graph, np.asarray(w, float), np.asarray(alpha, float),
+                   np.asarray(beta, float), sol, snap_tube)
+
+
+__all__ = ["DESIGN_TOLERANCE", "Configuration", "DesignResult", "DesignVariable", "design",
+           "design_robot", "design_variables", "param_map", "stability_proxy"]

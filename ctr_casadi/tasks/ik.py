@@ -1,0 +1,290 @@
+"""Inverse kinematics under load, on the same graph as the forward solve.
+
+One IPOPT problem per transition-point order: the decision variables are the
+discretised BVP unknowns ``w`` and the actuation ``q = (alpha, beta)``; the BVP
+residual ``g(w, q) = 0`` (the forward model, exactly) and ``tip(w, q) = target`` are
+equality constraints. Among the redundant solutions it returns the one **closest to
+q0**: it minimises ``|alpha - alpha0|^2 + |(beta - beta0) / L|^2`` (radians and robot
+lengths ``L``, the innermost tube's length). Joint limits always hold: ``beta_i <= 0``,
+``beta_i > -L_i`` (no tube entirely behind the base), telescoping distal ends, optional
+user bounds; the NLP also keeps the event order of its graph. When a start fails, other
+starts are tried (seeded, reproducible). A target out of reach ends with
+``converged=False`` and the closest reachable point.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..backend.function_cache import FunctionCache
+from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
+from ..description.errors import ConvergenceError, InputError
+from ..description.loads import Loads, check_actuation
+from ..description.robot import SECTION_PARAMS, Robot
+from ..model.graph import Graph
+from ..model.lazy_casadi import ca
+from ..solvers.result import Solution
+from ..solvers.solve import graph_for, solve
+
+#: Tip error (m) below which an IK answer counts as reaching its target.
+IK_TOLERANCE = 1e-6
+_NLPS = FunctionCache()
+
+
+@dataclass(frozen=True)
+class IKResult:
+    converged: bool
+    alpha: np.ndarray
+    beta: np.ndarray
+    target: np.ndarray
+    tip_position: np.ndarray
+    """Tip at the returned q, re-solved by the forward model (output frame)."""
+    error: float
+    """|tip - target| (m)."""
+    direction_error_deg: float | None
+    solution: Solution
+    starts: int
+    seconds: float
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        out = {"converged": self.converged, "alpha": self.alpha.tolist(),
+               "beta": self.beta.tolist(), "target": self.target.tolist(),
+               "tip": {"position": self.tip_position.tolist(),
+                       "tangent": self.solution.tip_tangent.tolist()},
+               "error": self.error, "starts": self.starts, "seconds": self.seconds}
+        if self.direction_error_deg is not None:
+            out["direction_error_deg"] = self.direction_error_deg
+        if self.message:
+            out["message"] = self.message
+        return out
+
+
+def joint_bounds(robot: Robot, beta_min=None, beta_max=None, margin: float = 1e-4):
+    """Box bounds on beta: user bounds intersected with (-L_i + margin, 0]."""
+    lo = -robot.lengths + margin
+    hi = np.zeros(robot.n)
+    for name, value, is_lo in (("--beta-min", beta_min, True), ("--beta-max", beta_max, False)):
+        if value is None:
+            continue
+        v = np.broadcast_to(np.asarray(value, dtype=float), (robot.n,))
+        if is_lo:
+            lo = np.maximum(lo, v)
+        else:
+            hi = np.minimum(hi, v)
+    if np.any(lo > hi):
+        i = int(np.argmax(lo > hi))
+        raise InputError("--beta-min/--beta-max", f"empty range for beta[{i + 1}]: "
+                                                  f"[{lo[i]:.6g}, {hi[i]:.6g}]")
+    return lo, hi
+
+
+def parameter_symbols(pl, sym):
+    """Symbols of the robot's section parameters and of the loads in ``pl``'s layout."""
+    robot_size = len(SECTION_PARAMS) * pl.n_sections
+    return sym("robot", robot_size), sym("loads", pl.size - 2 * pl.n - robot_size)
+
+
+def limit_constraints(num, par, beta, lengths):
+    """``(g, lbg, ubg)`` keeping a configuration's joint limits in an IPOPT problem: the
+    distal ends telescoping and the event order of its graph (margins >= 0)."""
+    n = beta.numel()
+    ends = beta + lengths
+    margins = num.symbolic_order(par)
+    g = ([ends[1:] - ends[:-1]] if n > 1 else []) + [margins]
+    count = max(n - 1, 0) + margins.numel()
+    return g, [0] * count, [ca.inf] * count
+
+
+def ik_nlp(graph: Graph, with_direction: bool, reach: bool, ipopt: IpoptOptions | None = None):
+    """The parametric IK solver of ``graph`` (built once, re-called fast), with its
+    constraint bounds.
+
+    Variables ``x = [w, alpha, beta]``; parameters ``p = [robot params, loads, target,
+    direction, alpha0, beta0, length, tube lengths, RK4 steps per segment]`` (the steps:
+    one problem serves every resolution of a family, `nlp`). ``reach=True`` drops the tip
+    constraint and minimises the tip distance instead (the closest reachable point)."""
+    num = graph.numeric
+    key = (ipopt or DEFAULT_IPOPT).key((num.nlp_key, with_direction, reach))
+    if key in _NLPS:
+        return _NLPS[key]
+    n, pl = graph.par.n, graph.par
+    sym = ca.MX.sym if num.looped else ca.SX.sym
+    w = sym("w", graph.nw)
+    alpha = sym("alpha", n)
+    beta = sym("beta", n)
+    robot_p, load_p = parameter_symbols(pl, sym)
+    target = sym("target", 3)
+    direction = sym("direction", 3)
+    alpha0 = sym("alpha0", n)
+    beta0 = sym("beta0", n)
+    length = sym("length")
+    lengths = sym("tube_lengths", n)
+    steps = sym("steps", num.steps.size)
+    par = ca.vertcat(alpha, beta, robot_p, load_p)
+    residual, p_tip, R_tip = num.symbolic_tip(w, par, steps)
+    regular = ca.sumsqr(alpha - alpha0) + ca.sumsqr((beta - beta0) / length)
+    g = [residual]
+    lbg, ubg = [0] * graph.nw, [0] * graph.nw
+    if reach:
+        f = ca.sumsqr(p_tip - target) / length ** 2 + 1e-8 * regular
+    else:
+        f = regular
+        g.append(p_tip - target)
+        lbg += [0] * 3
+        ubg += [0] * 3
+    if with_direction:
+        t = R_tip[:, 2]
+        # Two vectors orthogonal to the direction: t must have no component along them.
+        helper = ca.if_else(ca.fabs(direction[0]) < 0.9, ca.DM([1, 0, 0]), ca.DM([0, 1, 0]))
+        e1 = ca.cross(direction, helper)
+        e1 = e1 / ca.norm_2(e1)
+        e2 = ca.cross(direction, e1)
+        if reach:
+            f = f + ca.dot(t, e1) ** 2 + ca.dot(t, e2) ** 2
+        else:
+            g += [ca.dot(t, e1), ca.dot(t, e2)]
+            lbg += [0, 0]
+            ubg += [0, 0]
+        g.append(ca.dot(t, direction))
+        lbg.append(0)
+        ubg.append(ca.inf)
+    g_lim, lb_lim, ub_lim = limit_constraints(num, par, beta, lengths)
+    g += g_lim
+    lbg += lb_lim
+    ubg += ub_lim
+    nlp = {"x": ca.vertcat(w, alpha, beta), "f": f, "g": ca.vertcat(*g),
+           "p": ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0, length, lengths,
+                           steps)}
+    solver = nlp_solver("ik", nlp, {
+        "max_iter": 200, "tol": 1e-10, "constr_viol_tol": 1e-11,
+        "hessian_approximation": "limited-memory"},  # cheap to build, fast here
+        key=key, looped=num.looped, source=__file__, ipopt=ipopt)
+    _NLPS[key] = (solver, np.array(lbg, dtype=float), np.array(ubg, dtype=float))
+    return _NLPS[key]
+
+
+def _to_base(robot: Robot, target, direction):
+    Rb = np.asarray(robot.base.rotation)
+    t = Rb.T @ (np.asarray(target, dtype=float) - np.asarray(robot.base.position))
+    d = None if direction is None else Rb.T @ direction
+    return t, d
+
+
+def _solve_from(robot, q, target_b, direction_b, loads, model, method, lo, hi, q_ref, reach,
+                ipopt):
+    """One IPOPT run of the IK NLP started at q (its FK solve gives w)."""
+    alpha, beta = q
+    start = solve(robot, alpha, beta, loads, model=model, method=method, raise_on_failure=False)
+    graph = graph_for(robot, beta, loads, model, method, previous=start.graph_key)
+    solver, lbg, ubg = ik_nlp(graph, direction_b is not None, reach, ipopt)
+    n = robot.n
+    p = np.concatenate([robot.params(), loads.vector(), target_b,
+                        np.zeros(3) if direction_b is None else direction_b,
+                        q_ref[0], q_ref[1], [robot.lengths[-1]], robot.lengths,
+                        graph.numeric.steps])
+    lbx = np.r_[-np.inf * np.ones(graph.nw), -np.inf * np.ones(n), lo]
+    ubx = np.r_[np.inf * np.ones(graph.nw), np.inf * np.ones(n), hi]
+    x0 = np.r_[start.w, alpha, np.clip(beta, lo, hi)]
+    out = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    x = np.asarray(out["x"]).ravel()
+    return x[graph.nw:graph.nw + n], x[graph.nw + n:], start
+
+
+def _evaluate(robot, q, target, direction, loads, model, method, guess):
+    try:
+        alpha, beta = check_actuation(robot, *q)
+    except InputError:
+        return None
+    sol = solve(robot, alpha, beta, loads, model=model, method=method, guess=guess,
+                raise_on_failure=False)
+    if not sol.converged:
+        return None
+    err = float(np.linalg.norm(sol.tip_position - target))
+    derr = None
+    if direction is not None:
+        t = sol.tip_tangent
+        derr = float(np.degrees(np.arctan2(np.linalg.norm(np.cross(t, direction)), t @ direction)))
+    return sol, err, derr
+
+
+def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | None = None,
+                       q0=None, beta_min=None, beta_max=None, model: str = "multi",
+                       method="shooting", starts: int = 4, seed: int = 0,
+                       tolerance: float = IK_TOLERANCE, direction_tolerance_deg: float = 1e-3,
+                       raise_on_failure: bool = False,
+                       ipopt: IpoptOptions | None = None) -> IKResult:
+    """Actuation that puts the tip at ``target`` (output frame, m), optionally with tip
+    tangent ``direction``, under ``loads``. See the module docstring for the objective.
+    ``ipopt``: options of the IK problem (`IpoptOptions`)."""
+    t0 = time.perf_counter()
+    loads = Loads() if loads is None else loads
+    target = np.asarray(target, dtype=float).ravel()
+    if target.size != 3 or not np.all(np.isfinite(target)):
+        raise InputError("--target", f"must be three finite numbers X,Y,Z (m), got {target}")
+    if direction is not None:
+        direction = np.asarray(direction, dtype=float).ravel()
+        if direction.size != 3 or not np.all(np.isfinite(direction)) or not np.linalg.norm(direction):
+            raise InputError("--direction", "must be three finite numbers, not all zero")
+        direction = direction / np.linalg.norm(direction)
+    lo, hi = joint_bounds(robot, beta_min, beta_max)
+    if q0 is None:
+        q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5))
+    else:
+        q_ref = check_actuation(robot, *q0)
+    target_b, direction_b = _to_base(robot, target, direction)
+    rng = np.random.default_rng(seed)
+    candidates = [q_ref] + [(rng.uniform(-np.pi, np.pi, robot.n),
+                             feasible_beta(robot, lo, hi, rng.uniform(0.1, 0.9, robot.n)))
+                            for _ in range(max(starts - 1, 0))]
+    best = None
+    tried = 0
+    for reach in (False, True):
+        for q in (candidates if not reach else [best[0]] if best else candidates[:2]):
+            tried += 1
+            try:
+                alpha, beta, start = _solve_from(robot, q, target_b, direction_b, loads, model,
+                                                 method, lo, hi, q_ref, reach, ipopt)
+            except (InputError, ConvergenceError):
+                continue
+            got = _evaluate(robot, (alpha, beta), target, direction, loads, model, method, start)
+            if got is None:
+                continue
+            score = got[1] + (0 if got[2] is None else 1e-3 * got[2])
+            if best is None or score < best[1]:
+                best = ((alpha, beta), score, got)
+            if _reached(got, tolerance, direction_tolerance_deg):
+                break
+        if best is not None and _reached(best[2], tolerance, direction_tolerance_deg):
+            break
+    if best is None:
+        raise ConvergenceError("inverse kinematics found no valid actuation from any start; "
+                               "try --q0 near a known configuration or wider beta bounds")
+    (alpha, beta), _, (sol, err, derr) = best
+    ok = _reached(best[2], tolerance, direction_tolerance_deg)
+    message = "" if ok else (f"target not reached: closest tip is {err:.3g} m away"
+                             + ("" if derr is None else f", tangent off by {derr:.3g} deg")
+                             + "; the target may be out of reach under these loads and limits")
+    result = IKResult(ok, np.asarray(alpha), np.asarray(beta), target, sol.tip_position, err,
+                      derr, sol, tried, time.perf_counter() - t0, message)
+    if not ok and raise_on_failure:
+        raise ConvergenceError(message, result)
+    return result
+
+
+def _reached(got, tolerance, direction_tolerance_deg):
+    return got[1] <= tolerance and (got[2] is None or got[2] <= direction_tolerance_deg)
+
+
+def feasible_beta(robot: Robot, lo, hi, fraction) -> np.ndarray:
+    """A telescoping beta inside [lo, hi]: distal ends placed at ``fraction`` of their range."""
+    fraction = np.broadcast_to(np.asarray(fraction, dtype=float), (robot.n,))
+    beta = lo + fraction * (hi - lo)
+    ends = beta + robot.lengths
+    for i in range(1, robot.n):  # push inner tubes out until they telescope
+        if ends[i] < ends[i - 1]:
+            ends[i] = ends[i - 1]
+    return np.clip(ends - robot.lengths, lo, hi)

@@ -1,0 +1,224 @@
+"""Tip-force constrained planning along waypoints on a surface, as one NLP.
+
+At waypoint ``k`` the tip touches the surface and the surface pushes on the robot along
+the unit ``normal`` (from the surface toward the robot) with magnitude ``f_k`` in
+``[force_min, force_max]``: the tip load is ``f_k * normal``, ``f_k`` a decision
+variable. The variables of all waypoints (BVP unknowns ``w_k``, actuation ``q_k`` and
+``f_k``) form one IPOPT problem on the forward model's graphs, with the tip at each
+waypoint, joint limits and each graph's event order as constraints. The objective keeps
+consecutive actuations close (smooth motion):
+``sum_k |alpha_{k+1} - alpha_k|^2 + |(beta_{k+1} - beta_k) / L|^2``, plus ``1e-6`` times
+the distance to the sequential IK answers that start it (to pick one among equals).
+
+The problem is built on the families' looped functions (`compiled.Numeric.symbolic_tip`,
+the RK4 step counts and everything but the variables as parameters): one problem per
+sequence of families, whatever the waypoints, loads and resolution, that runs on the
+CasADi VM and compiles into the disk cache when hot (`nlp`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..backend.function_cache import FunctionCache
+from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
+from ..description.errors import InputError
+from ..description.loads import Loads
+from ..description.robot import Robot
+from ..model.lazy_casadi import ca
+from ..solvers.solve import graph_for, solve
+from .ik import (
+    IKResult,
+    inverse_kinematics,
+    joint_bounds,
+    limit_constraints,
+    parameter_symbols,
+)
+
+PLAN_TOLERANCE = 1e-6
+_NLPS = FunctionCache()
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    converged: bool
+    alpha: np.ndarray
+    """(K, n)"""
+    beta: np.ndarray
+    forces: np.ndarray
+    """(K,) force magnitudes f_k (N)."""
+    tip_forces: np.ndarray
+    """(K, 3) force on the robot at each waypoint, f_k * normal (output frame)."""
+    waypoints: np.ndarray
+    tip_positions: np.ndarray
+    """(K, 3) tips re-solved by the forward model with those forces."""
+    errors: np.ndarray
+    solutions: tuple
+    seconds: float
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        return {"converged": self.converged, "seconds": self.seconds, "message": self.message,
+                "waypoints": [
+                    {"target": wp.tolist(), "alpha": a.tolist(), "beta": b.tolist(),
+                     "force": float(f), "tip_force": tf.tolist(),
+                     "tip": {"position": p.tolist()}, "error": float(e)}
+                    for wp, a, b, f, tf, p, e in zip(self.waypoints, self.alpha, self.beta,
+                                                     self.forces, self.tip_forces,
+                                                     self.tip_positions, self.errors)]}
+
+
+def _check_plan_input(waypoints, normal, force_min, force_max):
+    waypoints = np.asarray(waypoints, dtype=float)
+    if waypoints.ndim != 2 or waypoints.shape[1] != 3 or len(waypoints) == 0:
+        raise InputError("--waypoints", "needs rows of x,y,z (m)")
+    if not np.all(np.isfinite(waypoints)):
+        raise InputError("--waypoints", "must be finite numbers")
+    normal = np.asarray(normal, dtype=float).ravel()
+    if normal.size != 3 or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) == 0:
+        raise InputError("--normal", "must be three finite numbers, not all zero")
+    if not (np.isfinite(force_min) and np.isfinite(force_max) and 0 <= force_min <= force_max):
+        raise InputError("--force-min/--force-max",
+                         f"need 0 <= force_min <= force_max, got {force_min}, {force_max}")
+    return waypoints, normal / np.linalg.norm(normal)
+
+
+def _plan_nlp(graphs, ipopt: IpoptOptions | None = None):
+    """The joint problem of waypoints on ``graphs`` (built once per sequence of families,
+    re-called fast; compiled when hot, `nlp`), with its constraint bounds.
+
+    Variables ``x = [w_k, alpha_k, beta_k, f_k]`` per waypoint; parameters ``p = [robot
+    params, loads (tip force: the part not from the surface), normal, tube lengths, L,
+    waypoints, sequential IK answers q_k, RK4 steps of every waypoint]``. Constraints per
+    waypoint: the BVP residual under the tip load ``tip force + f_k * normal`` (the forward
+    model exactly), the tip at the waypoint, the event order of its graph, telescoping."""
+    nums = [g.numeric for g in graphs]
+    looped = all(num.looped for num in nums)
+    key = (ipopt or DEFAULT_IPOPT).key((f"{len(graphs)} waypoints",
+                                        tuple(num.nlp_key for num in nums)))
+    if key in _NLPS:
+        return _NLPS[key]
+    pl = graphs[0].par
+    n, K = pl.n, len(graphs)
+    sym = ca.MX.sym if looped else ca.SX.sym
+    robot_p, load_p = parameter_symbols(pl, sym)
+    normal, lengths, length = sym("normal", 3), sym("tube_lengths", n), sym("length")
+    targets = [sym(f"waypoint{k}", 3) for k in range(K)]
+    refs = [sym(f"q_ref{k}", 2 * n) for k in range(K)]
+    steps = [sym(f"steps{k}", num.steps.size) for k, num in enumerate(nums)]
+    x, g, lbg, ubg, qs = [], [], [], [], []
+    for k, (graph, num) in enumerate(zip(graphs, nums)):
+        w, alpha, beta, f = (sym(f"w{k}", graph.nw), sym(f"alpha{k}", n), sym(f"beta{k}", n),
+                             sym(f"f{k}"))
+        load_k = ca.vertcat(load_p[:3] + f * normal, load_p[3:])
+        par = ca.vertcat(alpha, beta, robot_p, load_k)
+        residual, p_tip, _ = num.symbolic_tip(w, par, steps[k])
+        g_lim, lb_lim, ub_lim = limit_constraints(num, par, beta, lengths)
+        g += [residual, p_tip - targets[k], *g_lim]
+        lbg += [0] * (graph.nw + 3) + lb_lim
+        ubg += [0] * (graph.nw + 3) + ub_lim
+        x += [w, alpha, beta, f]
+        qs.append((alpha, beta))
+    obj = 0
+    for (a0, b0), (a1, b1) in zip(qs[:-1], qs[1:]):
+        obj += ca.sumsqr(a1 - a0) + ca.sumsqr((b1 - b0) / length)
+    for (a, b), ref in zip(qs, refs):
+        obj += 1e-6 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
+    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g),
+           "p": ca.vertcat(robot_p, load_p, normal, lengths, length, *targets, *refs, *steps)}
+    solver = nlp_solver("plan", nlp, {
+        "max_iter": 300, "tol": 1e-10, "constr_viol_tol": 1e-11,
+        # exact second derivatives (also through the looped functions): with a quasi-Newton
+        # Hessian the joint problem does not converge (the IK problem does)
+        "hessian_approximation": "exact"},
+        key=key, looped=looped, source=__file__, ipopt=ipopt)
+    _NLPS[key] = (solver, np.array(lbg, dtype=float), np.array(ubg, dtype=float))
+    return _NLPS[key]
+
+
+def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
+         loads: Loads | None = None, q0=None, model: str = "multi", method="shooting",
+         beta_min=None, beta_max=None, ipopt: IpoptOptions | None = None) -> PlanResult:
+    """Plan actuations and contact forces through ``waypoints`` (output frame, m);
+    ``ipopt``: options of its IPOPT problems (the sequential IKs and the joint problem)."""
+    t0 = time.perf_counter()
+    loads = Loads() if loads is None else loads
+    waypoints, normal = _check_plan_input(waypoints, normal, force_min, force_max)
+    Rb = np.asarray(robot.base.rotation)
+    normal_b = Rb.T @ normal
+    f_mid = 0.5 * (force_min + force_max)
+    lo, hi = joint_bounds(robot, beta_min, beta_max)
+
+    def with_force(f):
+        return Loads(tuple(np.asarray(loads.tip_force) + f * normal_b), loads.tip_moment,
+                     loads.distributed_force, loads.distributed_moment, loads.point_forces, False)
+
+    if loads.tip_frame:
+        raise InputError("--tip-frame", "planning takes base-frame loads only")
+    # Sequential IK at the mid force: the start (and the tie-breaker) of the joint NLP.
+    starts: list[IKResult] = []
+    q_prev = q0
+    for k, wp in enumerate(waypoints):
+        res = inverse_kinematics(robot, wp, loads=with_force(f_mid), q0=q_prev, model=model,
+                                 method=method, beta_min=beta_min, beta_max=beta_max,
+                                 ipopt=ipopt)
+        if not res.converged:
+            raise InputError(f"waypoint[{k + 1}]", f"not reachable with a tip force of {f_mid} N "
+                                                   f"along the normal: {res.message}")
+        starts.append(res)
+        q_prev = (res.alpha, res.beta)
+
+    n = robot.n
+    graphs = [graph_for(robot, res.beta, with_force(f_mid), model, method,
+                        previous=res.solution.graph_key) for res in starts]
+    solver, lbg, ubg = _plan_nlp(graphs, ipopt)
+    x0, lbx, ubx = [], [], []
+    for graph, res in zip(graphs, starts):
+        x0 += [res.solution.w, res.alpha, res.beta, [f_mid]]
+        lbx += [-np.inf * np.ones(graph.nw), -np.inf * np.ones(n), lo, [force_min]]
+        ubx += [np.inf * np.ones(graph.nw), np.inf * np.ones(n), hi, [force_max]]
+    load_vec = loads.vector()
+    p = np.concatenate([robot.params(), load_vec, normal_b, robot.lengths,
+                        [robot.lengths[-1]]]
+                       + [Rb.T @ (wp - np.asarray(robot.base.position)) for wp in waypoints]
+                       + [np.r_[r.alpha, r.beta] for r in starts]
+                       + [g.numeric.steps for g in graphs])
+    out = solver(x0=np.concatenate([np.ravel(v) for v in x0]), p=p, lbx=np.concatenate(lbx),
+                 ubx=np.concatenate(ubx), lbg=lbg, ubg=ubg)
+    sol_x = np.asarray(out["x"]).ravel()
+    alphas, betas, forces = [], [], []
+    offset = 0
+    for k, res in enumerate(starts):
+        nw = graphs[k].nw
+        alphas.append(sol_x[offset + nw:offset + nw + n])
+        betas.append(sol_x[offset + nw + n:offset + nw + 2 * n])
+        forces.append(sol_x[offset + nw + 2 * n])
+        offset += nw + 2 * n + 1
+    ipopt_ok = bool(solver.stats().get("success", False))
+    if not ipopt_ok:  # keep the sequential IK answers: feasible, only less smooth
+        alphas = [r.alpha for r in starts]
+        betas = [r.beta for r in starts]
+        forces = [f_mid] * len(starts)
+    sols, tips = [], []
+    for a, b, f, res in zip(alphas, betas, forces, starts):
+        s = solve(robot, a, b, with_force(float(f)), model=model, method=method,
+                  guess=res.solution, raise_on_failure=False)
+        sols.append(s)
+        tips.append(s.tip_position)
+    tips = np.array(tips)
+    errors = np.linalg.norm(tips - waypoints, axis=1)
+    forces = np.clip(np.array(forces, dtype=float), force_min, force_max)
+    ok = bool(all(s.converged for s in sols) and np.all(errors <= 10 * PLAN_TOLERANCE))
+    message = "" if ipopt_ok else "joint NLP did not converge; returned the sequential IK plan"
+    if not ok:
+        message = (message + "; " if message else "") + \
+            f"waypoints missed by up to {errors.max():.3g} m"
+    return PlanResult(ok, np.array(alphas), np.array(betas), forces,
+                      forces[:, None] * normal[None, :], waypoints, tips, errors, tuple(sols),
+                      time.perf_counter() - t0, message)
+
+
+__all__ = ["PlanResult", "plan"]

@@ -1,0 +1,533 @@
+"""Grid sweeps over design parameters (`ctr sweep`).
+
+Each grid point is a robot (the design parameters of `design.design_variables`, e.g.
+``t1.curvature``, set to the point's values) evaluated for
+
+- **workspace**: a fixed, seeded sample of actuations (the same for every point:
+  ``samples_beta`` telescoping ``beta`` vectors times ``samples_alpha`` rotations) is
+  solved cold; the tips of the converged, Jacobi-stable equilibria are the sampled
+  reachable workspace. Reported: their fraction, the volume of their convex hull
+  (m^3), the largest distance from the insertion axis and the z range;
+- **snap-freedom** at the nominal ``beta``: every tube but the outermost is rotated
+  relative to the others, up from 0 until the relative tip twist has covered a full turn
+  (every relative orientation of the tips; the transmission winds up first, so this can
+  take more than one base turn) or ``max_turns`` base turns, then back down to 0, each
+  solve warm-started from the previous one (the path a robot follows). A step *snaps*
+  when the followed branch folds (no equilibrium near the last one), turns unstable
+  (Jacobi test, `stability.stability`) or the tip jumps: the relative tip twist by more
+  than ``0.5 rad + 4 |da|`` (``da`` the base rotation of the step), or the tip position by
+  more than ``max(5 % of L, 10 x`` its median step``)``. A coarse step that fails one of
+  these is re-done in four sub-steps and counts as a snap only if a sub-step fails too.
+  Reported: ``snap_free``, the base rotations of the first snap up and down, the
+  smallest stability margin met on the sweeps, the base rotation swept and the relative
+  tip twist it covered (less than 360 deg: the sweep stopped at ``max_turns`` before
+  seeing every tip orientation);
+- **tip stiffness** at the nominal configuration (``alpha = 0``, nominal ``beta``): the
+  eigenvalues of the inverse of the 3 x 3 positional tip compliance
+  (`sensitivity.jacobian_and_compliance`, by the implicit function theorem), N/m.
+
+The nominal ``beta`` defaults to every tube's distal end at the outermost tube's full
+extension (plus 1 mm per tube to keep the ends apart): the largest overlap of the curved
+sections, where a pair snaps first.
+
+Points run in parallel: locally on a `concurrent.futures.ProcessPoolExecutor` (2 workers
+by default, ``workers=1`` runs in this process) or, with ``scheduler=ADDRESS``, on an
+existing Dask distributed cluster (``pip install ctr_casadi[sweep]``). Rows are appended
+to ``sweep.csv`` as points finish (each write flushed and fsync'ed; ``resume=True`` keeps
+the finished points), the file is rewritten in grid order at the end, and heat maps
+(one or two varied parameters) are drawn to ``sweep.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from itertools import product
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..description.errors import CTRError, InputError
+from ..description.loads import Loads, check_actuation
+from ..description.robot import Robot, RobotWarning
+from .design import MIN_SECTION, DesignVariable, design_robot, design_variables
+from .ik import feasible_beta, joint_bounds
+
+METRICS = ("reachable_fraction", "workspace_volume_m3", "reach_radius_m", "z_min_m", "z_max_m",
+           "snap_free", "snap_up_deg", "snap_down_deg", "min_margin", "swept_deg",
+           "tip_twist_covered_deg", "stiffness_min_N_per_m",
+           "stiffness_max_N_per_m", "max_strain")
+
+
+@dataclass(frozen=True)
+class SweepOptions:
+    beta: tuple[float, ...]
+    loads: Loads = field(default_factory=Loads)
+    samples_alpha: int = 12
+    samples_beta: int = 4
+    seed: int = 0
+    snap_steps: int = 36
+    max_turns: float = 3.0
+    model: str = "multi"
+
+
+def parse_axis(robot: Robot, text: str) -> tuple[DesignVariable, np.ndarray]:
+    """``NAME=START:STOP:COUNT`` (``COUNT`` evenly spaced values) or ``NAME=V1,V2,..`` with
+    ``NAME`` a single design parameter such as ``t1.curvature`` or ``inner.curved_length``."""
+    name, eq, values = str(text).partition("=")
+    if not eq or not values.strip():
+        raise InputError("--vary", f"'{text}' needs NAME=START:STOP:COUNT or NAME=V1,V2,.. "
+                                   "(e.g. t1.curvature=2:20:10)")
+    if "." not in name:
+        raise InputError("--vary", f"'{name}': name one tube's parameter, e.g. t1.{name}")
+    variables = design_variables(robot, [name.strip()], strain_limit=None)
+    var = variables[0]
+    try:
+        if ":" in values:
+            start, stop, count = values.split(":")
+            count_i = int(count)
+            if count_i < 1 or str(count_i) != count.strip():
+                raise ValueError
+            grid = np.linspace(float(start), float(stop), count_i)
+        else:
+            grid = np.array([float(v) for v in values.split(",")])
+    except ValueError:
+        raise InputError("--vary", f"'{text}': values must be START:STOP:COUNT (COUNT an "
+                                   "integer >= 1) or comma-separated numbers") from None
+    if not np.all(np.isfinite(grid)):
+        raise InputError("--vary", f"'{text}': values must be finite")
+    if np.any(grid < var.lower - 1e-12) or np.any(grid > var.upper + 1e-12):
+        raise InputError("--vary", f"'{text}': {var.name} must lie in [{var.lower:g}, "
+                                   f"{var.upper:g}]" + (" (m; at least "
+                                                        f"{MIN_SECTION} m straight and curved)"
+                                                        if var.kind == "curved_length" else ""))
+    return var, grid
+
+
+def nominal_beta(robot: Robot) -> np.ndarray:
+    """Every distal end at the outermost tube's full extension (+1 mm per tube)."""
+    lo, hi = joint_bounds(robot)
+    ends = np.array([robot.lengths[0] + 1e-3 * i for i in range(robot.n)])
+    ends = np.minimum(ends, robot.lengths)
+    beta = np.clip(ends - robot.lengths, lo, hi)
+    return _telescoped(robot, beta, lo, hi)
+
+
+def _telescoped(robot, beta, lo, hi):
+    ends = beta + robot.lengths
+    for i in range(1, robot.n):
+        ends[i] = max(ends[i], ends[i - 1])
+    return np.clip(ends - robot.lengths, lo, hi)
+
+
+def _samples(robot: Robot, opts: SweepOptions):
+    rng = np.random.default_rng(opts.seed)
+    lo, hi = joint_bounds(robot)
+    betas = [feasible_beta(robot, lo, hi, rng.uniform(0.15, 1.0, robot.n))
+             for _ in range(opts.samples_beta)]
+    alphas = [rng.uniform(-np.pi, np.pi, robot.n) for _ in range(opts.samples_alpha)]
+    return betas, alphas
+
+
+def _workspace(robot, opts):
+    from ..analysis.stability import stability
+    from ..solvers.solve import solve
+    betas, alphas = _samples(robot, opts)
+    tips, total = [], 0
+    for beta in betas:
+        for alpha in alphas:
+            total += 1
+            sol = solve(robot, alpha, beta, opts.loads, model=opts.model, raise_on_failure=False)
+            if sol.converged and stability(sol).stable:
+                tips.append(sol.tip_position)
+    tips = np.array(tips).reshape(-1, 3)
+    volume = 0.0
+    if len(tips) >= 4:
+        from scipy.spatial import ConvexHull, QhullError
+        try:
+            volume = float(ConvexHull(tips).volume)
+        except (QhullError, ValueError):
+            volume = 0.0
+    axis = np.asarray(robot.base.rotation)[:, 2]
+    rel = tips - np.asarray(robot.base.position)
+    along = rel @ axis
+    radial = np.linalg.norm(rel - along[:, None] * axis, axis=1) if len(tips) else np.zeros(0)
+    return {"reachable_fraction": len(tips) / max(total, 1), "workspace_volume_m3": volume,
+            "reach_radius_m": float(radial.max()) if len(tips) else 0.0,
+            "z_min_m": float(along.min()) if len(tips) else float("nan"),
+            "z_max_m": float(along.max()) if len(tips) else float("nan")}
+
+
+def _follow(robot, beta, opts, k, path, sol, stop_twist=None):
+    """Warm-started solves along base rotations ``path`` of tube ``k``; returns the angles
+    reached, the snap step indices, the margins, the relative tip twists and the last
+    solution. With ``stop_twist``, stops once the relative tip twist has moved by it.
+
+    A step is smooth when its solve converges to a Jacobi-stable equilibrium whose relative
+    tip twist moved by at most ``0.5 rad + 4 |da|``; a step that is not is re-done in four
+    sub-steps (a coarse step can fail where the path is merely steep) and is a *snap* only
+    if a sub-step is not smooth either."""
+    from ..analysis.stability import snap_target, stability
+    from ..solvers.solve import solve
+    e_k = np.eye(robot.n)[k]
+    snapped, margins, twist, tip, angles = [], [], [], [], []
+
+    def attempt(a, guess):
+        new = solve(robot, a * e_k, beta, opts.loads, model=opts.model, guess=guess,
+                    raise_on_failure=False)
+        if not new.converged:
+            return new, None
+        st = stability(new)
+        margins.append(st.margin)
+        return new, st
+
+    def rel(s):
+        return float(s.twist_tip[k] - s.twist_tip[0])
+
+    def smooth(new, st, old, da):
+        return st is not None and st.stable and (
+            old is None or abs(rel(new) - rel(old)) <= 0.5 + 4 * abs(da))
+
+    prev_a = None
+    for j, a in enumerate(path):
+        new, st = attempt(a, sol)
+        if not smooth(new, st, sol, 0 if prev_a is None else a - prev_a) and sol is not None \
+                and prev_a is not None:
+            cur, ok = sol, True
+            for sub in np.linspace(prev_a, a, 5)[1:]:
+                cand, st = attempt(sub, cur)
+                if not smooth(cand, st, cur, (a - prev_a) / 4):
+                    ok = False
+                    break
+                cur = cand
+            if ok:
+                new = cur
+            else:  # folded, unstable or jumped: where does the robot snap to?
+                snapped.append(j)
+                if not (new.converged and st is not None and st.stable):
+                    found = snap_target(robot, a * e_k, beta, opts.loads, opts.model,
+                                         "shooting", sol)
+                    new = found[0] if found else new
+        if new.converged:
+            sol = new
+        prev_a = a
+        if sol is None:
+            continue
+        angles.append(a)
+        twist.append(rel(sol))
+        tip.append(sol.tip_position)
+        if stop_twist is not None and abs(twist[-1] - twist[0]) >= stop_twist:
+            break
+    tip = np.array(tip).reshape(-1, 3)
+    length = float(np.max(beta + robot.lengths))
+    step_tip = np.linalg.norm(np.diff(tip, axis=0), axis=1)
+    if step_tip.size:  # a jump of the tip position far beyond its usual step
+        jumps = step_tip > max(10 * float(np.median(step_tip)), 0.05 * length)
+        snapped = sorted(set(snapped) | {int(i) + 1 for i in np.nonzero(jumps)[0]})
+    return np.array(angles), snapped, margins, np.array(twist), sol
+
+
+def _snaps(robot, beta, opts):
+    """Warm-started relative-rotation sweeps of every inner tube, up then back down. The up
+    sweep goes on until the relative tip twist has covered a full turn (every relative
+    orientation of the tips) or ``max_turns`` base turns."""
+    step = 2 * np.pi / opts.snap_steps
+    first_up, first_down, margins = None, None, []
+    swept, covered = [], []
+    for k in range(1, robot.n):
+        up = np.arange(0, 2 * np.pi * opts.max_turns + step / 2, step)
+        a_up, snaps_up, m_up, tw_up, last = _follow(robot, beta, opts, k, up, None,
+                                                    stop_twist=2 * np.pi)
+        down = a_up[::-1]
+        a_dn, snaps_dn, m_dn, _, _ = _follow(robot, beta, opts, k, down, last)
+        margins += m_up + m_dn
+        swept.append(float(a_up[-1]) if a_up.size else 0.0)
+        covered.append(float(np.ptp(tw_up)) if tw_up.size else 0.0)
+        if snaps_up and first_up is None:
+            first_up = float(np.degrees(a_up[min(snaps_up)]))
+        if snaps_dn and first_down is None:
+            first_down = float(np.degrees(a_dn[min(snaps_dn)]))
+    free = first_up is None and first_down is None
+    return {"snap_free": free, "snap_up_deg": np.nan if first_up is None else first_up,
+            "snap_down_deg": np.nan if first_down is None else first_down,
+            "min_margin": float(np.min(margins)) if margins else np.nan,
+            "swept_deg": float(np.degrees(min(swept))) if swept else np.nan,
+            "tip_twist_covered_deg": float(np.degrees(min(covered))) if covered else np.nan}
+
+
+def _stiffness(robot, beta, opts):
+    from ..analysis.sensitivity import jacobian_and_compliance
+    from ..solvers.solve import solve
+    sol = solve(robot, np.zeros(robot.n), beta, opts.loads, model=opts.model)
+    C = jacobian_and_compliance(sol)["compliance"][:3, :3]
+    ev = np.linalg.eigvalsh(0.5 * (C + C.T))
+    stiff = 1 / ev[ev > 0]
+    return {"stiffness_min_N_per_m": float(stiff.min()), "stiffness_max_N_per_m": float(stiff.max())}
+
+
+def evaluate_point(task) -> dict:
+    """One grid point: ``task = (index, robot, variables, values, options)``; a row dict."""
+    index, robot, variables, values, opts = task
+    t0 = time.perf_counter()
+    row = {"index": index, **{v.name: float(x) for v, x in zip(variables, values)}}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RobotWarning)
+            point = design_robot(robot, variables, values)
+            beta = np.asarray(opts.beta, dtype=float)
+            check_actuation(point, np.zeros(point.n), beta)
+            strains = [max(float(np.hypot(*s.curvature)) for s in t.sections) * t.outer_diameter / 2
+                       for t in point.tubes if t.outer_diameter is not None]
+            row["max_strain"] = max(strains) if strains else np.nan
+            row.update(_workspace(point, opts))
+            row.update(_snaps(point, beta, opts))
+            row.update(_stiffness(point, beta, opts))
+        row["ok"], row["error"] = True, ""
+    except CTRError as exc:
+        row["ok"], row["error"] = False, str(exc)
+    except Exception as exc:  # keep the sweep going; say what happened
+        if os.environ.get("CTR_DEBUG"):
+            raise
+        row["ok"], row["error"] = False, f"internal error: {type(exc).__name__}: {exc}"
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    rows: list
+    csv_path: Path
+    figure: Path | None
+    seconds: float
+    skipped: int
+
+    @property
+    def failed(self) -> int:
+        return sum(1 for r in self.rows if str(r.get("ok")) != "True")
+
+
+def _fields(variables):
+    return ["index"] + [v.name for v in variables] + ["ok"] + list(METRICS) + ["seconds", "error"]
+
+
+def _line(fields, row):
+    buf = io.StringIO()
+    csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n").writerow(
+        {k: (" ".join(str(v).splitlines()) if isinstance(v, str) else
+             (f"{v:.9g}" if isinstance(v, float) else v)) for k, v in row.items()})
+    return buf.getvalue()
+
+
+def _finished(path: Path, fields, grid, variables):
+    """Rows of an earlier run of the same sweep (resume)."""
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames != fields:
+            raise InputError("--resume", f"'{path}' was written by another sweep (its columns "
+                                         "differ); remove it or give another --out")
+        rows = list(reader)
+    done = {}
+    for r in rows:
+        try:
+            k = int(r["index"])
+            same = k < len(grid) and all(np.isclose(float(r[v.name]), grid[k][j], rtol=1e-9,
+                                                    atol=1e-12)
+                                         for j, v in enumerate(variables))
+        except (TypeError, ValueError, KeyError):
+            same = False
+        if not same:
+            raise InputError("--resume", f"'{path}' row {r.get('index')} does not match this "
+                                         "grid: it was written for another sweep")
+        done[k] = r
+    return done
+
+
+def _run_local(tasks, workers):
+    if workers <= 1:
+        for t in tasks:
+            yield evaluate_point(t)
+        return
+    import multiprocessing
+    with ProcessPoolExecutor(max_workers=workers,
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(evaluate_point, t) for t in tasks]
+        for f in as_completed(futures):
+            yield f.result()
+
+
+def _run_dask(tasks, scheduler):
+    try:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+    except ImportError:
+        raise InputError("--scheduler", "needs dask distributed: pip install "
+                                        "'ctr_casadi[sweep]' (or dask[distributed])") from None
+    try:
+        client = Client(scheduler, timeout="20s") if isinstance(scheduler, str) else scheduler
+    except (OSError, TimeoutError) as exc:
+        raise InputError("--scheduler", f"cannot connect to the Dask scheduler at "
+                                        f"'{scheduler}': {exc}") from None
+    try:
+        futures = client.map(evaluate_point, tasks, pure=False)
+        for f in dask_completed(futures):
+            yield f.result()
+    finally:
+        if isinstance(scheduler, str):
+            client.close()
+
+
+def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
+          workers: int = 2, scheduler=None, resume: bool = False, samples_alpha: int = 12,
+          samples_beta: int = 4, seed: int = 0, snap_steps: int = 36, max_turns: float = 3.0,
+          model: str = "multi", figures: bool = True, progress: bool | None = None) -> SweepResult:
+    """Evaluate the grid ``axes`` (a list of ``parse_axis`` answers or of ``"NAME=..."``
+    strings) and write ``out_dir/sweep.csv`` and ``out_dir/sweep.png``; module docstring."""
+    t0 = time.perf_counter()
+    loads = Loads() if loads is None else loads
+    axes = [parse_axis(robot, a) if isinstance(a, str) else a for a in axes]
+    if not axes:
+        raise InputError("--vary", "give at least one NAME=START:STOP:COUNT, e.g. "
+                                   "t1.curvature=2:20:10")
+    names = [v.name for v, _ in axes]
+    if len(set(names)) != len(names):
+        raise InputError("--vary", f"a parameter is given twice: {', '.join(names)}")
+    for name, value in (("--samples", samples_alpha), ("--samples-beta", samples_beta),
+                        ("--snap-steps", snap_steps)):
+        if int(value) != value or value < 1:
+            raise InputError(name, f"must be an integer >= 1, got {value}")
+    if not isinstance(scheduler, (str, type(None))) and not hasattr(scheduler, "map"):
+        raise InputError("--scheduler", "must be an address such as tcp://127.0.0.1:8786")
+    if not (np.isfinite(max_turns) and max_turns > 0):
+        raise InputError("--max-turns", f"must be a number > 0, got {max_turns}")
+    if int(workers) != workers or workers < 1:
+        raise InputError("--workers", f"must be an integer >= 1, got {workers}")
+    beta = nominal_beta(robot) if beta is None else np.asarray(beta, dtype=float).ravel()
+    check_actuation(robot, np.zeros(robot.n), beta)
+    variables = [v for v, _ in axes]
+    grid = [np.array(p, dtype=float) for p in product(*[vals for _, vals in axes])]
+    opts = SweepOptions(tuple(float(b) for b in beta), loads, int(samples_alpha),
+                        int(samples_beta), int(seed), int(snap_steps), float(max_turns), model)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "sweep.csv"
+    fields = _fields(variables)
+    done = _finished(path, fields, grid, variables) if resume else {}
+    if not done:
+        tmp = path.with_suffix(".csv.tmp")
+        tmp.write_text(_line(fields, dict(zip(fields, fields))))
+        os.replace(tmp, path)
+    tasks = [(k, robot, variables, p, opts) for k, p in enumerate(grid) if k not in done]
+    rows = dict(done)
+    runner = _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
+    with path.open("a", newline="") as fh, tqdm(total=len(grid), initial=len(done), desc="sweep",
+                                                unit="point", leave=False,
+                                                disable=None if progress is None else not progress
+                                                ) as bar:
+        for row in runner:
+            fh.write(_line(fields, row))
+            fh.flush()
+            os.fsync(fh.fileno())
+            rows[row["index"]] = row
+            bar.update(1)
+    ordered = [rows[k] for k in sorted(rows, key=int)]
+    tmp = path.with_suffix(".csv.tmp")
+    tmp.write_text("".join(_line(fields, r) for r in [dict(zip(fields, fields))] + ordered))
+    os.replace(tmp, path)
+    figure = plot_sweep(ordered, axes, out / "sweep.png") if figures else None
+    return SweepResult(ordered, path, figure, time.perf_counter() - t0, len(done))
+
+
+def _num(row, key):
+    try:
+        v = row.get(key)
+        if isinstance(v, str):
+            if v in ("True", "False"):
+                return float(v == "True")
+            return float(v) if v.strip() else np.nan
+        return float(v) if v is not None else np.nan
+    except (TypeError, ValueError):
+        return np.nan
+
+
+PANELS = (("workspace_volume_m3", "workspace volume (cm$^3$)", 1e6),
+          ("min_margin", "smallest stability margin on the sweeps", 1.0),
+          ("stiffness_min_N_per_m", "tip stiffness, smallest (N/m)", 1.0),
+          ("reachable_fraction", "stable fraction of sampled actuations", 1.0))
+
+
+def plot_sweep(rows, axes, path):
+    """Heat maps (two varied parameters) or curves (one) of the sweep's metrics; for more
+    parameters, heat maps over the first two with the others at their first value.
+    Points that snap are marked with a cross."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    if not rows:
+        return None
+    names = [v.name for v, _ in axes]
+    fig, axs = plt.subplots(2, 2, figsize=(10, 8))
+    note = ""
+    if len(axes) == 1:
+        x = np.array([_num(r, names[0]) for r in rows])
+        order = np.argsort(x)
+        snapped = np.array([_num(r, "snap_free") == 0 for r in rows])
+        for ax, (key, label, scale) in zip(axs.flat, PANELS):
+            y = np.array([_num(r, key) for r in rows]) * scale
+            ax.plot(x[order], y[order], "o-")
+            ax.plot(x[snapped], y[snapped], "rx", ms=10, label="snaps")
+            ax.set_xlabel(names[0])
+            ax.set_title(label, fontsize=10)
+            ax.grid(alpha=0.3)
+        axs.flat[1].axhline(0, color="k", lw=0.8)
+    else:
+        (v1, g1), (v2, g2) = axes[0], axes[1]
+        fixed = {v.name: vals[0] for v, vals in axes[2:]}
+        if fixed:
+            note = " (" + ", ".join(f"{k} = {x:g}" for k, x in fixed.items()) + ")"
+        keep = [r for r in rows if all(np.isclose(_num(r, k), x) for k, x in fixed.items())]
+        for ax, (key, label, scale) in zip(axs.flat, PANELS):
+            Z = np.full((len(g2), len(g1)), np.nan)
+            S = np.zeros_like(Z, dtype=bool)
+            for r in keep:
+                i = int(np.argmin(np.abs(g1 - _num(r, v1.name))))
+                j = int(np.argmin(np.abs(g2 - _num(r, v2.name))))
+                Z[j, i] = _num(r, key) * scale
+                S[j, i] = _num(r, "snap_free") == 0
+            ext = [*_edges(g1), *_edges(g2)]
+            cmap = "RdBu" if key == "min_margin" else "viridis"
+            kw = {}
+            if key == "min_margin" and np.isfinite(Z).any():
+                lim = np.nanmax(np.abs(Z)) or 1.0
+                kw = {"vmin": -lim, "vmax": lim}
+            im = ax.imshow(Z, origin="lower", aspect="auto", extent=ext, cmap=cmap, **kw)
+            fig.colorbar(im, ax=ax)
+            jj, ii = np.nonzero(S)
+            ax.plot(g1[ii], g2[jj], "kx", ms=8)
+            ax.set_xlabel(v1.name)
+            ax.set_ylabel(v2.name)
+            ax.set_title(label, fontsize=10)
+    fig.suptitle(f"design sweep{note}; x = snaps over the actuation sweep", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def _edges(g):
+    g = np.asarray(g, dtype=float)
+    if g.size == 1:
+        return [g[0] - 0.5, g[0] + 0.5]
+    h = np.diff(g)
+    return [g[0] - h[0] / 2, g[-1] + h[-1] / 2]
+
+
+__all__ = ["METRICS", "SweepOptions", "SweepResult", "evaluate_point", "nominal_beta",
+           "parse_axis", "plot_sweep", "sweep"]
