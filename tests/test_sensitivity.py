@@ -7,6 +7,7 @@ from ctr_casadi import Loads, load_robot, solve, solve_tip
 from ctr_casadi.analysis.sensitivity import jacobian_and_compliance
 from ctr_casadi.backend.compiled import GraphNumeric, Numeric
 from ctr_casadi.solvers.solve import graph_for
+from conftest import curved_tubes
 
 ROBOT = load_robot("three_tube")
 # No two transition points coincide at Q (at a tie the map q -> tip has a kink).
@@ -67,18 +68,26 @@ def test_cli_jacobian_json_matches_api(capsys):
     np.testing.assert_allclose(report["compliance"], expected["compliance"], atol=1e-12)
 
 
-def test_family_sensitivity_equals_the_unrolled_graphs():
+TIED = curved_tubes([(0.1, 0.1, (10.0, 0.0), 0.02, 0.02 / 1.3)] * 2)  # both ends at s = L
+
+
+@pytest.mark.parametrize("robot, q, loads", [
+    (ROBOT, Q, LOADS),
+    (TIED, ([0.0, 2.0], [0.0, 0.0]), Loads(tip_force=(0.05, 0.0, 0.0)))],
+    ids=["three_tube", "tied_ends"])
+def test_family_sensitivity_equals_the_unrolled_graphs(robot, q, loads):
     """The Jacobians the IFT takes (of g and of the tip outputs, in w and par) from the
-    family's looped functions equal those of the graph's own SX functions."""
-    sol = solve(ROBOT, *Q, LOADS)
-    graph = graph_for(ROBOT, sol.beta, LOADS, "multi", "shooting", previous=sol.graph_key)
+    family's forward sensitivities equal those of the graph's own SX functions by AD, also
+    across a zero-length segment (tied tube ends)."""
+    sol = solve(robot, *q, loads)
+    graph = graph_for(robot, sol.beta, loads, "multi", "shooting", previous=sol.graph_key)
     assert isinstance(graph.numeric, Numeric)
-    par = graph.par.pack(sol.alpha, sol.beta, ROBOT.params(), LOADS.vector())
+    par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
     got = graph.numeric.sensitivity(sol.w, par)
     want = GraphNumeric(graph).sensitivity(sol.w, par)
     for key in ("g_w", "g_par", "y_w", "y_par"):
         ref = np.asarray(want[key], dtype=float)
-        np.testing.assert_allclose(got[key], ref, atol=1e-10 * np.abs(ref).max(), err_msg=key)
+        np.testing.assert_allclose(got[key], ref, atol=1e-9 * np.abs(ref).max(), err_msg=key)
 
 
 def test_tip_solution_and_batch_columns_carry_the_same_jacobian(tmp_path):

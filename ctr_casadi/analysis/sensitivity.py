@@ -20,33 +20,41 @@ from ..solvers.solve import graph_for, linear_solve
 
 @dataclass(frozen=True)
 class TipSensitivity:
-    """d(tip)/d(par) at a solution, in the robot's base frame."""
+    """d(tip)/d(par) at a solution, in the robot's base frame, for some parameters of the
+    graph's parameter vector (``parameters``: their indices; `graph.ParLayout`)."""
 
     position: np.ndarray
-    """(3, npar) d p(L) / d par."""
+    """(3, k) d p(L) / d par."""
     rotation: np.ndarray
-    """(3, npar) small-rotation (base-frame axis-angle) of R(L) per unit par."""
+    """(3, k) small-rotation (base-frame axis-angle) of R(L) per unit par."""
     twist: np.ndarray
-    """(npar,) d theta_n(L) / d par: the innermost tube's twist at its tip."""
+    """(k,) d theta_n(L) / d par: the innermost tube's twist at its tip."""
     graph: Graph
+    parameters: np.ndarray
+    """(k,) the indices into par of the columns."""
 
     def columns(self, start: int, stop: int) -> np.ndarray:
         """(6, stop - start) rows [position; rotation] for parameters start..stop."""
-        return np.vstack([self.position[:, start:stop], self.rotation[:, start:stop]])
+        j = np.searchsorted(self.parameters, np.arange(start, stop))
+        if not np.array_equal(self.parameters[j], np.arange(start, stop)):
+            raise ValueError(f"parameters {start}..{stop - 1} were not differentiated")
+        return np.vstack([self.position[:, j], self.rotation[:, j]])
 
 
-def tip_sensitivity(sol: Solution | TipSolution) -> TipSensitivity:
+def tip_sensitivity(sol: Solution | TipSolution, parameters=None) -> TipSensitivity:
     """IFT sensitivities of the tip pose of ``sol`` (a `solve` or `solve_tip` result; of the
-    robot and loads it carries)."""
+    robot and loads it carries) with respect to ``parameters`` (sorted indices into the
+    graph's parameter vector; default: all)."""
     robot, loads = sol.problem()
     graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2],
                       previous=sol.graph_key)  # differentiate the graph that solved it
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
-    dy = implicit_derivative(graph.numeric.sensitivity(sol.w, par))
+    parameters = np.arange(len(par)) if parameters is None else np.asarray(parameters)
+    dy = implicit_derivative(graph.numeric.sensitivity(sol.w, par, parameters))
     R = sol.R[-1] if isinstance(sol, Solution) else \
         np.asarray(robot.base.rotation).T @ sol.tip_rotation  # the robot's frame
     rot = rotation_rates(dy[3:12].reshape(3, 3, -1, order="F"), R)  # R column-major
-    return TipSensitivity(dy[:3], rot, dy[12], graph)
+    return TipSensitivity(dy[:3], rot, dy[12], graph, parameters)
 
 
 def implicit_derivative(out: dict) -> np.ndarray:
@@ -77,10 +85,10 @@ def jacobian_and_compliance(sol: Solution | TipSolution) -> dict:
     """The kinematic Jacobian d tip / d q (6 x 2n: rows position then rotation, columns
     alpha_1..n then beta_1..n) and the tip compliance d tip pose / d tip wrench (6 x 6:
     columns base-frame tip force then tip moment), both in the output frame."""
-    sens = tip_sensitivity(sol)
     robot = sol.robot
     n = robot.n
-    k = 2 * n + len(robot.params())
+    k = 2 * n + len(robot.params())  # the tip force and moment come first among the loads
+    sens = tip_sensitivity(sol, np.r_[np.arange(2 * n), np.arange(k, k + 6)])
     Rb = np.asarray(robot.base.rotation)
     to_out = np.kron(np.eye(2), Rb)
     jac = to_out @ sens.columns(0, 2 * n)

@@ -133,7 +133,7 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
             target = curve[-1] + h * t
             ok = False
             for _ in range(12):
-                out = sens(w, par_at(a))
+                out = sens(w, par_at(a), [ia])
                 g = np.asarray(graph.residual(w, par_at(a))).ravel()
                 tw, tw_w, tw_p = (np.asarray(v.full()) for v in twist(w, par_at(a)))
                 arc = t @ (np.array([a, tw.item()]) - target)
@@ -141,7 +141,7 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
                 if np.max(np.abs(g)) <= TOLERANCE and abs(arc) < 1e-10:
                     ok = True
                     break
-                jac = np.block([[np.asarray(out["g_w"]), np.asarray(out["g_par"])[:, ia:ia + 1]],
+                jac = np.block([[np.asarray(out["g_w"]), np.asarray(out["g_par"])],
                                 [t[1] * tw_w, np.array([[t[0] + t[1] * tw_p[0, ia]]])]])
                 delta = linear_solve(ca.DM(jac), -F)
                 w, a = w + delta[:-1], a + delta[-1]

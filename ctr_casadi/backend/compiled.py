@@ -61,7 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..discretisation.looped_shooting import looped_functions
+from ..discretisation.looped_shooting import looped_functions, seed_count
 from ..discretisation.strategies import Shooting, rk4
 from ..model import graph as symbolic
 from ..model.graph import N_LOAD, Graph, ParLayout, load_dict
@@ -87,10 +87,10 @@ from .settings import NLP_PREFIX, cache_dir, cache_enabled, compiler, mode, say
 #: of 1, 2, 4, ... steps, each on or off (the bits of the step count).
 CAPACITIES = (5, 7, 10)
 _FAMILIES: dict = {}
+#: The functions of a family's analysis part (`Family.analysis`).
+ANALYSIS = ("jacobi", "tip_rates")
 _JACOBI = FunctionCache()
 _SENS = FunctionCache()
-#: What `Numeric.sensitivity` returns, in order.
-SENSITIVITY_OUTPUTS = ("g_w", "g_par", "y_w", "y_par")
 _WARNED: set = set()
 
 
@@ -114,26 +114,49 @@ def family_hash(family: tuple) -> str:
 
 
 class Family(Compilable):
-    """The looped numerics of one family, on the VM or compiled; shared by its graph keys."""
+    """The looped numerics of one family, on the VM or compiled; shared by its graph keys.
+
+    Its library holds the functions of the solves; the analyses' functions (`ANALYSIS`: the
+    Jacobi test's J(s), the forward sensitivities) are a part of their own (`analysis`),
+    compiled when hot, so that a family compiles as fast as without them."""
 
     def __init__(self, family: tuple, name: str, functions: dict, meta: dict, *,
-                 backend: str, path: Path | None = None):
+                 backend: str, path: Path | None = None, names: dict | None = None):
         self.family, self.name, self.meta = family, name, meta
         self.backend, self.path = backend, path
-        self._sensitivity = None
+        #: The functions of this library (key: C name); by default all but `ANALYSIS`.
+        self.names = names if names is not None else \
+            {k: v for k, v in meta["functions"].items() if k not in ANALYSIS}
+        self.part = names is not None  # the analysis part of a family
         # ``functions``: CasADi Functions on the VM (kept to generate C from), or a compiled
         # `Library`.
         self._vm_functions = functions if backend == "vm" else None
         self._fn = functions if backend == "compiled" else \
-            {k: FunctionEvaluator(f) for k, f in functions.items()}
+            {k: FunctionEvaluator(f) for k, f in functions.items() if k in self.names}
+        self._analysis = None
 
     def call(self, name: str, *args):
+        if name not in self.names:
+            return self.analysis().call(name, *args)
         if self.backend == "compiled":
             return self._fn[name](*args)
         t = time.perf_counter()
         out = self._fn[name](*args)
         self._ran_on_vm(time.perf_counter() - t)
         return out
+
+    def analysis(self) -> Family:
+        """The family's `ANALYSIS` functions as a part with a library of its own."""
+        with LOCK:
+            if self._analysis is None:
+                names = {k: self.meta["functions"][k] for k in ANALYSIS}
+                part = Family(self.family, f"{self.name}_analysis",
+                              {k: self.symbolic(k) for k in names}, self.meta, backend="vm",
+                              names=names)
+                if mode() != "never" and not part._load() and mode() == "always":
+                    part.compile(wait=True)
+                self._analysis = part
+            return self._analysis
 
     def _use(self, job) -> bool:
         self._fn = Library(job.so, job.names)
@@ -142,21 +165,6 @@ class Family(Compilable):
 
     def _start(self, wait: bool):
         return _start_compile(self, wait)
-
-    def sensitivity_evaluator(self) -> FunctionEvaluator:
-        """``(w, par, steps) -> (g_w, g_par, y_w, y_par)``, built once from the family's
-        ``residual`` and ``outputs`` (`Numeric.sensitivity`)."""
-        with LOCK:
-            if self._sensitivity is None:
-                w, par, steps = (ca.MX.sym(k, self.symbolic("residual").size_in(i))
-                                 for i, k in enumerate(("w", "par", "steps")))
-                g = self.symbolic("residual")(w, par, steps)
-                y = self.symbolic("outputs")(w, par, steps)
-                self._sensitivity = FunctionEvaluator(ca.Function(
-                    f"{self.name}_sensitivity", [w, par, steps],
-                    [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w),
-                     ca.jacobian(y, par)], ["w", "par", "steps"], list(SENSITIVITY_OUTPUTS)))
-            return self._sensitivity
 
     def symbolic(self, name: str) -> ca.Function:
         """A family function on the VM (differentiable), also for a compiled family."""
@@ -176,7 +184,7 @@ class Family(Compilable):
         if not so.is_file():
             return False
         try:
-            self._fn = Library(so, self.meta["functions"])
+            self._fn = Library(so, self.names)
         except Exception:  # noqa: BLE001 - a damaged library: compile a new one
             return False
         self.backend, self.path = "compiled", so
@@ -247,13 +255,23 @@ class Numeric:
             J[self.tube_end_nodes[tube] + 1:, r] = ended[r]
         return cols[0].copy(), J
 
-    def sensitivity(self, w, par) -> dict:
+    def sensitivity(self, w, par, columns=None) -> dict:
         """Jacobians of the residual g and of the outputs y = [p(L); vec R(L) (column-major);
-        theta_n(L)] in ``w`` and ``par`` at ``(w, par)``: ``g_w, g_par, y_w, y_par`` (AD of
-        the family's looped functions, on the VM: its derivatives would multiply the
-        family's compile time)."""
-        return dict(zip(SENSITIVITY_OUTPUTS,
-                        self.family.sensitivity_evaluator()(w, par, self.steps)))
+        theta_n(L)] at ``(w, par)``: ``g_w, g_par, y_w, y_par``, the last two for the
+        parameters ``columns`` (indices into par; default all), from the family's forward
+        sensitivities (``tip_rates``, `seed_count` directions a call)."""
+        columns = np.arange(len(par)) if columns is None else np.asarray(columns)
+        m = seed_count(self.n)
+        parts = []
+        for start in range(0, max(len(columns), 1), m):
+            chunk = columns[start:start + m]
+            seeds = np.zeros((len(par), m))
+            seeds[chunk, np.arange(len(chunk))] = 1.0
+            g_w, g_s, y_w, y_s = self.family.call("tip_rates", w, par, self.steps,
+                                                  seeds.ravel(order="F"))
+            parts.append((g_s[:, :len(chunk)], y_s[:, :len(chunk)]))
+        return {"g_w": g_w, "g_par": np.hstack([g for g, _ in parts]), "y_w": y_w,
+                "y_par": np.hstack([y for _, y in parts])}
 
     def tip(self, w, par):
         """Tip position and frame: the rod part of the last node (as `Graph.tip`)."""
@@ -334,9 +352,13 @@ class GraphNumeric:
         """As `Numeric.jacobi`, shooting the graph's own segment functions from the base."""
         return _shooting_matrices(self._graph, z, par)
 
-    def sensitivity(self, w, par) -> dict:
+    def sensitivity(self, w, par, columns=None) -> dict:
         """As `Numeric.sensitivity` (CasADi matrices: sparse for large systems)."""
-        return _sensitivity_function(self._graph)(w=w, par=par)
+        out = _sensitivity_function(self._graph)(w=w, par=par)
+        if columns is not None:
+            for key in ("g_par", "y_par"):
+                out[key] = out[key][:, list(columns)]
+        return out
 
 
 def _sensitivity_function(graph: Graph):
@@ -563,11 +585,14 @@ def _load_family(fam: tuple) -> Family | None:
         if cc is not None:
             so = cache_dir() / f"{library_hash(name, cc)}.so"
         else:  # no compiler now: a library compiled earlier (by any compiler) still works
-            found = sorted(cache_dir().glob(f"{name}_*.so"), key=lambda p: p.stat().st_mtime)
+            found = sorted((p for p in cache_dir().glob(f"{name}_*.so")
+                            if not p.name.startswith(f"{name}_analysis")),
+                           key=lambda p: p.stat().st_mtime)
             so = found[-1] if found else None
     if so is not None and so.is_file():
         try:
-            return Family(fam, name, Library(so, meta["functions"]), meta,
+            core = {k: v for k, v in meta["functions"].items() if k not in ANALYSIS}
+            return Family(fam, name, Library(so, core), meta,
                           backend="compiled", path=so)
         except Exception:  # noqa: BLE001 - a damaged library: fall back to the VM form
             pass
@@ -592,24 +617,25 @@ def _start_compile(family: Family, wait: bool):
     cc = compiler()
     if cc is None or not cache_enabled():
         return None
-    if not entry_paths(family.name)["meta"].is_file():  # the cache was cleared meanwhile
+    meta_path = entry_paths(family.name)["meta"]
+    if not family.part and not meta_path.is_file():  # the cache was cleared meanwhile
         try:
-            entry_paths(family.name)["meta"].parent.mkdir(parents=True, exist_ok=True)
-            write_atomic(entry_paths(family.name)["meta"], json.dumps(family.meta, indent=1))
+            meta_path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(meta_path, json.dumps(family.meta, indent=1))
         except OSError as exc:
             warn_cache(exc)
             return None
 
     def generate(c_file: Path):
         cg = ca.CodeGenerator(c_file.name, {"with_header": False})
-        for f in family._vm_functions.values():
-            cg.add(f)
+        for key in sorted(family.names):
+            cg.add(family._vm_functions[key])
         cg.generate(str(c_file.parent) + os.sep)
     meta = family.meta
     what = (f"{meta['model']} model, {meta['n']} tubes, {len(meta['presence'])} segments "
-            f"(family {family.name})")
+            f"({'the analyses of ' if family.part else ''}family {family.name})")
     return start_library_compile(library_hash(family.name, cc), generate, what, wait,
-                                 dict(meta["functions"]))
+                                 dict(family.names))
 
 
 def compile_cache(wait: bool = True, names=None) -> int:

@@ -46,6 +46,7 @@ def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
     end_tubes = [i for i in range(n - 1) if model.tube_end(xs, i) is not None]
     end_rows = {i: ca.jacobian(model.tube_end(xs, i), xs) for i in end_tubes}
     nb = len(end_tubes) + prob.tip(xs).numel()
+    m = seed_count(n)
 
     def looped(step, ny, name, nodes_rows=0):
         """(y, qh, bits of the step count) -> y, or (y, node columns), for a step
@@ -118,7 +119,28 @@ def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
         step_b = ca.Function(f"{prefix}_stepb{i}", [yb, qh], [
             ca.vertcat(yb1, yb[-1] + h),
             ca.vertcat(yb[-1] + h, ca.vec(ca.mtimes(b_x(yb1[:nx], qm), X1)))])
+        # Sensitivities in z and in m directions S of par (`tip_rates`), by RK4 on the
+        # variational equations: state [x; vec([dx/dz, dx/dp])], segment input
+        # [q; h; vec(d[q; h]/dp)]. The step h moves with p (beta moves the segment ends): the
+        # segment is integrated in s / h, x' = h f(x) with a unit step (the same RK4), whose
+        # variational equation has the term f dh/dp (also where h = 0).
+        Xa, Qp = ca.SX.sym("Xa", nx, nz + m), ca.SX.sym("Qp", nq, m)
+        dh, hs = ca.SX.sym("dh", 1, m), ca.SX.sym("h")
+        fxa = ca.jtimes(f, xs, Xa)
+        rhs_s = ca.Function(f"{prefix}_rhss{i}", [xs, Xa, q, Qp, dh, hs], [hs * f, ca.horzcat(
+            hs * fxa[:, :nz], hs * (fxa[:, nz:] + ca.jtimes(f, q, Qp)) + ca.mtimes(f, dh))],
+            {"cse": True})
+        ya = ca.MX.sym("ya", nx * (1 + nz + m))
+        qa = ca.MX.sym("qa", (nq + 1) * (1 + m))
+        dq = ca.reshape(qa[nq + 1:], nq + 1, m)
+
+        def augmented_s(v):
+            fv, fa = rhs_s(v[:nx], ca.reshape(v[nx:], nx, nz + m), qa[:nq], dq[:nq, :],
+                           dq[nq, :], qa[nq])
+            return ca.vertcat(fv, ca.vec(fa))
+        step_s = ca.Function(f"{prefix}_steps{i}", [ya, qa], [rk4(augmented_s, ya, 1.0)])
         patterns[present] = {
+            "segs": looped(step_s, nx * (1 + nz + m), f"{prefix}_segs{i}"),
             "seg": looped(step, nx, f"{prefix}_seg{i}"),
             "segj": looped(step_j, nx * (1 + nz), f"{prefix}_segj{i}"),
             "segn": looped(step_n, nx + 1, f"{prefix}_segn{i}", nodes_rows=nn),
@@ -213,12 +235,8 @@ def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
                                        ca.densify(xr[nx - 18:nx - 6])], names, ["g", "tip"])
     fns["order"] = ca.Function(f"{prefix}_order", [par_sx], [ca.densify(graph.order(par_sx))],
                                ["par"], ["margin"])
-    # The outputs the implicit-function-theorem derivatives are taken of
-    # (`analysis.sensitivity`): y = [p(L); vec R(L) (column-major); theta_n(L)].
-    fns["outputs"] = ca.Function(
-        f"{prefix}_outputs", [w, par, steps],
-        [ca.densify(ca.vertcat(xr[nx - 18:nx - 6], model.twist(xr, pl.split(par)[0])[0][n - 1]))],
-        names, ["y"])
+    fns["tip_rates"] = _tip_rates(prefix, pattern, prob, model, pl, seg_sp, seg_q, par_sx,
+                                  steps_sx, z_sx, xs, segpar, on, w, par, steps, m)
     zg = ca.MX.sym("z", nz)
     fns["guess"] = ca.Function(f"{prefix}_guess", [zg, par], [ca.densify(graph.guess(zg, par))],
                                ["z", "par"], ["w"])
@@ -229,3 +247,56 @@ def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
             "jacobi_tubes": end_tubes, "jacobi_rows": nb,
             "casadi": ca.__version__}
     return fns, meta
+
+
+def seed_count(n: int) -> int:
+    """Parameter directions of one `tip_rates` call: a robot's Jacobian and compliance
+    columns (alpha, beta, tip force, tip moment)."""
+    return 2 * n + 6
+
+
+def _tip_rates(prefix, pattern, prob, model, pl, seg_sp, seg_q, par_sx, steps_sx, z_sx, xs,
+               segpar, on, w, par, steps, m):
+    """``tip_rates(w, par, steps, S) -> (g_w, g_S, y_w, y_S)``: the Jacobians of the residual
+    g and of the outputs y = [p(L); vec R(L) (column-major); theta_n(L)] in ``w`` and in the
+    ``m`` directions ``S`` (npar x m) of ``par``, by forward sensitivities of the looped
+    recursion (what the implicit-function-theorem derivatives need, `analysis.sensitivity`)."""
+    nx, nz, n = prob.nx, prob.nz, pl.n
+    x0 = prob.x0(z_sx)
+    init = ca.Function(f"{prefix}_x0s", [z_sx, par_sx], [
+        ca.densify(x0), ca.densify(ca.jacobian(x0, z_sx)), ca.densify(ca.jacobian(x0, par_sx))])
+    seg_dq = ca.Function(f"{prefix}_segpard", [par_sx, steps_sx],
+                         [ca.densify(ca.jacobian(qk, par_sx)) for qk in seg_q], {"cse": True})
+    afters = []
+    for k in range(len(seg_sp)):
+        xa, conds = prob.after[k](xs)
+        c = ca.vertcat(*conds) if conds else ca.SX(0, 1)
+        afters.append(ca.Function(f"{prefix}_afters{k}", [xs, par_sx], [
+            xa, ca.jacobian(xa, xs), ca.jacobian(xa, par_sx), ca.jacobian(c, xs),
+            ca.jacobian(c, par_sx)]))
+    tip_c = prob.tip(xs)
+    y = ca.vertcat(xs[nx - 18:nx - 6], model.twist(xs, pl.split(par_sx)[0])[0][n - 1])
+    ends = ca.Function(f"{prefix}_tips", [xs, par_sx], [
+        ca.jacobian(tip_c, xs), ca.jacobian(tip_c, par_sx), ca.jacobian(y, xs),
+        ca.jacobian(y, par_sx)])
+    S = ca.MX.sym("S", pl.size, m)
+    qs, dqs = segpar.call([par, steps]), seg_dq.call([par, steps])
+    x, X, Xp = init(w, par)
+    Xp = ca.mtimes(Xp, S)
+    gz, gp = [], []
+    for k, sp in enumerate(seg_sp):
+        ya = pattern(sp)["segs"](ca.vertcat(x, ca.vec(ca.horzcat(X, Xp))),
+                                 ca.vertcat(qs[k], ca.vec(ca.mtimes(dqs[k], S))), on[k])
+        x, XA = ya[:nx], ca.reshape(ya[nx:], nx, nz + m)
+        X, Xp = XA[:, :nz], XA[:, nz:]
+        xa, Ja, Ja_p, Jc, Jc_p = afters[k](x, par)
+        gz.append(ca.mtimes(Jc, X))
+        gp.append(ca.mtimes(Jc, Xp) + ca.mtimes(Jc_p, S))
+        x, X, Xp = xa, ca.mtimes(Ja, X), ca.mtimes(Ja, Xp) + ca.mtimes(Ja_p, S)
+    Jt, Jt_p, Jy, Jy_p = ends(x, par)
+    gz.append(ca.mtimes(Jt, X))
+    gp.append(ca.mtimes(Jt, Xp) + ca.mtimes(Jt_p, S))
+    return ca.Function(f"{prefix}_tip_rates", [w, par, steps, S], [
+        ca.densify(ca.vertcat(*gz)), ca.densify(ca.vertcat(*gp)), ca.densify(ca.mtimes(Jy, X)),
+        ca.densify(ca.mtimes(Jy, Xp) + ca.mtimes(Jy_p, S))],
+        ["w", "par", "steps", "S"], ["g_w", "g_S", "y_w", "y_S"])
