@@ -342,7 +342,7 @@ def test_delay_interpolates_the_actuation_in_time():
     with pytest.raises(InputError, match="actuation.delay.*increase"):
         Backlash((0.0, 0.0), delay=0.05).effective_alpha(
             replace(data, history_time=np.array([0.0, 0.1, 0.1, 0.2])))
-    with pytest.raises(InputError, match="--fit.*delay.*time stamps"):
+    with pytest.raises(InputError, match="groups.*delay.*time stamps"):
         Parametrisation(small_robot(), ("delay",), replace(data, history_time=None))
 
 

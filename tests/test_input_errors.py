@@ -19,6 +19,9 @@ import pytest
 import ctr_casadi.cli.solve
 from ctr_casadi import ConvergenceError, InputError, Loads, PointForce, Robot, Section, Tube, load_robot, parse_robot
 from ctr_casadi import solve
+from ctr_casadi.tasks.design import design
+from ctr_casadi.tasks.ik import inverse_kinematics
+from ctr_casadi.tasks.plan import plan
 from conftest import CTR
 from robot_text import Raw, TWO_TUBE, robot_toml, run_cli, two_tube
 
@@ -493,3 +496,30 @@ def test_a_reader_that_closes_stdout_is_not_an_internal_error(monkeypatch, capsy
         monkeypatch.undo()
     assert code == 0
     assert "internal error" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("call, field", [
+    (lambda r: design(r, [[0.0, 0.0, 0.2]], strain_limit=-1.0), "strain_limit"),
+    (lambda r: inverse_kinematics(r, [0.0, float("nan"), 0.2]), "target"),
+    (lambda r: plan(r, [[0.0, 0.0, 0.2]], [0.0, 0.0, 1.0], 1.0, 0.5), "force_min/force_max"),
+])
+def test_library_errors_name_python_parameters(call, field):
+    """The library names its own parameters; the CLI translates them into options."""
+    with pytest.raises(InputError) as info:
+        call(two_tube())
+    assert info.value.field == field
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["plan", "two_tube", "--waypoints", "missing.csv", "--normal=0,0,1", "--force-min=0",
+      "--force-max=1"], "--waypoints"),
+    (["plan", "two_tube", "--waypoints", "WP", "--normal=0,0,1", "--force-min=2",
+      "--force-max=1"], "--force-min/--force-max"),
+    (["design", "two_tube", "--targets", "missing.csv", "--vary", "curvature"], "--targets"),
+    (["ik", "two_tube", "--target=0,0.01,nan"], "--target"),
+])
+def test_cli_names_the_option_of_a_library_error(argv, option, tmp_path, capsys):
+    argv = [str(tmp_path / "wp.csv") if a == "WP" else a for a in argv]
+    (tmp_path / "wp.csv").write_text("x,y,z\n0,0,0.2\n")
+    code, _, err = run_cli(argv, capsys)
+    assert code == 2 and err.startswith(f"error: {option}: "), err

@@ -641,15 +641,18 @@ def _start_compile(family: Family, wait: bool):
 def compile_cache(wait: bool = True, names=None) -> int:
     """Compile every family in the disk cache (or those of ``names``) that has no library for
     this compiler yet, one after the other (e.g. after a run that made them; ``wait=False``
-    starts only the first). Returns the number of compilations started."""
+    starts only the first); the analysis part of a family (`Family.analysis`) when ``names``
+    has ``<family>_analysis``. Returns the number of compilations started."""
     cc = compiler()
     if cc is None or not cache_enabled():
         return 0
     started = 0
     for meta_path in sorted(cache_dir().glob("ctr_*.json")):
         name = meta_path.stem
-        if name.startswith(NLP_PREFIX) or (names is not None and name not in names) or \
-                (cache_dir() / f"{library_hash(name, cc)}.so").is_file():
+        wanted = [m for m in (name, f"{name}_analysis")
+                  if (m == name if names is None else m in names)
+                  and not (cache_dir() / f"{library_hash(m, cc)}.so").is_file()]
+        if name.startswith(NLP_PREFIX) or not wanted:
             continue
         try:
             meta = json.loads(meta_path.read_text())
@@ -659,24 +662,27 @@ def compile_cache(wait: bool = True, names=None) -> int:
                             backend="vm")
         except Exception:  # noqa: BLE001 - not a family of this version: leave it
             continue
-        job = _start_compile(family, wait)
-        if job is not None:
-            started += 1
-            if wait:
+        for member in wanted:
+            job = _start_compile(family if member == name else family.analysis(), wait)
+            if job is not None:
+                started += 1
+                if not wait:
+                    return started
                 job.ok()
-            else:
-                break
     return started
 
 
 def compile_in_background() -> int:
-    """Start one detached process that compiles, one after the other, the families this
-    process ran on the CasADi VM without compiling them (``auto`` mode), so that the next
+    """Start one detached process that compiles, one after the other, the families (and
+    analysis parts) this process ran on the CasADi VM without compiling them (``auto``
+    mode), so that the next
     process finds them compiled: a short run never reaches `compile_after` seconds of VM
     time. The `ctr` command calls it when it exits. Returns the number of families."""
     if mode() != "auto" or compiler() is None or not cache_enabled():
         return 0
-    names = [f.name for f in _FAMILIES.values() if f.backend == "vm" and f._job is None
+    parts = list(_FAMILIES.values()) + [f._analysis for f in _FAMILIES.values()
+                                        if f._analysis is not None]
+    names = [f.name for f in parts if f.backend == "vm" and f._job is None
              and not f.compile_failed and f._vm_seconds > 0]
     if names:
         import subprocess

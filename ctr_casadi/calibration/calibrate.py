@@ -202,7 +202,7 @@ def solve_rows(robot: Robot, data: Dataset, *, alpha=None, beta=None, loads: Loa
     model); ``loads`` act on every row. Returns the list of solutions (``converged`` tells).
     """
     if data.n != robot.n:
-        raise InputError("--data", f"'{data.source}' has {data.n} tubes per configuration, the "
+        raise InputError("data", f"'{data.source}' has {data.n} tubes per configuration, the "
                                    f"robot '{robot.name}' has {robot.n}")
     alpha = data.alpha if alpha is None else alpha
     beta = data.beta if beta is None else beta
@@ -336,11 +336,11 @@ def parse_fit(text) -> tuple[str, ...]:
     for item in items:
         item = aliases.get(item, item)
         if item not in FIT_GROUPS:
-            raise InputError("--fit", f"unknown parameter group '{item}'; allowed: "
+            raise InputError("groups", f"unknown parameter group '{item}'; allowed: "
                                       f"{', '.join(FIT_GROUPS)}")
         out.append(item)
     if not out:
-        raise InputError("--fit", f"give at least one of {', '.join(FIT_GROUPS)}")
+        raise InputError("groups", f"give at least one of {', '.join(FIT_GROUPS)}")
     return tuple(g for g in FIT_GROUPS if g in out)
 
 
@@ -545,14 +545,14 @@ class Parametrisation:
                 self.extras.append(("play", i))
         if "delay" in self.groups:
             if data.history_time is None:
-                raise InputError("--fit", f"delay needs the data's time stamps, and "
+                raise InputError("groups", f"delay needs the data's time stamps, and "
                                           f"'{data.source}' has none (csv format: a 'time' "
                                           "column, s)")
             self.params.append(FitParameter("delay", "delay", "s", ("ms", 1e3)))
             x0.append(float(self.delay0[0]))
             self.extras.append(("delay", 0))
         if "sensor" in self.groups and "sensor_axial" in self.groups:
-            raise InputError("--fit", "give sensor (all 3 offset components) or sensor_axial "
+            raise InputError("groups", "give sensor (all 3 offset components) or sensor_axial "
                                       "(the one along the tip tangent), not both")
         comps = (0, 1, 2) if "sensor" in self.groups else (2,) if "sensor_axial" in \
             self.groups else ()
@@ -569,7 +569,7 @@ class Parametrisation:
                 self.extras.append(("gravity", c))
         self.x0 = np.array(x0, dtype=float)
         if not self.params:
-            raise InputError("--fit", "nothing to fit")
+            raise InputError("groups", "nothing to fit")
 
     def _section_indices(self, i):
         start = sum(len(t.sections) for t in self.robot0.tubes[:i])
@@ -849,16 +849,16 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     if log is None:
         log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
     if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 0:
-        raise InputError("--max-iter", f"must be an integer >= 0, got {max_iter!r}")
+        raise InputError("max_iter", f"must be an integer >= 0, got {max_iter!r}")
     if not (isinstance(tangent_weight, (int, float)) and math.isfinite(tangent_weight)
             and tangent_weight >= 0):
-        raise InputError("--tangent-weight", f"must be a number >= 0, got {tangent_weight!r}")
+        raise InputError("tangent_weight", f"must be a number >= 0, got {tangent_weight!r}")
     if loss not in LOSSES:
-        raise InputError("--loss", f"unknown loss '{loss}'; allowed: {', '.join(LOSSES)}")
+        raise InputError("loss", f"unknown loss '{loss}'; allowed: {', '.join(LOSSES)}")
     if not (isinstance(loss_scale, (int, float)) and loss_scale > 0):
-        raise InputError("--loss-scale", f"must be a number > 0 (m), got {loss_scale!r}")
+        raise InputError("loss_scale", f"must be a number > 0 (m), got {loss_scale!r}")
     if len(train) == 0:
-        raise InputError("--data", "no training configurations")
+        raise InputError("train", "no training configurations")
     par = Parametrisation(robot, groups, train, backlash, sensor, loads)
     x = par.x0.copy()
     base_rot = np.asarray(robot.base.rotation, dtype=float)
@@ -875,7 +875,7 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         sols = [s for s, o in zip(sols, ok) if o]
     N = len(fit_data)
     if 3 * N <= par.size:
-        raise InputError("--data", f"{N} configurations cannot determine {par.size} parameters")
+        raise InputError("train", f"{N} configurations cannot determine {par.size} parameters")
 
     def objective(rob, sol_list, with_jacobian, xv):
         r = _residuals(rob, fit_data, sol_list, tangent_weight, par.sensor(xv))

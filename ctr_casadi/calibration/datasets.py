@@ -105,23 +105,23 @@ class Dataset:
     def every(self, k: int) -> "Dataset":
         """Every ``k``-th configuration (time order kept)."""
         if not isinstance(k, (int, np.integer)) or k < 1:
-            raise InputError("--every", f"must be an integer >= 1, got {k!r}")
+            raise InputError("every", f"must be an integer >= 1, got {k!r}")
         return self.subset(slice(None, None, int(k)))
 
     def split(self, train_fraction: float = 0.7) -> tuple["Dataset", "Dataset"]:
         """Contiguous time split: the first ``train_fraction`` of the rows, and the rest."""
         if not (isinstance(train_fraction, (int, float)) and 0 < train_fraction < 1):
-            raise InputError("--train-fraction", f"must be in (0, 1), got {train_fraction!r}")
+            raise InputError("train_fraction", f"must be in (0, 1), got {train_fraction!r}")
         cut = int(round(train_fraction * len(self)))
         cut = min(max(cut, 1), len(self) - 1)
         return self.subset(slice(0, cut)), self.subset(slice(cut, None))
 
 
-def load_dataset(path: str | Path, fmt: str = "csv", *, option: str = "--data") -> Dataset:
+def load_dataset(path: str | Path, fmt: str = "csv", *, option: str = "path") -> Dataset:
     """Read measured data in format ``fmt`` ('ha-dupont' or 'csv')."""
     path = Path(path)
     if fmt not in FORMATS:
-        raise InputError("--format", f"unknown format '{fmt}'; allowed: {', '.join(FORMATS)}")
+        raise InputError("fmt", f"unknown format '{fmt}'; allowed: {', '.join(FORMATS)}")
     if not path.is_file():
         raise InputError(option, f"no such file '{path}'")
     text = path.read_text()

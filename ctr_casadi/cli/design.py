@@ -95,10 +95,7 @@ def _strain_limit(text):
 
 
 def read_targets(path) -> np.ndarray:
-    try:
-        header, rows = read_rows(path)
-    except InputError as exc:
-        raise InputError("--targets", exc.message) from None
+    header, rows = read_rows(path, "--targets")
     missing = [c for c in ("x", "y", "z") if c not in header]
     if missing:
         raise InputError("--targets", f"'{path}' lacks columns {', '.join(missing)} (x,y,z in m)")

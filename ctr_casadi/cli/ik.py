@@ -130,7 +130,7 @@ def run_plan(args) -> int:
     from ..tasks.plan import plan
     robot = load_robot(args.robot)
     loads = loads_from_args(args)
-    header, rows = read_rows(args.waypoints)
+    header, rows = read_rows(args.waypoints, "--waypoints")
     if any(c not in header for c in ("x", "y", "z")):
         raise InputError("--waypoints", f"'{args.waypoints}' needs columns x,y,z")
     waypoints = np.array([[number(r, c) for c in ("x", "y", "z")] for r in rows])

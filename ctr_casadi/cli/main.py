@@ -22,7 +22,29 @@ EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse with errors that name the option and exit with code 2 (no traceback)."""
+    """argparse with errors that name the option and exit with code 2 (no traceback); it
+    knows the option of each argument, to name it in the library's errors (`option_for`)."""
+
+    #: Library parameters whose option has another name.
+    ALIASES = {"groups": "--fit", "train": "--data", "fmt": "--format",
+               "snap_free_beta": "--snap-free-at", "loads.tip_frame": "--tip-frame"}
+
+    def __init__(self, *args, **kwargs):
+        self.options: dict[str, str] = {}  # argument (dest) -> its long option
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *names, **kwargs):
+        action = super().add_argument(*names, **kwargs)
+        longs = [s for s in action.option_strings if s.startswith("--")]
+        if longs:
+            self.options[action.dest] = longs[0]
+        return action
+
+    def option_for(self, field: str) -> str:
+        """The ``field`` of a library error (Python parameter names, e.g. ``strain_limit``
+        or ``beta_min/beta_max``) as this command's options; other fields as they are."""
+        return "/".join(self.ALIASES.get(part, self.options.get(part, part))
+                        for part in field.split("/"))
 
     def error(self, message):
         self.print_usage(sys.stderr)
@@ -99,6 +121,7 @@ def build_parser(command: str | None = None) -> Parser:
     from importlib import import_module
     parser = Parser(prog="ctr", description="Concentric tube robot mechanics (ctr_casadi).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    parser.commands = sub
     names = [COMMANDS[command]] if command in COMMANDS else dict.fromkeys(COMMANDS.values())
     for name in names:
         import_module(f".{name}", __package__).register(sub)
@@ -117,13 +140,15 @@ def main(argv=None) -> int:
 def _run(argv) -> int:
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
-        args = build_parser(argv[0] if argv else None).parse_args(argv)
+        parser = build_parser(argv[0] if argv else None)
+        args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: usage errors exit 2, --help exits 0
         return int(exc.code or 0)
     try:
         return int(args.run(args) or EXIT_OK)
     except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        command = parser.commands.choices[args.command]
+        print(f"error: {command.option_for(exc.field)}: {exc.message}", file=sys.stderr)
         return EXIT_INPUT
     except ConvergenceError as exc:
         print(f"not converged: {exc}", file=sys.stderr)

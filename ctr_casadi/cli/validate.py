@@ -148,7 +148,7 @@ def _rows(text: str | None) -> slice:
 
 
 def _load(args) -> Dataset:
-    data = load_dataset(args.data, args.format)
+    data = load_dataset(args.data, args.format, option="--data")
     data = data.subset(_rows(args.rows))
     if len(data) == 0:
         raise InputError("--rows", f"selects no rows of '{args.data}' ({args.rows})")

@@ -135,7 +135,7 @@ class Backlash:
     def _run(self, data, hist, width, unwrap, delay_rate):
         known = np.all(np.isfinite(hist), axis=1)
         if not known[data.rows].all():
-            raise InputError("--data", "the actuation history is incomplete")
+            raise InputError("data", "the actuation history is incomplete")
         eff, deriv = play(hist[known], width, unwrap=unwrap)
         index = (np.cumsum(known) - 1)[data.rows]  # file row -> row among the known ones
         if not (self.delay or delay_rate):

@@ -29,20 +29,20 @@ from .progress import progress
 SYNC_SECONDS = 1.0
 
 
-def read_rows(path: str | Path) -> tuple[list[str], list[dict]]:
-    """Header and rows of a CSV file (values left as strings)."""
+def read_rows(path: str | Path, option: str = "--batch") -> tuple[list[str], list[dict]]:
+    """Header and rows of a CSV file (values left as strings); errors name ``option``."""
     path = Path(path)
     if not path.is_file():
-        raise InputError("--batch", f"no such file '{path}'")
+        raise InputError(option, f"no such file '{path}'")
     try:
         with path.open(newline="") as fh:
             reader = csv.DictReader(fh)
             if not reader.fieldnames:
-                raise InputError("--batch", f"'{path}' has no header row")
+                raise InputError(option, f"'{path}' has no header row")
             header = [h.strip() for h in reader.fieldnames]
             rows = [{k.strip() if k else k: v for k, v in r.items()} for r in reader]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError("--batch", f"cannot read '{path}': {exc}") from None
+        raise InputError(option, f"cannot read '{path}': {exc}") from None
     return header, rows
 
 

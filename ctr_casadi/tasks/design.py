@@ -177,7 +177,7 @@ def design_variables(robot: Robot, specs, *, strain_limit: float | None = NITI_S
         raise InputError(option, f"give at least one of {', '.join(KINDS)} "
                                  "(or TUBE.curvature, e.g. t1.curvature)")
     if strain_limit is not None and not (math.isfinite(strain_limit) and strain_limit > 0):
-        raise InputError("--strain-limit", f"must be a number > 0 (or 'none'), got {strain_limit}")
+        raise InputError("strain_limit", f"must be a number > 0 (or 'none'), got {strain_limit}")
     wanted = []
     for spec in specs:
         spec = str(spec).strip()
@@ -206,7 +206,7 @@ def design_variables(robot: Robot, specs, *, strain_limit: float | None = NITI_S
             upper = math.inf
             if strain_limit is not None:
                 if tube.outer_diameter is None:
-                    raise InputError("--strain-limit", f"{where} has no outer_diameter: the strain "
+                    raise InputError("strain_limit", f"{where} has no outer_diameter: the strain "
                                                        "limit curvature * outer_diameter / 2 <= "
                                                        f"{strain_limit:g} needs it; add "
                                                        "outer_diameter to the robot file or pass "
@@ -343,9 +343,9 @@ def _check_targets(targets) -> np.ndarray:
     if targets.ndim == 1 and targets.size == 3:
         targets = targets[None, :]
     if targets.ndim != 2 or targets.shape[1] != 3 or len(targets) == 0:
-        raise InputError("--targets", "needs rows of x,y,z (m)")
+        raise InputError("targets", "needs rows of x,y,z (m)")
     if not np.all(np.isfinite(targets)):
-        raise InputError("--targets", "must be finite numbers")
+        raise InputError("targets", "must be finite numbers")
     return targets
 
 
@@ -528,7 +528,7 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     t0 = time.perf_counter()
     loads = Loads() if loads is None else loads
     if objective not in OBJECTIVES:
-        raise InputError("--objective", f"unknown objective '{objective}'; allowed: "
+        raise InputError("objective", f"unknown objective '{objective}'; allowed: "
                                         f"{', '.join(OBJECTIVES)}")
     targets = _check_targets(targets)
     variables = design_variables(robot, vary, strain_limit=strain_limit)
@@ -540,9 +540,9 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     length = float(robot.lengths[-1])
     if snap_free_beta is not None:
         if n < 2:
-            raise InputError("--snap-free-at", "needs at least two tubes")
+            raise InputError("snap_free_beta", "needs at least two tubes")
         if not loads.is_zero:
-            raise InputError("--snap-free-at", "the snap check is for the unloaded robot (its "
+            raise InputError("snap_free_beta", "the snap check is for the unloaded robot (its "
                                                "counter-rotated equilibrium is then exact); "
                                                "drop the loads or check snapping with ctr sweep")
         snap_free_beta = check_actuation(robot, np.zeros(n), snap_free_beta)[1]
@@ -569,7 +569,7 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
             sol = solve(current, alpha, snap_free_beta, loads, model=model, method=method)
             twist = sol.twist_tip[k] - sol.twist_tip[0] - (alpha[k] - alpha[0])
             if np.max(np.abs(sol.w)) > 1e-9 or abs(twist) > 1e-9:
-                raise InputError("--snap-free-at", "the counter-rotated equilibrium is not the "
+                raise InputError("snap_free_beta", "the counter-rotated equilibrium is not the "
                                                    "untwisted one: each tube's curvature must "
                                                    "have one direction")
             configs.append(_config(current, sol, alpha, snap_free_beta, loads, model, method,

@@ -77,7 +77,7 @@ def joint_bounds(robot: Robot, beta_min=None, beta_max=None, margin: float = 1e-
             hi = np.minimum(hi, v)
     if np.any(lo > hi):
         i = int(np.argmax(lo > hi))
-        raise InputError("--beta-min/--beta-max", f"empty range for beta[{i + 1}]: "
+        raise InputError("beta_min/beta_max", f"empty range for beta[{i + 1}]: "
                                                   f"[{lo[i]:.6g}, {hi[i]:.6g}]")
     return lo, hi
 
@@ -224,11 +224,11 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     loads = Loads() if loads is None else loads
     target = np.asarray(target, dtype=float).ravel()
     if target.size != 3 or not np.all(np.isfinite(target)):
-        raise InputError("--target", f"must be three finite numbers X,Y,Z (m), got {target}")
+        raise InputError("target", f"must be three finite numbers X,Y,Z (m), got {target}")
     if direction is not None:
         direction = np.asarray(direction, dtype=float).ravel()
         if direction.size != 3 or not np.all(np.isfinite(direction)) or not np.linalg.norm(direction):
-            raise InputError("--direction", "must be three finite numbers, not all zero")
+            raise InputError("direction", "must be three finite numbers, not all zero")
         direction = direction / np.linalg.norm(direction)
     lo, hi = joint_bounds(robot, beta_min, beta_max)
     if q0 is None:

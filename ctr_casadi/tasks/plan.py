@@ -74,14 +74,14 @@ class PlanResult:
 def _check_plan_input(waypoints, normal, force_min, force_max):
     waypoints = np.asarray(waypoints, dtype=float)
     if waypoints.ndim != 2 or waypoints.shape[1] != 3 or len(waypoints) == 0:
-        raise InputError("--waypoints", "needs rows of x,y,z (m)")
+        raise InputError("waypoints", "needs rows of x,y,z (m)")
     if not np.all(np.isfinite(waypoints)):
-        raise InputError("--waypoints", "must be finite numbers")
+        raise InputError("waypoints", "must be finite numbers")
     normal = np.asarray(normal, dtype=float).ravel()
     if normal.size != 3 or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) == 0:
-        raise InputError("--normal", "must be three finite numbers, not all zero")
+        raise InputError("normal", "must be three finite numbers, not all zero")
     if not (np.isfinite(force_min) and np.isfinite(force_max) and 0 <= force_min <= force_max):
-        raise InputError("--force-min/--force-max",
+        raise InputError("force_min/force_max",
                          f"need 0 <= force_min <= force_max, got {force_min}, {force_max}")
     return waypoints, normal / np.linalg.norm(normal)
 
@@ -157,7 +157,7 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
                      loads.distributed_force, loads.distributed_moment, loads.point_forces, False)
 
     if loads.tip_frame:
-        raise InputError("--tip-frame", "planning takes base-frame loads only")
+        raise InputError("loads.tip_frame", "planning takes base-frame loads only")
     # Sequential IK at the mid force: the start (and the tie-breaker) of the joint NLP.
     starts: list[IKResult] = []
     q_prev = q0

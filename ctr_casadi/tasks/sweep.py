@@ -82,10 +82,10 @@ def parse_axis(robot: Robot, text: str) -> tuple[DesignVariable, np.ndarray]:
     ``NAME`` a single design parameter such as ``t1.curvature`` or ``inner.curved_length``."""
     name, eq, values = str(text).partition("=")
     if not eq or not values.strip():
-        raise InputError("--vary", f"'{text}' needs NAME=START:STOP:COUNT or NAME=V1,V2,.. "
+        raise InputError("vary", f"'{text}' needs NAME=START:STOP:COUNT or NAME=V1,V2,.. "
                                    "(e.g. t1.curvature=2:20:10)")
     if "." not in name:
-        raise InputError("--vary", f"'{name}': name one tube's parameter, e.g. t1.{name}")
+        raise InputError("vary", f"'{name}': name one tube's parameter, e.g. t1.{name}")
     variables = design_variables(robot, [name.strip()], strain_limit=None)
     var = variables[0]
     try:
@@ -98,12 +98,12 @@ def parse_axis(robot: Robot, text: str) -> tuple[DesignVariable, np.ndarray]:
         else:
             grid = np.array([float(v) for v in values.split(",")])
     except ValueError:
-        raise InputError("--vary", f"'{text}': values must be START:STOP:COUNT (COUNT an "
+        raise InputError("vary", f"'{text}': values must be START:STOP:COUNT (COUNT an "
                                    "integer >= 1) or comma-separated numbers") from None
     if not np.all(np.isfinite(grid)):
-        raise InputError("--vary", f"'{text}': values must be finite")
+        raise InputError("vary", f"'{text}': values must be finite")
     if np.any(grid < var.lower - 1e-12) or np.any(grid > var.upper + 1e-12):
-        raise InputError("--vary", f"'{text}': {var.name} must lie in [{var.lower:g}, "
+        raise InputError("vary", f"'{text}': {var.name} must lie in [{var.lower:g}, "
                                    f"{var.upper:g}]" + (" (m; at least "
                                                         f"{MIN_SECTION} m straight and curved)"
                                                         if var.kind == "curved_length" else ""))
@@ -331,7 +331,7 @@ def _finished(path: Path, fields, grid, variables):
     with path.open(newline="") as fh:
         reader = csv.DictReader(fh)
         if reader.fieldnames != fields:
-            raise InputError("--resume", f"'{path}' was written by another sweep (its columns "
+            raise InputError("resume", f"'{path}' was written by another sweep (its columns "
                                          "differ); remove it or give another --out")
         rows = list(reader)
     done = {}
@@ -344,7 +344,7 @@ def _finished(path: Path, fields, grid, variables):
         except (TypeError, ValueError, KeyError):
             same = False
         if not same:
-            raise InputError("--resume", f"'{path}' row {r.get('index')} does not match this "
+            raise InputError("resume", f"'{path}' row {r.get('index')} does not match this "
                                          "grid: it was written for another sweep")
         done[k] = r
     return done
@@ -368,12 +368,12 @@ def _run_dask(tasks, scheduler):
         from distributed import Client
         from distributed import as_completed as dask_completed
     except ImportError:
-        raise InputError("--scheduler", "needs dask distributed: pip install "
+        raise InputError("scheduler", "needs dask distributed: pip install "
                                         "'ctr_casadi[sweep]' (or dask[distributed])") from None
     try:
         client = Client(scheduler, timeout="20s") if isinstance(scheduler, str) else scheduler
     except (OSError, TimeoutError) as exc:
-        raise InputError("--scheduler", f"cannot connect to the Dask scheduler at "
+        raise InputError("scheduler", f"cannot connect to the Dask scheduler at "
                                         f"'{scheduler}': {exc}") from None
     try:
         futures = client.map(evaluate_point, tasks, pure=False)
@@ -394,21 +394,21 @@ def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
     loads = Loads() if loads is None else loads
     axes = [parse_axis(robot, a) if isinstance(a, str) else a for a in axes]
     if not axes:
-        raise InputError("--vary", "give at least one NAME=START:STOP:COUNT, e.g. "
+        raise InputError("vary", "give at least one NAME=START:STOP:COUNT, e.g. "
                                    "t1.curvature=2:20:10")
     names = [v.name for v, _ in axes]
     if len(set(names)) != len(names):
-        raise InputError("--vary", f"a parameter is given twice: {', '.join(names)}")
+        raise InputError("vary", f"a parameter is given twice: {', '.join(names)}")
     for name, value in (("--samples", samples_alpha), ("--samples-beta", samples_beta),
                         ("--snap-steps", snap_steps)):
         if int(value) != value or value < 1:
             raise InputError(name, f"must be an integer >= 1, got {value}")
     if not isinstance(scheduler, (str, type(None))) and not hasattr(scheduler, "map"):
-        raise InputError("--scheduler", "must be an address such as tcp://127.0.0.1:8786")
+        raise InputError("scheduler", "must be an address such as tcp://127.0.0.1:8786")
     if not (np.isfinite(max_turns) and max_turns > 0):
-        raise InputError("--max-turns", f"must be a number > 0, got {max_turns}")
+        raise InputError("max_turns", f"must be a number > 0, got {max_turns}")
     if int(workers) != workers or workers < 1:
-        raise InputError("--workers", f"must be an integer >= 1, got {workers}")
+        raise InputError("workers", f"must be an integer >= 1, got {workers}")
     beta = nominal_beta(robot) if beta is None else np.asarray(beta, dtype=float).ravel()
     check_actuation(robot, np.zeros(robot.n), beta)
     variables = [v for v, _ in axes]
