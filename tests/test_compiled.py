@@ -311,6 +311,28 @@ def test_exiting_cli_compiles_what_ran_on_the_vm(tmp_path, cache, monkeypatch):
     assert g.numeric.backend == "compiled"
 
 
+def test_exiting_cli_compiles_the_analysis_part_it_ran_on_the_vm(cache, monkeypatch):
+    """A one-shot `ctr solve` prints its stability, which runs the family's analysis part
+    (the Jacobi test's J(s)) on the VM; at exit that part is compiled with the family, and
+    the next run's stability comes from the compiled part: the same report."""
+    monkeypatch.setenv("CTR_CASADI_COMPILE", "auto")
+    argv = [*CTR, "solve", "two_tube", "--alpha=0.3,2.0", "--beta=-0.08,-0.05", "--json"]
+    first = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert first.returncode == 0, first.stderr
+    deadline = time.time() + 300
+    while len(list(cache.glob("*.so"))) < 2 and time.time() < deadline:
+        time.sleep(0.5)
+    libraries = sorted(p.name for p in cache.glob("*.so"))
+    assert len(libraries) == 2 and sum("_analysis_" in name for name in libraries) == 1
+    while list(cache.glob("tmp-*")) and time.time() < deadline:  # the compiler cleans up
+        time.sleep(0.2)
+    again = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "compiled" not in again.stderr
+    before, after = (json.loads(out.stdout)["stability"] for out in (first, again))
+    assert after["stable"] == before["stable"]
+    assert after["margin"] == pytest.approx(before["margin"], abs=1e-12)
+
+
 def test_compile_cache_leaves_metadata_of_another_version(cache, compiler_calls):
     """A family file another version left (no 'model' in its metadata) is skipped."""
     cache.mkdir(parents=True, exist_ok=True)

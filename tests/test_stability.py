@@ -8,7 +8,8 @@ from ctr_casadi.backend.compiled import GraphNumeric, Numeric
 from ctr_casadi.solvers.solve import graph_for
 from ctr_casadi import solve
 from ctr_casadi.cli.main import main
-from ctr_casadi.analysis.stability import solve_stable, stability
+from ctr_casadi.analysis.path import solve_stable
+from ctr_casadi.analysis.stability import stability
 from conftest import straight_tube
 
 KAPPA, KXY, NU = 10.0, 0.02, 0.3

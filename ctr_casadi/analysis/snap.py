@@ -25,7 +25,8 @@ from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import TOLERANCE, graph_for, linear_solve, solve
-from .stability import snap_target, stability
+from .path import follow_path
+from .stability import stability
 
 _TWIST = FunctionCache()
 
@@ -89,16 +90,10 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     # The sweeps a robot would make (stable branches, snaps where they fold).
     angles = np.linspace(0, 2 * np.pi, sweep_steps + 1)
     sweeps = []
-    for path in (angles, angles[::-1]):
-        sol, twists = None, []
-        for a in path:
-            new = solve(robot, alpha0 + a * e_k, beta, loads, model=model, guess=sol,
-                        raise_on_failure=False)
-            if not new.converged:  # the branch folded: find where the robot snaps to
-                found = snap_target(robot, alpha0 + a * e_k, beta, loads, model, "shooting", sol)
-                new = found[0] if found else new
-            twists.append(_tip_twist(new, k) if new.converged else np.nan)
-            sol = new if new.converged else sol
+    for path in (angles, angles[::-1]):  # where a step does not converge, the robot snaps
+        twists = [_tip_twist(step.solution, k) if step.solution.converged else np.nan
+                  for step in follow_path(robot, alpha0 + path[:, None] * e_k, beta, loads,
+                                          model=model, check_stability=False)]
         sweeps.append((path.copy(), np.array(twists)))
     snaps_up = _jumps(*sweeps[0], step=2 * np.pi / sweep_steps)
     snaps_down = _jumps(*sweeps[1], step=2 * np.pi / sweep_steps)

@@ -34,8 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..description.loads import Loads
-from ..description.robot import Robot
 from ..discretisation.strategies import Shooting, make_method
 from ..solvers.result import Solution
 from ..solvers.solve import graph_for
@@ -90,69 +88,3 @@ def _lowest_real_eigenvalue(m: np.ndarray) -> float:
 
 
 __all__ = ["Stability", "stability"]
-
-
-@dataclass(frozen=True)
-class StablePath:
-    """The result of following the actuation path to a stable equilibrium."""
-
-    solution: Solution
-    stability: Stability
-    snaps: tuple[dict, ...]
-    """Where the followed branch lost stability or folded: ``t`` along the path, the
-    actuation there and the tip jump (m) to the branch the robot snapped to."""
-
-    def to_dict(self) -> dict:
-        return {"snaps": list(self.snaps)}
-
-
-def solve_stable(robot: Robot, alpha, beta, loads: Loads | None = None, *,
-                 model: str = "multi", method="shooting", steps: int = 24) -> StablePath:
-    """Follow the path from the unloaded robot with aligned tubes (alpha_i = alpha_1, a
-    unique stable equilibrium) to ``(alpha, beta, loads)``, warm-starting each step and
-    testing its stability. Where the branch folds or turns unstable, the robot snaps: the
-    step is re-solved from other starts and the stable equilibrium found is followed on."""
-    from ..solvers.solve import solve
-    loads = Loads() if loads is None else loads
-    alpha = np.asarray(alpha, dtype=float)
-    aligned = np.full_like(alpha, alpha[0])
-    snaps = []
-    sol = None
-    for t in np.linspace(0, 1, steps + 1):
-        a_t, l_t = aligned + t * (alpha - aligned), loads.scaled(t)
-        cand = solve(robot, a_t, beta, l_t, model=model, method=method, guess=sol,
-                     raise_on_failure=False)
-        st = stability(cand) if cand.converged else None
-        if st is None or not st.stable:
-            found = snap_target(robot, a_t, beta, l_t, model, method, sol)
-            if found is None:
-                last = cand if cand.converged else sol
-                return StablePath(last, st or stability(sol), tuple(snaps + [
-                    {"t": float(t), "alpha": a_t.tolist(), "tip_jump": None,
-                     "message": "no stable equilibrium found after the fold"}]))
-            jump = None if sol is None else float(np.linalg.norm(found[0].tip_position
-                                                                 - sol.tip_position))
-            snaps.append({"t": float(t), "alpha": a_t.tolist(), "tip_jump": jump})
-            cand, st = found
-        sol = cand
-    return StablePath(sol, st, tuple(snaps))
-
-
-def snap_target(robot, alpha, beta, loads, model, method, previous):
-    """A stable equilibrium at q from starts other than the lost branch."""
-    from ..solvers.solve import solve
-    guesses = [None]
-    for da in (0.5, -0.5, 1.0, -1.0, 2.0, -2.0):  # approach q from both sides in rotation
-        bent = alpha + da * (np.arange(len(alpha)) > 0)
-        g = solve(robot, bent, beta, loads, model=model, method=method, guess=previous,
-                  raise_on_failure=False)
-        if g.converged:
-            guesses.append(g)
-    for g in guesses:
-        cand = solve(robot, alpha, beta, loads, model=model, method=method, guess=g,
-                     raise_on_failure=False)
-        if cand.converged:
-            st = stability(cand)
-            if st.stable:
-                return cand, st
-    return None

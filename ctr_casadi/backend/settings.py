@@ -76,8 +76,6 @@ class BackendSettings:
     def from_environment(cls, env=None) -> BackendSettings:
         """The settings the environment ``env`` (default `os.environ`) asks for."""
         env = os.environ if env is None else env
-        mode = env.get("CTR_CASADI_COMPILE", "auto").strip().lower()
-        mode = _ALIASES.get(mode, mode)
         cc_name = env.get("CTR_CASADI_CC") or env.get("CC")
         cc = shutil.which(cc_name) if cc_name else (shutil.which("gcc") or shutil.which("cc"))
         cache_env = env.get("CTR_CASADI_CACHE")
@@ -88,12 +86,19 @@ class BackendSettings:
         else:
             cache = Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ctr_casadi"
         nlp = env.get("CTR_CASADI_NLP_CFLAGS")
-        return cls(compile=mode if mode in COMPILE_MODES else "auto",
+        return cls(compile=_mode(env.get("CTR_CASADI_COMPILE", "auto")),
                    compile_after=_number(env, "CTR_CASADI_COMPILE_AFTER", 0.3),
                    cc=cc, cflags=tuple(shlex.split(env.get("CTR_CASADI_CFLAGS", "-O3"))),
                    nlp_cflags=None if nlp is None else tuple(shlex.split(nlp)),
                    cache=cache, cache_mb=_number(env, "CTR_CASADI_CACHE_MB", 1000.0,
                                                  strict=True))
+
+
+def _mode(text: str) -> str:
+    """A ``CTR_CASADI_COMPILE`` value as a mode (an unknown one: 'auto')."""
+    mode = text.strip().lower()
+    mode = _ALIASES.get(mode, mode)
+    return mode if mode in COMPILE_MODES else "auto"
 
 
 def _number(env, name: str, default: float, strict: bool = False) -> float:
@@ -138,13 +143,20 @@ def configure(**changes) -> BackendSettings:
 
 # The accessors the backend uses (one field each).
 
+# `mode` and `compile_after` are asked on every VM evaluation: they read their one variable.
+
 def mode() -> str:
     """'auto', 'always' or 'never' (`BackendSettings.compile`)."""
-    return settings().compile
+    if "compile" in _OVERRIDES:
+        return _OVERRIDES["compile"]
+    return _mode(os.environ.get("CTR_CASADI_COMPILE", "auto"))
 
 
 def compile_after() -> float:
-    return settings().compile_after
+    """`BackendSettings.compile_after`."""
+    if "compile_after" in _OVERRIDES:
+        return _OVERRIDES["compile_after"]
+    return _number(os.environ, "CTR_CASADI_COMPILE_AFTER", 0.3)
 
 
 def compiler() -> str | None:

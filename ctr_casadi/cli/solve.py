@@ -78,7 +78,7 @@ def run(args) -> int:
     beta = floats(args.beta, "--beta")
     path = None
     if args.stable:
-        from ..analysis.stability import solve_stable
+        from ..analysis.path import solve_stable
         path = solve_stable(robot, alpha, beta, loads, model=args.model, method=args.method)
         sol = path.solution
     else:

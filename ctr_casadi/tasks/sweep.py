@@ -53,9 +53,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..analysis.path import follow_path
+from ..analysis.sensitivity import jacobian_and_compliance
+from ..analysis.stability import stability
 from ..description.errors import CTRError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot, RobotWarning
+from ..solvers.solve import solve
 from .design import MIN_SECTION, DesignVariable, design_robot, design_variables
 from .ik import feasible_beta, joint_bounds
 
@@ -136,8 +140,6 @@ def _samples(robot: Robot, opts: SweepOptions):
 
 
 def _workspace(robot, opts):
-    from ..analysis.stability import stability
-    from ..solvers.solve import solve
     betas, alphas = _samples(robot, opts)
     tips, total = [], 0
     for beta in betas:
@@ -165,61 +167,38 @@ def _workspace(robot, opts):
 
 
 def _follow(robot, beta, opts, k, path, sol, stop_twist=None):
-    """Warm-started solves along base rotations ``path`` of tube ``k``; returns the angles
-    reached, the snap step indices, the margins, the relative tip twists and the last
-    solution. With ``stop_twist``, stops once the relative tip twist has moved by it.
+    """Warm-started solves along base rotations ``path`` of tube ``k`` (`follow_path`);
+    returns the angles reached, the snap step indices, the margins, the relative tip twists
+    and the last solution. With ``stop_twist``, stops once the relative tip twist has moved
+    by it.
 
     A step is smooth when its solve converges to a Jacobi-stable equilibrium whose relative
     tip twist moved by at most ``0.5 rad + 4 |da|``; a step that is not is re-done in four
     sub-steps (a coarse step can fail where the path is merely steep) and is a *snap* only
     if a sub-step is not smooth either."""
-    from ..analysis.stability import snap_target, stability
-    from ..solvers.solve import solve
     e_k = np.eye(robot.n)[k]
     snapped, margins, twist, tip, angles = [], [], [], [], []
-
-    def attempt(a, guess):
-        new = solve(robot, a * e_k, beta, opts.loads, model=opts.model, guess=guess,
-                    raise_on_failure=False)
-        if not new.converged:
-            return new, None
-        st = stability(new)
-        margins.append(st.margin)
-        return new, st
 
     def rel(s):
         return float(s.twist_tip[k] - s.twist_tip[0])
 
     def smooth(new, st, old, da):
-        return st is not None and st.stable and (
-            old is None or abs(rel(new) - rel(old)) <= 0.5 + 4 * abs(da))
+        return old is None or abs(rel(new) - rel(old)) <= 0.5 + 4 * abs(da[k])
 
-    prev_a = None
-    for j, a in enumerate(path):
-        new, st = attempt(a, sol)
-        if not smooth(new, st, sol, 0 if prev_a is None else a - prev_a) and sol is not None \
-                and prev_a is not None:
-            cur, ok = sol, True
-            for sub in np.linspace(prev_a, a, 5)[1:]:
-                cand, st = attempt(sub, cur)
-                if not smooth(cand, st, cur, (a - prev_a) / 4):
-                    ok = False
-                    break
-                cur = cand
-            if ok:
-                new = cur
-            else:  # folded, unstable or jumped: where does the robot snap to?
-                snapped.append(j)
-                if not (new.converged and st is not None and st.stable):
-                    found = snap_target(robot, a * e_k, beta, opts.loads, opts.model,
-                                         "shooting", sol)
-                    new = found[0] if found else new
-        if new.converged:
-            sol = new
-        prev_a = a
+    def record(new, st):
+        if st is not None:
+            margins.append(st.margin)
+
+    for step in follow_path(robot, np.asarray(path)[:, None] * e_k, beta, opts.loads,
+                            model=opts.model, guess=sol, accept=smooth, refine=4,
+                            judge_first=False, on_attempt=record):
+        if step.snapped:
+            snapped.append(step.index)
+        if step.solution.converged:
+            sol = step.solution
         if sol is None:
             continue
-        angles.append(a)
+        angles.append(path[step.index])
         twist.append(rel(sol))
         tip.append(sol.tip_position)
         if stop_twist is not None and abs(twist[-1] - twist[0]) >= stop_twist:
@@ -262,8 +241,6 @@ def _snaps(robot, beta, opts):
 
 
 def _stiffness(robot, beta, opts):
-    from ..analysis.sensitivity import jacobian_and_compliance
-    from ..solvers.solve import solve
     sol = solve(robot, np.zeros(robot.n), beta, opts.loads, model=opts.model)
     C = jacobian_and_compliance(sol)["compliance"][:3, :3]
     ev = np.linalg.eigvalsh(0.5 * (C + C.T))

@@ -1,0 +1,155 @@
+"""Following the equilibrium along an actuation path, as a robot would.
+
+Each step is solved warm-started from the last equilibrium reached. A step is *accepted*
+when its solve converges, (with ``check_stability``) to a Jacobi-stable equilibrium, and
+(with ``accept``) to one the caller finds smooth. A step that is not is re-done in
+``refine`` sub-steps (a coarse step can fail where the path is merely steep); if that fails
+too the robot *snaps*: where the branch has folded or turned unstable, the stable
+equilibrium it goes to is found from other starts (`snap_target`). One follower serves
+`stability.solve_stable`, the snap map's sweeps (`snap`) and the design sweeps (`sweep`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..description.loads import Loads
+from ..solvers.result import Solution
+from ..solvers.solve import solve
+from .stability import Stability, stability
+
+
+@dataclass(frozen=True)
+class PathStep:
+    """One step of `follow_path`."""
+
+    index: int
+    """The row of the path."""
+    solution: Solution
+    """The step's equilibrium (``converged=False`` where none was found)."""
+    stability: Stability | None
+    """Its stability, where it was tested."""
+    snapped: bool
+    """The step was not accepted: the robot left its branch here."""
+
+
+def snap_target(robot, alpha, beta, loads, model, method, previous):
+    """A stable equilibrium at q from starts other than the lost branch:
+    ``(solution, stability)``, or None."""
+    guesses = [None]
+    for da in (0.5, -0.5, 1.0, -1.0, 2.0, -2.0):  # approach q from both sides in rotation
+        bent = alpha + da * (np.arange(len(alpha)) > 0)
+        g = solve(robot, bent, beta, loads, model=model, method=method, guess=previous,
+                  raise_on_failure=False)
+        if g.converged:
+            guesses.append(g)
+    for g in guesses:
+        cand = solve(robot, alpha, beta, loads, model=model, method=method, guess=g,
+                     raise_on_failure=False)
+        if cand.converged:
+            st = stability(cand)
+            if st.stable:
+                return cand, st
+    return None
+
+
+def follow_path(robot, alphas, beta, loads: Loads | list, *, model: str = "multi",
+                method="shooting", guess: Solution | None = None, check_stability: bool = True,
+                accept=None, refine: int = 0, judge_first: bool = True, on_attempt=None):
+    """Follow the equilibrium through the rotations ``alphas`` (rows) at ``beta`` under
+    ``loads`` (one `Loads`, or one per row), from ``guess``; yields a `PathStep` per row.
+
+    ``accept(new, stability, previous, dalpha)``: whether a converged (and, with
+    ``check_stability``, stable) step is smooth; ``judge_first=False`` takes the first row
+    as it is solved (the start of a sweep); ``on_attempt(solution, stability)`` sees every
+    solve, sub-steps included (its stability None where it did not converge)."""
+    alphas = np.atleast_2d(np.asarray(alphas, dtype=float))
+    sol, prev_a = guess, None
+
+    def attempt(a, lo, start):
+        new = solve(robot, a, beta, lo, model=model, method=method, guess=start,
+                    raise_on_failure=False)
+        st = stability(new) if new.converged and check_stability else None
+        if on_attempt is not None:
+            on_attempt(new, st)
+        return new, st
+
+    def accepted(new, st, old, da):
+        return new.converged and (not check_stability or st.stable) and (
+            accept is None or accept(new, st, old, da))
+
+    for j, a in enumerate(alphas):
+        lo = loads if isinstance(loads, Loads) else loads[j]
+        new, st = attempt(a, lo, sol)
+        da = np.zeros_like(a) if prev_a is None else a - prev_a
+        snapped = False
+        if (judge_first or j > 0) and not accepted(new, st, sol, da):
+            refined = False
+            if refine and sol is not None and prev_a is not None:
+                cur, refined = sol, True
+                for sub in np.linspace(prev_a, a, refine + 1)[1:]:
+                    cand, st = attempt(sub, lo, cur)
+                    if not accepted(cand, st, cur, da / refine):
+                        refined = False
+                        break
+                    cur = cand
+                if refined:
+                    new = cur
+            if not refined:  # folded, unstable or jumped: where does the robot snap to?
+                snapped = True
+                if not (new.converged and (not check_stability or
+                                           (st is not None and st.stable))):
+                    found = snap_target(robot, a, beta, lo, model, method, sol)
+                    if found is not None:
+                        new, st = found
+        if new.converged:
+            sol = new
+        prev_a = a
+        yield PathStep(j, new, st, snapped)
+
+
+@dataclass(frozen=True)
+class StablePath:
+    """The result of following the actuation path to a stable equilibrium."""
+
+    solution: Solution
+    stability: Stability
+    snaps: tuple[dict, ...]
+    """Where the followed branch lost stability or folded: ``t`` along the path, the
+    actuation there and the tip jump (m) to the branch the robot snapped to."""
+
+    def to_dict(self) -> dict:
+        return {"snaps": list(self.snaps)}
+
+
+def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str = "multi",
+                 method="shooting", steps: int = 24) -> StablePath:
+    """Follow the path from the unloaded robot with aligned tubes (alpha_i = alpha_1, a
+    unique stable equilibrium) to ``(alpha, beta, loads)`` (`follow_path`, ``steps``
+    steps). Where the branch folds or turns unstable, the robot snaps: the stable
+    equilibrium found from other starts is followed on."""
+    loads = Loads() if loads is None else loads
+    alpha = np.asarray(alpha, dtype=float)
+    aligned = np.full_like(alpha, alpha[0])
+    ts = np.linspace(0, 1, steps + 1)
+    path = [aligned + t * (alpha - aligned) for t in ts]
+    snaps, sol, st = [], None, None
+    for step in follow_path(robot, path, beta, [loads.scaled(t) for t in ts], model=model,
+                            method=method):
+        where = {"t": float(ts[step.index]), "alpha": path[step.index].tolist()}
+        if step.snapped:
+            if step.stability is None or not step.stability.stable:  # nowhere to snap to
+                last = step.solution if step.solution.converged else sol
+                return StablePath(last, step.stability or stability(sol), tuple(snaps + [
+                    {**where, "tip_jump": None,
+                     "message": "no stable equilibrium found after the fold"}]))
+            jump = None if sol is None else float(np.linalg.norm(step.solution.tip_position
+                                                                 - sol.tip_position))
+            snaps.append({**where, "tip_jump": jump})
+        sol, st = step.solution, step.stability
+    return StablePath(sol, st, tuple(snaps))
+
+
+__all__ = ["PathStep", "StablePath", "follow_path", "snap_target", "solve_stable"]
