@@ -14,10 +14,12 @@ import sys
 import tomllib
 from unittest import mock
 
+import numpy as np
 import pytest
 
 import ctr_casadi.cli.solve
-from ctr_casadi import ConvergenceError, InputError, Loads, PointForce, Robot, Section, Tube, load_robot, parse_robot
+from ctr_casadi import (ConvergenceError, InputError, Loads, PointForce, Robot, Section, Tube,
+                        load_robot, parse_robot, robot_to_toml)
 from ctr_casadi import solve
 from ctr_casadi.tasks.design import design
 from ctr_casadi.tasks.ik import inverse_kinematics
@@ -71,6 +73,13 @@ BAD_FILES = {
     "poisson out of range": ({"2.poisson_ratio": 0.7}, ["tube[2]", "poisson_ratio"]),
     "unknown tube key": ({"2.curvatur": 12.0}, ["tube[2]", "curvatur", "unknown"]),
     "string name ok but bad od": ({"1.outer_diameter": 0.0}, ["tube[1]", "outer_diameter"]),
+    "poisson and shear modulus": ({"2.shear_modulus": 20e9},
+                                  ["tube[2]", "shear_modulus and poisson_ratio", "one of"]),
+    "stiffness and modulus": ({"1.bending_stiffness": 0.01},
+                              ["tube[1]", "bending_stiffness and youngs_modulus", "one of"]),
+    "duplicate tube names": ({"2.name": "outer"}, ["tube[2].name", "'outer'", "unique"]),
+    "a length in mm": ({"2.length": 300.0, "2.curved_length": 120.0},
+                       ["tube[2]", "length", "at most 10 m"]),
 }
 
 
@@ -523,3 +532,50 @@ def test_cli_names_the_option_of_a_library_error(argv, option, tmp_path, capsys)
     (tmp_path / "wp.csv").write_text("x,y,z\n0,0,0.2\n")
     code, _, err = run_cli(argv, capsys)
     assert code == 2 and err.startswith(f"error: {option}: "), err
+
+
+def test_section_stiffness_replaces_the_tubes_and_names_round_trip():
+    """A section's own stiffness replaces the tube's (no conflict across the levels), and
+    names with quotes and backslashes are written so that they read back."""
+    tubes = two_tube(**{"2.name": 'in"ner\\'})
+    inner = {k: v for k, v in tubes[1].items() if k not in ("length", "curved_length",
+                                                            "curvature")}
+    inner["section"] = [dict(length=0.18, curvature=0.0),
+                        dict(length=0.12, curvature=12.0, shear_modulus=20e9)]
+    robot = parse_robot(robot_toml([tubes[0], inner]))
+    second_moment = np.pi * (1.4e-3 ** 4 - 1.0e-3 ** 4) / 64
+    assert robot.tubes[1].sections[1].torsional_stiffness == pytest.approx(
+        20e9 * 2 * second_moment)
+    assert robot.tubes[1].sections[0].torsional_stiffness == pytest.approx(
+        50e9 * second_moment / 1.3)
+    back = parse_robot(robot_to_toml(robot))
+    assert [t.name for t in back.tubes] == ["outer", 'in"ner\\']
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--plot", "tip.xyz"], "--plot: 'tip.xyz': a figure is saved as one of .png"),
+    (["--plot", "DIR"], "--plot: 'DIR': a figure is saved"),
+    (["--plot", "DIR/sub/tip.png/"], None),
+])
+def test_output_paths_are_checked_before_solving(argv, message, tmp_path, capsys):
+    """A figure in an unknown format or a directory as --out is refused (exit 2, the option
+    named) before any solve, never an internal error after it."""
+    argv = [a.replace("DIR", str(tmp_path)) for a in argv]
+    code, _, err = run_cli(["solve", "two_tube", "--alpha=0,1", "--beta=-0.05,-0.1", *argv],
+                           capsys)
+    if message is None:  # a missing directory is made: the figure is written
+        assert code == 0 and (tmp_path / "sub" / "tip.png").is_file(), err
+    else:
+        assert code == 2 and message.replace("DIR", str(tmp_path)) in err, err
+    rows = tmp_path / "rows.csv"
+    rows.write_text("alpha_1,alpha_2,beta_1,beta_2\n0,1,-0.05,-0.1\n")
+    code, _, err = run_cli(["solve", "two_tube", "--batch", rows, "--out", tmp_path], capsys)
+    assert code == 2 and f"--out: '{tmp_path}' is a directory" in err, err
+
+
+def test_json_has_no_infinity(capsys):
+    """JSON has no Infinity or NaN: a value that is not finite is written as null."""
+    from ctr_casadi.cli.main import print_json
+    print_json({"residual": float("inf"), "tip": np.array([1.0, np.nan]), "n": np.int64(3)})
+    assert json.loads(capsys.readouterr().out) == {"residual": None, "tip": [1.0, None],
+                                                   "n": 3}

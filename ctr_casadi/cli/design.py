@@ -16,6 +16,7 @@ from .main import (
     EXIT_NOT_CONVERGED,
     EXIT_OK,
     add_load_options,
+    check_outputs,
     floats,
     loads_from_args,
     print_json,
@@ -111,6 +112,7 @@ def read_targets(path) -> np.ndarray:
 
 
 def run_design(args) -> int:
+    check_outputs(args, "out")
     from ..tasks.design import design
     robot = load_robot(args.robot)
     loads = loads_from_args(args)

@@ -16,6 +16,7 @@ from .main import (
     EXIT_NOT_CONVERGED,
     EXIT_OK,
     add_load_options,
+    check_outputs,
     floats,
     loads_from_args,
     print_json,
@@ -69,6 +70,7 @@ def _options(robot, args):
 
 
 def run_ik(args) -> int:
+    check_outputs(args, "out")
     robot = load_robot(args.robot)
     loads = loads_from_args(args)
     options = _options(robot, args)
@@ -127,6 +129,7 @@ def _ik_batch(robot, loads, options, args) -> int:
 
 
 def run_plan(args) -> int:
+    check_outputs(args, "plot", "out")
     from ..tasks.plan import plan
     robot = load_robot(args.robot)
     loads = loads_from_args(args)

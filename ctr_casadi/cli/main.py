@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import warnings
@@ -17,6 +18,7 @@ import numpy as np
 
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, PointForce
+from ..io.paths import check_output_path
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
@@ -97,8 +99,29 @@ def _or(value, default):
     return default if value is None else tuple(value)
 
 
+def check_outputs(args, *dests: str):
+    """The output files among ``dests`` (``plot``: a figure) checked before any work."""
+    for dest in dests:
+        value = getattr(args, dest, None)
+        if value:
+            check_output_path(value, f"--{dest}", figure=dest == "plot")
+
+
 def print_json(obj):
-    print(json.dumps(obj, indent=2, default=_json_default))
+    """``obj`` as JSON: numpy values as numbers, a value that is not finite (a residual of a
+    failed solve, say) as null: JSON has no Infinity or NaN."""
+    plain = json.loads(json.dumps(obj, default=_json_default))
+    print(json.dumps(_finite(plain), indent=2, allow_nan=False))
+
+
+def _finite(o):
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_finite(v) for v in o]
+    return o
 
 
 def _json_default(o):

@@ -7,7 +7,14 @@ import numpy as np
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
 from ..model.mechanics import MODELS
-from .main import EXIT_OK, add_load_options, floats, loads_from_args, print_json
+from .main import (
+    EXIT_OK,
+    add_load_options,
+    check_outputs,
+    floats,
+    loads_from_args,
+    print_json,
+)
 
 
 def register(sub):
@@ -28,6 +35,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    check_outputs(args, "plot")
     from ..analysis.snap import plot_snap_map, snap_map
     robot = load_robot(args.robot)
     tube = None

@@ -21,6 +21,7 @@ from .main import (
     EXIT_NOT_CONVERGED,
     EXIT_OK,
     add_load_options,
+    check_outputs,
     floats,
     loads_from_args,
     print_json,
@@ -63,6 +64,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    check_outputs(args, "plot", "out")
     with warnings.catch_warnings():
         warnings.simplefilter("always", RobotWarning)  # every run, not once per process
         robot = load_robot(args.robot)

@@ -27,7 +27,7 @@ from ..description.robot_file import (
 )
 from ..discretisation.strategies import METHODS
 from ..model.mechanics import MODELS
-from .main import EXIT_NOT_CONVERGED, EXIT_OK, print_json
+from .main import EXIT_NOT_CONVERGED, EXIT_OK, check_outputs, print_json
 
 
 def _data_options(p):
@@ -205,6 +205,7 @@ def _describe(m: MeasurementModel, source) -> list[str]:
 
 
 def run_validate(args) -> int:
+    check_outputs(args, "plot")
     robot = load_robot(args.robot)
     meas, backlash_source = _measurement(args)
     backlash = meas.backlash
@@ -233,6 +234,7 @@ def run_validate(args) -> int:
 
 
 def run_calibrate(args) -> int:
+    check_outputs(args, "plot", "out")
     parse_fit(args.fit)  # a bad --fit fails before any work
     robot = load_robot(args.robot)
     meas, _ = _measurement(args)

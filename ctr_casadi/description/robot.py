@@ -178,6 +178,11 @@ def _real(value) -> float | None:
         return None
 
 
+#: Longest tube accepted (m): beyond it a length is a unit error (mm for m), and its
+#: discretisation would not fit in memory.
+MAX_TUBE_LENGTH = 10.0
+
+
 def _check_robot(robot: Robot) -> None:
     if not isinstance(robot.tubes, tuple) or not robot.tubes:
         raise InputError("tube", "a robot needs a tuple of at least one Tube (outermost first)")
@@ -224,6 +229,17 @@ def _check_robot(robot: Robot) -> None:
                     f"({100 * NITI_STRAIN_LIMIT:.0f} %): such a tube sets permanently when "
                     f"straightened; allowed: curvature <= {2 * NITI_STRAIN_LIMIT / od:.4g} /m "
                     f"(solving anyway)", RobotWarning, stacklevel=3)
+    seen: dict = {}
+    for i, tube in enumerate(robot.tubes, start=1):
+        if tube.name in seen:
+            raise InputError(f"tube[{i}].name", f"'{tube.name}' names tube[{seen[tube.name]}] "
+                                                "already: tube names must be unique (design and "
+                                                "sweep parameters are named by them)")
+        seen[tube.name] = i
+        if tube.length > MAX_TUBE_LENGTH:
+            raise InputError(f"tube[{i}] ('{tube.name}').length",
+                             f"{tube.length:g} m is longer than any concentric tube robot "
+                             f"(at most {MAX_TUBE_LENGTH:g} m; lengths are in metres)")
     for i in range(1, robot.n):
         outer, inner = robot.tubes[i - 1], robot.tubes[i]
         if outer.inner_diameter is not None and inner.outer_diameter is not None \

@@ -27,6 +27,7 @@ read by `load_measurement_model`; `load_robot` validates them and returns the me
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -214,6 +215,22 @@ def _curvature(table: dict, where: str) -> tuple[float, float]:
     return _vector(value, f"{where}.curvature", 2)
 
 
+#: Keys of a table that each give the same stiffness (at most one of each group).
+_SAME_STIFFNESS = (("bending_stiffness", "youngs_modulus"),
+                   ("torsional_stiffness", "shear_modulus", "poisson_ratio"))
+
+
+def _one_stiffness_each(table: dict, where: str) -> None:
+    """A table that gives a stiffness twice (e.g. poisson_ratio and shear_modulus) is refused:
+    one of them would silently win."""
+    for group in _SAME_STIFFNESS:
+        given = [k for k in group if k in table]
+        if len(given) > 1:
+            raise InputError(f"{where}.{given[1]}", f"{' and '.join(given)} both set the "
+                                                    f"same stiffness: give one of "
+                                                    f"{', '.join(group)}")
+
+
 def _stiffness(table: dict, where: str) -> tuple[float, float]:
     """(kxy, kz) from direct stiffness or from geometry and material."""
     kxy = _number(table, "bending_stiffness", where, required=False, positive=True)
@@ -256,6 +273,7 @@ def _parse_tube(data: dict, i: int) -> Tube:
         raise InputError(f"{where}.inner_diameter",
                          f"must be smaller than outer_diameter ({od} m), got {idia} m")
     tube_stiff = {k: data[k] for k in STIFFNESS_KEYS if k in data}
+    _one_stiffness_each(tube_stiff, where)
     if "section" in data:
         for key in ("length", "curved_length", "curvature"):
             if key in data:
@@ -269,7 +287,11 @@ def _parse_tube(data: dict, i: int) -> Tube:
             sw = f"{where}.section[{j}]"
             _check_keys(sd, SECTION_KEYS, sw)
             length = _number(sd, "length", sw, positive=True)
-            kxy, kz = _stiffness({**tube_stiff, **sd}, sw)
+            _one_stiffness_each(sd, sw)
+            # a section's stiffness replaces the tube's: keys of its groups, not the tube's
+            own = {k for group in _SAME_STIFFNESS if any(g in sd for g in group) for k in group}
+            kxy, kz = _stiffness({**{k: v for k, v in tube_stiff.items() if k not in own},
+                                  **sd}, sw)
             sections.append(Section(length, _curvature(sd, sw), kxy, kz))
     else:
         length = _number(data, "length", where, positive=True)
@@ -315,7 +337,7 @@ def _parse_base(data: dict) -> Base:
 def robot_to_toml(robot: Robot, measurement: MeasurementModel | None = None) -> str:
     """Write a robot (and the optional tables of ``measurement``) as a sectioned robot file
     (the form `parse_robot` and `parse_measurement_model` read back exactly)."""
-    lines = [f'name = "{robot.name}"', ""]
+    lines = [f"name = {_string(robot.name)}", ""]
     if not robot.base.is_identity:
         lines += ["[base]", f"position = {list(robot.base.position)!r}",
                   f"rotation = {[list(r) for r in robot.base.rotation]!r}", ""]
@@ -336,7 +358,7 @@ def robot_to_toml(robot: Robot, measurement: MeasurementModel | None = None) -> 
         lines += ["[loads]  # base frame, on every configuration",
                   f"distributed_force = {list(m.loads.distributed_force)!r}  # N/m", ""]
     for tube in robot.tubes:
-        lines += ["[[tube]]", f'name = "{tube.name}"']
+        lines += ["[[tube]]", f"name = {_string(tube.name)}"]
         if tube.outer_diameter is not None:
             lines.append(f"outer_diameter = {tube.outer_diameter!r}")
         if tube.inner_diameter is not None:
@@ -348,3 +370,8 @@ def robot_to_toml(robot: Robot, measurement: MeasurementModel | None = None) -> 
                       f"torsional_stiffness = {sec.torsional_stiffness!r}"]
         lines.append("")
     return "\n".join(lines)
+
+
+def _string(text: str) -> str:
+    """``text`` as a TOML basic string (JSON's escapes are TOML's)."""
+    return json.dumps(text, ensure_ascii=False)
