@@ -404,6 +404,7 @@ distributed_force = [0.0, -0.1, 0.0]
     ("[actuation]\nbacklash_deg = [0, 1]", "actuation.backlash_deg"),
     ("[actuation]\ndelay = 'fast'", "actuation.delay"),
     ("[actuation]\ndelay = nan", "actuation.delay"),
+    ("[actuation]\ndelay = -0.1", "actuation.delay"),
     ("[sensor]\noffset = [0.0, 0.001]", "sensor.offset"),
     ("[sensor]\noffset = [0.0, 0.001, inf]", "sensor.offset"),
     ("[sensor]\nlength = 0.001", "sensor.length"),

@@ -579,3 +579,9 @@ def test_json_has_no_infinity(capsys):
     print_json({"residual": float("inf"), "tip": np.array([1.0, np.nan]), "n": np.int64(3)})
     assert json.loads(capsys.readouterr().out) == {"residual": None, "tip": [1.0, None],
                                                    "n": 3}
+
+
+def test_version(capsys):
+    import ctr_casadi
+    code, out, _ = run_cli(["--version"], capsys)
+    assert code == 0 and out.strip() == f"ctr_casadi {ctr_casadi.__version__}"

@@ -593,11 +593,12 @@ class Parametrisation:
         return out
 
     def project(self, x) -> np.ndarray:
-        """``x`` with its bounded entries (the play widths, >= 0) clipped to the bounds."""
+        """``x`` with its bounded entries (the play widths and the delay, >= 0) clipped to the
+        bounds."""
         x = np.array(x, dtype=float)
         start = self.n_base + self.n_map
         for k, (kind, _) in enumerate(self.extras):
-            if kind in ("backlash", "play"):
+            if kind in ("backlash", "play", "delay"):
                 x[start + k] = max(x[start + k], 0.0)
         if self._distal_lengths:
             x = self._telescope(x)

@@ -16,6 +16,7 @@ import warnings
 
 import numpy as np
 
+from .. import __version__
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, PointForce
 from ..io.paths import check_output_path
@@ -143,6 +144,7 @@ def build_parser(command: str | None = None) -> Parser:
     should not pay for importing every command)."""
     from importlib import import_module
     parser = Parser(prog="ctr", description="Concentric tube robot mechanics (ctr_casadi).")
+    parser.add_argument("--version", action="version", version=f"ctr_casadi {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     parser.commands = sub
     names = [COMMANDS[command]] if command in COMMANDS else dict.fromkeys(COMMANDS.values())

@@ -79,8 +79,9 @@ class Backlash:
         except (TypeError, ValueError):
             raise InputError("actuation.delay", f"must be a number (s), got {self.delay!r}") \
                 from None
-        if not math.isfinite(delay):
-            raise InputError("actuation.delay", f"must be finite (s), got {delay}")
+        if not (math.isfinite(delay) and delay >= 0):
+            raise InputError("actuation.delay", f"must be a finite number >= 0 (s: the measured "
+                                                f"tips lag the commands), got {delay}")
         object.__setattr__(self, "delay", delay)
         object.__setattr__(self, "alpha", _widths(self.alpha, "actuation.backlash", "rad"))
         object.__setattr__(self, "beta",
