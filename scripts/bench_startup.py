@@ -7,8 +7,7 @@ Measured in one run, each as the best of ``--repeats`` whole processes with a wa
 - a one-shot ``ctr solve three_tube ...`` under a tip force, which prints the tip pose and
   the stability report (the Jacobi test);
 - the same with ``--json --jacobian`` (kinematic Jacobian and tip compliance);
-- a 200-row ``ctr solve --batch`` along a path, with and without ``--jacobian`` where the
-  batch offers it.
+- a 200-row ``ctr solve --batch`` along a path, with and without ``--jacobian``.
 
 Writes results/bench/startup.md, startup.json and startup.png. About a minute (plus the
 compilations of a cold cache).
@@ -68,9 +67,10 @@ def main(argv=None):
     ctr = [sys.executable, *CTR]
     batch = workdir / "path.csv"
     batch.write_text(path_rows(args.rows))
+    batch_argv = ctr + ["solve", "three_tube", "--batch", str(batch), "--out",
+                        str(workdir / "out.csv"), "--tip-force=0.1,0,0"]
     runs = {"solve": ctr + SOLVE, "solve_jacobian": ctr + SOLVE + ["--json", "--jacobian"],
-            "batch": ctr + ["solve", "three_tube", "--batch", str(batch), "--out",
-                            str(workdir / "out.csv"), "--tip-force=0.1,0,0"]}
+            "batch": batch_argv, "batch_jacobian": batch_argv + ["--jacobian"]}
     print("warming the cache (compiling what the runs need once)", flush=True)
     for cmd in runs.values():
         run_process(cmd, env, workdir)
@@ -82,14 +82,6 @@ def main(argv=None):
                   workdir, args.repeats, results)
     for label, cmd in runs.items():
         timed(label, cmd, env, workdir, args.repeats, results)
-    jac_batch = runs["batch"] + ["--jacobian"]
-    wall, rc, err, _ = run_process(jac_batch, env, workdir)
-    if rc == 2:  # the batch does not offer --jacobian (yet)
-        results["batch_jacobian"] = {"seconds": None, "exit": rc,
-                                     "stderr": err.strip().splitlines()[-1:]}
-        print(f"  batch_jacobian: not available ({err.strip().splitlines()[-1]})")
-    else:
-        timed("batch_jacobian", jac_batch, env, workdir, args.repeats, results)
     shutil.rmtree(workdir, ignore_errors=True)
     solve_ratio = results["solve"]["seconds"] / floor
     jac = results["batch_jacobian"]["seconds"]
@@ -98,8 +90,7 @@ def main(argv=None):
                "solve_jacobian_s": results["solve_jacobian"]["seconds"],
                "batch_s": results["batch"]["seconds"], "batch_rows": args.rows,
                "batch_jacobian_s": jac,
-               "batch_jacobian_over_batch": None if jac is None else
-               jac / results["batch"]["seconds"],
+               "batch_jacobian_over_batch": jac / results["batch"]["seconds"],
                "targets": {"solve_over_import_numpy": 3.0, "batch_jacobian_over_batch": 2.0},
                "runs": results}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -112,8 +103,7 @@ def main(argv=None):
 
 def write_markdown(s, path: Path):
     def ms(v):
-        return "not available" if v is None else f"{v * 1e3:.0f} ms"
-    ratio = s["batch_jacobian_over_batch"]
+        return f"{v * 1e3:.0f} ms"
     lines = [
         "# Start-up: whole `ctr` processes against the interpreter", "",
         "Written by `python scripts/bench_startup.py` (best of several processes each, warm "
@@ -124,9 +114,8 @@ def write_markdown(s, path: Path):
         f"({s['solve_over_import_numpy']:.1f}x import numpy) | at most 3x import numpy |",
         f"| the same with `--json --jacobian` | {ms(s['solve_jacobian_s'])} | |",
         f"| `ctr solve --batch` ({s['batch_rows']} path rows) | {ms(s['batch_s'])} | |",
-        f"| the same batch with `--jacobian` | {ms(s['batch_jacobian_s'])}"
-        + ("" if ratio is None else f" ({ratio:.2f}x the batch)")
-        + " | at most 2x the batch |", ""]
+        f"| the same batch with `--jacobian` | {ms(s['batch_jacobian_s'])} "
+        f"({s['batch_jacobian_over_batch']:.2f}x the batch) | at most 2x the batch |", ""]
     path.write_text("\n".join(lines))
 
 
@@ -137,10 +126,9 @@ def write_figure(s, path: Path):
               s["batch_jacobian_s"]]
     fig, ax = plt.subplots(figsize=(7, 3.6))
     x = np.arange(len(values))
-    ax.bar(x, [0 if v is None else 1e3 * v for v in values], color="#4477aa")
+    ax.bar(x, [1e3 * v for v in values], color="#4477aa")
     for xi, v in zip(x, values):
-        ax.text(xi, 0 if v is None else 1e3 * v, "n/a" if v is None else f"{1e3 * v:.0f}",
-                ha="center", va="bottom", fontsize=8)
+        ax.text(xi, 1e3 * v, f"{1e3 * v:.0f}", ha="center", va="bottom", fontsize=8)
     ax.axhline(3e3 * s["import_numpy_s"], color="#cc6677", ls="--", lw=1,
                label="3x import numpy (one-shot solve target)")
     ax.set_xticks(x, labels, fontsize=8)

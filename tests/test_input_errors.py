@@ -585,3 +585,11 @@ def test_version(capsys):
     import ctr_casadi
     code, out, _ = run_cli(["--version"], capsys)
     assert code == 0 and out.strip() == f"ctr_casadi {ctr_casadi.__version__}"
+
+
+def test_the_ctr_console_script_is_the_cli_entry():
+    """The installed `ctr` command (pyproject's console script) is `cli.main.entry`."""
+    from importlib.metadata import entry_points
+    from ctr_casadi.cli.main import entry
+    (script,) = [e for e in entry_points(group="console_scripts") if e.name == "ctr"]
+    assert script.load() is entry

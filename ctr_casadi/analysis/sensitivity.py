@@ -18,6 +18,7 @@ from ..model.graph import Graph
 from ..solvers.result import Solution, TipSolution
 from ..solvers.solve import graph_for, linear_solve
 
+
 @dataclass(frozen=True)
 class TipSensitivity:
     """d(tip)/d(par) at a solution, in the robot's base frame, for some parameters of the

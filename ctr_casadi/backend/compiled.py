@@ -13,9 +13,10 @@ step counts per segment a runtime *input*. Every resolution and every robot of t
 event order shares one family, so a batch whose rows change the segment lengths (and hence
 the step counts: 140 graph keys, but 4 families, in 200 random rows of ``three_tube``)
 builds and compiles a handful of functions instead of one per key. A family also holds the
-root-finding loops of `newton_kernels`, compiled with it. The unrolled SX
-graph itself is far too large for a C compiler (~17 MB of C, minutes of gcc).
-Other discretisations run the graph's own functions on the VM.
+root-finding loops of `newton_kernels`, compiled with it, and an analysis part compiled on
+its own (`Family.analysis`: the Jacobi test's J(s), the forward sensitivities of the IFT
+derivatives). The unrolled SX graph itself is far too large for a C compiler (~17 MB of C,
+minutes of gcc). Other discretisations run the graph's own functions on the VM.
 
 **The disk cache** (`disk_cache`; ``$CTR_CASADI_CACHE``, default ``~/.cache/ctr_casadi``; ``off``
 disables it) holds per family ``<family>.json`` (metadata), ``<family>.casadi`` (the
@@ -25,8 +26,9 @@ the system C compiler). The family name hashes the family, the CasADi installati
 and the source of the modules that build graphs; the library name adds the compiler, its
 flags and the platform. A process that finds them builds no SX graph: it loads the library
 (milliseconds) or the serialized functions (tens of ms), and a graph's unrolled SX
-functions (used by IK, planning, IPOPT, sensitivities) are built on first use. A new
-family is made from a graph of its event order with one interval per segment (~0.1 s).
+functions (used where a family has no looped form, e.g. the snap map's tip twist) are built
+on first use. A new family is made from a graph of its event order with one interval per
+segment (~0.1 s).
 Files appear atomically (written aside, then renamed), so concurrent processes are safe.
 The cache keeps at most ``CTR_CASADI_CACHE_MB`` (default 1000) MB: `prune_cache` removes the
 least recently used families when a new one is written.
@@ -35,9 +37,10 @@ When to compile (`settings.BackendSettings.compile`, ``CTR_CASADI_COMPILE``):
 
 - ``auto`` (default): once a family has spent ``CTR_CASADI_COMPILE_AFTER`` seconds
   (default 0.3) on the VM, compile it in the background; the process keeps solving on the
-  VM and switches when the library is ready (~3-5 s of gcc for three tubes). A compilation
-  still running at exit finishes and lands in the cache for the next process. One-off
-  solves never wait for a compiler.
+  VM and switches when the library is ready (~10 s of gcc -O3 for three tubes; its
+  analysis part, once hot, about a minute: -O1 would halve that and double its run time).
+  A compilation still running at exit finishes and lands in the cache for the next
+  process. One-off solves never wait for a compiler.
 - ``always``: compile a family as soon as it is made or loaded, and wait.
 - ``never``: the VM only (no compiler is run and no library loaded).
 
@@ -87,8 +90,9 @@ from .settings import NLP_PREFIX, cache_dir, cache_enabled, compiler, mode, say
 #: of 1, 2, 4, ... steps, each on or off (the bits of the step count).
 CAPACITIES = (5, 7, 10)
 _FAMILIES: dict = {}
-#: The functions of a family's analysis part (`Family.analysis`).
+#: The functions of a family's analysis part (`Family.analysis`), and its name's suffix.
 ANALYSIS = ("jacobi", "tip_rates")
+ANALYSIS_SUFFIX = "_analysis"
 _JACOBI = FunctionCache()
 _SENS = FunctionCache()
 _WARNED: set = set()
@@ -146,16 +150,27 @@ class Family(Compilable):
         return out
 
     def analysis(self) -> Family:
-        """The family's `ANALYSIS` functions as a part with a library of its own."""
+        """The family's `ANALYSIS` functions as a part with a library of its own: compiled
+        when its library is in the cache, else on the VM."""
         with LOCK:
             if self._analysis is None:
                 names = {k: self.meta["functions"][k] for k in ANALYSIS}
-                part = Family(self.family, f"{self.name}_analysis",
-                              {k: self.symbolic(k) for k in names}, self.meta, backend="vm",
-                              names=names)
-                if mode() != "never" and not part._load() and mode() == "always":
-                    part.compile(wait=True)
-                self._analysis = part
+                name, cc = f"{self.name}{ANALYSIS_SUFFIX}", compiler()
+                so = None if cc is None or not cache_enabled() or mode() == "never" else \
+                    cache_dir() / f"{library_hash(name, cc)}.so"
+                if so is not None and so.is_file():
+                    try:
+                        self._analysis = Family(self.family, name, Library(so, names),
+                                                self.meta, backend="compiled", path=so,
+                                                names=names)
+                    except (OSError, AttributeError):  # a damaged library: the VM, rebuilt
+                        pass
+                if self._analysis is None:
+                    self._analysis = Family(self.family, name,
+                                            {k: self.symbolic(k) for k in names}, self.meta,
+                                            backend="vm", names=names)
+                    if mode() == "always":
+                        self._analysis.compile(wait=True)
             return self._analysis
 
     def _use(self, job) -> bool:
@@ -586,7 +601,7 @@ def _load_family(fam: tuple) -> Family | None:
             so = cache_dir() / f"{library_hash(name, cc)}.so"
         else:  # no compiler now: a library compiled earlier (by any compiler) still works
             found = sorted((p for p in cache_dir().glob(f"{name}_*.so")
-                            if not p.name.startswith(f"{name}_analysis")),
+                            if not p.name.startswith(f"{name}{ANALYSIS_SUFFIX}")),
                            key=lambda p: p.stat().st_mtime)
             so = found[-1] if found else None
     if so is not None and so.is_file():
@@ -649,7 +664,7 @@ def compile_cache(wait: bool = True, names=None) -> int:
     started = 0
     for meta_path in sorted(cache_dir().glob("ctr_*.json")):
         name = meta_path.stem
-        wanted = [m for m in (name, f"{name}_analysis")
+        wanted = [m for m in (name, f"{name}{ANALYSIS_SUFFIX}")
                   if (m == name if names is None else m in names)
                   and not (cache_dir() / f"{library_hash(m, cc)}.so").is_file()]
         if name.startswith(NLP_PREFIX) or not wanted:
