@@ -14,9 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..backend.compiled import get_graph
 from ..model.graph import Graph
 from ..solvers.result import Solution, TipSolution
-from ..solvers.solve import graph_for, linear_solve
+from ..solvers.solve import linear_solve
 
 
 @dataclass(frozen=True)
@@ -47,8 +48,7 @@ def tip_sensitivity(sol: Solution | TipSolution, parameters=None) -> TipSensitiv
     robot and loads it carries) with respect to ``parameters`` (sorted indices into the
     graph's parameter vector; default: all)."""
     robot, loads = sol.problem()
-    graph = graph_for(robot, sol.beta, loads, sol.model, sol.graph_key[2],
-                      previous=sol.graph_key)  # differentiate the graph that solved it
+    graph = get_graph(*sol.graph_key)  # differentiate the graph that solved it
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
     parameters = np.arange(len(par)) if parameters is None else np.asarray(parameters)
     dy = implicit_derivative(graph.numeric.sensitivity(sol.w, par, parameters))
@@ -90,11 +90,10 @@ def jacobian_and_compliance(sol: Solution | TipSolution) -> dict:
     n = robot.n
     k = 2 * n + len(robot.params())  # the tip force and moment come first among the loads
     sens = tip_sensitivity(sol, np.r_[np.arange(2 * n), np.arange(k, k + 6)])
-    Rb = np.asarray(robot.base.rotation)
-    to_out = np.kron(np.eye(2), Rb)
-    jac = to_out @ sens.columns(0, 2 * n)
-    comp = to_out @ sens.columns(k, k + 6) @ np.kron(np.eye(2), Rb.T)
-    return {"jacobian": jac, "compliance": comp}
+    to_out = np.zeros((6, 6))  # both rows' blocks to the output frame
+    to_out[:3, :3] = to_out[3:, 3:] = robot.base.rotation
+    rows = to_out @ np.vstack([sens.position, sens.rotation])
+    return {"jacobian": rows[:, :2 * n], "compliance": rows[:, 2 * n:] @ to_out.T}
 
 
 __all__ = ["TipSensitivity", "tip_sensitivity", "jacobian_and_compliance"]
