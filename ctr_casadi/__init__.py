@@ -13,12 +13,7 @@ from .backend.settings import BackendSettings, configure
 from .description.errors import ConvergenceError, CTRError, InputError
 from .description.loads import Loads, PointForce
 from .description.robot import Base, Robot, RobotWarning, Section, Tube
-from .description.robot_file import (
-    load_robot,
-    parse_robot,
-    robot_to_toml,
-    shipped_robots,
-)
+from .description.robot_file import load_robot, parse_robot, robot_to_toml, shipped_robots
 from .discretisation.strategies import Collocation, Shooting
 from .solvers.independent import solve_tips
 from .solvers.result import Solution, SolverStats, TipSolution

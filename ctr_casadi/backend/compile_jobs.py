@@ -11,16 +11,8 @@ import time
 from pathlib import Path
 
 from .disk_cache import warn_cache
-from .settings import (
-    NLP_PREFIX,
-    cache_dir,
-    cache_enabled,
-    cflags,
-    compile_after,
-    compiler,
-    mode,
-    say,
-)
+from .settings import (NLP_PREFIX, cache_dir, cache_enabled, cflags, compile_after, compiler, mode,
+                       say)
 
 #: One entry per compilation finished in this process (dicts: what, seconds, path, ...).
 BUILD_LOG: list[dict] = []

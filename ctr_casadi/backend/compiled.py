@@ -72,16 +72,8 @@ from ..model.lazy_casadi import ca
 from ..model.mechanics import make_model
 from . import newton_kernels as kernels
 from .compile_jobs import LOCK, Compilable, start_library_compile, wait_for_jobs
-from .disk_cache import (
-    casadi_identity,
-    digest,
-    entry_paths,
-    library_hash,
-    prune,
-    source_fingerprint,
-    warn_cache,
-    write_atomic,
-)
+from .disk_cache import (casadi_identity, digest, entry_paths, library_hash, prune,
+                         source_fingerprint, warn_cache, write_atomic)
 from .evaluators import FunctionEvaluator, Library
 from .function_cache import FunctionCache, clear_all, memoised
 from .settings import NLP_PREFIX, cache_dir, cache_enabled, compiler, mode, say

@@ -29,13 +29,7 @@ from pathlib import Path
 from ..description.errors import InputError
 from ..model.lazy_casadi import ca
 from .compile_jobs import Compilable, start_library_compile
-from .disk_cache import (
-    casadi_identity,
-    digest,
-    library_hash,
-    source_fingerprint,
-    write_atomic,
-)
+from .disk_cache import casadi_identity, digest, library_hash, source_fingerprint, write_atomic
 from .settings import NLP_PREFIX, cache_dir, cache_enabled, compiler, mode
 
 _SOLVERS: weakref.WeakSet = weakref.WeakSet()  # every NlpSolver of this process

@@ -12,15 +12,8 @@ from ..description.errors import InputError
 from ..description.robot import NITI_STRAIN_LIMIT
 from ..description.robot_file import load_robot, robot_to_toml
 from ..io.batch_files import number, read_rows
-from .main import (
-    EXIT_NOT_CONVERGED,
-    EXIT_OK,
-    add_load_options,
-    check_outputs,
-    floats,
-    loads_from_args,
-    print_json,
-)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, check_outputs, floats,
+                   loads_from_args, print_json)
 
 
 def register(sub):

@@ -12,15 +12,8 @@ from ..discretisation.strategies import METHODS
 from ..io.batch_files import number, read_rows, run_batch
 from ..model.mechanics import MODELS
 from ..tasks.ik import inverse_kinematics
-from .main import (
-    EXIT_NOT_CONVERGED,
-    EXIT_OK,
-    add_load_options,
-    check_outputs,
-    floats,
-    loads_from_args,
-    print_json,
-)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, check_outputs, floats,
+                   loads_from_args, print_json)
 
 
 def register(sub):

@@ -7,14 +7,7 @@ import numpy as np
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
 from ..model.mechanics import MODELS
-from .main import (
-    EXIT_OK,
-    add_load_options,
-    check_outputs,
-    floats,
-    loads_from_args,
-    print_json,
-)
+from .main import EXIT_OK, add_load_options, check_outputs, floats, loads_from_args, print_json
 
 
 def register(sub):

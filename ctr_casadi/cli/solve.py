@@ -17,15 +17,8 @@ from ..io.batch_files import iter_columns, number, read_rows, run_batch
 from ..model.mechanics import MODELS
 from ..solvers.independent import solve_tips
 from ..solvers.solve import solve, solve_tip
-from .main import (
-    EXIT_NOT_CONVERGED,
-    EXIT_OK,
-    add_load_options,
-    check_outputs,
-    floats,
-    loads_from_args,
-    print_json,
-)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, check_outputs, floats,
+                   loads_from_args, print_json)
 
 LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
                 "distributed_force": "distributed_force"}

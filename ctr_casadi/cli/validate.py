@@ -8,23 +8,12 @@ import sys
 from pathlib import Path
 
 from .. import __version__
-from ..calibration.calibrate import (
-    FIT_GROUPS,
-    LOSSES,
-    calibrate,
-    error_stats,
-    format_parameters,
-    parse_fit,
-    validate,
-)
+from ..calibration.calibrate import (FIT_GROUPS, LOSSES, calibrate, error_stats, format_parameters,
+                                     parse_fit, validate)
 from ..calibration.datasets import FORMATS, Dataset, load_dataset
 from ..description.errors import InputError
-from ..description.robot_file import (
-    MeasurementModel,
-    load_measurement_model,
-    load_robot,
-    robot_to_toml,
-)
+from ..description.robot_file import (MeasurementModel, load_measurement_model, load_robot,
+                                      robot_to_toml)
 from ..discretisation.strategies import METHODS
 from ..model.mechanics import MODELS
 from .main import EXIT_NOT_CONVERGED, EXIT_OK, check_outputs, print_json

@@ -33,14 +33,7 @@ from ..description.loads import Loads
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
 from .result import SolverStats, TipSolution
-from .solve import (
-    TOLERANCE,
-    fallbacks,
-    prepare_solve,
-    solve_tip,
-    solver_stats,
-    tip_solution,
-)
+from .solve import TOLERANCE, fallbacks, prepare_solve, solve_tip, solver_stats, tip_solution
 
 #: Fewest rows of a mapped call (a single row goes through ctypes, without casadi).
 MIN_MAPPED = 2

@@ -30,13 +30,7 @@ from ..description.loads import Loads
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
-from .ik import (
-    IKResult,
-    inverse_kinematics,
-    joint_bounds,
-    limit_constraints,
-    parameter_symbols,
-)
+from .ik import IKResult, inverse_kinematics, joint_bounds, limit_constraints, parameter_symbols
 
 PLAN_TOLERANCE = 1e-6
 _NLPS = FunctionCache()
