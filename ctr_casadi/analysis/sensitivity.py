@@ -35,13 +35,6 @@ class TipSensitivity:
     parameters: np.ndarray
     """(k,) the indices into par of the columns."""
 
-    def columns(self, start: int, stop: int) -> np.ndarray:
-        """(6, stop - start) rows [position; rotation] for parameters start..stop."""
-        j = np.searchsorted(self.parameters, np.arange(start, stop))
-        if not np.array_equal(self.parameters[j], np.arange(start, stop)):
-            raise ValueError(f"parameters {start}..{stop - 1} were not differentiated")
-        return np.vstack([self.position[:, j], self.rotation[:, j]])
-
 
 def tip_sensitivity(sol: Solution | TipSolution, parameters=None) -> TipSensitivity:
     """IFT sensitivities of the tip pose of ``sol`` (a `solve` or `solve_tip` result; of the

@@ -84,7 +84,7 @@ class BackendSettings:
         elif cache_env:
             cache = Path(cache_env).expanduser()
         else:
-            cache = Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ctr_casadi"
+            cache = _default_cache(env)
         nlp = env.get("CTR_CASADI_NLP_CFLAGS")
         return cls(compile=_mode(env.get("CTR_CASADI_COMPILE", "auto")),
                    compile_after=_number(env, "CTR_CASADI_COMPILE_AFTER", 0.3),
@@ -92,6 +92,11 @@ class BackendSettings:
                    nlp_cflags=None if nlp is None else tuple(shlex.split(nlp)),
                    cache=cache, cache_mb=_number(env, "CTR_CASADI_CACHE_MB", 1000.0,
                                                  strict=True))
+
+
+def _default_cache(env) -> Path:
+    """Where the disk cache is unless ``CTR_CASADI_CACHE`` says otherwise."""
+    return Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ctr_casadi"
 
 
 def _mode(text: str) -> str:
@@ -189,9 +194,7 @@ def cache_enabled() -> bool:
 def cache_dir() -> Path:
     """The disk cache's directory (where it would be, when it is off)."""
     s = settings()
-    if s.cache is not None:
-        return s.cache
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ctr_casadi"
+    return s.cache if s.cache is not None else _default_cache(os.environ)
 
 
 def cache_limit() -> int:

@@ -120,7 +120,6 @@ def run_design(args) -> int:
                  beta_max=floats(args.beta_max, "--beta-max", robot.n),
                  snap_free_beta=floats(args.snap_free_at, "--snap-free-at", robot.n))
     if res.converged and args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(robot_to_toml(res.robot))
     if args.json:
         print_json(res.to_dict())

@@ -255,7 +255,6 @@ def run_calibrate(args) -> int:
                              sensor=result.sensor, loads=result.loads, model=args.model,
                              method=args.method, desc="train (all rows)")
         result = _with_train(result, train_val)
-    out.parent.mkdir(parents=True, exist_ok=True)
     measurement = MeasurementModel(result.backlash, result.sensor, result.loads)
     out.write_text(_header(args, robot, result) + robot_to_toml(result.robot, measurement)
                    + "\n")
