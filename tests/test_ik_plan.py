@@ -53,8 +53,11 @@ def _reference(alpha, beta, steps: int = 8):
 
 
 def test_ik_with_direction_and_user_bounds():
+    from ctr_casadi.analysis.path import solve_stable
     alpha, beta = np.array([0.3, 1.2, -2.0]), np.array([-0.04, -0.1, -0.13])
-    sol = solve(ROBOT, alpha, beta, LOADS)
+    # the equilibrium the robot reaches at q (a cold solve finds an unstable one there,
+    # which IK does not answer with)
+    sol = solve_stable(ROBOT, alpha, beta, LOADS).solution
     lo = np.array([-0.05, -0.12, -0.14])
     res = inverse_kinematics(ROBOT, sol.tip_position, direction=sol.tip_tangent, loads=LOADS,
                              q0=(alpha + 0.1, beta - 0.005), beta_min=lo)
@@ -106,3 +109,59 @@ def test_ik_batch_writes_every_row_and_marks_the_bad_one(tmp_path, capsys):
         q = [float(r[f"{p}_{i}"]) for p in ("alpha", "beta") for i in (1, 2, 3)]
         tip = solve(ROBOT, q[:3], q[3:]).tip_position
         assert np.linalg.norm(tip - t) < 1e-5
+
+
+def _random_robot_and_stable_target(seed):
+    """A random loaded two-tube robot and the tip of one of its stable configurations (the
+    one the path from the aligned, unloaded robot reaches), with that actuation."""
+    from conftest import curved_tubes
+    from ctr_casadi.analysis.path import solve_stable
+    rng = np.random.default_rng(seed)
+    k1 = rng.uniform(0.02, 0.05)
+    robot = curved_tubes([(0.2, rng.uniform(0.05, 0.12), (rng.uniform(5, 12), 0.0), k1, k1 / 1.3),
+                          (0.3, rng.uniform(0.08, 0.15), (rng.uniform(8, 16), 0.0),
+                           0.6 * k1, 0.6 * k1 / 1.3)])
+    loads = Loads(tip_force=tuple(rng.uniform(-0.1, 0.1, 3)))
+    while True:
+        alpha = rng.uniform(-np.pi, np.pi, 2)
+        ends = np.sort(rng.uniform(0.3, 0.9, 2)) * robot.lengths
+        ends[1] = max(ends[1], ends[0] + 1e-3)
+        beta = np.minimum(ends - robot.lengths, 0.0)
+        path = solve_stable(robot, alpha, beta, loads)
+        if path.complete and path.stability.stable:
+            return robot, loads, path.solution.tip_position
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13, 14])
+def test_ik_answer_is_the_stable_equilibrium_the_robot_reaches(seed):
+    """Every IK answer to a reachable loaded target is stable and reproduced by the path
+    from the aligned, unloaded robot (`ctr solve --stable`), with angles near q0."""
+    from ctr_casadi.analysis.path import solve_stable
+    robot, loads, target = _random_robot_and_stable_target(seed)
+    res = inverse_kinematics(robot, target, loads=loads)
+    assert res.converged, res.message
+    assert res.stability.stable
+    again = solve_stable(robot, res.alpha, res.beta, loads)
+    assert again.complete and again.stability.stable
+    assert np.linalg.norm(again.solution.tip_position - target) < 1e-5
+    assert np.all(np.abs(res.alpha) <= np.pi + 1e-12)  # wrapped to the nearest of q0 = 0
+
+
+def test_ik_json_states_stability_and_the_closest_point_is_the_same_in_a_batch(tmp_path,
+                                                                               capsys):
+    import csv
+    import json
+    far = [0.3, 0.0, 0.1]
+    assert main(["ik", "two_tube", f"--target={','.join(map(str, far))}", "--json"]) == 1
+    alone = json.loads(capsys.readouterr().out)
+    assert alone["converged"] is False and alone["stability"]["stable"] in (True, False)
+    near = solve(load_robot("two_tube"), [0.0, 2.0], [-0.05, -0.1]).tip_position
+    src = tmp_path / "targets.csv"
+    src.write_text("x,y,z\n" + ",".join(map(str, near)) + "\n" + ",".join(map(str, far)) + "\n")
+    out = tmp_path / "out.csv"
+    assert main(["ik", "two_tube", "--batch", str(src), "--out", str(out)]) == 1
+    rows = list(csv.DictReader(out.open()))
+    assert [r["converged"] for r in rows] == ["True", "False"]
+    assert rows[0]["stable"] == "True" and float(rows[0]["margin"]) > 0
+    tip = [float(rows[1][c]) for c in ("tip_x", "tip_y", "tip_z")]
+    np.testing.assert_allclose(tip, alone["tip"]["position"], atol=1e-9)

@@ -37,7 +37,8 @@ def rz(a):
 def in_plane_loads(a):
     """Loads in the bending plane of a robot whose tubes all have alpha = a: that plane is
     spanned by Rz(a) e_y and e_z (MODEL.md: at alpha = 0 a tube with (kappa, 0) bends toward
-    -y), and moments about its normal Rz(a) e_x."""
+    -y), and moments about its normal Rz(a) e_x (base frame; tip-frame loads in the tip
+    frame)."""
     ey, ex = rz(a) @ [0, 1, 0], rz(a) @ [1, 0, 0]
     f = lambda *c: tuple(float(v) for v in c)  # noqa: E731
     return {
@@ -46,8 +47,8 @@ def in_plane_loads(a):
         "tip_moment": Loads(tip_moment=f(*(0.01 * ex))),
         "distributed_force": Loads(distributed_force=f(*(1.5 * ey - 0.5 * np.array([0, 0, 1])))),
         "point_force": Loads(point_forces=(PointForce(0.1, f(*(-0.5 * ey))),)),
-        "tip_frame_force": Loads(tip_force=f(*(0.3 * ey - 0.1 * np.array([0, 0, 1]))),
-                                 tip_frame=True),
+        # in the tip frame R(L) Rz(a) (MODEL.md), whose y axis is Rz(a) e_y in plane
+        "tip_frame_force": Loads(tip_force=(0.0, 0.3, -0.1), tip_frame=True),
         "combined": Loads(tip_force=f(*(0.2 * ey)), tip_moment=f(*(-0.004 * ex)),
                           distributed_force=f(*(-0.8 * ey))),
     }

@@ -24,17 +24,26 @@ def test_kinematic_jacobian_matches_finite_differences(method):
     sol = solve(ROBOT, *Q, LOADS, method=method)
     jac = jacobian_and_compliance(sol)["jacobian"]
     assert jac.shape == (6, 6)
-    h = 1e-6
+    h = 1e-5  # (at 1e-6 the solves' tolerance shows in the rotation rows)
     q = np.concatenate(Q)
     for j in range(6):
         dq = np.zeros(6)
         dq[j] = h
-        plus = solve(ROBOT, *np.split(q + dq, 2), LOADS, method=method, guess=sol).tip_position
-        minus = solve(ROBOT, *np.split(q - dq, 2), LOADS, method=method, guess=sol).tip_position
-        np.testing.assert_allclose(jac[:3, j], (plus - minus) / (2 * h), atol=1e-5, rtol=1e-5)
+        plus = solve(ROBOT, *np.split(q + dq, 2), LOADS, method=method, guess=sol)
+        minus = solve(ROBOT, *np.split(q - dq, 2), LOADS, method=method, guess=sol)
+        np.testing.assert_allclose(jac[:3, j], (plus.tip_position - minus.tip_position) / (2 * h),
+                                   atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(jac[3:, j], _small_rotation(plus, minus, sol, h),
+                                   atol=1e-5, rtol=1e-5)
 
 
-def test_compliance_matches_finite_differences_and_is_symmetric():
+def _small_rotation(plus, minus, sol, h):
+    """Central difference of the tip frame as a base-frame rotation vector."""
+    W = (plus.tip_rotation - minus.tip_rotation) / (2 * h) @ sol.tip_rotation.T
+    return np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]) / 2
+
+
+def test_compliance_matches_finite_differences():
     sol = solve(ROBOT, *Q, LOADS)
     comp = jacobian_and_compliance(sol)["compliance"]
     h = 1e-5
@@ -48,10 +57,8 @@ def test_compliance_matches_finite_differences_and_is_symmetric():
                               guess=sol))
         dp = (sols[0].tip_position - sols[1].tip_position) / (2 * h)
         np.testing.assert_allclose(comp[:3, j], dp, rtol=1e-4, atol=1e-8)
-        dR = (sols[0].tip_rotation - sols[1].tip_rotation) / (2 * h)
-        W = dR @ sol.tip_rotation.T
-        dphi = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]) / 2
-        np.testing.assert_allclose(comp[3:, j], dphi, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(comp[3:, j], _small_rotation(*sols, sol, h), rtol=1e-4,
+                                   atol=1e-6)
 
 
 def test_cli_jacobian_json_matches_api(capsys):

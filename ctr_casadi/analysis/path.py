@@ -119,9 +119,13 @@ class StablePath:
     snaps: tuple[dict, ...]
     """Where the followed branch lost stability or folded: ``t`` along the path, the
     actuation there and the tip jump (m) to the branch the robot snapped to."""
+    complete: bool = True
+    """The path reached the requested actuation and loads (``solution`` is there); False
+    where it ended before, with no stable equilibrium to snap to (``solution`` is then the
+    last equilibrium on the way, not an answer at the requested q)."""
 
     def to_dict(self) -> dict:
-        return {"snaps": list(self.snaps)}
+        return {"snaps": list(self.snaps), "complete": self.complete}
 
 
 def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str = "multi",
@@ -142,9 +146,10 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
         if step.snapped:
             if step.stability is None or not step.stability.stable:  # nowhere to snap to
                 last = step.solution if step.solution.converged else sol
+                complete = step.index == steps and step.solution.converged
                 return StablePath(last, step.stability or stability(sol), tuple(snaps + [
                     {**where, "tip_jump": None,
-                     "message": "no stable equilibrium found after the fold"}]))
+                     "message": "no stable equilibrium found after the fold"}]), complete)
             jump = None if sol is None else float(np.linalg.norm(step.solution.tip_position
                                                                  - sol.tip_position))
             snaps.append({**where, "tip_jump": jump})

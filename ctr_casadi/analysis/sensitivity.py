@@ -28,9 +28,8 @@ class TipSensitivity:
     position: np.ndarray
     """(3, k) d p(L) / d par."""
     rotation: np.ndarray
-    """(3, k) small-rotation (base-frame axis-angle) of R(L) per unit par."""
-    twist: np.ndarray
-    """(k,) d theta_n(L) / d par: the innermost tube's twist at its tip."""
+    """(3, k) small rotation ``dphi`` of the tip frame R_tip per unit par (base frame,
+    ``hat(dphi) = dR_tip R_tip^T``; MODEL.md "The tip pose a solver reports")."""
     graph: Graph
     parameters: np.ndarray
     """(k,) the indices into par of the columns."""
@@ -45,10 +44,9 @@ def tip_sensitivity(sol: Solution | TipSolution, parameters=None) -> TipSensitiv
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
     parameters = np.arange(len(par)) if parameters is None else np.asarray(parameters)
     dy = implicit_derivative(graph.numeric.sensitivity(sol.w, par, parameters))
-    R = sol.R[-1] if isinstance(sol, Solution) else \
-        np.asarray(robot.base.rotation).T @ sol.tip_rotation  # the robot's frame
-    rot = rotation_rates(dy[3:12].reshape(3, 3, -1, order="F"), R)  # R column-major
-    return TipSensitivity(dy[:3], rot, dy[12], graph, parameters)
+    R_tip = np.asarray(robot.base.rotation).T @ sol.tip_rotation  # in the robot's frame
+    rot = rotation_rates(dy[3:12].reshape(3, 3, -1, order="F"), R_tip)  # R column-major
+    return TipSensitivity(dy[:3], rot, graph, parameters)
 
 
 def implicit_derivative(out: dict) -> np.ndarray:
@@ -76,9 +74,11 @@ def rotation_rates(dR: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 
 def jacobian_and_compliance(sol: Solution | TipSolution) -> dict:
-    """The kinematic Jacobian d tip / d q (6 x 2n: rows position then rotation, columns
-    alpha_1..n then beta_1..n) and the tip compliance d tip pose / d tip wrench (6 x 6:
-    columns base-frame tip force then tip moment), both in the output frame."""
+    """The kinematic Jacobian d tip / d q (6 x 2n: rows position then the small rotation of
+    the tip frame, columns alpha_1..n then beta_1..n) and the tip compliance d tip pose /
+    d tip wrench (6 x 6: columns base-frame tip force then tip moment), both in the output
+    frame. The rotation is work-conjugate to the moment: at an equilibrium under dead
+    forces the compliance is symmetric (Maxwell-Betti)."""
     robot = sol.robot
     n = robot.n
     k = 2 * n + len(robot.params())  # the tip force and moment come first among the loads

@@ -65,7 +65,7 @@ def stability(sol: Solution) -> Stability:
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
     s, J = graph.numeric.jacobi(sol.w[:graph.nz], par)
     M = J @ np.linalg.inv(J[0])  # M(0) = I; invariant to the units of z and of b
-    lowest = np.array([_lowest_real_eigenvalue(m) for m in M])
+    lowest = _lowest_real_eigenvalues(M)
     inside = s > 0
     margin = float(np.min(lowest[inside]))
     stable = margin > 0
@@ -78,13 +78,14 @@ def stability(sol: Solution) -> Stability:
     return Stability(bool(stable), margin, conj)
 
 
-def _lowest_real_eigenvalue(m: np.ndarray) -> float:
-    """Smallest eigenvalue modulus of m, negative when that eigenvalue is a negative real.
-    (A complex pair cannot reach zero without first meeting on the real axis.)"""
-    ev = np.linalg.eigvals(m)
+def _lowest_real_eigenvalues(M: np.ndarray) -> np.ndarray:
+    """Per matrix of the stack M (N, k, k), the smallest eigenvalue modulus, negative when
+    that eigenvalue is a negative real. (A complex pair cannot reach zero without first
+    meeting on the real axis.)"""
+    ev = np.linalg.eigvals(M)
     is_real = np.abs(ev.imag) <= 1e-9 * np.maximum(1.0, np.abs(ev))
     signed = np.where(is_real & (ev.real < 0), -np.abs(ev), np.abs(ev))
-    return float(signed.min())
+    return signed.min(axis=1)
 
 
 __all__ = ["Stability", "stability"]

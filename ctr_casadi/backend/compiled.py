@@ -64,6 +64,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..description.measurement import rz
 from ..discretisation.looped_shooting import looped_functions, seed_count
 from ..discretisation.strategies import Shooting, rk4
 from ..model import graph as symbolic
@@ -263,8 +264,8 @@ class Numeric:
         return cols[0].copy(), J
 
     def sensitivity(self, w, par, columns=None) -> dict:
-        """Jacobians of the residual g and of the outputs y = [p(L); vec R(L) (column-major);
-        theta_n(L)] at ``(w, par)``: ``g_w, g_par, y_w, y_par``, the last two for the
+        """Jacobians of the residual g and of the outputs y = [p(L); vec R_tip (column-major)]
+        at ``(w, par)``: ``g_w, g_par, y_w, y_par``, the last two for the
         parameters ``columns`` (indices into par; default all), from the family's forward
         sensitivities (``tip_rates``, `seed_count` directions a call)."""
         columns = np.arange(len(par)) if columns is None else np.asarray(columns)
@@ -281,10 +282,13 @@ class Numeric:
                 "y_par": np.hstack([y for _, y in parts])}
 
     def tip(self, w, par):
-        """Tip position and frame: the rod part of the last node (as `Graph.tip`)."""
-        x = self.nodes(w, par)["x"][:, -1]
+        """Tip position and frame R_tip (as `Graph.tip`, `mechanics.tip_pose`) from the
+        last node."""
+        nodes = self.nodes(w, par)
+        x = nodes["x"][:, -1]
         off = self.nx - 18  # p, R (column-major), n, m close every model's state
-        return x[off:off + 3].copy(), x[off + 3:off + 12].reshape(3, 3).T.copy()
+        R = x[off + 3:off + 12].reshape(3, 3).T
+        return x[off:off + 3].copy(), R @ rz(nodes["theta"][self.n - 1, -1])
 
     def compile(self, wait: bool = True) -> bool:
         return self.family.compile(wait)
@@ -376,8 +380,7 @@ def _sensitivity_function(graph: Graph):
         par = ca.SX.sym("par", graph.par.size)
         g = graph.residual(w, par)
         p, R = graph.tip(w, par)
-        theta = graph.nodes(w, par)[3]
-        y = ca.vertcat(p, ca.reshape(R, 9, 1), theta[graph.par.n - 1, theta.shape[1] - 1])
+        y = ca.vertcat(p, ca.reshape(R, 9, 1))
         _SENS[graph.key] = ca.Function(
             "tip_sensitivity", [w, par],
             [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w), ca.jacobian(y, par)],
@@ -402,8 +405,8 @@ def _jacobi_functions(graph: Graph):
         steps.append(ca.Function("step", [x, par, h], [nxt, ca.jacobian(nxt, x)]))
     x0 = graph.initial(z, par)
     init = ca.Function("init", [z, par], [x0, ca.jacobian(x0, z)])
-    loads = load_dict(graph.par.split(par)[3])
-    tip = model.tip(x, loads)
+    alpha, _, _, loads = graph.par.split(par)
+    tip = model.tip(x, alpha, load_dict(loads))
     tip_jac = ca.Function("tip_jac", [x, par], [ca.jacobian(tip, x)])
     tube_rows = []
     for i in range(n - 1):

@@ -103,7 +103,7 @@ from tqdm import tqdm
 from ..analysis.sensitivity import tip_sensitivity
 from ..description.errors import InputError
 from ..description.loads import Loads
-from ..description.measurement import Backlash, Sensor, drz, rz
+from ..description.measurement import Backlash, Sensor, rz
 from ..description.robot import SECTION_PARAMS, Base, Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
@@ -761,16 +761,14 @@ def _robust(r, J, loss: str, scale: float):
 def point_sensitivity(sol, sensor: Sensor | None):
     """IFT sensitivities at ``sol`` (base frame, per unit of each graph parameter):
     (d measured point / d par (3, npar), d tip tangent / d par (3, npar)). The measured
-    point is ``p(L) + R(L) Rz(theta_n(L)) d``; ``R`` moves by a small rotation ``dphi``
-    (``dR = hat(dphi) R``) and the innermost tube's twist by ``dtheta``."""
+    point is ``p(L) + R_tip d``; the tip frame ``R_tip = R(L) Rz(theta_n(L))`` moves by a
+    small rotation ``dphi`` (``dR_tip = hat(dphi) R_tip``)."""
     sens = tip_sensitivity(sol)
     R, rot = sol.R[-1], sens.rotation
     point = sens.position.copy()
     if sensor is not None and not sensor.is_zero:
-        d = np.asarray(sensor.offset)
-        theta = sol.twist_tip[sol.robot.n - 1]
-        v = R @ rz(theta) @ d
-        point += -hat(v) @ rot + np.outer(R @ drz(theta) @ d, sens.twist)
+        v = R @ rz(sol.twist_tip[sol.robot.n - 1]) @ np.asarray(sensor.offset)
+        point -= hat(v) @ rot
     tangent = np.cross(rot, R[:, 2], axis=0)
     return point, tangent
 

@@ -80,11 +80,14 @@ def run_ik(args) -> int:
         print_json(res.to_dict())
     else:
         state = "reached" if res.converged else "NOT reached"
-        print(f"target {state}: error {res.error:.3g} m after {res.starts} start(s), "
+        stab = res.stability
+        print(f"target {state}: error {1e3 * res.error:.3g} mm after {res.starts} start(s), "
               f"{res.seconds:.2f} s")
-        print("alpha " + " ".join(f"{v:.6f}" for v in res.alpha) + " rad")
-        print("beta  " + " ".join(f"{v:.6f}" for v in res.beta) + " m")
-        print("tip   " + " ".join(f"{v:.6f}" for v in res.tip_position) + " m")
+        print("alpha " + " ".join(f"{np.degrees(v):.4f}" for v in res.alpha) + " deg")
+        print("beta  " + " ".join(f"{1e3 * v:.4f}" for v in res.beta) + " mm")
+        print("tip   " + " ".join(f"{1e3 * v:.4f}" for v in res.tip_position) + " mm")
+        print(f"stability: {'stable' if stab.stable else 'UNSTABLE'} (margin {stab.margin:.4g}; "
+              "the equilibrium `ctr solve --stable` reaches at this q)")
     if not res.converged:
         print(f"not converged: {res.message}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
@@ -98,21 +101,21 @@ def _ik_batch(robot, loads, options, args) -> int:
         raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)}")
     n = robot.n
     q_cols = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
-    fields = header + [c for c in q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "converged",
-                                            "error"] if c not in header]
+    fields = header + [c for c in q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "stable",
+                                            "margin", "converged", "error"] if c not in header]
 
     def evaluate(row, previous):
         target = [number(row, c) for c in ("x", "y", "z")]
         direction = None
         if all(c in row and str(row[c]).strip() for c in ("dx", "dy", "dz")):
             direction = [number(row, c) for c in ("dx", "dy", "dz")]
-        opts = dict(options)
-        if previous is not None:
-            opts["q0"] = previous  # warm start from the previous row
-        res = inverse_kinematics(robot, target, direction=direction, loads=loads, **opts)
+        res = inverse_kinematics(robot, target, direction=direction, loads=loads,
+                                 warm=previous, **options)  # previous: the last row's answer
         out = {**row, **dict(zip(q_cols, (f"{v:.12g}" for v in np.r_[res.alpha, res.beta]))),
                **dict(zip(("tip_x", "tip_y", "tip_z"), (f"{v:.12g}" for v in res.tip_position))),
-               "error_m": f"{res.error:.3g}", "converged": res.converged, "error": res.message}
+               "error_m": f"{res.error:.3g}", "stable": res.stability.stable,
+               "margin": f"{res.stability.margin:.6g}", "converged": res.converged,
+               "error": res.message}
         return out, (res.alpha, res.beta) if res.converged else previous
 
     counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="ik")
@@ -139,9 +142,12 @@ def run_plan(args) -> int:
     if args.json:
         print_json(res.to_dict())
     else:
-        for k, (a, b, f, e) in enumerate(zip(res.alpha, res.beta, res.forces, res.errors), 1):
-            print(f"waypoint {k}: force {f:.4f} N, error {e:.2e} m, alpha "
-                  + " ".join(f"{v:.4f}" for v in a) + ", beta " + " ".join(f"{v:.4f}" for v in b))
+        for k, (a, b, f, e, st) in enumerate(zip(res.alpha, res.beta, res.forces, res.errors,
+                                                 res.stability), 1):
+            state = "" if st is None or st.stable else ", UNSTABLE"
+            print(f"waypoint {k}: force {f:.4f} N, error {1e3 * e:.2e} mm, alpha "
+                  + " ".join(f"{np.degrees(v):.3f}" for v in a) + " deg, beta "
+                  + " ".join(f"{1e3 * v:.3f}" for v in b) + f" mm{state}")
     if not res.converged:
         print(f"not converged: {res.message}", file=sys.stderr)
         return EXIT_NOT_CONVERGED

@@ -8,6 +8,7 @@ import warnings
 import numpy as np
 
 from ..analysis.sensitivity import jacobian_and_compliance
+from ..analysis.stability import stability
 from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import RobotWarning
@@ -41,6 +42,9 @@ def register(sub):
                         "d tip pose / d tip wrench (IFT on the graph) to the JSON; with "
                         "--batch, as columns (d<x|y|z|rx|ry|rz>_d<alpha_i|beta_i|fx|..|mz>, "
                         "output frame, rotations as small-rotation vectors)")
+    p.add_argument("--rotation", action="store_true",
+                   help="with --batch: add the tip frame as columns r11..r33 (row-major, output "
+                        "frame; the innermost tube's material frame)")
     p.add_argument("--stable", action="store_true",
                    help="follow the actuation path from the aligned, unloaded robot and return "
                         "the stable equilibrium reached (reports snaps on the way)")
@@ -79,14 +83,18 @@ def run(args) -> int:
     else:
         sol = solve(robot, alpha, beta, loads, model=args.model, method=args.method,
                     raise_on_failure=False)
-    if not sol.converged:
-        report = {"converged": False, "model": sol.model, "error": sol.solver.message,
+    failure = None if sol.converged else sol.solver.message
+    if path is not None and not path.complete:
+        failure = (f"the path from the aligned, unloaded robot ended at t = "
+                   f"{path.snaps[-1]['t']:.3f} (a fold with no stable equilibrium to snap "
+                   "to): no equilibrium reached at the requested q and loads")
+    if failure:
+        report = {"converged": False, "model": sol.model, "error": failure,
                   "solver": sol.to_dict()["solver"]}
         if args.json:
             print_json(report)
-        print(f"not converged: {sol.solver.message}", file=sys.stderr)
+        print(f"not converged: {failure}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
-    from ..analysis.stability import stability
     stab = path.stability if path else stability(sol)
     if args.plot:
         from ..io.robot_figures import plot_robot
@@ -178,6 +186,8 @@ class _Chunks:
 
 
 POSE_ROWS = ("x", "y", "z", "rx", "ry", "rz")
+TANGENT_COLUMNS = ("tx", "ty", "tz")
+ROTATION_COLUMNS = tuple(f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3))
 
 
 def jacobian_columns(n: int) -> list[str]:
@@ -196,8 +206,10 @@ def _batch(robot, loads, args) -> int:
         raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)} "
                                     f"(needs {', '.join(needed)})")
     jac_columns = jacobian_columns(robot.n) if args.jacobian else []
-    fields = header + [c for c in ("x", "y", "z", "converged", "iterations", "error",
-                                   *jac_columns) if c not in header]
+    rot_columns = ROTATION_COLUMNS if args.rotation else []
+    fields = header + [c for c in ("x", "y", "z", *TANGENT_COLUMNS, *rot_columns, "stable",
+                                   "margin", "converged", "iterations", "error", *jac_columns)
+                       if c not in header]
 
     alpha_columns, beta_columns = needed[:robot.n], needed[robot.n:]
     row_loads = any(key.startswith(tuple(LOAD_COLUMNS)) for key in header)
@@ -215,6 +227,10 @@ def _batch(robot, loads, args) -> int:
                "error": "" if sol.converged else sol.solver.message}
         if sol.converged:
             out.update(zip("xyz", (f"{v:.12g}" for v in sol.tip_position)))
+            out.update(zip(TANGENT_COLUMNS, (f"{v:.12g}" for v in sol.tip_tangent)))
+            out.update(zip(rot_columns, (f"{v:.12g}" for v in sol.tip_rotation.ravel())))
+            stab = stability(sol)
+            out.update(stable=stab.stable, margin=f"{stab.margin:.6g}")
             if jac_columns:
                 d = jacobian_and_compliance(sol)
                 values = np.concatenate([d["jacobian"].ravel(), d["compliance"].ravel()])
@@ -234,6 +250,8 @@ def _batch(robot, loads, args) -> int:
                             raise_on_failure=False))
     counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="solve")
     kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
-    print(f"{counts['rows']} rows: {counts['converged']} converged, {counts['failed']} failed"
-          f"{kept}; wrote {args.out}", file=sys.stderr)
+    unstable = sum(1 for row in read_rows(args.out)[1] if row.get("stable") == "False")
+    warn = f"; {unstable} UNSTABLE (column 'stable'; try --stable)" if unstable else ""
+    print(f"{counts['rows']} rows: {counts['converged']} converged{warn}, {counts['failed']} "
+          f"failed{kept}; wrote {args.out}", file=sys.stderr)
     return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED

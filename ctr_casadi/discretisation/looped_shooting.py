@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from ..model.graph import N_LOAD, Graph, load_dict
 from ..model.lazy_casadi import ca
+from ..model.mechanics import tip_pose
 from .strategies import rk4
 
 
@@ -26,7 +27,8 @@ def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
     ``residual(w, par, steps) -> g``, ``residual_jacobian(w, par, steps) -> (g, jac_g_w)``,
     ``guess(z, par) -> w`` and ``nodes(w, par, steps) -> rows [s; x; u; theta; u_z]`` of
     every node slot (`backend.compiled.Numeric` picks the key's nodes and takes the tip from the last);
-    for the IPOPT problems ``residual_tip(w, par, steps) -> (g, [p(L); R(L)])`` and
+    for the IPOPT problems ``residual_tip(w, par, steps) -> (g, [p(L); R_tip])`` (the tip
+    frame, `mechanics.tip_pose`) and
     ``order(par)``. A segment of ``steps < 2**bits`` steps runs the blocks of ``2**j`` steps (``j < bits``)
     whose bit is set in ``steps``."""
     src = graph.source
@@ -112,7 +114,7 @@ def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
         # condition at their end is `jacobi`'s second output).
         b_x = ca.Function(f"{prefix}_bx{i}", [xs, q], [ca.densify(ca.vertcat(
             *[end_rows[t] if present[t] else ca.SX(1, nx) for t in end_tubes],
-            ca.jacobian(model.tip(xs, load_dict(ld)), xs)))], {"cse": True})
+            ca.jacobian(model.tip(xs, al, load_dict(ld)), xs)))], {"cse": True})
         yb = ca.MX.sym("yb", nx * (1 + nz) + 1)  # [x; vec(dx/dz); s]
         yb1 = rk4(augmented, yb[:-1], h)
         X1 = ca.reshape(yb1[nx:], nx, nz)
@@ -166,6 +168,8 @@ def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
                                   [xa, c, ca.jacobian(xa, xs), ca.jacobian(c, xs)]))
     tip_c = prob.tip(xs)
     tipf = ca.Function(f"{prefix}_tipc", [xs, par_sx], [tip_c, ca.jacobian(tip_c, xs)])
+    p_tip, R_tip = tip_pose(model, xs, alpha_sx)
+    pose = ca.Function(f"{prefix}_pose", [xs, par_sx], [ca.vertcat(p_tip, ca.vec(R_tip))])
 
     w = ca.MX.sym("w", nz)
     par = ca.MX.sym("par", pl.size)
@@ -228,11 +232,11 @@ def looped_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
         "nodes": ca.Function(f"{prefix}_nodes", [w, par, steps],
                              [ca.densify(ca.horzcat(*cols))], names, ["nodes"]),
     }
-    # For the IPOPT problems (`nlp`): g and the tip [p(L); R(L) column-major], and the
+    # For the IPOPT problems (`nlp`): g and the tip [p(L); R_tip column-major], and the
     # margins of the event order (>= 0 while q keeps this family's layout).
     fns["residual_tip"] = ca.Function(f"{prefix}_residual_tip", [w, par, steps],
                                       [ca.densify(ca.vertcat(*gr)),
-                                       ca.densify(xr[nx - 18:nx - 6])], names, ["g", "tip"])
+                                       ca.densify(pose(xr, par))], names, ["g", "tip"])
     fns["order"] = ca.Function(f"{prefix}_order", [par_sx], [ca.densify(graph.order(par_sx))],
                                ["par"], ["margin"])
     fns["tip_rates"] = _tip_rates(prefix, pattern, prob, model, pl, seg_sp, seg_q, par_sx,
@@ -258,10 +262,10 @@ def seed_count(n: int) -> int:
 def _tip_rates(prefix, pattern, prob, model, pl, seg_sp, seg_q, par_sx, steps_sx, z_sx, xs,
                segpar, on, w, par, steps, m):
     """``tip_rates(w, par, steps, S) -> (g_w, g_S, y_w, y_S)``: the Jacobians of the residual
-    g and of the outputs y = [p(L); vec R(L) (column-major); theta_n(L)] in ``w`` and in the
+    g and of the outputs y = [p(L); vec R_tip (column-major)] in ``w`` and in the
     ``m`` directions ``S`` (npar x m) of ``par``, by forward sensitivities of the looped
     recursion (what the implicit-function-theorem derivatives need, `analysis.sensitivity`)."""
-    nx, nz, n = prob.nx, prob.nz, pl.n
+    nx, nz = prob.nx, prob.nz
     x0 = prob.x0(z_sx)
     init = ca.Function(f"{prefix}_x0s", [z_sx, par_sx], [
         ca.densify(x0), ca.densify(ca.jacobian(x0, z_sx)), ca.densify(ca.jacobian(x0, par_sx))])
@@ -275,7 +279,9 @@ def _tip_rates(prefix, pattern, prob, model, pl, seg_sp, seg_q, par_sx, steps_sx
             xa, ca.jacobian(xa, xs), ca.jacobian(xa, par_sx), ca.jacobian(c, xs),
             ca.jacobian(c, par_sx)]))
     tip_c = prob.tip(xs)
-    y = ca.vertcat(xs[nx - 18:nx - 6], model.twist(xs, pl.split(par_sx)[0])[0][n - 1])
+    alpha = pl.split(par_sx)[0]
+    p_tip, R_tip = tip_pose(model, xs, alpha)
+    y = ca.vertcat(p_tip, ca.vec(R_tip))
     ends = ca.Function(f"{prefix}_tips", [xs, par_sx], [
         ca.jacobian(tip_c, xs), ca.jacobian(tip_c, par_sx), ca.jacobian(y, xs),
         ca.jacobian(y, par_sx)])

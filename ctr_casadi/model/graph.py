@@ -20,7 +20,7 @@ import numpy as np
 from ..description.robot import SECTION_PARAMS
 from .layout import Layout, event_position
 from .lazy_casadi import ca
-from .mechanics import make_model
+from .mechanics import make_model, tip_pose
 from .problem import Problem
 
 N_LOAD = 18
@@ -63,7 +63,7 @@ class Graph:
     residual_jacobian: ca.Function  # (w, par) -> (g, dg/dw)
     guess: ca.Function  # (z, par) -> w
     nodes: ca.Function  # (w, par) -> (s, X, u, uz, present)
-    tip: ca.Function  # (w, par) -> (p_tip, R_tip)
+    tip: ca.Function  # (w, par) -> (p(L), R_tip: the tip frame, `mechanics.tip_pose`)
     order: ca.Function  # (par) -> margins >= 0 while q keeps this layout's event order
     tube_end_nodes: tuple[int, ...]  # per tube, the node at its distal end
     intervals: tuple[int, ...]
@@ -145,7 +145,7 @@ def build_graph(layout: Layout, model_name: str, method, intervals: tuple[int, .
         rhs=[(lambda xx, fn=fn: fn(xx, par)) for fn in rhs_fns],
         x0=lambda zz: model.initial(zz, alpha, transmission),
         after=[after(k) for k in range(len(lengths))],
-        tip=lambda xx: model.tip(xx, loads))
+        tip=lambda xx: model.tip(xx, alpha, loads))
     z = ca.SX.sym("z", model.nz)
     tr = method.transcribe(prob, z)
     w, g = tr.w, tr.g
@@ -169,7 +169,7 @@ def build_graph(layout: Layout, model_name: str, method, intervals: tuple[int, .
         [ca.horzcat(*tr.node_s), ca.horzcat(*tr.node_x), ca.horzcat(*curv), ca.horzcat(*theta),
          ca.horzcat(*uz), ca.horzcat(*present)],
         ["w", "par"], ["s", "x", "u", "theta", "u_z", "present"])
-    p_tip, R_tip, _, _ = model.rod(tr.node_x[-1])
+    p_tip, R_tip = tip_pose(model, tr.node_x[-1], alpha)
     tip = ca.Function(f"tip_{tag}", [w, par], [p_tip, R_tip], ["w", "par"], ["p", "R"])
     # The layout holds while every segment length is >= 0 and events behind the base stay there.
     behind = []

@@ -79,9 +79,24 @@ def _pack_rod(p, R, n, m):
     return ca.vertcat(p, ca.reshape(R, 9, 1), n, m)
 
 
-def _tip_conditions(R, n, m, loads):
-    """Eq. 19-20 in the base frame: n(L) = F_tip, m(L) = M_tip (tip-frame parts rotated by R(L))."""
-    return ca.vertcat(n - loads["F"] - R @ loads["Fb"], m - loads["M"] - R @ loads["Mb"])
+def rz(theta):
+    c, s = ca.cos(theta), ca.sin(theta)
+    return ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
+
+
+def tip_pose(model, x, alpha):
+    """The tip pose a solver reports (MODEL.md): ``p(L)`` and the material frame of the
+    innermost tube, ``R_tip = R(L) Rz(theta_n(L))``, which turns with that tube."""
+    p, R, _, _ = model.rod(x)
+    return p, R @ rz(model.twist(x, alpha)[0][model.n - 1])
+
+
+def _tip_conditions(model, x, alpha, loads):
+    """Eq. 19-20 in the base frame: n(L) = F_tip, m(L) = M_tip (tip-frame parts rotated by
+    the tip frame R_tip, `tip_pose`)."""
+    _, R, n, m = model.rod(x)
+    R_tip = tip_pose(model, x, alpha)[1]
+    return ca.vertcat(n - loads["F"] - R_tip @ loads["Fb"], m - loads["M"] - R_tip @ loads["Mb"])
 
 
 @dataclass(frozen=True)
@@ -128,9 +143,8 @@ class Multi:
         """Free distal end of a non-tip tube: u_iz(d_i) = 0."""
         return x[self.n + i]
 
-    def tip(self, x, loads):
-        _, R, nf, m = _split_rod(x, 2 * self.n)
-        return _tip_conditions(R, nf, m, loads)
+    def tip(self, x, alpha, loads):
+        return _tip_conditions(self, x, alpha, loads)
 
     def rod(self, x):
         return _split_rod(x, 2 * self.n)
@@ -170,9 +184,8 @@ class Rigid:
     def tube_end(self, x, i):
         return None
 
-    def tip(self, x, loads):
-        _, R, nf, m = _split_rod(x, 0)
-        return _tip_conditions(R, nf, m, loads)
+    def tip(self, x, alpha, loads):
+        return _tip_conditions(self, x, alpha, loads)
 
     def rod(self, x):
         return _split_rod(x, 0)
@@ -237,9 +250,8 @@ class Single:
     def tube_end(self, x, i):
         return x[self.n + i]
 
-    def tip(self, x, loads):
-        _, R, nf, m = _split_rod(x, 2 * self.n + 3)
-        return ca.vertcat(x[2 * self.n:2 * self.n + 3], _tip_conditions(R, nf, m, loads))
+    def tip(self, x, alpha, loads):
+        return ca.vertcat(x[2 * self.n:2 * self.n + 3], _tip_conditions(self, x, alpha, loads))
 
     def rod(self, x):
         return _split_rod(x, 2 * self.n + 3)

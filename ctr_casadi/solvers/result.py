@@ -8,6 +8,7 @@ import numpy as np
 
 from ..description.errors import InputError
 from ..description.loads import Loads
+from ..description.measurement import rz
 from ..description.robot import Robot
 
 
@@ -27,7 +28,8 @@ class _Result:
 
     @property
     def tip_tangent(self) -> np.ndarray:
-        """Unit tip tangent (third column of R(L), normalised against integrator drift)."""
+        """Unit tip tangent (third column of the tip frame, normalised against integrator
+        drift)."""
         t = self.tip_rotation[:, 2]
         return t / np.linalg.norm(t)
 
@@ -53,7 +55,8 @@ class Solution(_Result):
     p: np.ndarray
     """(N, 3) centreline positions."""
     R: np.ndarray
-    """(N, 3, 3) frames R(s) (columns: frame axes in base coordinates)."""
+    """(N, 3, 3) Bishop frames R(s) (columns: frame axes in base coordinates; they do not
+    turn with the tubes: the tip frame is `tip_rotation`)."""
     n: np.ndarray
     """(N, 3) internal force, base frame."""
     m: np.ndarray
@@ -93,6 +96,14 @@ class Solution(_Result):
 
     @property
     def tip_rotation(self) -> np.ndarray:
+        """The tip frame in the output frame: the innermost tube's material frame
+        ``R(L) Rz(theta_n(L))`` (MODEL.md "The tip pose a solver reports"), which turns with
+        that tube; a tool on the tip turns with it."""
+        return self.bishop_rotation @ rz(float(self.twist_tip[-1]))
+
+    @property
+    def bishop_rotation(self) -> np.ndarray:
+        """The Bishop frame R(L) at the tip in the output frame (not the tip rotation)."""
         return self.base_rotation @ self.R[-1]
 
     @property
@@ -109,7 +120,8 @@ class Solution(_Result):
             "beta": self.beta.tolist(),
             "tip": {"position": self.tip_position.tolist(),
                     "rotation": self.tip_rotation.tolist(),
-                    "tangent": self.tip_tangent.tolist()},
+                    "tangent": self.tip_tangent.tolist(),
+                    "bishop_rotation": self.bishop_rotation.tolist()},
             "length": float(self.tube_ends.max()),
             "tubes": [{"name": name, "twist_base": float(tb), "twist_tip": float(tt),
                        "distal_end": float(d)}
@@ -135,7 +147,7 @@ class TipSolution(_Result):
     tip_position: np.ndarray
     """(3,) tip position, m."""
     tip_rotation: np.ndarray
-    """(3, 3) tip frame R(L) (columns: frame axes)."""
+    """(3, 3) tip frame, the innermost tube's material frame (as `Solution.tip_rotation`)."""
     solver: SolverStats
     w: np.ndarray | None = None
     """The discretised unknowns (for warm starts)."""

@@ -494,9 +494,7 @@ def _start(robot, target, loads, model, method, q_prev, beta_min, beta_max):
         res = inverse_kinematics(robot, target, loads=loads, q0=q_prev, model=model,
                                  method=method, beta_min=beta_min, beta_max=beta_max,
                                  starts=2, seed=seed)
-        if not res.solution.converged:
-            continue
-        st = stability(res.solution)
+        st = res.stability
         score = (not res.converged, not st.stable, res.error)
         if best is None or score < best[0]:
             best = (score, res)

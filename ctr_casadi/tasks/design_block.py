@@ -112,7 +112,8 @@ def _proxy_terms(graph: Graph, w, par, steps, sel, rho: float):
         ca.SX.sym("par", graph.par.size)
     parts = [c for i in range(n - 1)
              if (c := model.tube_end(xe[i * nx:(i + 1) * nx], i)) is not None]
-    parts.append(model.tip(xs, load_dict(graph.par.split(ps)[3])))
+    alpha, _, _, loads = graph.par.split(ps)
+    parts.append(model.tip(xs, alpha, load_dict(loads)))
     bc = ca.Function("boundary_conditions", [xs, xe, ps], [ca.vertcat(*parts)])
     frozen = []
     for i in range(n - 1):

@@ -8,8 +8,16 @@ q0**: it minimises ``|alpha - alpha0|^2 + |(beta - beta0) / L|^2`` (radians and 
 lengths ``L``, the innermost tube's length). Joint limits always hold: ``beta_i <= 0``,
 ``beta_i > -L_i`` (no tube entirely behind the base), telescoping distal ends, optional
 user bounds; the NLP also keeps the event order of its graph. When a start fails, other
-starts are tried (seeded, reproducible). A target out of reach ends with
+starts are tried: the actuations among random samples (seeded, reproducible) whose tips are
+nearest the target. A target out of reach ends with
 ``converged=False`` and the closest reachable point.
+
+An answer counts only where the robot goes: its angles are wrapped to the 2 pi equivalents
+nearest ``q0``, and the path from the aligned, unloaded robot to it (`path.solve_stable`,
+what ``ctr solve --stable`` does) must reach a stable equilibrium with the tip where the
+NLP put it; otherwise the next start is tried. The closest point of an unreachable target
+is searched from the same starts whatever the warm start (``warm``, as a batch passes),
+so that it is the same alone and in a batch.
 """
 
 from __future__ import annotations
@@ -26,11 +34,16 @@ from ..description.loads import Loads, check_actuation
 from ..description.robot import SECTION_PARAMS, Robot
 from ..model.graph import Graph
 from ..model.lazy_casadi import ca
+from ..analysis.path import solve_stable
+from ..analysis.stability import Stability
+from ..solvers.independent import solve_tips
 from ..solvers.result import Solution
 from ..solvers.solve import graph_for, solve
 
 #: Tip error (m) below which an IK answer counts as reaching its target.
 IK_TOLERANCE = 1e-6
+#: How often one start's answer is restarted across its event order's border.
+BORDER_CROSSINGS = 2
 _NLPS = FunctionCache()
 
 
@@ -46,6 +59,8 @@ class IKResult:
     """|tip - target| (m)."""
     direction_error_deg: float | None
     solution: Solution
+    """The equilibrium at the returned q that the robot reaches (`path.solve_stable`)."""
+    stability: Stability
     starts: int
     seconds: float
     message: str = ""
@@ -54,7 +69,9 @@ class IKResult:
         out = {"converged": self.converged, "alpha": self.alpha.tolist(),
                "beta": self.beta.tolist(), "target": self.target.tolist(),
                "tip": {"position": self.tip_position.tolist(),
-                       "tangent": self.solution.tip_tangent.tolist()},
+                       "tangent": self.solution.tip_tangent.tolist(),
+                       "rotation": self.solution.tip_rotation.tolist()},
+               "stability": self.stability.to_dict(),
                "error": self.error, "starts": self.starts, "seconds": self.seconds}
         if self.direction_error_deg is not None:
             out["direction_error_deg"] = self.direction_error_deg
@@ -191,35 +208,56 @@ def _solve_from(robot, q, target_b, direction_b, loads, model, method, lo, hi, q
     x0 = np.r_[start.w, alpha, np.clip(beta, lo, hi)]
     out = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     x = np.asarray(out["x"]).ravel()
-    return x[graph.nw:graph.nw + n], x[graph.nw + n:], start
+    return x[graph.nw:graph.nw + n], x[graph.nw + n:], graph
 
 
-def _evaluate(robot, q, target, direction, loads, model, method, guess):
+def _across_border(graph, robot, alpha, beta, loads, lo, hi, step: float = 2e-3):
+    """``beta`` moved ``step`` (m) across the margins of ``graph``'s event order that are
+    active at ``(alpha, beta)`` (an NLP answer on its order's border), or None where none is.
+    The margins are linear in beta: their differences give the exact gradient."""
+    def margins(b):
+        par = graph.par.pack(alpha, b, robot.params(), loads.vector())
+        return np.asarray(graph.order(par), dtype=float).ravel()
+    m0 = margins(beta)
+    active = m0 < 1e-7
+    if not active.any():
+        return None
+    G = np.column_stack([(margins(beta + 1e-3 * e) - m0) / 1e-3 for e in np.eye(robot.n)])
+    d = -np.linalg.lstsq(G[active], np.ones(int(active.sum())), rcond=None)[0]
+    if not np.linalg.norm(d):
+        return None
+    return np.clip(beta + step * d / np.linalg.norm(d), lo, hi)
+
+
+def _evaluate(robot, q, target, direction, loads, model, method):
+    """``(path, tip error, tangent error)`` of the equilibrium the robot reaches at q (the
+    path from the aligned, unloaded robot), or None where it reaches none (stable)."""
     try:
         alpha, beta = check_actuation(robot, *q)
     except InputError:
         return None
-    sol = solve(robot, alpha, beta, loads, model=model, method=method, guess=guess,
-                raise_on_failure=False)
-    if not sol.converged:
+    path = solve_stable(robot, alpha, beta, loads, model=model, method=method)
+    sol = path.solution
+    if not (path.complete and path.stability.stable):
         return None
     err = float(np.linalg.norm(sol.tip_position - target))
     derr = None
     if direction is not None:
         t = sol.tip_tangent
         derr = float(np.degrees(np.arctan2(np.linalg.norm(np.cross(t, direction)), t @ direction)))
-    return sol, err, derr
+    return path, err, derr
 
 
 def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | None = None,
                        q0=None, beta_min=None, beta_max=None, model: str = "multi",
                        method="shooting", starts: int = 4, seed: int = 0,
                        tolerance: float = IK_TOLERANCE, direction_tolerance_deg: float = 1e-3,
-                       raise_on_failure: bool = False,
+                       raise_on_failure: bool = False, warm=None,
                        ipopt: IpoptOptions | None = None) -> IKResult:
     """Actuation that puts the tip at ``target`` (output frame, m), optionally with tip
     tangent ``direction``, under ``loads``. See the module docstring for the objective.
-    ``ipopt``: options of the IK problem (`IpoptOptions`)."""
+    ``warm``: an actuation to try first (e.g. the previous answer of a batch; ``q0`` stays
+    the reference); ``ipopt``: options of the IK problem (`IpoptOptions`)."""
     t0 = time.perf_counter()
     loads = Loads() if loads is None else loads
     target = np.asarray(target, dtype=float).ravel()
@@ -236,43 +274,79 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     else:
         q_ref = check_actuation(robot, *q0)
     target_b, direction_b = _to_base(robot, target, direction)
-    rng = np.random.default_rng(seed)
-    candidates = [q_ref] + [(rng.uniform(-np.pi, np.pi, robot.n),
-                             feasible_beta(robot, lo, hi, rng.uniform(0.1, 0.9, robot.n)))
-                            for _ in range(max(starts - 1, 0))]
-    best = None
-    tried = 0
-    for reach in (False, True):
-        for q in (candidates if not reach else [best[0]] if best else candidates[:2]):
-            tried += 1
+    candidates = [q_ref] + _nearest_samples(robot, target, loads, model, method, lo, hi,
+                                            np.random.default_rng(seed), max(starts - 1, 0))
+    first = [] if warm is None else [check_actuation(robot, *warm)]
+
+    def answers(q, reach):
+        """The NLP's answers from q, then from across its event order's border where the
+        answer stops on it (one NLP keeps its order; the target may lie in another)."""
+        for _ in range(1 + BORDER_CROSSINGS):
             try:
-                alpha, beta, start = _solve_from(robot, q, target_b, direction_b, loads, model,
+                alpha, beta, graph = _solve_from(robot, q, target_b, direction_b, loads, model,
                                                  method, lo, hi, q_ref, reach, ipopt)
             except (InputError, ConvergenceError):
-                continue
-            got = _evaluate(robot, (alpha, beta), target, direction, loads, model, method, start)
-            if got is None:
-                continue
-            score = got[1] + (0 if got[2] is None else 1e-3 * got[2])
-            if best is None or score < best[1]:
-                best = ((alpha, beta), score, got)
-            if _reached(got, tolerance, direction_tolerance_deg):
+                return
+            alpha = q_ref[0] + np.remainder(alpha - q_ref[0] + np.pi, 2 * np.pi) - np.pi
+            yield alpha, beta
+            across = _across_border(graph, robot, alpha, beta, loads, lo, hi)
+            if across is None:
+                return
+            q = (alpha, across)
+
+    best = None
+    tried = 0
+    unreached = 0  # NLP answers the robot does not reach (unstable or another branch)
+    for reach in (False, True):
+        for q in (first + candidates if not reach else candidates[:2]):
+            for alpha, beta in answers(q, reach):
+                tried += 1
+                got = _evaluate(robot, (alpha, beta), target, direction, loads, model, method)
+                if got is None:
+                    unreached += 1
+                    continue
+                score = got[1] + (0 if got[2] is None else 1e-3 * got[2])
+                if best is None or score < best[1]:
+                    best = ((alpha, beta), score, got)
+                if _reached(got, tolerance, direction_tolerance_deg):
+                    break
+            if best is not None and _reached(best[2], tolerance, direction_tolerance_deg):
                 break
         if best is not None and _reached(best[2], tolerance, direction_tolerance_deg):
             break
     if best is None:
-        raise ConvergenceError("inverse kinematics found no valid actuation from any start; "
-                               "try --q0 near a known configuration or wider beta bounds")
-    (alpha, beta), _, (sol, err, derr) = best
+        why = (f"; {unreached} answer(s) of the NLP are equilibria the robot does not reach "
+               "(unstable, or another branch than the path from the aligned robot finds)"
+               if unreached else "")
+        raise ConvergenceError("inverse kinematics found no valid actuation from any start"
+                               f"{why}; try --q0 near a known configuration or wider beta "
+                               "bounds")
+    (alpha, beta), _, (path, err, derr) = best
+    sol = path.solution
     ok = _reached(best[2], tolerance, direction_tolerance_deg)
     message = "" if ok else (f"target not reached: closest tip is {err:.3g} m away"
                              + ("" if derr is None else f", tangent off by {derr:.3g} deg")
                              + "; the target may be out of reach under these loads and limits")
     result = IKResult(ok, np.asarray(alpha), np.asarray(beta), target, sol.tip_position, err,
-                      derr, sol, tried, time.perf_counter() - t0, message)
+                      derr, sol, path.stability, tried, time.perf_counter() - t0, message)
     if not ok and raise_on_failure:
         raise ConvergenceError(message, result)
     return result
+
+
+def _nearest_samples(robot, target, loads, model, method, lo, hi, rng, count: int,
+                     samples: int = 64) -> list:
+    """The ``count`` actuations among ``samples`` random ones (seeded) whose tips lie
+    nearest ``target``: starts in the target's neighbourhood, and so mostly in its event
+    order, which one NLP cannot leave."""
+    if count == 0:
+        return []
+    alphas = rng.uniform(-np.pi, np.pi, (samples, robot.n))
+    betas = np.array([feasible_beta(robot, lo, hi, rng.uniform(0.05, 0.95, robot.n))
+                      for _ in range(samples)])
+    tips = solve_tips(robot, alphas, betas, loads, model=model, method=method)
+    dist = [np.linalg.norm(t.tip_position - target) if t.converged else np.inf for t in tips]
+    return [(alphas[k], betas[k]) for k in np.argsort(dist)[:count]]
 
 
 def _reached(got, tolerance, direction_tolerance_deg):

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..analysis.stability import stability
 from ..backend.function_cache import FunctionCache
 from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
 from ..description.errors import InputError
@@ -51,6 +52,8 @@ class PlanResult:
     """(K, 3) tips re-solved by the forward model with those forces."""
     errors: np.ndarray
     solutions: tuple
+    stability: tuple
+    """Per waypoint, the `Stability` of its equilibrium (None where it did not converge)."""
     seconds: float
     message: str = ""
 
@@ -59,10 +62,11 @@ class PlanResult:
                 "waypoints": [
                     {"target": wp.tolist(), "alpha": a.tolist(), "beta": b.tolist(),
                      "force": float(f), "tip_force": tf.tolist(),
-                     "tip": {"position": p.tolist()}, "error": float(e)}
-                    for wp, a, b, f, tf, p, e in zip(self.waypoints, self.alpha, self.beta,
-                                                     self.forces, self.tip_forces,
-                                                     self.tip_positions, self.errors)]}
+                     "tip": {"position": p.tolist()}, "error": float(e),
+                     "stability": None if st is None else st.to_dict()}
+                    for wp, a, b, f, tf, p, e, st in zip(
+                        self.waypoints, self.alpha, self.beta, self.forces, self.tip_forces,
+                        self.tip_positions, self.errors, self.stability)]}
 
 
 def _check_plan_input(waypoints, normal, force_min, force_max):
@@ -210,9 +214,14 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
     if not ok:
         message = (message + "; " if message else "") + \
             f"waypoints missed by up to {errors.max():.3g} m"
+    stab = tuple(stability(s) if s.converged else None for s in sols)
+    unstable = [k + 1 for k, st in enumerate(stab) if st is not None and not st.stable]
+    if unstable:
+        message = (message + "; " if message else "") + \
+            f"UNSTABLE equilibrium at waypoint(s) {', '.join(map(str, unstable))}"
     return PlanResult(ok, np.array(alphas), np.array(betas), forces,
                       forces[:, None] * normal[None, :], waypoints, tips, errors, tuple(sols),
-                      time.perf_counter() - t0, message)
+                      stab, time.perf_counter() - t0, message)
 
 
 __all__ = ["PlanResult", "plan"]
