@@ -98,8 +98,7 @@ def _ik_batch(robot, loads, options, args) -> int:
         raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)}")
     n = robot.n
     q_cols = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
-    fields = header + [c for c in q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "converged",
-                                            "error"] if c not in header]
+    outputs = q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "converged", "error"]
 
     def evaluate(row, previous):
         target = [number(row, c) for c in ("x", "y", "z")]
@@ -110,12 +109,13 @@ def _ik_batch(robot, loads, options, args) -> int:
         if previous is not None:
             opts["q0"] = previous  # warm start from the previous row
         res = inverse_kinematics(robot, target, direction=direction, loads=loads, **opts)
-        out = {**row, **dict(zip(q_cols, (f"{v:.12g}" for v in np.r_[res.alpha, res.beta]))),
+        out = {**dict(zip(q_cols, (f"{v:.12g}" for v in np.r_[res.alpha, res.beta]))),
                **dict(zip(("tip_x", "tip_y", "tip_z"), (f"{v:.12g}" for v in res.tip_position))),
                "error_m": f"{res.error:.3g}", "converged": res.converged, "error": res.message}
         return out, (res.alpha, res.beta) if res.converged else previous
 
-    counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="ik")
+    counts = run_batch(rows, args.out, header, outputs, evaluate, resume=args.resume,
+                       desc="ik")
     print(f"{counts['converged']} reached, {counts['failed']} failed, {counts['skipped']} "
           f"already done; wrote {args.out}", file=sys.stderr)
     return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED

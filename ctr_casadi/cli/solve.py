@@ -196,8 +196,7 @@ def _batch(robot, loads, args) -> int:
         raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)} "
                                     f"(needs {', '.join(needed)})")
     jac_columns = jacobian_columns(robot.n) if args.jacobian else []
-    fields = header + [c for c in ("x", "y", "z", "converged", "iterations", "error",
-                                   *jac_columns) if c not in header]
+    outputs = ["x", "y", "z", "converged", "iterations", "error", *jac_columns]
 
     alpha_columns, beta_columns = needed[:robot.n], needed[robot.n:]
     row_loads = any(key.startswith(tuple(LOAD_COLUMNS)) for key in header)
@@ -211,7 +210,7 @@ def _batch(robot, loads, args) -> int:
         return alpha, beta, _row_loads(row, loads) if row_loads else loads
 
     def output(row, sol):
-        out = {**row, "converged": sol.converged, "iterations": sol.solver.iterations,
+        out = {"converged": sol.converged, "iterations": sol.solver.iterations,
                "error": "" if sol.converged else sol.solver.message}
         if sol.converged:
             out.update(zip("xyz", (f"{v:.12g}" for v in sol.tip_position)))
@@ -232,7 +231,8 @@ def _batch(robot, loads, args) -> int:
                               [q[2] for q in qs], model=args.model, method=args.method),
         lambda q: solve_tip(robot, *q, model=args.model, method=args.method,
                             raise_on_failure=False))
-    counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="solve")
+    counts = run_batch(rows, args.out, header, outputs, evaluate, resume=args.resume,
+                       desc="solve")
     kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
     print(f"{counts['rows']} rows: {counts['converged']} converged, {counts['failed']} failed"
           f"{kept}; wrote {args.out}", file=sys.stderr)

@@ -1,6 +1,8 @@
-"""Batch runs over CSV rows that never lose finished work.
+"""Batch runs over CSV rows that never lose finished work, and a batch's rows only.
 
-Every input row gets one output row, in order. Each output row is appended with one
+Every input row gets one output row, in order: the input's columns, then the columns the
+batch writes (``outputs``; an input column of the same name is replaced: an output cell
+is always this run's, empty where it has no value). Each output row is appended with one
 write and flushed, so a crash, a kill or Ctrl-C of the process leaves every finished row
 in the file; the file is fsync'ed at least once a second and at the end, so even a crash
 of the machine loses at most the last second of rows (an fsync per row would cost more
@@ -40,10 +42,22 @@ def read_rows(path: str | Path, option: str = "--batch") -> tuple[list[str], lis
             if not reader.fieldnames:
                 raise InputError(option, f"'{path}' has no header row")
             header = [h.strip() for h in reader.fieldnames]
+            _unique(header, path, option, reader.line_num)
             rows = [{k.strip() if k else k: v for k, v in r.items()} for r in reader]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise InputError(option, f"cannot read '{path}': {exc}") from None
     return header, rows
+
+
+def _unique(header: list[str], path: Path, option: str, line: int):
+    """Refuse a column named twice (a row would silently keep its last cell)."""
+    seen: dict[str, int] = {}
+    for k, name in enumerate(header, start=1):
+        if name in seen:
+            raise InputError(option, f"line {line} of '{path}' names column '{name}' twice "
+                                     f"(columns {seen[name]} and {k}): which one is meant? "
+                                     "Rename or remove one")
+        seen[name] = k
 
 
 def number(row: dict, key: str, *, default=None) -> float:
@@ -76,11 +90,12 @@ def _line(fields: list[str], row: dict) -> str:
     return buf.getvalue()
 
 
-def _finished_rows(out: Path, fields: list[str], rows: list[dict]) -> list[dict]:
+def _finished_rows(out: Path, fields: list[str], inputs: list[str], rows: list[dict]
+                   ) -> list[dict]:
     """Rows already complete in ``out``; rewrites it atomically without a torn last line.
 
-    Every kept row must repeat its input row (the columns of the input file), otherwise
-    ``out`` belongs to another batch and resuming would mix the two.
+    Every kept row must repeat its input row (the ``inputs`` columns), otherwise ``out``
+    belongs to another batch and resuming would mix the two.
     """
     if not out.is_file():
         return []
@@ -107,7 +122,7 @@ def _finished_rows(out: Path, fields: list[str], rows: list[dict]) -> list[dict]
         raise InputError("--resume", f"'{out}' has {len(finished)} rows but the input has only "
                                      f"{len(rows)}: it was written for another input file")
     for k, (done, row) in enumerate(zip(finished, rows), start=1):
-        differ = [c for c in row if c in done and _one_line(row[c] or "") != done[c]]
+        differ = [c for c in inputs if c in row and _one_line(row[c] or "") != done.get(c)]
         if differ:
             raise InputError("--resume", f"row {k} of '{out}' does not match row {k} of the input "
                                          f"(column {differ[0]}: {done[differ[0]]!r} vs "
@@ -119,17 +134,22 @@ def _finished_rows(out: Path, fields: list[str], rows: list[dict]) -> list[dict]
     return finished
 
 
-def run_batch(rows: list[dict], out: str | Path, fields: list[str],
+def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: list[str],
               evaluate: Callable[[dict, object], tuple[dict, object]], *, resume: bool = False,
               desc: str = "batch") -> dict:
-    """Evaluate ``rows`` in order, writing ``fields`` of each result to ``out`` as it goes.
+    """Evaluate ``rows`` in order, writing each to ``out`` as it goes: the input's
+    ``header`` columns, then the ``outputs`` it lacks.
 
-    ``evaluate(row, state) -> (output_row, new_state)`` carries a warm-start state from row
-    to row. Returns counts over every row of the output (``converged``, ``failed``), of
-    which ``skipped`` were kept from a previous run (``resume=True``).
+    ``evaluate(row, state) -> (outputs, new_state)`` carries a warm-start state from row
+    to row; ``outputs`` holds the values of (some of) the ``outputs`` columns, the others
+    are written empty. Returns counts over every row of the output (``converged``,
+    ``failed``), of which ``skipped`` were kept from a previous run (``resume=True``).
     """
     out = Path(out)
-    finished = _finished_rows(out, fields, rows) if resume else []
+    fields = header + [c for c in outputs if c not in header]
+    written = set(outputs)
+    inputs = [c for c in fields if c not in written]
+    finished = _finished_rows(out, fields, inputs, rows) if resume else []
     done = len(finished)
     if not resume or not out.is_file():
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -148,14 +168,15 @@ def run_batch(rows: list[dict], out: str | Path, fields: list[str],
             try:
                 result, state = evaluate(row, state)
             except CTRError as exc:
-                result = {**row, "converged": False, "error": str(exc)}
+                result = {"converged": False, "error": str(exc)}
             except Exception as exc:  # an internal error: keep the batch going, say so
                 if os.environ.get("CTR_DEBUG"):
                     raise
-                result = {**row, "converged": False,
+                result = {"converged": False,
                           "error": f"internal error: {type(exc).__name__}: {exc}"}
             counts["converged" if _converged(result) else "failed"] += 1
-            writer.writerow([_one_line(result.get(k, "")) for k in fields])
+            writer.writerow([_one_line(result.get(k, "") if k in written else row.get(k, ""))
+                             for k in fields])
             fh.flush()
             if time.monotonic() - synced >= SYNC_SECONDS:
                 os.fsync(fh.fileno())

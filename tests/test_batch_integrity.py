@@ -1,0 +1,71 @@
+"""Issue 16, batch integrity: output columns hold this run's values only, and an input
+column named twice is refused.
+
+The CLI runs in-process (`run_cli`)."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from robot_text import run_cli
+
+HEADER = ["alpha_1", "alpha_2", "beta_1", "beta_2"]
+
+
+def write_csv(path, rows, header=HEADER):
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    return path
+
+
+def read_out(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def assert_input_error(code, err, *fields):
+    assert code == 2, (code, err)
+    assert "Traceback" not in err
+    for field in fields:
+        assert field in err, (field, err)
+
+
+# --- 4. output columns hold this run's values only -----------------------------------------
+
+def test_output_columns_of_the_input_are_replaced(tmp_path, capsys):
+    """An input that already has output columns (a previous output as input, say): every
+    output cell is this run's; a failed row's tip is empty, not the stale one."""
+    header = HEADER[:2] + ["x", "converged"] + HEADER[2:] + ["y", "z", "error", "note"]
+    stale = [("0", "0", "1", "True", "-0.1", "-0.1", "2", "3", "", "a"),
+             ("0", "0", "1", "True", "0.05", "-0.1", "2", "3", "", "b")]  # beta_1 > 0: fails
+    src, out = write_csv(tmp_path / "in.csv", stale, header), tmp_path / "out.csv"
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    assert code == 1, err
+    rows = read_out(out)
+    assert list(rows[0]) == header + ["iterations"]  # the input's order, then what it lacks
+    assert [r["note"] for r in rows] == ["a", "b"]
+    good, bad = rows
+    assert good["converged"] == "True" and abs(float(good["z"]) - 3) > 1 and good["y"] != "2"
+    assert bad["converged"] == "False" and "beta[1]" in bad["error"]
+    assert bad["x"] == bad["y"] == bad["z"] == ""
+    # and such an output resumes (its stale input cells are not compared with fresh ones)
+    out.write_text("".join(out.read_text().splitlines(keepends=True)[:2]))
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"], capsys)
+    assert code == 1 and "1 kept" in err, err
+    assert read_out(out) == rows
+
+
+@pytest.mark.parametrize("header, column", [
+    (["alpha_1", "alpha_2", "beta_1", "beta_2", "alpha_2"], "alpha_2"),
+    (["alpha_1", "alpha_2", "beta_1", " beta_1 ", "beta_2"], "beta_1"),
+])
+def test_a_duplicated_input_column_is_refused(tmp_path, capsys, header, column):
+    src = write_csv(tmp_path / "in.csv", [("0",) * len(header)], header)
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", tmp_path / "o.csv"],
+                           capsys)
+    assert_input_error(code, err, "--batch", f"column '{column}' twice", "line 1", "in.csv")
+    assert not (tmp_path / "o.csv").exists()
