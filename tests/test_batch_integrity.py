@@ -1,17 +1,22 @@
-"""Issue 16, batch integrity: output columns hold this run's values only, and an input
-column named twice is refused.
+"""Issue 16, batch integrity: one batch at a time writes an output, output columns hold
+this run's values only, and an input column named twice is refused.
 
 The CLI runs in-process (`run_cli`)."""
 
 from __future__ import annotations
 
 import csv
+import fcntl
+from unittest import mock
 
 import pytest
 
+import ctr_casadi.cli.solve
+from ctr_casadi.io.batch_record import lock_path
 from robot_text import run_cli
 
 HEADER = ["alpha_1", "alpha_2", "beta_1", "beta_2"]
+ROWS = [("0", "0", "-0.1", "-0.1"), ("0.5", "1.0", "-0.1", "-0.15"), ("1.0", "2.0", "-0.05", "-0.1")]
 
 
 def write_csv(path, rows, header=HEADER):
@@ -32,6 +37,38 @@ def assert_input_error(code, err, *fields):
     assert "Traceback" not in err
     for field in fields:
         assert field in err, (field, err)
+
+
+# --- 3. one batch at a time writes an output -----------------------------------------------
+
+def test_a_second_writer_is_refused(tmp_path, capsys):
+    src, out = write_csv(tmp_path / "in.csv", ROWS), tmp_path / "out.csv"
+    out.write_text("someone else's rows\n")
+    with open(lock_path(out), "a") as held:  # another batch writing out.csv
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        for resume in ([], ["--resume"]):
+            code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, *resume],
+                                   capsys)
+            assert_input_error(code, err, "--out", "another ctr batch is writing", str(out))
+        assert out.read_text() == "someone else's rows\n"
+    assert run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)[0] == 0
+
+
+def test_the_writer_holds_the_lock_while_it_writes(tmp_path, capsys):
+    src, out = write_csv(tmp_path / "in.csv", ROWS), tmp_path / "out.csv"
+    real = ctr_casadi.cli.solve.solve_tip
+    refused = []
+
+    def solve_and_try_the_lock(*args, **kwargs):  # a second writer, while a row is solved
+        with open(lock_path(tmp_path / "." / "out.csv"), "a") as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                refused.append(True)
+        return real(*args, **kwargs)
+    with mock.patch.object(ctr_casadi.cli.solve, "solve_tip", solve_and_try_the_lock):
+        assert run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)[0] == 0
+    assert refused == [True] * len(ROWS)
 
 
 # --- 4. output columns hold this run's values only -----------------------------------------

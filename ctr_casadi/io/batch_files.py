@@ -12,7 +12,8 @@ last line), checks that they belong to the same input rows, and continues after 
 A row whose evaluation raises a `CTRError` (bad cell, invalid q, ...) is written with
 ``converged = False`` and the message in ``error``; so is one that hits an internal
 error (``error`` starts with "internal error"; set CTR_DEBUG=1 to stop with the
-traceback instead). The batch goes on either way.
+traceback instead). The batch goes on either way. One batch at a time writes an output
+(`batch_record.exclusive`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from ..description.errors import CTRError, InputError
+from .batch_record import exclusive
 from .progress import progress
 
 #: Longest time between fsyncs of a batch's output (s).
@@ -149,39 +151,40 @@ def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: lis
     fields = header + [c for c in outputs if c not in header]
     written = set(outputs)
     inputs = [c for c in fields if c not in written]
-    finished = _finished_rows(out, fields, inputs, rows) if resume else []
-    done = len(finished)
-    if not resume or not out.is_file():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(_line(fields, dict(zip(fields, fields))))
-        os.replace(tmp, out)
-    ok_before = sum(_converged(r) for r in finished)
-    counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
-              "failed": done - ok_before}
-    state = None
-    synced = time.monotonic()
-    with out.open("a", newline="") as fh:
-        writer = csv.writer(fh, lineterminator="\n")
-        for row in progress(rows[done:], desc=desc, unit="row", initial=done, total=len(rows),
-                            leave=False):
-            try:
-                result, state = evaluate(row, state)
-            except CTRError as exc:
-                result = {"converged": False, "error": str(exc)}
-            except Exception as exc:  # an internal error: keep the batch going, say so
-                if os.environ.get("CTR_DEBUG"):
-                    raise
-                result = {"converged": False,
-                          "error": f"internal error: {type(exc).__name__}: {exc}"}
-            counts["converged" if _converged(result) else "failed"] += 1
-            writer.writerow([_one_line(result.get(k, "") if k in written else row.get(k, ""))
-                             for k in fields])
-            fh.flush()
-            if time.monotonic() - synced >= SYNC_SECONDS:
-                os.fsync(fh.fileno())
-                synced = time.monotonic()
-        os.fsync(fh.fileno())
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with exclusive(out):
+        finished = _finished_rows(out, fields, inputs, rows) if resume else []
+        done = len(finished)
+        if not resume or not out.is_file():
+            tmp = out.with_suffix(out.suffix + ".tmp")
+            tmp.write_text(_line(fields, dict(zip(fields, fields))))
+            os.replace(tmp, out)
+        ok_before = sum(_converged(r) for r in finished)
+        counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
+                  "failed": done - ok_before}
+        state = None
+        synced = time.monotonic()
+        with out.open("a", newline="") as fh:
+            writer = csv.writer(fh, lineterminator="\n")
+            for row in progress(rows[done:], desc=desc, unit="row", initial=done,
+                                total=len(rows), leave=False):
+                try:
+                    result, state = evaluate(row, state)
+                except CTRError as exc:
+                    result = {"converged": False, "error": str(exc)}
+                except Exception as exc:  # an internal error: keep the batch going, say so
+                    if os.environ.get("CTR_DEBUG"):
+                        raise
+                    result = {"converged": False,
+                              "error": f"internal error: {type(exc).__name__}: {exc}"}
+                counts["converged" if _converged(result) else "failed"] += 1
+                writer.writerow([_one_line(result.get(k, "") if k in written else
+                                           row.get(k, "")) for k in fields])
+                fh.flush()
+                if time.monotonic() - synced >= SYNC_SECONDS:
+                    os.fsync(fh.fileno())
+                    synced = time.monotonic()
+            os.fsync(fh.fileno())
     return counts
 
 
