@@ -1,5 +1,6 @@
-"""Issue 16, batch integrity: one batch at a time writes an output, output columns hold
-this run's values only, and an input column named twice is refused.
+"""Issue 16, batch integrity: an output is bound to what produced it (``--resume`` refuses
+another robot, loads, model or method), one batch at a time writes an output, output
+columns hold this run's values only, and an input column named twice is refused.
 
 The CLI runs in-process (`run_cli`)."""
 
@@ -7,13 +8,14 @@ from __future__ import annotations
 
 import csv
 import fcntl
+import json
 from unittest import mock
 
 import pytest
 
 import ctr_casadi.cli.solve
-from ctr_casadi.io.batch_record import lock_path
-from robot_text import run_cli
+from ctr_casadi.io.batch_record import lock_path, record_path
+from robot_text import robot_toml, run_cli, two_tube
 
 HEADER = ["alpha_1", "alpha_2", "beta_1", "beta_2"]
 ROWS = [("0", "0", "-0.1", "-0.1"), ("0.5", "1.0", "-0.1", "-0.15"), ("1.0", "2.0", "-0.05", "-0.1")]
@@ -37,6 +39,63 @@ def assert_input_error(code, err, *fields):
     assert "Traceback" not in err
     for field in fields:
         assert field in err, (field, err)
+
+
+@pytest.fixture
+def batch(tmp_path, capsys):
+    """A finished three-row batch of two_tube: (input, output, its text)."""
+    src, out = write_csv(tmp_path / "in.csv", ROWS), tmp_path / "out.csv"
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
+    assert code == 0, err
+    return src, out, out.read_text()
+
+
+# --- 1. an output is bound to what produced it ---------------------------------------------
+
+@pytest.mark.parametrize("extra, differs", [
+    (["--tip-force=0.1,0,0"], "loads.tip_force [0.0, 0.0, 0.0] then, [0.1, 0.0, 0.0] now"),
+    (["--tip-frame"], "loads.tip_frame false then, true now"),
+    (["--model", "single"], 'model "multi" then, "single" now'),
+    (["--method", "collocation"], 'method "shooting" then, "collocation" now'),
+    (["--independent"], "independent false then, true now"),
+])
+def test_resume_refuses_other_options(batch, extra, differs, capsys):
+    src, out, text = batch
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume", *extra],
+                           capsys)
+    assert_input_error(code, err, "--resume", differs, "another --out", "options that wrote it")
+    assert out.read_text() == text  # nothing mixed in
+
+
+def test_resume_refuses_another_robot(tmp_path, capsys):
+    src, out = write_csv(tmp_path / "in.csv", ROWS), tmp_path / "out.csv"
+    robot = tmp_path / "robot.toml"
+    robot.write_text(robot_toml(two_tube()))
+    assert run_cli(["solve", robot, "--batch", src, "--out", out], capsys)[0] == 0
+    text = out.read_text()
+    robot.write_text(robot_toml(two_tube(**{"2.curvature": 13.0})))  # the same file, edited
+    code, _, err = run_cli(["solve", robot, "--batch", src, "--out", out, "--resume"], capsys)
+    assert_input_error(code, err, "--resume", "robot_content sha256:", "another --out")
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"],
+                           capsys)  # the shipped robot of the same content, another name
+    assert_input_error(code, err, "--resume", 'robot "robot" then, "two_tube" now')
+    assert out.read_text() == text
+
+
+def test_resume_needs_the_record(batch, capsys):
+    src, out, text = batch
+    record = json.loads(record_path(out).read_text())
+    assert record["binding"]["command"] == "solve" and record["binding"]["model"] == "multi"
+    record_path(out).unlink()
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"], capsys)
+    assert_input_error(code, err, "--resume", "no record", "another --out")
+    record_path(out).write_text("{not json")
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out, "--resume"], capsys)
+    assert_input_error(code, err, "--resume", "cannot read")
+    assert out.read_text() == text
+    # a fresh run (no --resume) starts afresh and records itself
+    assert run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)[0] == 0
+    assert json.loads(record_path(out).read_text())["binding"] == record["binding"]
 
 
 # --- 3. one batch at a time writes an output -----------------------------------------------

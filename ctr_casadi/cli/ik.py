@@ -12,8 +12,8 @@ from ..discretisation.strategies import METHODS
 from ..io.batch_files import number, read_rows, run_batch
 from ..model.mechanics import MODELS
 from ..tasks.ik import inverse_kinematics
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, check_outputs, floats,
-                   loads_from_args, print_json)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, batch_binding, check_outputs,
+                   floats, loads_from_args, print_json)
 
 
 def register(sub):
@@ -114,8 +114,11 @@ def _ik_batch(robot, loads, options, args) -> int:
                "error_m": f"{res.error:.3g}", "converged": res.converged, "error": res.message}
         return out, (res.alpha, res.beta) if res.converged else previous
 
-    counts = run_batch(rows, args.out, header, outputs, evaluate, resume=args.resume,
-                       desc="ik")
+    binding = batch_binding("ik", robot, loads, **{
+        k: v if v is None or isinstance(v, str) else np.concatenate(v, axis=None).tolist()
+        for k, v in options.items()})
+    counts = run_batch(rows, args.out, header, outputs, evaluate, binding=binding,
+                       resume=args.resume, desc="ik")
     print(f"{counts['converged']} reached, {counts['failed']} failed, {counts['skipped']} "
           f"already done; wrote {args.out}", file=sys.stderr)
     return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED

@@ -8,17 +8,20 @@ failed: every row is still written); 2 bad input (the message names the field);
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
 import sys
 import warnings
+from dataclasses import asdict
 
 import numpy as np
 
 from .. import __version__
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, PointForce
+from ..description.robot_file import robot_to_toml
 from ..io.paths import check_output_path
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
@@ -106,6 +109,15 @@ def check_outputs(args, *dests: str):
         value = getattr(args, dest, None)
         if value:
             check_output_path(value, f"--{dest}", figure=dest == "plot")
+
+
+def batch_binding(command: str, robot, loads: Loads, **options) -> dict:
+    """What determines a batch's rows, recorded with its output for ``--resume`` to check:
+    the command, this version, the robot's content (digest), the loads and ``options``
+    (JSON-able: model, method, ...)."""
+    digest = hashlib.sha256(robot_to_toml(robot).encode()).hexdigest()
+    return {"command": command, "ctr_casadi": __version__, "robot": robot.name,
+            "robot_content": f"sha256:{digest}", "loads": asdict(loads), **options}
 
 
 def print_json(obj):

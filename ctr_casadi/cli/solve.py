@@ -17,8 +17,8 @@ from ..io.batch_files import iter_columns, number, read_rows, run_batch
 from ..model.mechanics import MODELS
 from ..solvers.independent import solve_tips
 from ..solvers.solve import solve, solve_tip
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, check_outputs, floats,
-                   loads_from_args, print_json)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, batch_binding, check_outputs,
+                   floats, loads_from_args, print_json)
 
 LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
                 "distributed_force": "distributed_force"}
@@ -231,8 +231,10 @@ def _batch(robot, loads, args) -> int:
                               [q[2] for q in qs], model=args.model, method=args.method),
         lambda q: solve_tip(robot, *q, model=args.model, method=args.method,
                             raise_on_failure=False))
-    counts = run_batch(rows, args.out, header, outputs, evaluate, resume=args.resume,
-                       desc="solve")
+    binding = batch_binding("solve", robot, loads, model=args.model, method=args.method,
+                            independent=bool(args.independent), jacobian=bool(args.jacobian))
+    counts = run_batch(rows, args.out, header, outputs, evaluate, binding=binding,
+                       resume=args.resume, desc="solve")
     kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
     print(f"{counts['rows']} rows: {counts['converged']} converged, {counts['failed']} failed"
           f"{kept}; wrote {args.out}", file=sys.stderr)

@@ -8,7 +8,9 @@ in the file; the file is fsync'ed at least once a second and at the end, so even
 of the machine loses at most the last second of rows (an fsync per row would cost more
 than a warm solve).
 ``resume=True`` keeps the finished rows of an existing output file (dropping a torn
-last line), checks that they belong to the same input rows, and continues after them.
+last line) after checking that they belong to the same input rows and that the output's
+record binds it to the same robot, loads and options (`batch_record`), and continues
+after them.
 A row whose evaluation raises a `CTRError` (bad cell, invalid q, ...) is written with
 ``converged = False`` and the message in ``error``; so is one that hits an internal
 error (``error`` starts with "internal error"; set CTR_DEBUG=1 to stop with the
@@ -26,7 +28,8 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from ..description.errors import CTRError, InputError
-from .batch_record import exclusive
+from .batch_record import (check_binding, exclusive, read_record, remove_record,
+                           write_record)
 from .progress import progress
 
 #: Longest time between fsyncs of a batch's output (s).
@@ -93,14 +96,13 @@ def _line(fields: list[str], row: dict) -> str:
 
 
 def _finished_rows(out: Path, fields: list[str], inputs: list[str], rows: list[dict]
-                   ) -> list[dict]:
-    """Rows already complete in ``out``; rewrites it atomically without a torn last line.
+                   ) -> tuple[list[dict], str, bool]:
+    """Rows already complete in ``out``, the text they make (header included) and whether
+    a torn last line follows them (nothing is changed here).
 
     Every kept row must repeat its input row (the ``inputs`` columns), otherwise ``out``
     belongs to another batch and resuming would mix the two.
     """
-    if not out.is_file():
-        return []
     try:
         text = out.read_text()
     except (OSError, UnicodeDecodeError) as exc:
@@ -129,23 +131,26 @@ def _finished_rows(out: Path, fields: list[str], inputs: list[str], rows: list[d
             raise InputError("--resume", f"row {k} of '{out}' does not match row {k} of the input "
                                          f"(column {differ[0]}: {done[differ[0]]!r} vs "
                                          f"{row[differ[0]]!r}): it was written for another input")
-    if len(keep) != len(lines):
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text("".join(keep))
-        os.replace(tmp, out)
-    return finished
+    return finished, "".join(keep), len(keep) != len(lines)
+
+
+def _write_atomically(path: Path, text: str):
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: list[str],
-              evaluate: Callable[[dict, object], tuple[dict, object]], *, resume: bool = False,
-              desc: str = "batch") -> dict:
+              evaluate: Callable[[dict, object], tuple[dict, object]], *, binding: dict,
+              resume: bool = False, desc: str = "batch") -> dict:
     """Evaluate ``rows`` in order, writing each to ``out`` as it goes: the input's
     ``header`` columns, then the ``outputs`` it lacks.
 
     ``evaluate(row, state) -> (outputs, new_state)`` carries a warm-start state from row
     to row; ``outputs`` holds the values of (some of) the ``outputs`` columns, the others
-    are written empty. Returns counts over every row of the output (``converged``,
-    ``failed``), of which ``skipped`` were kept from a previous run (``resume=True``).
+    are written empty. ``binding`` (JSON-able) is what determines the rows, recorded with
+    the output and checked by ``resume=True``. Returns counts over every row of the
+    output (``converged``, ``failed``), of which ``skipped`` were kept from a previous run.
     """
     out = Path(out)
     fields = header + [c for c in outputs if c not in header]
@@ -153,39 +158,47 @@ def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: lis
     inputs = [c for c in fields if c not in written]
     out.parent.mkdir(parents=True, exist_ok=True)
     with exclusive(out):
-        finished = _finished_rows(out, fields, inputs, rows) if resume else []
+        if resume and out.is_file():
+            finished, text, torn = _finished_rows(out, fields, inputs, rows)
+            check_binding(read_record(out), binding, out)
+            if torn:
+                _write_atomically(out, text)
+        else:
+            finished = []
+            remove_record(out)  # a crash before the new record: nothing claims the old rows
+            _write_atomically(out, _line(fields, dict(zip(fields, fields))))
+        write_record(out, binding)
         done = len(finished)
-        if not resume or not out.is_file():
-            tmp = out.with_suffix(out.suffix + ".tmp")
-            tmp.write_text(_line(fields, dict(zip(fields, fields))))
-            os.replace(tmp, out)
         ok_before = sum(_converged(r) for r in finished)
         counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
                   "failed": done - ok_before}
         state = None
         synced = time.monotonic()
         with out.open("a", newline="") as fh:
-            writer = csv.writer(fh, lineterminator="\n")
             for row in progress(rows[done:], desc=desc, unit="row", initial=done,
                                 total=len(rows), leave=False):
-                try:
-                    result, state = evaluate(row, state)
-                except CTRError as exc:
-                    result = {"converged": False, "error": str(exc)}
-                except Exception as exc:  # an internal error: keep the batch going, say so
-                    if os.environ.get("CTR_DEBUG"):
-                        raise
-                    result = {"converged": False,
-                              "error": f"internal error: {type(exc).__name__}: {exc}"}
+                result, state = _evaluate(evaluate, row, state)
                 counts["converged" if _converged(result) else "failed"] += 1
-                writer.writerow([_one_line(result.get(k, "") if k in written else
-                                           row.get(k, "")) for k in fields])
+                fh.write(_line(fields, {**{c: row.get(c, "") for c in inputs},
+                                        **{c: result.get(c, "") for c in written}}))
                 fh.flush()
                 if time.monotonic() - synced >= SYNC_SECONDS:
                     os.fsync(fh.fileno())
                     synced = time.monotonic()
             os.fsync(fh.fileno())
     return counts
+
+
+def _evaluate(evaluate, row: dict, state) -> tuple[dict, object]:
+    """``evaluate(row, state)``, a failure as a failed row (the state kept)."""
+    try:
+        return evaluate(row, state)
+    except CTRError as exc:
+        return {"converged": False, "error": str(exc)}, state
+    except Exception as exc:  # an internal error: keep the batch going, say so
+        if os.environ.get("CTR_DEBUG"):
+            raise
+        return {"converged": False, "error": f"internal error: {type(exc).__name__}: {exc}"}, state
 
 
 def _converged(row: dict) -> bool:

@@ -1,13 +1,20 @@
-"""Who may write a batch output: one batch at a time.
+"""What a batch output belongs to, and who may write it.
 
-``OUT.csv.lock``, next to a batch output ``OUT.csv``, is locked (``flock``, exclusive) by
-the one batch writing ``OUT.csv``: a second one is refused at once instead of mixing its
-rows into the first one's (or truncating them). It is named after the resolved path, so
-two spellings of one output share it.
+Next to a batch output ``OUT.csv`` lie
+
+- ``OUT.csv.json``, its record: the *binding* (everything that determines its rows: the
+  command, the package version, the robot's content, the loads, the model, the method and
+  the options that change rows; the command builds it). `--resume` refuses an output
+  whose binding differs from its own, naming what differs;
+- ``OUT.csv.lock``, locked (``flock``, exclusive) by the one batch writing ``OUT.csv``: a
+  second one is refused at once instead of mixing its rows into the first one's.
+
+Both are named after the resolved path, so two spellings of one output share them.
 """
 
 from __future__ import annotations
 
+import json
 import os
 from contextlib import contextmanager
 from pathlib import Path
@@ -19,10 +26,17 @@ try:
 except ImportError:  # not on a POSIX system: no locking
     fcntl = None
 
+#: The ``format`` of a record this version writes and reads.
+FORMAT = "ctr-batch 1"
+
 
 def _beside(out: Path, suffix: str) -> Path:
     real = Path(os.path.realpath(out))
     return real.with_name(real.name + suffix)
+
+
+def record_path(out: str | Path) -> Path:
+    return _beside(Path(out), ".json")
 
 
 def lock_path(out: str | Path) -> Path:
@@ -53,3 +67,70 @@ def exclusive(out: str | Path):
         yield
     finally:
         os.close(fd)  # releases the lock
+
+
+def write_record(out: str | Path, binding: dict):
+    """Write the record of ``out`` atomically (a crash leaves the old one or the new one)."""
+    path = record_path(out)
+    data = {"format": FORMAT, "binding": binding}
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w") as fh:
+        json.dump(data, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def remove_record(out: str | Path):
+    record_path(out).unlink(missing_ok=True)
+
+
+def read_record(out: str | Path) -> dict:
+    """The record of ``out``; `InputError` naming --resume when it is missing or damaged
+    (then nothing says which batch wrote the rows)."""
+    path = record_path(out)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError("--resume", f"'{out}' has no record of the batch that wrote it "
+                                     f"('{path}' is missing: not written by this version "
+                                     "of ctr): its rows cannot be checked; give another "
+                                     "--out, or run without --resume to start afresh") \
+            from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError("--resume", f"cannot read '{path}', the record of '{out}' ({exc}); "
+                                     "give another --out, or run without --resume") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT or \
+            not isinstance(data.get("binding"), dict):
+        raise InputError("--resume", f"'{path}' is not a record of a ctr batch; give another "
+                                     "--out, or run without --resume")
+    return data
+
+
+def check_binding(record: dict, binding: dict, out: str | Path):
+    """`InputError` naming --resume and what differs when ``out`` was written by a batch
+    bound to something else than ``binding``."""
+    differ = _differences(record["binding"], json.loads(json.dumps(binding)))
+    if differ:
+        raise InputError("--resume", f"'{out}' was written by another batch ({'; '.join(differ)}"
+                                     "): give another --out for this one, or resume with the "
+                                     "robot and options that wrote it")
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key in list(new) + [k for k in old if k not in new]:
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key} {_show(a)} then, {_show(b)} now")
+    return out
+
+
+def _show(value) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, str) and value.startswith("sha256:"):
+        return value[:19]  # 12 hex digits name it well enough
+    return json.dumps(value)
