@@ -13,15 +13,19 @@ from ..description.loads import Loads
 from ..description.robot import RobotWarning
 from ..description.robot_file import load_robot
 from ..discretisation.strategies import METHODS
-from ..io.batch_files import iter_columns, number, read_rows, run_batch
+from ..io.batch_files import WarmStart, iter_columns, number, read_rows, run_batch
 from ..model.mechanics import MODELS
 from ..solvers.independent import solve_tips
 from ..solvers.solve import solve, solve_tip
+from ..solvers.warm_state import tip_from_state, tip_state
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, batch_binding, check_outputs,
                    floats, loads_from_args, print_json)
 
 LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
                 "distributed_force": "distributed_force"}
+#: Largest tip distance (m) between a finished row on file and its replay by ``--resume``
+#: (the solver's tolerance, a VM or compiled backend: far below a jump between branches).
+REPLAY_TOLERANCE = 1e-7
 
 
 def register(sub):
@@ -233,9 +237,28 @@ def _batch(robot, loads, args) -> int:
                             raise_on_failure=False))
     binding = batch_binding("solve", robot, loads, model=args.model, method=args.method,
                             independent=bool(args.independent), jacobian=bool(args.jacobian))
+    warm_start = None if args.independent else WarmStart(
+        dump=lambda sol: None if sol is None else tip_state(sol),
+        load=lambda data: None if data is None else tip_from_state(
+            robot, data, model=args.model, method=args.method),
+        agrees=_same_tip)
     counts = run_batch(rows, args.out, header, outputs, evaluate, binding=binding,
-                       resume=args.resume, desc="solve")
+                       resume=args.resume, warm=warm_start, desc="solve")
     kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
     print(f"{counts['rows']} rows: {counts['converged']} converged, {counts['failed']} failed"
           f"{kept}; wrote {args.out}", file=sys.stderr)
     return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED
+
+
+def _same_tip(done: dict, again: dict) -> str | None:
+    """None when a replayed row (``again``) is the row on file (``done``), else how not."""
+    if str(done.get("converged")) != str(again.get("converged")):
+        return f"converged {done.get('converged')} on file, {again.get('converged')} now"
+    if str(again.get("converged")) == "True":
+        try:
+            d = max(abs(float(done[c]) - float(again[c])) for c in "xyz")
+        except (KeyError, ValueError):
+            return "its tip on file is not a number"
+        if not d <= REPLAY_TOLERANCE:
+            return f"a tip {1e3 * d:.4g} mm from the one on file"
+    return None

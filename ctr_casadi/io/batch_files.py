@@ -7,23 +7,29 @@ write and flushed, so a crash, a kill or Ctrl-C of the process leaves every fini
 in the file; the file is fsync'ed at least once a second and at the end, so even a crash
 of the machine loses at most the last second of rows (an fsync per row would cost more
 than a warm solve).
-``resume=True`` keeps the finished rows of an existing output file (dropping a torn
-last line) after checking that they belong to the same input rows and that the output's
-record binds it to the same robot, loads and options (`batch_record`), and continues
-after them.
+
+One batch at a time writes an output (`batch_record.exclusive`), and the output's record
+says what produced it (`batch_record`). ``resume=True`` keeps the finished rows of an
+existing output file (dropping a torn last line) after checking that they belong to the
+same input rows and the same binding, and continues after them from the state the
+uninterrupted batch would have had: the state saved when the batch was interrupted
+(Ctrl-C), or else the state of replaying the finished rows (``warm``: each row evaluated
+again, not written, and checked against the row on file).
+
 A row whose evaluation raises a `CTRError` (bad cell, invalid q, ...) is written with
 ``converged = False`` and the message in ``error``; so is one that hits an internal
 error (``error`` starts with "internal error"; set CTR_DEBUG=1 to stop with the
-traceback instead). The batch goes on either way. One batch at a time writes an output
-(`batch_record.exclusive`).
+traceback instead). The batch goes on either way.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -140,53 +146,17 @@ def _write_atomically(path: Path, text: str):
     os.replace(tmp, path)
 
 
-def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: list[str],
-              evaluate: Callable[[dict, object], tuple[dict, object]], *, binding: dict,
-              resume: bool = False, desc: str = "batch") -> dict:
-    """Evaluate ``rows`` in order, writing each to ``out`` as it goes: the input's
-    ``header`` columns, then the ``outputs`` it lacks.
+@dataclass(frozen=True)
+class WarmStart:
+    """How `run_batch` restores the state an evaluation carries from row to row when it
+    resumes a batch: the state saved at the interruption (``dump`` makes it JSON-able,
+    ``load`` makes it back; either may raise, then the rows are replayed), or the state of
+    replaying the finished rows; ``agrees(row_on_file, replayed_row)`` is None when a
+    replayed row is the one on file, else what differs."""
 
-    ``evaluate(row, state) -> (outputs, new_state)`` carries a warm-start state from row
-    to row; ``outputs`` holds the values of (some of) the ``outputs`` columns, the others
-    are written empty. ``binding`` (JSON-able) is what determines the rows, recorded with
-    the output and checked by ``resume=True``. Returns counts over every row of the
-    output (``converged``, ``failed``), of which ``skipped`` were kept from a previous run.
-    """
-    out = Path(out)
-    fields = header + [c for c in outputs if c not in header]
-    written = set(outputs)
-    inputs = [c for c in fields if c not in written]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with exclusive(out):
-        if resume and out.is_file():
-            finished, text, torn = _finished_rows(out, fields, inputs, rows)
-            check_binding(read_record(out), binding, out)
-            if torn:
-                _write_atomically(out, text)
-        else:
-            finished = []
-            remove_record(out)  # a crash before the new record: nothing claims the old rows
-            _write_atomically(out, _line(fields, dict(zip(fields, fields))))
-        write_record(out, binding)
-        done = len(finished)
-        ok_before = sum(_converged(r) for r in finished)
-        counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
-                  "failed": done - ok_before}
-        state = None
-        synced = time.monotonic()
-        with out.open("a", newline="") as fh:
-            for row in progress(rows[done:], desc=desc, unit="row", initial=done,
-                                total=len(rows), leave=False):
-                result, state = _evaluate(evaluate, row, state)
-                counts["converged" if _converged(result) else "failed"] += 1
-                fh.write(_line(fields, {**{c: row.get(c, "") for c in inputs},
-                                        **{c: result.get(c, "") for c in written}}))
-                fh.flush()
-                if time.monotonic() - synced >= SYNC_SECONDS:
-                    os.fsync(fh.fileno())
-                    synced = time.monotonic()
-            os.fsync(fh.fileno())
-    return counts
+    dump: Callable[[object], object]
+    load: Callable[[object], object]
+    agrees: Callable[[dict, dict], str | None] = lambda done, again: None
 
 
 def _evaluate(evaluate, row: dict, state) -> tuple[dict, object]:
@@ -199,6 +169,107 @@ def _evaluate(evaluate, row: dict, state) -> tuple[dict, object]:
         if os.environ.get("CTR_DEBUG"):
             raise
         return {"converged": False, "error": f"internal error: {type(exc).__name__}: {exc}"}, state
+
+
+def _digest(text: str):
+    return hashlib.sha256(text.encode())
+
+
+def _restore(warm: WarmStart | None, rows, finished, saved, text: str, evaluate, out, desc):
+    """The state after the ``finished`` rows: saved at the interruption if it was saved
+    right after them, else by replaying them (each checked against the row on file)."""
+    if warm is None or not finished or len(finished) == len(rows):  # nothing to continue
+        return None
+    if isinstance(saved, dict) and saved.get("rows") == len(finished) and \
+            saved.get("sha256") == _digest(text).hexdigest():
+        try:
+            return warm.load(saved.get("state"))
+        except Exception:  # noqa: BLE001 - a damaged record: replaying restores the state
+            pass
+    state = None
+    for k, (row, done) in enumerate(progress(list(zip(rows, finished)), desc=f"{desc} (replay)",
+                                             unit="row", leave=False), start=1):
+        again, state = _evaluate(evaluate, row, state)
+        differ = warm.agrees(done, again)
+        if differ:
+            raise InputError("--resume", f"replaying row {k} of '{out}' to restore the warm "
+                                         f"start gives another result ({differ}): its rows "
+                                         "were not computed as this run computes them; run "
+                                         "without --resume to start afresh, or give another "
+                                         "--out")
+    return state
+
+
+def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: list[str],
+              evaluate: Callable[[dict, object], tuple[dict, object]], *, binding: dict,
+              resume: bool = False, warm: WarmStart | None = None, desc: str = "batch") -> dict:
+    """Evaluate ``rows`` in order, writing each to ``out`` as it goes: the input's
+    ``header`` columns, then the ``outputs`` it lacks.
+
+    ``evaluate(row, state) -> (outputs, new_state)`` carries a warm-start state from row
+    to row; ``outputs`` holds the values of (some of) the ``outputs`` columns, the others
+    are written empty. ``binding`` (JSON-able) is what determines the rows, recorded with
+    the output and checked by ``resume=True``; ``warm`` says how a resumed batch gets the
+    state back (None: it starts from ``state = None``). Returns counts over every row of
+    the output (``converged``, ``failed``), of which ``skipped`` were kept from a
+    previous run.
+    """
+    out = Path(out)
+    fields = header + [c for c in outputs if c not in header]
+    written = set(outputs)
+    inputs = [c for c in fields if c not in written]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with exclusive(out):
+        saved = None
+        if resume and out.is_file():
+            finished, text, torn = _finished_rows(out, fields, inputs, rows)
+            record = read_record(out)
+            check_binding(record, binding, out)
+            saved = record.get("interrupted")
+            if torn:
+                _write_atomically(out, text)
+        else:
+            finished, text = [], _line(fields, dict(zip(fields, fields)))
+            remove_record(out)  # a crash before the new record: nothing claims the old rows
+            _write_atomically(out, text)
+        state = _restore(warm, rows, finished, saved, text, evaluate, out, desc)
+        write_record(out, binding)
+        done = len(finished)
+        ok_before = sum(_converged(r) for r in finished)
+        counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
+                  "failed": done - ok_before}
+        digest = _digest(text)
+        synced = time.monotonic()
+        with out.open("a", newline="") as fh:
+            try:
+                for row in progress(rows[done:], desc=desc, unit="row", initial=done,
+                                    total=len(rows), leave=False):
+                    result, new_state = _evaluate(evaluate, row, state)
+                    counts["converged" if _converged(result) else "failed"] += 1
+                    line = _line(fields, {**{c: row.get(c, "") for c in inputs},
+                                          **{c: result.get(c, "") for c in written}})
+                    fh.write(line)
+                    fh.flush()
+                    digest.update(line.encode())
+                    done += 1
+                    state = new_state
+                    if time.monotonic() - synced >= SYNC_SECONDS:
+                        os.fsync(fh.fileno())
+                        synced = time.monotonic()
+            except BaseException:  # Ctrl-C, say: keep the state for --resume
+                if warm is not None:
+                    _save_state(out, binding, warm, state, done, digest)
+                raise
+            os.fsync(fh.fileno())
+    return counts
+
+
+def _save_state(out, binding, warm: WarmStart, state, rows: int, digest):
+    try:
+        write_record(out, binding, {"rows": rows, "sha256": digest.hexdigest(),
+                                    "state": warm.dump(state)})
+    except Exception:  # noqa: BLE001 - never hide the interruption; a resume replays instead
+        pass
 
 
 def _converged(row: dict) -> bool:

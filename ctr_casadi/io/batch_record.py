@@ -4,7 +4,9 @@ Next to a batch output ``OUT.csv`` lie
 
 - ``OUT.csv.json``, its record: the *binding* (everything that determines its rows: the
   command, the package version, the robot's content, the loads, the model, the method and
-  the options that change rows; the command builds it). `--resume` refuses an output
+  the options that change rows; the command builds it) and, after an interruption, the
+  warm-start state to continue from (``interrupted``: the number of rows it follows, a
+  digest of the file's text up to them, and the state). `--resume` refuses an output
   whose binding differs from its own, naming what differs;
 - ``OUT.csv.lock``, locked (``flock``, exclusive) by the one batch writing ``OUT.csv``: a
   second one is refused at once instead of mixing its rows into the first one's.
@@ -69,10 +71,12 @@ def exclusive(out: str | Path):
         os.close(fd)  # releases the lock
 
 
-def write_record(out: str | Path, binding: dict):
+def write_record(out: str | Path, binding: dict, interrupted: dict | None = None):
     """Write the record of ``out`` atomically (a crash leaves the old one or the new one)."""
     path = record_path(out)
     data = {"format": FORMAT, "binding": binding}
+    if interrupted is not None:
+        data["interrupted"] = interrupted
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w") as fh:
         json.dump(data, fh)
