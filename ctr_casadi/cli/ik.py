@@ -12,8 +12,8 @@ from ..discretisation.strategies import METHODS
 from ..io.batch_files import number, read_rows, run_batch
 from ..model.mechanics import MODELS
 from ..tasks.ik import inverse_kinematics
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, check_outputs, floats,
-                   loads_from_args, print_json)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, batch_binding, check_outputs,
+                   floats, loads_from_args, print_json)
 
 
 def register(sub):
@@ -101,8 +101,8 @@ def _ik_batch(robot, loads, options, args) -> int:
         raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)}")
     n = robot.n
     q_cols = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
-    fields = header + [c for c in q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "stable",
-                                            "margin", "converged", "error"] if c not in header]
+    outputs = q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "stable", "margin", "converged",
+                        "error"]
 
     def evaluate(row, previous):
         target = [number(row, c) for c in ("x", "y", "z")]
@@ -111,14 +111,18 @@ def _ik_batch(robot, loads, options, args) -> int:
             direction = [number(row, c) for c in ("dx", "dy", "dz")]
         res = inverse_kinematics(robot, target, direction=direction, loads=loads,
                                  warm=previous, **options)  # previous: the last row's answer
-        out = {**row, **dict(zip(q_cols, (f"{v:.12g}" for v in np.r_[res.alpha, res.beta]))),
+        out = {**dict(zip(q_cols, (f"{v:.12g}" for v in np.r_[res.alpha, res.beta]))),
                **dict(zip(("tip_x", "tip_y", "tip_z"), (f"{v:.12g}" for v in res.tip_position))),
                "error_m": f"{res.error:.3g}", "stable": res.stability.stable,
                "margin": f"{res.stability.margin:.6g}", "converged": res.converged,
                "error": res.message}
         return out, (res.alpha, res.beta) if res.converged else previous
 
-    counts = run_batch(rows, args.out, fields, evaluate, resume=args.resume, desc="ik")
+    binding = batch_binding("ik", robot, loads, **{
+        k: v if v is None or isinstance(v, str) else np.concatenate(v, axis=None).tolist()
+        for k, v in options.items()})
+    counts = run_batch(rows, args.out, header, outputs, evaluate, binding=binding,
+                       resume=args.resume, desc="ik")
     print(f"{counts['converged']} reached, {counts['failed']} failed, {counts['skipped']} "
           f"already done; wrote {args.out}", file=sys.stderr)
     return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED
