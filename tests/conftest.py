@@ -1,16 +1,22 @@
 """Shared fixtures: robot builders and the bridge to the independent scipy reference."""
 
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import ctr_casadi
 from ctr_casadi import Robot, Section, Tube
 from ctr_casadi.backend import compiled
 
-#: The `ctr` console script as a subprocess (what the installed ``ctr`` runs), isolated
-#: from the current directory.
-CTR = [sys.executable, "-I", "-c", "from ctr_casadi.cli.main import entry; entry()"]
+#: The checkout under test (the package these tests import, wherever ``ctr_casadi`` is
+#: installed).
+ROOT = str(Path(ctr_casadi.__file__).resolve().parents[1])
+#: The `ctr` console script as a subprocess (what the installed ``ctr`` runs) of the checkout
+#: under test, isolated from the current directory and the environment (``-I``).
+CTR = [sys.executable, "-I", "-c", f"import sys; {ROOT!r} in sys.path or sys.path.insert(0, {ROOT!r}); "
+       "from ctr_casadi.cli.main import entry; entry()"]
 
 
 def straight_tube(length=0.2, kxy=0.02, kz=None):
