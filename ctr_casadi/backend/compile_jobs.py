@@ -24,12 +24,14 @@ LOCK = threading.RLock()
 def run_compiler(argv: list[str], *, wait: bool, then: str = "",
                   log: Path | None = None):
     """Run the C compiler (its output to ``log``), then the shell command ``then`` if it
-    succeeded. Every compiler invocation goes through here (the tests spy on it)."""
+    succeeded, in the directory of ``log`` (the compilation's own, in the cache; not the
+    user's). Every compiler invocation goes through here (the tests spy on it)."""
     import subprocess  # imported here: a run that compiles nothing does not pay for it
     cmd = shlex.join(argv) + (f" >{shlex.quote(str(log))} 2>&1" if log else "") + \
         (f" && {then}" if then else "")
-    proc = subprocess.Popen(["sh", "-c", cmd], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+    proc = subprocess.Popen(["sh", "-c", cmd], cwd=log.parent if log else None,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            stdin=subprocess.DEVNULL)
     if wait:
         proc.wait()
     return proc

@@ -694,12 +694,19 @@ def compile_in_background() -> int:
     if names:
         import subprocess
         # -I: isolated mode, so nothing from the current directory or the environment is
-        # imported in place of the package (a `shlex.py` beside the user's files, say)
-        code = (f"from {__package__}.compiled import compile_cache; "
-                "import sys; compile_cache(wait=True, names=set(sys.argv[1:]))")
-        subprocess.Popen([sys.executable, "-I", "-c", code, *names], start_new_session=True,
-                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+        # imported in place of the package (a `shlex.py` beside the user's files, say); the
+        # package is this one (not whichever is installed), from the directory holding it;
+        # the working directory is the cache's
+        root = str(Path(__file__).resolve().parents[2])
+        code = (f"import sys; {root!r} in sys.path or sys.path.insert(0, {root!r}); "
+                f"from {__package__}.compiled import compile_cache; "
+                "compile_cache(wait=True, names=set(sys.argv[1:]))")
+        try:
+            subprocess.Popen([sys.executable, "-I", "-c", code, *names], start_new_session=True,
+                             cwd=cache_dir(), stdin=subprocess.DEVNULL,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        except OSError:  # (the cache directory is gone)
+            return 0
     return len(names)
 
 
