@@ -10,9 +10,8 @@ import threading
 import time
 from pathlib import Path
 
-from .disk_cache import warn_cache
-from .settings import (NLP_PREFIX, cache_dir, cache_enabled, cflags, compile_after, compiler, mode,
-                       say)
+from .disk_cache import cache_ok, warn_cache
+from .settings import NLP_PREFIX, cache_dir, cflags, compile_after, compiler, mode, say
 
 #: One entry per compilation finished in this process (dicts: what, seconds, path, ...).
 BUILD_LOG: list[dict] = []
@@ -99,11 +98,10 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
     cache, or when another process is compiling ``lib``."""
     cc = compiler()
     d = cache_dir()
-    if cc is None or not cache_enabled() or compiling_elsewhere(d, lib):
+    if cc is None or not cache_ok() or compiling_elsewhere(d, lib):
         return None
     import tempfile
     try:
-        d.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f"tmp-{lib}-", dir=d))
     except OSError as exc:
         warn_cache(exc)
@@ -115,9 +113,11 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
     so, tmp_so = d / f"{lib}.so", tmp / f"{lib}.so"
     flags = cflags(lib.startswith(NLP_PREFIX), c_file.stat().st_size)
     argv = [cc, *flags, "-shared", "-fPIC", "-o", str(tmp_so), str(c_file), "-lm"]
-    # On success the library is moved into place and the temporary directory removed (also
-    # when this process has exited by then); on failure it keeps the C file and cc.log.
-    then = (f"mv -f {shlex.quote(str(tmp_so))} {shlex.quote(str(so))} && "
+    # On success the library is moved into place (not writable by others: `disk_cache`
+    # loads nothing that is) and the temporary directory removed (also when this process
+    # has exited by then); on failure it keeps the C file and cc.log.
+    then = (f"chmod go-w {shlex.quote(str(tmp_so))} && "
+            f"mv -f {shlex.quote(str(tmp_so))} {shlex.quote(str(so))} && "
             f"rm -rf {shlex.quote(str(tmp))}")
     info = {"what": what, "codegen_seconds": codegen, "cc": cc, "cflags": flags}
     return CompileJob(run_compiler(argv, wait=wait, then=then, log=tmp / "cc.log"), so, names or {},

@@ -30,6 +30,8 @@ functions (used where a family has no looped form, e.g. the snap map's tip twist
 on first use. A new family is made from a graph of its event order with one interval per
 segment (~0.1 s).
 Files appear atomically (written aside, then renamed), so concurrent processes are safe.
+Nothing is loaded from a directory others can write, nor a file that is not the user's
+or that others can write (`disk_cache.verified`); such a file is deleted and rebuilt.
 The cache keeps at most ``CTR_CASADI_CACHE_MB`` (default 1000) MB: `prune_cache` removes the
 least recently used families when a new one is written.
 
@@ -72,11 +74,11 @@ from ..model.lazy_casadi import ca
 from ..model.mechanics import make_model
 from . import newton_kernels as kernels
 from .compile_jobs import LOCK, Compilable, start_library_compile, wait_for_jobs
-from .disk_cache import (casadi_identity, digest, entry_paths, library_hash, prune,
-                         source_fingerprint, warn_cache, write_atomic)
+from .disk_cache import (cache_ok, casadi_identity, digest, entry_paths, library_hash, prune,
+                         read_verified, source_fingerprint, warn_cache, write_atomic)
 from .evaluators import FunctionEvaluator, Library
 from .function_cache import FunctionCache, clear_all, memoised
-from .settings import NLP_PREFIX, cache_dir, cache_enabled, compiler, mode, say
+from .settings import NLP_PREFIX, cache_dir, compiler, mode, say
 
 #: A family of capacity ``b`` (bits) runs up to 2**b - 1 RK4 steps per segment, as blocks
 #: of 1, 2, 4, ... steps, each on or off (the bits of the step count).
@@ -148,7 +150,7 @@ class Family(Compilable):
             if self._analysis is None:
                 names = {k: self.meta["functions"][k] for k in ANALYSIS}
                 name, cc = f"{self.name}{ANALYSIS_SUFFIX}", compiler()
-                so = None if cc is None or not cache_enabled() or mode() == "never" else \
+                so = None if cc is None or not cache_ok() or mode() == "never" else \
                     cache_dir() / f"{library_hash(name, cc)}.so"
                 if so is not None and so.is_file():
                     try:
@@ -177,7 +179,7 @@ class Family(Compilable):
         """A family function on the VM (differentiable), also for a compiled family."""
         with LOCK:
             if self._vm_functions is None:
-                de = ca.StringDeserializer(entry_paths(self.name)["vm"].read_text())
+                de = ca.StringDeserializer(read_verified(entry_paths(self.name)["vm"]).decode())
                 self._vm_functions = {key: de.unpack() for key in sorted(self.meta["functions"])}
             return self._vm_functions[name]
 
@@ -185,7 +187,7 @@ class Family(Compilable):
         """Use this compiler's library of the family if it is in the cache already (another
         process may have compiled it)."""
         cc = compiler()
-        if cc is None or not cache_enabled():
+        if cc is None or not cache_ok():
             return False
         so = cache_dir() / f"{library_hash(self.name, cc)}.so"
         if not so.is_file():
@@ -555,10 +557,9 @@ def _new_family(fam: tuple, graph: Graph) -> Family:
     if mode() == "always" and compiler() is None and "cc" not in _WARNED:
         _WARNED.add("cc")
         say("no C compiler found (CTR_CASADI_CC, CC, gcc, cc): using the CasADi VM")
-    if cache_enabled():
+    if cache_ok():
         try:
             paths = entry_paths(name)
-            paths["meta"].parent.mkdir(parents=True, exist_ok=True)
             ser = ca.StringSerializer()
             for key in sorted(functions):
                 ser.pack(functions[key])
@@ -575,12 +576,12 @@ def _new_family(fam: tuple, graph: Graph) -> Family:
 def _load_family(fam: tuple) -> Family | None:
     """The family from the disk cache: its compiled library when there is one for this
     compiler, else its serialized VM functions; None when neither is there."""
-    if not cache_enabled():
+    if not cache_ok():
         return None
     name = family_hash(fam)
     paths = entry_paths(name)
     try:
-        meta = json.loads(paths["meta"].read_text())
+        meta = json.loads(read_verified(paths["meta"]))
         if meta.get("family") != repr(fam):
             return None
         os.utime(paths["meta"])  # last use, for prune_cache
@@ -604,7 +605,7 @@ def _load_family(fam: tuple) -> Family | None:
         except Exception:  # noqa: BLE001 - a damaged library: fall back to the VM form
             pass
     try:
-        de = ca.StringDeserializer(paths["vm"].read_text())
+        de = ca.StringDeserializer(read_verified(paths["vm"]).decode())
         functions = {key: de.unpack() for key in sorted(meta["functions"])}
         return Family(fam, name, functions, meta, backend="vm")
     except Exception:  # noqa: BLE001 - a damaged or foreign entry: rebuild it
@@ -622,12 +623,11 @@ def reset():
 
 def _start_compile(family: Family, wait: bool):
     cc = compiler()
-    if cc is None or not cache_enabled():
+    if cc is None or not cache_ok():
         return None
     meta_path = entry_paths(family.name)["meta"]
     if not family.part and not meta_path.is_file():  # the cache was cleared meanwhile
         try:
-            meta_path.parent.mkdir(parents=True, exist_ok=True)
             write_atomic(meta_path, json.dumps(family.meta, indent=1))
         except OSError as exc:
             warn_cache(exc)
@@ -651,7 +651,7 @@ def compile_cache(wait: bool = True, names=None) -> int:
     starts only the first); the analysis part of a family (`Family.analysis`) when ``names``
     has ``<family>_analysis``. Returns the number of compilations started."""
     cc = compiler()
-    if cc is None or not cache_enabled():
+    if cc is None or not cache_ok():
         return 0
     started = 0
     for meta_path in sorted(cache_dir().glob("ctr_*.json")):
@@ -662,8 +662,8 @@ def compile_cache(wait: bool = True, names=None) -> int:
         if name.startswith(NLP_PREFIX) or not wanted:
             continue
         try:
-            meta = json.loads(meta_path.read_text())
-            de = ca.StringDeserializer(entry_paths(name)["vm"].read_text())
+            meta = json.loads(read_verified(meta_path))
+            de = ca.StringDeserializer(read_verified(entry_paths(name)["vm"]).decode())
             functions = {key: de.unpack() for key in sorted(meta["functions"])}
             family = Family((None, meta["model"], meta["bits"]), name, functions, meta,
                             backend="vm")
@@ -685,7 +685,7 @@ def compile_in_background() -> int:
     mode), so that the next
     process finds them compiled: a short run never reaches `compile_after` seconds of VM
     time. The `ctr` command calls it when it exits. Returns the number of families."""
-    if mode() != "auto" or compiler() is None or not cache_enabled():
+    if mode() != "auto" or compiler() is None or not cache_ok():
         return 0
     parts = list(_FAMILIES.values()) + [f._analysis for f in _FAMILIES.values()
                                         if f._analysis is not None]

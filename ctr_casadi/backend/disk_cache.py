@@ -5,6 +5,16 @@ An entry ``ctr_<hash>`` is a family (`compiled`) or an IPOPT problem (``ctr_nlp_
 `nlp`): ``<name>.json`` (metadata, touched on every use), ``<name>.casadi`` (serialized VM
 functions) and ``<name>_<compiler hash>.so`` (compiled). Files appear atomically (written
 aside, then renamed), so concurrent processes are safe.
+
+**What the cache trusts.** A library is code run in the process, and so is a ``.casadi``
+file (a serialized external function loads its library when unpacked). The cache is used
+only when its directory (created ``0o700``) belongs to the user and is not writable by
+group or others (`cache_ok`; otherwise one warning names the directory and the fix, and
+the process goes on without the disk cache, as with ``CTR_CASADI_CACHE=off``). Its files
+are written not writable by others, whatever the umask (`write_atomic`), and before a file
+is loaded, `verified` checks that it is the user's and not writable by others; a file that
+fails is deleted with a one-line notice, and the caller rebuilds it or goes on without it
+(the VM).
 """
 
 from __future__ import annotations
@@ -18,7 +28,7 @@ import time
 from pathlib import Path
 
 from ..model.lazy_casadi import ca
-from .settings import NLP_PREFIX, cache_dir, cache_enabled, cache_limit, cflags, say
+from .settings import NLP_PREFIX, cache_dir, cache_limit, cflags, say, settings
 
 try:  # hashlib's blake2b itself, without hashlib loading OpenSSL (~3 ms of a short process)
     from _blake2 import blake2b as _blake2b
@@ -78,9 +88,9 @@ def prune(limit: int | None = None, in_use=frozenset()) -> int:
     """Remove the least recently used entries (a family's metadata, VM form and libraries)
     until the cache holds at most ``limit`` bytes (default `cache_limit`), never one named
     in ``in_use``, and compile leftovers older than an hour. Returns the entries removed."""
-    d = cache_dir()
-    if not cache_enabled() or not d.is_dir():
+    if not cache_ok():
         return 0
+    d = cache_dir()
     limit = cache_limit() if limit is None else limit
     now = time.time()
     for tmp in d.glob("tmp-ctr_*"):
@@ -122,14 +132,79 @@ def entry_paths(name: str) -> dict[str, Path]:
     return {"meta": d / f"{name}.json", "vm": d / f"{name}.casadi"}
 
 
+def _put(path: Path, data: bytes):
+    """Write ``data`` aside (not writable by others, whatever the umask), then rename."""
+    part = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    with open(os.open(part, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), "wb") as f:
+        f.write(data)
+    os.replace(part, path)
+
+
 def write_atomic(path: Path, data: bytes | str):
     """Write atomically (a reader sees the old file, nothing, or the whole new file)."""
-    part = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    if isinstance(data, str):
-        part.write_text(data)
-    else:
-        part.write_bytes(data)
-    os.replace(part, path)
+    _put(path, data.encode() if isinstance(data, str) else data)
+
+
+def _unsafe(st: os.stat_result) -> str | None:
+    """Why a file or directory with this stat is not to be trusted, or None."""
+    if st.st_uid != os.getuid():
+        return f"owned by uid {st.st_uid}, not by you (uid {os.getuid()})"
+    if st.st_mode & 0o022:
+        return f"writable by group or others (mode {st.st_mode & 0o777:o})"
+    return None
+
+
+def cache_ok() -> bool:
+    """True when the disk cache is on and may be loaded from: its directory (made ``0o700``
+    when missing) is the user's and not writable by group or others. When it is not, one
+    warning names the directory and the fix, and the process goes on without the disk
+    cache (as with ``CTR_CASADI_CACHE=off``)."""
+    d = settings().cache
+    if d is None:
+        return False
+    try:
+        try:
+            st = os.stat(d)
+        except FileNotFoundError:
+            d.mkdir(mode=0o700, parents=True, exist_ok=True)
+            st = os.stat(d)
+    except OSError as exc:
+        warn_cache(exc)
+        return False
+    why = _unsafe(st)
+    if why is not None and ("unsafe", d) not in _WARNED:
+        _WARNED.add(("unsafe", d))
+        say(f"not using the cache {d}: it is {why}, so others could put code in it; "
+            f"going on without it (fix: chmod go-w {d}, or set CTR_CASADI_CACHE to a "
+            "directory of yours, or CTR_CASADI_CACHE=off)")
+    return why is None
+
+
+def verified(path: Path) -> bool:
+    """True when the cache file ``path`` may be loaded: its directory and the file are the
+    user's and not writable by others. A file that fails is deleted with a one-line notice,
+    so that the caller builds it anew. False also when it is missing."""
+    try:
+        if _unsafe(os.stat(path.parent)) is not None:
+            return False  # (`cache_ok` warns)
+        why = _unsafe(os.stat(path))
+    except OSError:
+        return False
+    if why is None:
+        return True
+    try:
+        path.unlink()
+    except OSError:
+        pass
+    say(f"removed the cache file {path}: it is {why}; it is rebuilt (or not used)")
+    return False
+
+
+def read_verified(path: Path) -> bytes:
+    """The bytes of a cache file that passes `verified` (OSError when it does not)."""
+    if not verified(path):
+        raise OSError(f"{path}: missing or damaged")
+    return path.read_bytes()
 
 
 def warn_cache(exc):

@@ -1,7 +1,8 @@
 """Fast evaluation of one function, numpy in, numpy out, on persistent buffers: a CasADi
 ``Function`` through its ``FunctionBuffer`` (`FunctionEvaluator`, about 1 us of overhead per
 call instead of ~80 us for a plain call), or a function of a compiled library through
-ctypes, without importing casadi (`LibraryFunction`, `Library`)."""
+ctypes, without importing casadi (`LibraryFunction`, `Library`: a library of the disk cache,
+loaded only when it passes `disk_cache.verified`)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.lazy_casadi import ca
+from .disk_cache import verified
 
 
 def _copy_inputs(name: str, buffers: list, args):
@@ -131,11 +133,14 @@ class LibraryFunction:
 
 class Library(dict):
     """The functions ``names`` (key: C name) of a compiled family library, each set up for
-    ctypes on first use (~0.3 ms each; a batch uses two or three of a family's seven)."""
+    ctypes on first use (~0.3 ms each; a batch uses two or three of a family's seven).
+    OSError when ``so`` fails `disk_cache.verified` (then it is never loaded)."""
 
     def __init__(self, so: Path, names: dict):
         import ctypes
         super().__init__()
+        if not verified(so):
+            raise OSError(f"{so}: missing, or failed the disk cache's check")
         self._lib, self._names = ctypes.CDLL(str(so)), dict(names)
         if getattr(self._lib, f"{so.stem}_casadi_int_size")() != ctypes.sizeof(ctypes.c_longlong):
             raise OSError(f"{so}: casadi_int is not a C long long")

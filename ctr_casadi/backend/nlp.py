@@ -29,8 +29,9 @@ from pathlib import Path
 from ..description.errors import InputError
 from ..model.lazy_casadi import ca
 from .compile_jobs import Compilable, start_library_compile
-from .disk_cache import casadi_identity, digest, library_hash, source_fingerprint, write_atomic
-from .settings import NLP_PREFIX, cache_dir, cache_enabled, compiler, mode
+from .disk_cache import (cache_ok, casadi_identity, digest, library_hash, source_fingerprint,
+                         verified, write_atomic)
+from .settings import NLP_PREFIX, cache_dir, compiler, mode
 
 _SOLVERS: weakref.WeakSet = weakref.WeakSet()  # every NlpSolver of this process
 #: The options every problem of the package is solved with: quiet, and a failed solve is a
@@ -109,13 +110,13 @@ class NlpSolver(Compilable):
 
     def _library(self) -> Path | None:
         cc = compiler()
-        if cc is None or not cache_enabled():
+        if cc is None or not cache_ok():
             return None
         return cache_dir() / f"{library_hash(self.lib_name, cc)}.so"
 
     def _load(self) -> bool:
         so = self._library()
-        if so is None or not so.is_file():
+        if so is None or not verified(so):  # (a foreign library is removed: compiled anew)
             return False
         try:
             self._solver = ca.nlpsol(self.name, "ipopt", str(so), self._opts)
