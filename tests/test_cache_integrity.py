@@ -1,5 +1,5 @@
-"""Fault injection into the disk cache (`backend.disk_cache`): foreign files, and a cache
-directory others can write. Each run is a fresh `ctr solve` process on a
+"""Fault injection into the disk cache (`backend.disk_cache`): truncated, replaced and foreign
+files, and a cache directory others can write. Each run is a fresh `ctr solve` process on a
 copy of one warm cache; it must exit 0 with the tip of the healthy run, and what it loads
 is observed (a planted library announces that it was loaded by creating a file)."""
 
@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -64,8 +65,22 @@ def _library(cache: Path) -> Path:
     return so
 
 
-def _plant_canary(dest: Path, tmp_path: Path):
-    """Replace ``dest`` by the canary library."""
+def _sum(path: Path) -> Path:
+    """The sidecar of a cache file (`disk_cache.sum_path`)."""
+    return path.with_name(path.name + ".sum")
+
+
+def _intact(path: Path) -> bool:
+    """``path`` is there, with the size and SHA-256 its sidecar records."""
+    import hashlib
+    rec = _sum(path).read_text().split()
+    data = path.read_bytes()
+    return hashlib.sha256(data).hexdigest() == rec[0] and len(data) == int(rec[1])
+
+
+def _plant_canary(dest: Path, tmp_path: Path, *, seal: bool):
+    """Replace ``dest`` by the canary library (``seal``: with a matching sidecar, as someone
+    who can write the directory would leave it)."""
     src = tmp_path / "canary.c"
     src.write_text(CANARY_C)
     built = tmp_path / "canary.so"
@@ -73,22 +88,97 @@ def _plant_canary(dest: Path, tmp_path: Path):
     data = built.read_bytes()
     dest.write_bytes(data)
     os.chmod(dest, 0o755)
+    if seal:
+        import hashlib
+        _sum(dest).write_text(f"{hashlib.sha256(data).hexdigest()} {len(data)}\n")
     return built
 
 
-def test_the_cache_is_private(warm):
+def test_every_file_of_the_cache_has_its_digest(warm):
     cache, _ = warm
-    assert cache.stat().st_mode & 0o777 == 0o700
-    assert {p.suffix for p in cache.iterdir()} == {".json", ".casadi", ".so"}
+    files = [p for p in cache.iterdir() if p.suffix != ".sum"]
+    assert {p.suffix for p in files} == {".json", ".casadi", ".so"}
+    assert all(_intact(p) for p in files)
     assert all(not p.stat().st_mode & 0o022 for p in cache.iterdir())
+    assert cache.stat().st_mode & 0o777 == 0o700
+
+
+@needs_cc
+@pytest.mark.parametrize("rebuild", [False, True], ids=["no compiler", "compiler"])
+def test_a_truncated_library_is_removed_and_rebuilt(warm, cache, rebuild):
+    """The old code loaded it and died of SIGBUS (exit 135, nothing on stderr)."""
+    so = _library(cache)
+    size = so.stat().st_size
+    os.truncate(so, size // 3)
+    env = {"CTR_CASADI_CC": CC, "CTR_CASADI_COMPILE": "always"} if rebuild else {}
+    proc, tip = _run(cache, **env)
+    assert proc.returncode == 0, proc.stderr
+    assert np.allclose(tip, warm[1], rtol=0, atol=1e-12)
+    assert f"removed the cache file {so}" in proc.stderr and "bytes" in proc.stderr
+    if rebuild:  # compiled anew, with its digest
+        assert "compiled" in proc.stderr and _intact(so)
+    else:  # gone: the solve ran on the VM
+        assert not so.exists() and not _sum(so).exists()
+    again, tip2 = _run(cache)  # and the next run is quiet
+    assert again.returncode == 0 and "removed" not in again.stderr
+    assert np.allclose(tip2, tip, rtol=0, atol=1e-12)
+
+
+def test_a_library_changed_in_place_is_not_loaded(warm, cache):
+    """Same size, its mtime put back, after a run that hashed it and recorded its stat: the
+    ctime tells (the kernel sets it on every write)."""
+    so = _library(cache)
+    proc, _ = _run(cache)  # the first load hashes it and records its stamp
+    assert proc.returncode == 0 and len(_sum(so).read_text().split()) == 6
+    st = so.stat()
+    time.sleep(0.05)  # past the clock tick of the last ctime
+    data = bytearray(so.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    with open(so, "r+b") as f:
+        f.write(data)
+    os.utime(so, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert so.stat().st_size == st.st_size and so.stat().st_mtime_ns == st.st_mtime_ns
+    proc, tip = _run(cache)
+    assert proc.returncode == 0, proc.stderr
+    assert np.allclose(tip, warm[1], rtol=0, atol=1e-12)
+    assert f"removed the cache file {so}" in proc.stderr and "digest" in proc.stderr
+    assert not so.exists()
+
+
+def test_a_truncated_serialized_family_is_rebuilt(warm, cache):
+    (vm,) = cache.glob("ctr_*.casadi")
+    os.truncate(vm, vm.stat().st_size // 2)
+    proc, tip = _run(cache, CTR_CASADI_COMPILE="never")  # the VM form is what it loads
+    assert proc.returncode == 0, proc.stderr
+    assert np.allclose(tip, warm[1], rtol=0, atol=1e-12)
+    assert f"removed the cache file {vm}" in proc.stderr
+    assert _intact(vm)  # written anew from a graph
+
+
+@needs_cc
+def test_a_replaced_serialized_family_is_not_unpacked(warm, cache, tmp_path):
+    """A ``.casadi`` file holding an external function loads its library when unpacked
+    (the old code ran the canary); one that is not as written is never unpacked."""
+    import casadi as ca
+    (vm,) = cache.glob("ctr_*.casadi")
+    built = _plant_canary(tmp_path / "planted.so", tmp_path, seal=False)
+    ser = ca.StringSerializer()
+    ser.pack(ca.external("f", str(built)))
+    vm.write_text(ser.encode())
+    canary = tmp_path / "loaded"
+    proc, tip = _run(cache, canary=canary, CTR_CASADI_COMPILE="never")
+    assert proc.returncode == 0, proc.stderr
+    assert np.allclose(tip, warm[1], rtol=0, atol=1e-12)
+    assert not canary.exists()
+    assert f"removed the cache file {vm}" in proc.stderr and _intact(vm)
 
 
 @needs_cc
 def test_a_cache_others_can_write_is_not_used(warm, cache, tmp_path):
-    """A group-writable cache: whatever is in it is not loaded, a warning names the
-    directory and the fix, and nothing is written there."""
+    """A group-writable cache: whatever is in it (here a library with a valid digest) is
+    not loaded, a warning names the directory and the fix, and nothing is written there."""
     so = _library(cache)
-    _plant_canary(so, tmp_path)
+    _plant_canary(so, tmp_path, seal=True)
     os.chmod(cache, 0o775)
     before = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
     canary = tmp_path / "loaded"
@@ -102,14 +192,14 @@ def test_a_cache_others_can_write_is_not_used(warm, cache, tmp_path):
     os.chmod(cache, 0o700)  # fixed as the warning says: the cache is used again
     proc, _ = _run(cache, canary=canary)
     assert proc.returncode == 0 and "not using the cache" not in proc.stderr
-    assert canary.exists()  # (the check above was the directory's)
+    assert canary.exists()  # (its digest is valid: the check above was the directory's)
 
 
 @needs_cc
 @pytest.mark.parametrize("how", ["group-writable", "another owner"])
 def test_a_foreign_file_in_the_cache_is_not_loaded(warm, cache, tmp_path, how):
     so = _library(cache)
-    _plant_canary(so, tmp_path)
+    _plant_canary(so, tmp_path, seal=True)
     if how == "group-writable":
         os.chmod(so, 0o775)
     else:

@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import shlex
 import shutil
+import sys
 import threading
 import time
 from pathlib import Path
 
-from .disk_cache import cache_ok, warn_cache
+from .disk_cache import INSTALL, cache_ok, warn_cache
 from .settings import NLP_PREFIX, cache_dir, cflags, compile_after, compiler, mode, say
 
 #: One entry per compilation finished in this process (dicts: what, seconds, path, ...).
@@ -113,12 +114,11 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
     so, tmp_so = d / f"{lib}.so", tmp / f"{lib}.so"
     flags = cflags(lib.startswith(NLP_PREFIX), c_file.stat().st_size)
     argv = [cc, *flags, "-shared", "-fPIC", "-o", str(tmp_so), str(c_file), "-lm"]
-    # On success the library is moved into place (not writable by others: `disk_cache`
-    # loads nothing that is) and the temporary directory removed (also when this process
+    # On success the library's digest is recorded and the library moved into place
+    # (`disk_cache.INSTALL`), and the temporary directory removed (also when this process
     # has exited by then); on failure it keeps the C file and cc.log.
-    then = (f"chmod go-w {shlex.quote(str(tmp_so))} && "
-            f"mv -f {shlex.quote(str(tmp_so))} {shlex.quote(str(so))} && "
-            f"rm -rf {shlex.quote(str(tmp))}")
+    then = (shlex.join([sys.executable or "python3", "-I", "-c", INSTALL, str(tmp_so), str(so)])
+            + f" && rm -rf {shlex.quote(str(tmp))}")
     info = {"what": what, "codegen_seconds": codegen, "cc": cc, "cflags": flags}
     return CompileJob(run_compiler(argv, wait=wait, then=then, log=tmp / "cc.log"), so, names or {},
                 t0, info, tmp)

@@ -30,8 +30,8 @@ functions (used where a family has no looped form, e.g. the snap map's tip twist
 on first use. A new family is made from a graph of its event order with one interval per
 segment (~0.1 s).
 Files appear atomically (written aside, then renamed), so concurrent processes are safe.
-Nothing is loaded from a directory others can write, nor a file that is not the user's
-or that others can write (`disk_cache.verified`); such a file is deleted and rebuilt.
+Nothing is loaded from a directory others can write, nor a file that is not as it was
+written (its digest: `disk_cache.verified`); such a file is deleted and rebuilt.
 The cache keeps at most ``CTR_CASADI_CACHE_MB`` (default 1000) MB: `prune_cache` removes the
 least recently used families when a new one is written.
 
@@ -75,7 +75,7 @@ from ..model.mechanics import make_model
 from . import newton_kernels as kernels
 from .compile_jobs import LOCK, Compilable, start_library_compile, wait_for_jobs
 from .disk_cache import (cache_ok, casadi_identity, digest, entry_paths, library_hash, prune,
-                         read_verified, source_fingerprint, warn_cache, write_atomic)
+                         read_verified, source_fingerprint, verified, warn_cache, write_atomic)
 from .evaluators import FunctionEvaluator, Library
 from .function_cache import FunctionCache, clear_all, memoised
 from .settings import NLP_PREFIX, cache_dir, compiler, mode, say
@@ -581,7 +581,10 @@ def _load_family(fam: tuple) -> Family | None:
     name = family_hash(fam)
     paths = entry_paths(name)
     try:
-        meta = json.loads(read_verified(paths["meta"]))
+        data = paths["meta"].read_bytes()
+        if not verified(paths["meta"], data):
+            return None
+        meta = json.loads(data)
         if meta.get("family") != repr(fam):
             return None
         os.utime(paths["meta"])  # last use, for prune_cache

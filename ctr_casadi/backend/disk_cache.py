@@ -10,11 +10,26 @@ aside, then renamed), so concurrent processes are safe.
 file (a serialized external function loads its library when unpacked). The cache is used
 only when its directory (created ``0o700``) belongs to the user and is not writable by
 group or others (`cache_ok`; otherwise one warning names the directory and the fix, and
-the process goes on without the disk cache, as with ``CTR_CASADI_CACHE=off``). Its files
-are written not writable by others, whatever the umask (`write_atomic`), and before a file
-is loaded, `verified` checks that it is the user's and not writable by others; a file that
-fails is deleted with a one-line notice, and the caller rebuilds it or goes on without it
-(the VM).
+the process goes on without the disk cache, as with ``CTR_CASADI_CACHE=off``). Every file
+the cache writes gets a sidecar ``<file>.sum`` (written first, atomically): the SHA-256 of
+its bytes and its size (`write_atomic`; a compiled library's by `INSTALL`, the last step
+of its compilation). Before a file is loaded, `verified` checks that it is the user's, not
+writable by others, of the recorded size and with the recorded digest; a file that fails
+(truncated, replaced, corrupted, or without a sidecar) is deleted with a one-line notice,
+and the caller rebuilds it or goes on without it (the VM).
+
+Hashing costs: SHA-256 without OpenSSL (Python's own ``_sha256``) hashes 60-150 MB/s on
+this project's 2-core machine, and importing hashlib's OpenSSL instead takes 15-20 ms; a
+warm one-shot ``ctr solve`` loads about 0.8 MB of libraries (a serialized family is 3-5 MB),
+so hashing each on every load would add 5-15 ms to a ~250 ms process. Hence a file loaded
+from its path (a library, a ``.casadi`` file) is hashed in full the first time it is loaded
+after it was written, and its sidecar then also records its stat stamp (device, inode,
+mtime and ctime in ns); later loads compare its size and stamp (a ``stat``, microseconds)
+and hash it again only when they differ. A truncation, a replacement or any write to the
+file changes its size, inode or ctime (the kernel sets the ctime on every change, to its
+clock tick of a few ms, and no call sets it back), and another user cannot write it at
+all (the ownership checks). The metadata, small, read whole and touched on every use, is
+hashed on every load (microseconds).
 """
 
 from __future__ import annotations
@@ -34,6 +49,13 @@ try:  # hashlib's blake2b itself, without hashlib loading OpenSSL (~3 ms of a sh
     from _blake2 import blake2b as _blake2b
 except ImportError:  # pragma: no cover - other Python builds
     from hashlib import blake2b as _blake2b
+try:  # the same for sha256 (the files' digests)
+    from _sha256 import sha256 as _sha256
+except ImportError:  # pragma: no cover - Python 3.12+, other builds
+    try:
+        from _sha2 import sha256 as _sha256
+    except ImportError:
+        from hashlib import sha256 as _sha256
 
 #: The modules whose source a family's numbers depend on (paths in the package): a change
 #: to any of them names new families.
@@ -132,6 +154,24 @@ def entry_paths(name: str) -> dict[str, Path]:
     return {"meta": d / f"{name}.json", "vm": d / f"{name}.casadi"}
 
 
+#: The last step of a compilation, run by its shell after the compiler (also when the
+#: process that started it has exited) as ``python -I -c INSTALL BUILT DEST``: the digest of
+#: the built library goes beside DEST (the sidecar of `write_atomic`), then the library,
+#: not writable by others, to DEST. It imports nothing of the package.
+INSTALL = """
+import os, sys
+from hashlib import sha256
+built, dest = sys.argv[1:]
+data = open(built, "rb").read()
+part = f"{dest}.sum.{os.getpid()}.tmp"
+with open(os.open(part, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), "w") as f:
+    f.write(f"{sha256(data).hexdigest()} {len(data)}\\n")
+os.replace(part, dest + ".sum")
+os.chmod(built, os.stat(built).st_mode & ~0o022)
+os.replace(built, dest)
+"""
+
+
 def _put(path: Path, data: bytes):
     """Write ``data`` aside (not writable by others, whatever the umask), then rename."""
     part = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
@@ -140,9 +180,17 @@ def _put(path: Path, data: bytes):
     os.replace(part, path)
 
 
+def sum_path(path: Path) -> Path:
+    """The sidecar of a cache file: its digest and size (`write_atomic`, `verified`)."""
+    return path.with_name(path.name + ".sum")
+
+
 def write_atomic(path: Path, data: bytes | str):
-    """Write atomically (a reader sees the old file, nothing, or the whole new file)."""
-    _put(path, data.encode() if isinstance(data, str) else data)
+    """Write atomically (a reader sees the old file, nothing, or the whole new file), after
+    its sidecar (`sum_path`: the SHA-256 and size of ``data``, as `INSTALL` writes it)."""
+    data = data.encode() if isinstance(data, str) else data
+    _put(sum_path(path), f"{_sha256(data).hexdigest()} {len(data)}\n".encode())
+    _put(path, data)
 
 
 def _unsafe(st: os.stat_result) -> str | None:
@@ -180,23 +228,58 @@ def cache_ok() -> bool:
     return why is None
 
 
-def verified(path: Path) -> bool:
+def _stamp(st: os.stat_result) -> list[str]:
+    return [str(st.st_dev), str(st.st_ino), str(st.st_mtime_ns), str(st.st_ctime_ns)]
+
+
+def verified(path: Path, data: bytes | None = None) -> bool:
     """True when the cache file ``path`` may be loaded: its directory and the file are the
-    user's and not writable by others. A file that fails is deleted with a one-line notice,
-    so that the caller builds it anew. False also when it is missing."""
+    user's and not writable by others, and it has the size and SHA-256 its sidecar
+    recorded when it was written (``data``: its bytes, already read, hashed every time;
+    without it the file is hashed once after each write, then its stat stamp stands for
+    the digest: module docstring). A file that fails is deleted (with its sidecar) with a
+    one-line notice, so that the caller builds it anew. False also when it is missing."""
     try:
         if _unsafe(os.stat(path.parent)) is not None:
             return False  # (`cache_ok` warns)
-        why = _unsafe(os.stat(path))
+        st = os.stat(path)
     except OSError:
         return False
+    side = sum_path(path)
+    why = _unsafe(st)
+    why = why and f"is {why}"
     if why is None:
-        return True
-    try:
-        path.unlink()
-    except OSError:
-        pass
-    say(f"removed the cache file {path}: it is {why}; it is rebuilt (or not used)")
+        try:
+            rec = side.read_text().split()
+            size = int(rec[1])
+        except (OSError, ValueError, IndexError):
+            rec, size = [], None
+        got = st.st_size if data is None else len(data)
+        if size is None:
+            why = "has no recorded digest"
+        elif got != size:
+            why = f"has {got} bytes, {size} when it was written"
+        elif data is None and rec[2:] == _stamp(st):
+            return True  # hashed since it was written, and untouched since
+        else:
+            try:
+                ok = _sha256(path.read_bytes() if data is None else data).hexdigest() == rec[0]
+            except OSError:
+                return False
+            if ok:
+                if data is None:  # from now on its stamp stands for the digest
+                    try:
+                        _put(side, " ".join([*rec[:2], *_stamp(st)]).encode() + b"\n")
+                    except OSError:
+                        pass
+                return True
+            why = "differs from the digest recorded when it was written"
+    for p in (path, side):
+        try:
+            p.unlink()
+        except OSError:
+            pass
+    say(f"removed the cache file {path}: it {why}; it is rebuilt (or not used)")
     return False
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 import weakref
 from dataclasses import dataclass, fields
@@ -116,15 +117,19 @@ class NlpSolver(Compilable):
 
     def _load(self) -> bool:
         so = self._library()
-        if so is None or not verified(so):  # (a foreign library is removed: compiled anew)
+        if so is None or not verified(so):  # (a damaged library is removed: compiled anew)
             return False
         try:
             self._solver = ca.nlpsol(self.name, "ipopt", str(so), self._opts)
         except RuntimeError:  # a damaged library: compile a new one
             return False
         self.backend = "compiled"
+        used = so.with_name(f"{self.lib_name}.json")
         try:  # last use, for disk_cache.prune
-            write_atomic(so.with_name(f"{self.lib_name}.json"), json.dumps({"what": self._what}))
+            if used.is_file():
+                os.utime(used)
+            else:
+                write_atomic(used, json.dumps({"what": self._what}))
         except OSError:
             pass
         return True
