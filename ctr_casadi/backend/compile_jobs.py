@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import shlex
 import shutil
+import sys
 import threading
 import time
 from pathlib import Path
 
-from .disk_cache import warn_cache
-from .settings import (NLP_PREFIX, cache_dir, cache_enabled, cflags, compile_after, compiler, mode,
-                       say)
+from .disk_cache import INSTALL, cache_ok, warn_cache
+from .settings import NLP_PREFIX, cache_dir, cflags, compile_after, compiler, mode, say
 
 #: One entry per compilation finished in this process (dicts: what, seconds, path, ...).
 BUILD_LOG: list[dict] = []
@@ -24,12 +24,14 @@ LOCK = threading.RLock()
 def run_compiler(argv: list[str], *, wait: bool, then: str = "",
                   log: Path | None = None):
     """Run the C compiler (its output to ``log``), then the shell command ``then`` if it
-    succeeded. Every compiler invocation goes through here (the tests spy on it)."""
+    succeeded, in the directory of ``log`` (the compilation's own, in the cache; not the
+    user's). Every compiler invocation goes through here (the tests spy on it)."""
     import subprocess  # imported here: a run that compiles nothing does not pay for it
     cmd = shlex.join(argv) + (f" >{shlex.quote(str(log))} 2>&1" if log else "") + \
         (f" && {then}" if then else "")
-    proc = subprocess.Popen(["sh", "-c", cmd], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+    proc = subprocess.Popen(["sh", "-c", cmd], cwd=log.parent if log else None,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            stdin=subprocess.DEVNULL)
     if wait:
         proc.wait()
     return proc
@@ -97,11 +99,10 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
     cache, or when another process is compiling ``lib``."""
     cc = compiler()
     d = cache_dir()
-    if cc is None or not cache_enabled() or compiling_elsewhere(d, lib):
+    if cc is None or not cache_ok() or compiling_elsewhere(d, lib):
         return None
     import tempfile
     try:
-        d.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f"tmp-{lib}-", dir=d))
     except OSError as exc:
         warn_cache(exc)
@@ -113,10 +114,11 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
     so, tmp_so = d / f"{lib}.so", tmp / f"{lib}.so"
     flags = cflags(lib.startswith(NLP_PREFIX), c_file.stat().st_size)
     argv = [cc, *flags, "-shared", "-fPIC", "-o", str(tmp_so), str(c_file), "-lm"]
-    # On success the library is moved into place and the temporary directory removed (also
-    # when this process has exited by then); on failure it keeps the C file and cc.log.
-    then = (f"mv -f {shlex.quote(str(tmp_so))} {shlex.quote(str(so))} && "
-            f"rm -rf {shlex.quote(str(tmp))}")
+    # On success the library's digest is recorded and the library moved into place
+    # (`disk_cache.INSTALL`), and the temporary directory removed (also when this process
+    # has exited by then); on failure it keeps the C file and cc.log.
+    then = (shlex.join([sys.executable or "python3", "-I", "-c", INSTALL, str(tmp_so), str(so)])
+            + f" && rm -rf {shlex.quote(str(tmp))}")
     info = {"what": what, "codegen_seconds": codegen, "cc": cc, "cflags": flags}
     return CompileJob(run_compiler(argv, wait=wait, then=then, log=tmp / "cc.log"), so, names or {},
                 t0, info, tmp)
