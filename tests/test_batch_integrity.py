@@ -280,7 +280,8 @@ def test_output_columns_of_the_input_are_replaced(tmp_path, capsys):
     code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", out], capsys)
     assert code == 1, err
     rows = read_out(out)
-    assert list(rows[0]) == header + ["iterations"]  # the input's order, then what it lacks
+    assert list(rows[0]) == header + ["tx", "ty", "tz", "stable", "margin", "iterations"]
+    # (the input's order, then what it lacks)
     assert [r["note"] for r in rows] == ["a", "b"]
     good, bad = rows
     assert good["converged"] == "True" and abs(float(good["z"]) - 3) > 1 and good["y"] != "2"

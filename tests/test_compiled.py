@@ -203,11 +203,13 @@ def test_cli_batch_uses_the_cache(tmp_path, cache, monkeypatch):
 
 
 def test_warm_batch_does_not_import_casadi(tmp_path, cache):
-    """With the family compiled, a batch loads the library with ctypes: casadi (~15 ms of
-    start-up) is never imported, and the tips are those of this process's solves."""
+    """With the family and its analyses compiled, a batch loads the libraries with ctypes:
+    casadi (~15 ms of start-up) is never imported, and the tips are those of this process's
+    solves."""
     loads = Loads(tip_force=(0.2, -0.1, 0.05))
     g, _, _ = _graph(loads=loads, method=Shooting())
     assert compiled.compile_graph(g)
+    assert g.numeric.family.analysis().compile(wait=True)  # the rows' stability columns
     q = [([0.3 + 0.01 * k, 2.0 - 0.01 * k], [-0.08, -0.05]) for k in range(5)]
     rows = tmp_path / "in.csv"
     rows.write_text("alpha_1,alpha_2,beta_1,beta_2\n" + "".join(

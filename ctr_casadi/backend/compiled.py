@@ -150,9 +150,8 @@ class Family(Compilable):
         with LOCK:
             if self._analysis is None:
                 names = {k: self.meta["functions"][k] for k in ANALYSIS}
-                name, cc = f"{self.name}{ANALYSIS_SUFFIX}", compiler()
-                so = None if cc is None or not cache_ok() or mode() == "never" else \
-                    cache_dir() / f"{library_hash(name, cc)}.so"
+                name = f"{self.name}{ANALYSIS_SUFFIX}"
+                so = None if not cache_ok() or mode() == "never" else _library_path(name)
                 if so is not None and so.is_file():
                     try:
                         self._analysis = Family(self.family, name, Library(so, names),
@@ -576,6 +575,18 @@ def _new_family(fam: tuple, graph: Graph) -> Family:
     return family
 
 
+def _library_path(name: str) -> Path | None:
+    """Where the compiled library of ``name`` (a family or its analysis part) is: this
+    compiler's; with no compiler now, the newest any compiler made (it still works)."""
+    cc = compiler()
+    if cc is not None:
+        return cache_dir() / f"{library_hash(name, cc)}.so"
+    found = sorted((p for p in cache_dir().glob(f"{name}_*.so")
+                    if not p.name.startswith(f"{name}{ANALYSIS_SUFFIX}")),
+                   key=lambda p: p.stat().st_mtime)
+    return found[-1] if found else None
+
+
 def _load_family(fam: tuple) -> Family | None:
     """The family from the disk cache: its compiled library when there is one for this
     compiler, else its serialized VM functions; None when neither is there."""
@@ -593,16 +604,7 @@ def _load_family(fam: tuple) -> Family | None:
         os.utime(paths["meta"])  # last use, for prune_cache
     except (OSError, ValueError):
         return None
-    so = None
-    if mode() != "never":
-        cc = compiler()
-        if cc is not None:
-            so = cache_dir() / f"{library_hash(name, cc)}.so"
-        else:  # no compiler now: a library compiled earlier (by any compiler) still works
-            found = sorted((p for p in cache_dir().glob(f"{name}_*.so")
-                            if not p.name.startswith(f"{name}{ANALYSIS_SUFFIX}")),
-                           key=lambda p: p.stat().st_mtime)
-            so = found[-1] if found else None
+    so = None if mode() == "never" else _library_path(name)
     if so is not None and so.is_file():
         try:
             core = {k: v for k, v in meta["functions"].items() if k not in ANALYSIS}

@@ -129,16 +129,17 @@ def run_design(args) -> int:
         for t in res.tubes():
             strain = f", strain {100 * t['strain']:.2f} %" if "strain" in t else ""
             print(f"  {t['name']}: curvature {t['curvature']:.6g} 1/m, curved length "
-                  f"{t['curved_length']:.6g} m{strain}")
+                  f"{1e3 * t['curved_length']:.4f} mm{strain}")
         for k, c in enumerate(res.configurations, start=1):
             st = c.stability
-            print(f"  target {k}: error {c.error:.2e} m, {'stable' if st.stable else 'UNSTABLE'} "
-                  f"(margin {st.margin:.3g}), alpha " + " ".join(f"{v:.4f}" for v in c.alpha)
-                  + ", beta " + " ".join(f"{v:.4f}" for v in c.beta))
+            print(f"  target {k}: error {1e3 * c.error:.2e} mm, "
+                  f"{'stable' if st.stable else 'UNSTABLE'} (margin {st.margin:.3g}), alpha "
+                  + " ".join(f"{np.degrees(v):.3f}" for v in c.alpha) + " deg, beta "
+                  + " ".join(f"{1e3 * v:.3f}" for v in c.beta) + " mm")
         for chk in res.snap_checks:
             print(f"  tube {chk['tube']} counter-rotated at beta "
-                  + " ".join(f"{v:.4f}" for v in chk["beta"])
-                  + f": stable, margin {chk['stability']['margin']:.3g}")
+                  + " ".join(f"{1e3 * v:.3f}" for v in chk["beta"])
+                  + f" mm: stable, margin {chk['stability']['margin']:.3g}")
         if args.out:
             print(f"wrote {args.out}")
     if not res.converged:

@@ -100,7 +100,7 @@ import numpy as np
 from ..analysis.stability import Stability, stability
 from ..backend.function_cache import FunctionCache
 from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
-from ..description.errors import InputError
+from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
 from ..discretisation.strategies import Shooting
@@ -487,20 +487,14 @@ def _unpack(x, configs, n, variables):
 
 
 def _start(robot, target, loads, model, method, q_prev, beta_min, beta_max):
-    """A start for one target: inverse kinematics on the initial robot (closest point if
-    out of reach), preferring a stable answer."""
-    best = None
-    for seed in (0, 1, 2):
-        res = inverse_kinematics(robot, target, loads=loads, q0=q_prev, model=model,
-                                 method=method, beta_min=beta_min, beta_max=beta_max,
-                                 starts=2, seed=seed)
-        st = res.stability
-        score = (not res.converged, not st.stable, res.error)
-        if best is None or score < best[0]:
-            best = (score, res)
-        if st.stable or not res.converged:  # out of reach: the design NLP takes it from here
-            break
-    return None if best is None else best[1]
+    """A start for one target: inverse kinematics on the initial robot (a stable equilibrium
+    the robot reaches; the closest point if out of reach, which the design NLP takes on), or
+    None where it finds no equilibrium at all."""
+    try:
+        return inverse_kinematics(robot, target, loads=loads, q0=q_prev, model=model,
+                                  method=method, beta_min=beta_min, beta_max=beta_max, starts=2)
+    except ConvergenceError:
+        return None
 
 
 def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = None,

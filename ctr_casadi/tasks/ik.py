@@ -9,7 +9,9 @@ lengths ``L``, the innermost tube's length). Joint limits always hold: ``beta_i 
 ``beta_i > -L_i`` (no tube entirely behind the base), telescoping distal ends, optional
 user bounds; the NLP also keeps the event order of its graph. When a start fails, other
 starts are tried: the actuations among random samples (seeded, reproducible) whose tips are
-nearest the target. A target out of reach ends with
+nearest the target. Then the closest point is searched (from q0 and the nearest sample),
+restarted across the border of its event order where it stops there: the target may lie
+in another order, which one NLP cannot reach. A target out of reach ends with
 ``converged=False`` and the closest reachable point.
 
 An answer counts only where the robot goes: its angles are wrapped to the 2 pi equivalents
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 
@@ -35,14 +38,14 @@ from ..description.robot import SECTION_PARAMS, Robot
 from ..model.graph import Graph
 from ..model.lazy_casadi import ca
 from ..analysis.path import solve_stable
-from ..analysis.stability import Stability
+from ..analysis.stability import Stability, stability
 from ..solvers.independent import solve_tips
 from ..solvers.result import Solution
 from ..solvers.solve import graph_for, solve
 
 #: Tip error (m) below which an IK answer counts as reaching its target.
 IK_TOLERANCE = 1e-6
-#: How often one start's answer is restarted across its event order's border.
+#: How often one closest-point answer is restarted across its event order's border.
 BORDER_CROSSINGS = 2
 _NLPS = FunctionCache()
 
@@ -230,22 +233,28 @@ def _across_border(graph, robot, alpha, beta, loads, lo, hi, step: float = 2e-3)
 
 
 def _evaluate(robot, q, target, direction, loads, model, method):
-    """``(path, tip error, tangent error)`` of the equilibrium the robot reaches at q (the
-    path from the aligned, unloaded robot), or None where it reaches none (stable)."""
+    """``(solution, stability, tip error, tangent error, reached by the robot)`` at q: the
+    equilibrium the robot reaches there (the path from the aligned, unloaded robot), or,
+    where that path reaches no stable one, the equilibrium a cold solve finds (flagged
+    False); None where there is none."""
     try:
         alpha, beta = check_actuation(robot, *q)
     except InputError:
         return None
     path = solve_stable(robot, alpha, beta, loads, model=model, method=method)
-    sol = path.solution
+    sol, stab, robot_goes = path.solution, path.stability, True
     if not (path.complete and path.stability.stable):
-        return None
+        sol = solve(robot, alpha, beta, loads, model=model, method=method,
+                    raise_on_failure=False)
+        if not sol.converged:
+            return None
+        stab, robot_goes = stability(sol), False
     err = float(np.linalg.norm(sol.tip_position - target))
     derr = None
     if direction is not None:
         t = sol.tip_tangent
         derr = float(np.degrees(np.arctan2(np.linalg.norm(np.cross(t, direction)), t @ direction)))
-    return path, err, derr
+    return sol, stab, err, derr, robot_goes
 
 
 def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | None = None,
@@ -274,20 +283,31 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     else:
         q_ref = check_actuation(robot, *q0)
     target_b, direction_b = _to_base(robot, target, direction)
-    candidates = [q_ref] + _nearest_samples(robot, target, loads, model, method, lo, hi,
-                                            np.random.default_rng(seed), max(starts - 1, 0))
+    samples = []
+
+    def candidates(count):
+        """q_ref, then the nearest random samples (drawn only when needed)."""
+        yield q_ref
+        if count > 1 and not samples:
+            samples.extend(_nearest_samples(robot, target, loads, model, method, lo, hi,
+                                            np.random.default_rng(seed), starts - 1))
+        yield from samples[:count - 1]
+
     first = [] if warm is None else [check_actuation(robot, *warm)]
+    # |p(L)| <= L, the longest distal end: farther targets go to the closest-point search.
+    beyond = np.linalg.norm(target_b) > np.max(hi + robot.lengths)
 
     def answers(q, reach):
-        """The NLP's answers from q, then from across its event order's border where the
-        answer stops on it (one NLP keeps its order; the target may lie in another)."""
-        for _ in range(1 + BORDER_CROSSINGS):
+        """The NLP's answer from q; for the closest point (``reach``), then from across its
+        event order's border where the answer stops on it (one NLP keeps its order)."""
+        for _ in range(1 + (BORDER_CROSSINGS if reach else 0)):
             try:
                 alpha, beta, graph = _solve_from(robot, q, target_b, direction_b, loads, model,
                                                  method, lo, hi, q_ref, reach, ipopt)
             except (InputError, ConvergenceError):
                 return
             alpha = q_ref[0] + np.remainder(alpha - q_ref[0] + np.pi, 2 * np.pi) - np.pi
+            beta = np.clip(beta, lo, hi)  # IPOPT keeps bounds to its tolerance only
             yield alpha, beta
             across = _across_border(graph, robot, alpha, beta, loads, lo, hi)
             if across is None:
@@ -297,15 +317,15 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     best = None
     tried = 0
     unreached = 0  # NLP answers the robot does not reach (unstable or another branch)
-    for reach in (False, True):
-        for q in (first + candidates if not reach else candidates[:2]):
+    for reach in (False, True) if not beyond else (True,):
+        for q in (chain(first, candidates(starts)) if not reach else candidates(2)):
             for alpha, beta in answers(q, reach):
                 tried += 1
                 got = _evaluate(robot, (alpha, beta), target, direction, loads, model, method)
                 if got is None:
-                    unreached += 1
                     continue
-                score = got[1] + (0 if got[2] is None else 1e-3 * got[2])
+                unreached += not got[4]
+                score = (not got[4], got[2] + (0 if got[3] is None else 1e-3 * got[3]))
                 if best is None or score < best[1]:
                     best = ((alpha, beta), score, got)
                 if _reached(got, tolerance, direction_tolerance_deg):
@@ -315,20 +335,19 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         if best is not None and _reached(best[2], tolerance, direction_tolerance_deg):
             break
     if best is None:
-        why = (f"; {unreached} answer(s) of the NLP are equilibria the robot does not reach "
-               "(unstable, or another branch than the path from the aligned robot finds)"
-               if unreached else "")
-        raise ConvergenceError("inverse kinematics found no valid actuation from any start"
-                               f"{why}; try --q0 near a known configuration or wider beta "
-                               "bounds")
-    (alpha, beta), _, (path, err, derr) = best
-    sol = path.solution
-    ok = _reached(best[2], tolerance, direction_tolerance_deg)
+        raise ConvergenceError("inverse kinematics found no valid actuation from any start; "
+                               "try --q0 near a known configuration or wider beta bounds")
+    (alpha, beta), _, (sol, stab, err, derr, robot_goes) = best
+    ok = robot_goes and _reached(best[2], tolerance, direction_tolerance_deg)
     message = "" if ok else (f"target not reached: closest tip is {err:.3g} m away"
                              + ("" if derr is None else f", tangent off by {derr:.3g} deg")
                              + "; the target may be out of reach under these loads and limits")
+    if not robot_goes:
+        message += (f"; {unreached} answer(s) of the NLP, this one too, are equilibria the robot "
+                    "does not reach (UNSTABLE, or another branch than the path from the "
+                    "aligned, unloaded robot finds): try another --q0")
     result = IKResult(ok, np.asarray(alpha), np.asarray(beta), target, sol.tip_position, err,
-                      derr, sol, path.stability, tried, time.perf_counter() - t0, message)
+                      derr, sol, stab, tried, time.perf_counter() - t0, message)
     if not ok and raise_on_failure:
         raise ConvergenceError(message, result)
     return result
@@ -350,7 +369,8 @@ def _nearest_samples(robot, target, loads, model, method, lo, hi, rng, count: in
 
 
 def _reached(got, tolerance, direction_tolerance_deg):
-    return got[1] <= tolerance and (got[2] is None or got[2] <= direction_tolerance_deg)
+    return got[4] and got[2] <= tolerance and (got[3] is None or
+                                               got[3] <= direction_tolerance_deg)
 
 
 def feasible_beta(robot: Robot, lo, hi, fraction) -> np.ndarray:
