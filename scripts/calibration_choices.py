@@ -35,7 +35,7 @@ from ctr_casadi.calibration.calibrate import calibrate
 from ctr_casadi.calibration.datasets import load_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data" / "ha_dupont" / "measured_train.txt"
+DATA = REPO / "data" / "ha_dupont" / "measured_train.txt"
 MECHANICS = "base,curvature,stiffness,poisson,offsets,backlash"
 VARIANTS = {  # tag: (label, groups, loss[, tangent weight m/rad])
     "mechanics+backlash": ("mechanics + rotational backlash",

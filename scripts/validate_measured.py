@@ -1,6 +1,6 @@
 """Validate the model on the measured Ha & Dupont robot: writes results/validation/.
 
-    python scripts/validate_measured.py [--data ../shared/data/ha_dupont/measured_train.txt]
+    python scripts/validate_measured.py [--data data/ha_dupont/measured_train.txt]
 
 Three robots on the same contiguous time split (first 70 % of the rows train, last 30 %
 held out; the held-out rows are solved after the training rows, continuing the physical
@@ -39,7 +39,7 @@ from ctr_casadi.io.validation_figures import (plot_error_distributions, plot_tip
                                          plot_validation)
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data" / "ha_dupont" / "measured_train.txt"
+DATA = REPO / "data" / "ha_dupont" / "measured_train.txt"
 
 
 def evaluate(robot, train, test, **extra):
@@ -311,7 +311,7 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "",
         "Written by `python scripts/validate_measured.py` (public API only). Data: "
         f"`{Path(data.source).name}`, {len(data)} configurations in time order "
-        "(`shared/data/ha_dupont/README.md`).",
+        "(`data/ha_dupont/README.md`).",
         "",
         "**Split**: contiguous in time, as the data's own held-out part is (the file's last "
         f"rows): data rows {train.rows[0]}-{train.rows[-1]} train ({len(train)}), rows "

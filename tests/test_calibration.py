@@ -36,7 +36,7 @@ from ctr_casadi.description.robot_file import (MeasurementModel, parse_measureme
 from conftest import CTR
 
 REPO = Path(__file__).resolve().parents[1]
-MEASURED = REPO.parent / "shared" / "data" / "ha_dupont" / "measured_train.txt"
+MEASURED = REPO / "data" / "ha_dupont" / "measured_train.txt"
 FAST = Shooting(max_step=8e-3)  # coarse but consistent: data and fit use the same method
 
 
@@ -527,7 +527,7 @@ def test_validate_api_on_synthetic_csv():
 @pytest.mark.skipif(not MEASURED.is_file(),
                     reason=f"the measured Ha & Dupont data is not at {MEASURED}")
 def test_cli_validate_calibrated_robot_on_measured_data():
-    relative = Path("..") / "shared" / "data" / "ha_dupont" / "measured_train.txt"  # from REPO
+    relative = Path("data") / "ha_dupont" / "measured_train.txt"  # from REPO
     out = subprocess.run(
         [*CTR, "validate", "ha_dupont_calibrated", "--data",
          str(relative), "--format", "ha-dupont", "--json", "--every", "20"],

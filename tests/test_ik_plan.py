@@ -6,6 +6,7 @@ import pytest
 
 from ctr_casadi import Loads, load_robot
 from ctr_casadi import solve
+from ctr_casadi.analysis.path import solve_stable
 from ctr_casadi.cli.main import main
 from ctr_casadi.tasks.ik import inverse_kinematics
 from ctr_casadi.tasks.plan import plan
@@ -27,7 +28,8 @@ def test_ik_of_fk_of_random_q_converges_and_round_trips(seed):
     rng = np.random.default_rng(seed)
     alpha = rng.uniform(-np.pi, np.pi, 3)
     beta = np.array([-0.04, -0.1, -0.13]) + rng.uniform(-0.01, 0.01, 3)
-    target = solve(ROBOT, alpha, beta, LOADS).tip_position
+    # the equilibrium the robot reaches at q (for seed 2 a cold solve finds an unstable one)
+    target = solve_stable(ROBOT, alpha, beta, LOADS).solution.tip_position
     res = inverse_kinematics(ROBOT, target, loads=LOADS, q0=(np.zeros(3), beta - 0.01))
     assert res.converged, res.message
     _check_limits(ROBOT, res.beta)
@@ -53,7 +55,6 @@ def _reference(alpha, beta, steps: int = 8):
 
 
 def test_ik_with_direction_and_user_bounds():
-    from ctr_casadi.analysis.path import solve_stable
     alpha, beta = np.array([0.3, 1.2, -2.0]), np.array([-0.04, -0.1, -0.13])
     # the equilibrium the robot reaches at q (a cold solve finds an unstable one there,
     # which IK does not answer with)
@@ -115,7 +116,6 @@ def _random_robot_and_stable_target(seed):
     """A random loaded two-tube robot and the tip of one of its stable configurations (the
     one the path from the aligned, unloaded robot reaches), with that actuation."""
     from conftest import curved_tubes
-    from ctr_casadi.analysis.path import solve_stable
     rng = np.random.default_rng(seed)
     k1 = rng.uniform(0.02, 0.05)
     robot = curved_tubes([(0.2, rng.uniform(0.05, 0.12), (rng.uniform(5, 12), 0.0), k1, k1 / 1.3),
@@ -136,7 +136,6 @@ def _random_robot_and_stable_target(seed):
 def test_ik_answer_is_the_stable_equilibrium_the_robot_reaches(seed):
     """Every IK answer to a reachable loaded target is stable and reproduced by the path
     from the aligned, unloaded robot (`ctr solve --stable`), with angles near q0."""
-    from ctr_casadi.analysis.path import solve_stable
     robot, loads, target = _random_robot_and_stable_target(seed)
     res = inverse_kinematics(robot, target, loads=loads)
     assert res.converged, res.message

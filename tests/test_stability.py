@@ -81,6 +81,24 @@ def test_stable_continuation_avoids_the_unstable_branch(capsys):
     assert abs(path.solution.twist_tip[1] - path.solution.twist_tip[0] - np.pi) > 0.5
 
 
+def test_stable_path_reports_the_snap_it_goes_through():
+    """A pair beyond the critical length rotated past pi relative snaps once: `solve_stable`
+    says where (after relative rotation pi, with a tip jump) and lands where a path in 3
+    degree steps lands (a coarse step that hops onto the other branch is a snap too)."""
+    robot = _pair(2.0 / np.sqrt(C))
+    end = np.pi + 1.2
+    path = solve_stable(robot, [0, end], [0, 0])
+    assert len(path.snaps) == 1 and path.complete and path.stability.stable
+    snap = path.snaps[0]
+    assert snap["alpha"][1] > np.pi and snap["tip_jump"] > 1e-3
+    sol = None
+    for a in np.linspace(0, end, int(np.degrees(end) / 3) + 1):
+        sol = solve(robot, [0, a], [0, 0], guess=sol)
+        if not stability(sol).stable:  # past the fold: the robot goes to the other branch
+            sol = solve_stable(robot, [0, a], [0, 0]).solution
+    np.testing.assert_allclose(path.solution.tip_position, sol.tip_position, atol=1e-6)
+
+
 def test_cli_reports_stability(capsys):
     import json
     assert main(["solve", "three_tube", "--alpha=0,1,2", "--beta=-0.04,-0.1,-0.13", "--json"]) == 0

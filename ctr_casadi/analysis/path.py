@@ -55,6 +55,17 @@ def snap_target(robot, alpha, beta, loads, model, method, previous):
     return None
 
 
+def smooth(new, st, old, da) -> bool:
+    """A step of a path is smooth (the robot stayed on its branch) when every tube's tip
+    twist relative to the outer tube's moved by at most ``0.5 rad + 4 max |da|``: a snap
+    turns a tube by about a half turn or more."""
+    if old is None:
+        return True
+    rel_new = new.twist_tip[1:] - new.twist_tip[0]
+    rel_old = old.twist_tip[1:] - old.twist_tip[0]
+    return bool(np.all(np.abs(rel_new - rel_old) <= 0.5 + 4 * np.max(np.abs(da), initial=0)))
+
+
 def follow_path(robot, alphas, beta, loads: Loads | list, *, model: str = "multi",
                 method="shooting", guess: Solution | None = None, check_stability: bool = True,
                 accept=None, refine: int = 0, judge_first: bool = True, on_attempt=None):
@@ -132,8 +143,9 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
                  method="shooting", steps: int = 24) -> StablePath:
     """Follow the path from the unloaded robot with aligned tubes (alpha_i = alpha_1, a
     unique stable equilibrium) to ``(alpha, beta, loads)`` (`follow_path`, ``steps``
-    steps). Where the branch folds or turns unstable, the robot snaps: the stable
-    equilibrium found from other starts is followed on."""
+    steps, each `smooth` or re-done in 4 sub-steps). Where the branch folds, turns unstable
+    or jumps, the robot snaps: the stable equilibrium found from other starts is followed
+    on."""
     loads = Loads() if loads is None else loads
     alpha = np.asarray(alpha, dtype=float)
     aligned = np.full_like(alpha, alpha[0])
@@ -141,7 +153,7 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
     path = [aligned + t * (alpha - aligned) for t in ts]
     snaps, sol, st = [], None, None
     for step in follow_path(robot, path, beta, [loads.scaled(t) for t in ts], model=model,
-                            method=method):
+                            method=method, accept=smooth, refine=4):
         where = {"t": float(ts[step.index]), "alpha": path[step.index].tolist()}
         if step.snapped:
             if step.stability is None or not step.stability.stable:  # nowhere to snap to
@@ -157,4 +169,4 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
     return StablePath(sol, st, tuple(snaps))
 
 
-__all__ = ["PathStep", "StablePath", "follow_path", "snap_target", "solve_stable"]
+__all__ = ["PathStep", "StablePath", "follow_path", "smooth", "snap_target", "solve_stable"]

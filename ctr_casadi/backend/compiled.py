@@ -304,7 +304,7 @@ class Numeric:
         return self.family.name
 
     def symbolic_tip(self, w, par, steps):
-        """``(g, p(L), R(L))`` as expressions of the family's looped functions, the RK4 step
+        """``(g, p(L), R_tip)`` (the tip frame, `mechanics.tip_pose`) as expressions of the family's looped functions, the RK4 step
         counts per segment ``steps`` a symbol (pass `steps` when solving): an IPOPT problem
         built on them serves every resolution of the family (and is compiled once, `nlp`)."""
         g, tip = self.family.symbolic("residual_tip")(w, par, steps)

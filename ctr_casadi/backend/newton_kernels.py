@@ -8,7 +8,7 @@ whole root-finding loop in one call, with no Python between the steps.
   |g|, else a Newton step with a backtracking line search. Mapped over the rows of a batch
   (``Function.map``, threads) it solves independent rows together (`batched`).
 
-Both take and give ``tip`` = [p(L); R(L) column-major] at the returned ``w``.
+Both take and give ``tip`` = [p(L); R_tip column-major] (the tip frame) at the returned ``w``.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Two formats:
 
 ``ha-dupont``
-    The whitespace-separated file of Ha & Dupont (``shared/data/ha_dupont/README.md``):
+    The whitespace-separated file of Ha & Dupont (``data/ha_dupont/README.md`` in the repository):
     19 columns per row, time stamp (s), ``alpha_1..3`` (rad), ``t_1..3`` (mm),
     tip ``x, y, z`` (mm), the tracker's sensor axes X, Y, Z (9 values). Mapped as
     ``beta_i = (t_i - t_1) / 1000`` m, measured tip in m, measured tip tangent

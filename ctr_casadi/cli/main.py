@@ -77,7 +77,8 @@ def add_load_options(p: argparse.ArgumentParser):
     p.add_argument("--tip-force", metavar="FX,FY,FZ", help="tip force, N (base frame)")
     p.add_argument("--tip-moment", metavar="MX,MY,MZ", help="tip moment, N m (base frame)")
     p.add_argument("--tip-frame", action="store_true",
-                   help="read --tip-force/--tip-moment in the tip frame R(L)")
+                   help="read --tip-force/--tip-moment in the tip frame (the innermost tube's "
+                        "material frame R(L) Rz(theta_n(L)), which turns with it)")
     p.add_argument("--distributed-force", metavar="FX,FY,FZ", help="force per length, N/m")
     p.add_argument("--distributed-moment", metavar="MX,MY,MZ", help="moment per length, N m/m")
     p.add_argument("--point-force", metavar="S,FX,FY,FZ", action="append", default=[],

@@ -14,7 +14,7 @@ from ..description.loads import Loads
 from ..description.robot import RobotWarning
 from ..description.robot_file import load_robot
 from ..discretisation.strategies import METHODS
-from ..io.batch_files import WarmStart, iter_columns, number, read_rows, run_batch
+from ..io.batch_files import WarmStart, iter_columns, number, read_rows, run_batch, write_table
 from ..model.mechanics import MODELS
 from ..solvers.independent import solve_tips
 from ..solvers.solve import solve, solve_tip
@@ -41,9 +41,15 @@ def register(sub):
     p.add_argument("--method", default="shooting", choices=list(METHODS))
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="draw the robot in 3D")
+    p.add_argument("--shape", metavar="FILE.csv",
+                   help="write the shape sample by sample: s, p_x..p_z, t_x..t_z (tangent), "
+                        "theta_<tube> (twist, rad), n_x..n_z (N), m_x..m_z (N m); output frame")
+    p.add_argument("--with-shape", action="store_true",
+                   help="with --json: add the same columns as 'shape'")
     p.add_argument("--jacobian", action="store_true",
                    help="add the kinematic Jacobian d tip / d q and the tip compliance "
-                        "d tip pose / d tip wrench (IFT on the graph) to the JSON; with "
+                        "d tip pose / d tip wrench (IFT on the graph) to the output (text: "
+                        "mm and deg; JSON: SI); with "
                         "--batch, as columns (d<x|y|z|rx|ry|rz>_d<alpha_i|beta_i|fx|..|mz>, "
                         "output frame, rotations as small-rotation vectors)")
     p.add_argument("--rotation", action="store_true",
@@ -65,7 +71,7 @@ def register(sub):
 
 
 def run(args) -> int:
-    check_outputs(args, "plot", "out")
+    check_outputs(args, "plot", "out", "shape")
     with warnings.catch_warnings():
         warnings.simplefilter("always", RobotWarning)  # every run, not once per process
         robot = load_robot(args.robot)
@@ -103,9 +109,13 @@ def run(args) -> int:
     if args.plot:
         from ..io.robot_figures import plot_robot
         plot_robot(sol, args.plot, loads)
+    if args.shape:
+        write_table(args.shape, sol.shape())
     if args.json:
         report = sol.to_dict()
         report["stability"] = stab.to_dict()
+        if args.with_shape:
+            report["shape"] = {k: v.tolist() for k, v in sol.shape().items()}
         if path is not None:
             report["snaps"] = list(path.snaps)
         if args.jacobian:
@@ -122,12 +132,37 @@ def run(args) -> int:
               + ("" if stab.stable else f", conjugate point at s = {stab.conjugate_point:.4g} m")
               + ")" + ("" if stab.stable else "; try --stable"))
         if path is not None:
+            print("path from the aligned, unloaded robot to q: "
+                  + (f"{len(path.snaps)} snap(s)" if path.snaps else "no snap on the way"))
             for snap in path.snaps:
-                print(f"snap on the way at t = {snap['t']:.3f}, alpha = {snap['alpha']}")
+                jump = "" if snap["tip_jump"] is None else \
+                    f", tip jumps {1e3 * snap['tip_jump']:.2f} mm"
+                print(f"  snap at t = {snap['t']:.3f}, alpha = "
+                      + " ".join(f"{np.degrees(a):.2f}" for a in snap["alpha"]) + f" deg{jump}")
+        if args.jacobian:
+            _print_matrices(sol)
     if args.stable and not stab.stable:
         print("no stable equilibrium reached at the requested q", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK
+
+
+def _print_matrices(sol):
+    """The Jacobian and the compliance as text, in the units of the text output (mm, deg)."""
+    d = jacobian_and_compliance(sol)
+    n = len(sol.alpha)
+    rows = ["x mm", "y mm", "z mm", "rx deg", "ry deg", "rz deg"]
+    scale = np.r_[1e3, 1e3, 1e3, np.degrees(1), np.degrees(1), np.degrees(1)]
+    heads = ([f"alpha_{i} (/deg)" for i in range(1, n + 1)]
+             + [f"beta_{i} (/mm)" for i in range(1, n + 1)])
+    per_q = np.r_[np.full(n, np.radians(1)), np.full(n, 1e-3)]  # per degree, per mm
+    for title, M, cols in (("kinematic Jacobian d tip / d q", d["jacobian"] * per_q, heads),
+                           ("tip compliance d tip / d wrench (per N, per N m)", d["compliance"],
+                            ["f_x", "f_y", "f_z", "m_x", "m_y", "m_z"])):
+        print(title + ":")
+        print(" " * 8 + "".join(f"{c:>17}" for c in cols))
+        for name, k, row in zip(rows, scale, M):
+            print(f"{name:>8}" + "".join(f"{k * v:17.6g}" for v in row))
 
 
 def _print_text(sol):

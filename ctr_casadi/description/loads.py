@@ -45,7 +45,8 @@ class PointForce:
 class Loads:
     """External loads on the robot. All vectors are in the base (world) frame unless
     ``tip_frame`` is set, in which case ``tip_force`` and ``tip_moment`` are given in
-    the tip frame R(L) (MODEL.md: body-frame loads are R times their body value)."""
+    the tip frame ``R_tip = R(L) Rz(theta_n(L))``, the innermost tube's material frame (MODEL.md:
+    body-frame loads are R_tip times their body value)."""
 
     tip_force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """N, applied at s = L."""

@@ -140,6 +140,16 @@ def _finished_rows(out: Path, fields: list[str], inputs: list[str], rows: list[d
     return finished, "".join(keep), len(keep) != len(lines)
 
 
+def write_table(path: str | Path, columns: dict):
+    """Equal-length columns as a CSV file (12 significant digits), written atomically."""
+    names = list(columns)
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(names)
+    writer.writerows(zip(*(("" if v != v else f"{v:.12g}" for v in columns[k]) for k in names)))
+    _write_atomically(Path(path), buf.getvalue())
+
+
 def _write_atomically(path: Path, text: str):
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(text)

@@ -245,7 +245,7 @@ class Single:
         kxy = sum(s[0] for s in sp if s is not None)
         kz = sum(s[1] for s in sp if s is not None)
         mb = R.T @ m
-        return ca.vertcat(u0x + mb[0] / kxy, u0y + mb[1] / kxy, mb[2] / kz)  # eq. 25
+        return ca.vertcat(u0x + mb[0] / kxy, u0y + mb[1] / kxy, mb[2] / kz)  # eq. 24
 
     def tube_end(self, x, i):
         return x[self.n + i]

@@ -225,7 +225,7 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
 
 
 def _from_kernel(robot, loads, graph, alpha, beta, w, tip, inv, stats) -> TipSolution:
-    """``tip``: [p(L); R(L) column-major], base frame; ``inv``: the inverse Newton matrix
+    """``tip``: [p(L); R_tip column-major] (the tip frame), base frame; ``inv``: the inverse Newton matrix
     (NaN: none)."""
     return tip_solution(robot, loads, graph, alpha.copy(), beta.copy(), w.copy(), tip[:3],
                          tip[3:].reshape(3, 3).T, stats,

@@ -111,6 +111,20 @@ class Solution(_Result):
         """Centreline in the output frame."""
         return self.p @ self.base_rotation.T + self.base_position
 
+    def shape(self) -> dict[str, np.ndarray]:
+        """The shape sample by sample, output frame, SI (m, rad, N, N m): arc length ``s``,
+        centreline ``p_x..p_z``, tangent ``t_x..t_z``, each tube's twist ``theta_<name>``
+        (NaN where it has ended), internal force ``n_x..n_z`` and moment ``m_x..m_z``."""
+        Rb = self.base_rotation
+        out = {"s": self.s}
+        for prefix, values in (("p", self.positions), ("t", self.R[:, :, 2] @ Rb.T),
+                               ("n", self.n @ Rb.T), ("m", self.m @ Rb.T)):
+            out.update({f"{prefix}_{c}": values[:, k] for k, c in enumerate("xyz")})
+            if prefix == "t":
+                out.update({f"theta_{name}": self.theta[:, i]
+                            for i, name in enumerate(self.tube_names)})
+        return out
+
     def to_dict(self) -> dict:
         """JSON-ready summary (MODEL.md units: m, rad, N)."""
         return {

@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..analysis.path import follow_path
+from ..analysis.path import follow_path, smooth
 from ..analysis.sensitivity import jacobian_and_compliance
 from ..analysis.stability import stability
 from ..description.errors import CTRError, InputError
@@ -172,8 +172,9 @@ def _follow(robot, beta, opts, k, path, sol, stop_twist=None):
     and the last solution. With ``stop_twist``, stops once the relative tip twist has moved
     by it.
 
-    A step is smooth when its solve converges to a Jacobi-stable equilibrium whose relative
-    tip twist moved by at most ``0.5 rad + 4 |da|``; a step that is not is re-done in four
+    A step is accepted when its solve converges to a Jacobi-stable equilibrium that is
+    `path.smooth` (relative tip twists moved by at most ``0.5 rad + 4 |da|``); one that is
+    not is re-done in four
     sub-steps (a coarse step can fail where the path is merely steep) and is a *snap* only
     if a sub-step is not smooth either."""
     e_k = np.eye(robot.n)[k]
@@ -181,9 +182,6 @@ def _follow(robot, beta, opts, k, path, sol, stop_twist=None):
 
     def rel(s):
         return float(s.twist_tip[k] - s.twist_tip[0])
-
-    def smooth(new, st, old, da):
-        return old is None or abs(rel(new) - rel(old)) <= 0.5 + 4 * abs(da[k])
 
     def record(new, st):
         if st is not None:
