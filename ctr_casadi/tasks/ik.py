@@ -220,7 +220,7 @@ def _across_border(graph, robot, alpha, beta, loads, lo, hi, step: float = 2e-3)
     The margins are linear in beta: their differences give the exact gradient."""
     def margins(b):
         par = graph.par.pack(alpha, b, robot.params(), loads.vector())
-        return np.asarray(graph.order(par), dtype=float).ravel()
+        return np.asarray(graph.numeric.symbolic_order(par), dtype=float).ravel()
     m0 = margins(beta)
     active = m0 < 1e-7
     if not active.any():
