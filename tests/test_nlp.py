@@ -152,3 +152,25 @@ def test_design_problem_compiles_and_agrees_with_the_vm(cache):
         assert np.allclose(a.alpha, b.alpha, atol=1e-7) and np.allclose(a.beta, b.beta, atol=1e-9)
         assert a.error <= 1e-6
     design_module._NLPS.clear()
+
+
+def test_stats_come_from_the_solver_that_ran_the_call(cache, monkeypatch):
+    """Issue 16: a compiled problem that replaces the VM one when the call finishes (a
+    background compile done, `_ran_on_vm`) is never asked for that call's statistics: it
+    has none ('No stats available')."""
+    from ctr_casadi.model.lazy_casadi import ca
+    x = ca.MX.sym("x", 2)
+    nlp = {"x": x, "f": ca.sumsqr(x - 1), "g": x[0] + x[1]}
+    solver = NlpSolver("toy", nlp, {"ipopt.print_level": 0, "print_time": False,
+                                    "ipopt.sb": "yes"}, key="toy", source=__file__)
+    fresh = ca.nlpsol("toy", "ipopt", nlp, {"ipopt.print_level": 0, "print_time": False,
+                                            "ipopt.sb": "yes"})
+
+    def swap(seconds):  # what `poll` does when a compile has finished: another solver
+        solver._solver, solver.backend = fresh, "compiled"
+    monkeypatch.setattr(solver, "_ran_on_vm", swap)
+    out = solver(x0=[3.0, -1.0], lbg=0.0, ubg=0.0)
+    assert solver._solver is fresh  # the swap happened during the call
+    stats = solver.stats()
+    assert stats["success"] and stats["iter_count"] >= 1
+    assert np.allclose(np.asarray(out["x"]).ravel(), [0.0, 0.0], atol=1e-8)

@@ -98,7 +98,7 @@ class NlpSolver(Compilable):
     def __init__(self, name: str, nlp: dict, opts: dict, *, key, source: str):
         _SOLVERS.add(self)
         self.name, self._opts = name, opts
-        self._vm = self._solver = ca.nlpsol(name, "ipopt", nlp, opts)
+        self._vm = self._solver = self._ran = ca.nlpsol(name, "ipopt", nlp, opts)
         text = json.dumps({"key": repr(key), "opts": repr(sorted(opts.items())),
                            "source": digest(b"".join(
                                Path(f).read_bytes() for f in _files(source))),
@@ -152,13 +152,16 @@ class NlpSolver(Compilable):
 
     def __call__(self, **kwargs) -> dict:
         t = time.perf_counter()
-        out = self._solver(**kwargs)
-        if self.backend == "vm":
+        self._ran = solver = self._solver  # (a compiled one may replace it in _ran_on_vm)
+        out = solver(**kwargs)
+        if solver is self._vm:
             self._ran_on_vm(time.perf_counter() - t)
         return out
 
     def stats(self) -> dict:
-        return self._solver.stats()
+        """The statistics of the last call, from the solver that ran it (not a compiled one
+        that replaced it when that call finished)."""
+        return self._ran.stats()
 
 
 def _files(source) -> tuple:
