@@ -493,8 +493,8 @@ def test_resume_refuses_another_batch(tmp_path, capsys):
 
 
 def test_a_reader_that_closes_stdout_is_not_an_internal_error(monkeypatch, capsys):
-    """`ctr ... | head`: the output pipe closes early; the run ends quietly (exit 0), not as
-    an internal error."""
+    """`ctr ... | head`: the output pipe closes early; the run ends quietly (exit 141, as a
+    process SIGPIPE ends), not as an internal error."""
     import os
     from ctr_casadi.cli.main import main
     read, write_end = os.pipe()
@@ -503,8 +503,21 @@ def test_a_reader_that_closes_stdout_is_not_an_internal_error(monkeypatch, capsy
         monkeypatch.setattr(sys, "stdout", closed)
         code = main(["solve", "three_tube", "--alpha=0,1,2", "--beta=-0.04,-0.1,-0.13", "--json"])
         monkeypatch.undo()
-    assert code == 0
+    assert code == 141
     assert "internal error" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["solve", "two_tube", "--alpha=0,0", "--beta=0,0", "--json"],
+                                  ["solve", "--help"]])
+def test_a_closed_stdout_pipe_ends_the_console_script_quietly(argv):
+    """`ctr ... | head` with the reader gone before `ctr` writes: stdout to a pipe is
+    buffered, so the broken pipe shows when the entry flushes at exit; it exits 141 with
+    nothing on stderr, not with a BrokenPipeError traceback (exit 120)."""
+    proc = subprocess.Popen([*CTR, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader has gone
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err and "error" not in err, err
 
 
 @pytest.mark.parametrize("call, field", [

@@ -2,7 +2,8 @@
 
 Exit codes: 0 success; 1 a solve did not converge (or, in a batch, some rows
 failed: every row is still written); 2 bad input (the message names the field);
-3 an internal error (set CTR_DEBUG=1 for the traceback).
+3 an internal error (set CTR_DEBUG=1 for the traceback); 130 interrupted (Ctrl-C); 141 the
+reader of stdout went away (`ctr ... | head`: quietly, as a process SIGPIPE ends).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from ..description.robot_file import robot_to_toml
 from ..io.paths import check_output_path
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+EXIT_BROKEN_PIPE = 128 + 13  # (SIGPIPE: what the shell reports for `yes | head`'s yes)
 
 
 class Parser(argparse.ArgumentParser):
@@ -193,9 +195,9 @@ def _run(argv) -> int:
     except KeyboardInterrupt:
         print("interrupted: finished rows are on disk (use --resume)", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # the reader of stdout has gone (e.g. `| head`): not an error
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
-        return EXIT_OK
+    except BrokenPipeError:  # the reader of stdout has gone (e.g. `| head`): no traceback
+        _stdout_to_devnull()
+        return EXIT_BROKEN_PIPE
     except Exception as exc:  # an internal error, not the user's: short message, no traceback
         if os.environ.get("CTR_DEBUG"):
             raise
@@ -212,6 +214,25 @@ def entry():
     compiled.compile_in_background()
     # Everything is written and closed: skip the interpreter's teardown (~30 ms of
     # freeing CasADi and numpy objects, a tenth of a short batch's run).
-    sys.stdout.flush()
-    sys.stderr.flush()
+    try:  # (stdout to a pipe is buffered: a reader that has gone shows here, `| head`)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _stdout_to_devnull()
+        code = EXIT_BROKEN_PIPE
+    try:
+        sys.stderr.flush()
+    except OSError:  # (stderr closed too: nothing left to tell)
+        pass
     os._exit(code)
+
+
+def _stdout_to_devnull():
+    """Point stdout at /dev/null (what is still buffered for the reader that went away is
+    dropped), so that no later write or flush fails."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # (not a file: nothing to redirect)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
