@@ -92,6 +92,71 @@ def test_plan_five_waypoints_lands_with_bounded_forces_along_the_normal(tmp_path
         assert np.linalg.norm(ref["p_tip"] - waypoints[k]) < 1e-5
 
 
+def test_unreachable_waypoint_is_not_converged_exit_1_with_no_plan(tmp_path, capsys):
+    """Issue 16: a waypoint the sequential IK does not reach ends the plan as not converged
+    (exit 1, as IK's unreachable target), not as bad input (exit 2); its JSON says why and
+    holds no actuations, and no figure is drawn."""
+    import json
+    wp, figure = tmp_path / "wp.csv", tmp_path / "plan.png"
+    wp.write_text("x,y,z\n0,0,1.0\n")  # beyond the 0.3 m robot
+    code = main(["plan", "two_tube", "--waypoints", str(wp), "--normal=0,0,1", "--force-min=0",
+                 "--force-max=0.1", "--json", "--plot", str(figure)])
+    out = capsys.readouterr()
+    assert code == 1, out.err
+    report = json.loads(out.out)
+    assert report["converged"] is False and set(report) == {"converged", "error"}
+    assert "waypoint 1 is not reachable" in report["error"]
+    assert "not converged: waypoint 1" in out.err and "Traceback" not in out.err
+    assert not figure.exists()
+
+
+def _fake_plan(missed: bool):
+    """`plan` that raises (no IK answer) or, with ``missed``, returns a plan that misses its
+    second waypoint (the CLI's presentation only)."""
+    from ctr_casadi import ConvergenceError
+    from ctr_casadi.tasks.plan import PlanResult
+
+    def fake(robot, waypoints, *args, **kwargs):
+        if not missed:
+            raise ConvergenceError("waypoint 2 is not reachable with a tip force of 0.05 N")
+        k = len(waypoints)
+        return PlanResult(False, np.zeros((k, 2)), np.zeros((k, 2)), np.zeros(k),
+                          np.zeros((k, 3)), np.asarray(waypoints), np.asarray(waypoints),
+                          np.array([0.0, 0.004]), (None,) * k, (None,) * k, 0.1,
+                          "joint NLP did not converge; waypoints missed by up to 0.004 m")
+    return fake
+
+
+@pytest.mark.parametrize("missed", [False, True])
+@pytest.mark.parametrize("as_json", [False, True])
+def test_a_failed_plan_prints_no_table_of_actuations(missed, as_json, tmp_path, capsys,
+                                                     monkeypatch):
+    """Exit 1 with converged false and the message; the text output puts nothing on stdout
+    (no waypoint table that could be taken for the plan), how far each waypoint is missed
+    goes to stderr."""
+    import json
+    import ctr_casadi.tasks.plan
+    monkeypatch.setattr(ctr_casadi.tasks.plan, "plan", _fake_plan(missed))
+    wp = tmp_path / "wp.csv"
+    wp.write_text("x,y,z\n0,-0.05,0.2\n0,-0.06,0.2\n")
+    code = main(["plan", "two_tube", "--waypoints", str(wp), "--normal=0,0,1", "--force-min=0",
+                 "--force-max=0.1"] + ["--json"] * as_json)
+    out = capsys.readouterr()
+    assert code == 1
+    assert "not converged: " in out.err and "Traceback" not in out.err
+    assert ("missed by 4 mm" in out.err) == missed
+    if not as_json:
+        assert out.out == ""
+        return
+    report = json.loads(out.out)
+    assert report["converged"] is False
+    assert set(report) == {"converged", "error"} | ({"waypoints"} if missed else set())
+    assert report["error"].startswith("joint NLP" if missed else "waypoint 2")
+    if missed:
+        assert [set(w) for w in report["waypoints"]] == [{"target", "missed_by"}] * 2
+        assert [w["missed_by"] for w in report["waypoints"]] == [0.0, 0.004]
+
+
 def test_ik_batch_writes_every_row_and_marks_the_bad_one(tmp_path, capsys):
     import csv
     targets = [solve(ROBOT, [0, 1.0, 2.0 + 0.05 * k], [-0.05, -0.1, -0.14]).tip_position

@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from ..description.errors import InputError
+from ..description.errors import ConvergenceError, InputError
 from ..description.robot_file import load_robot
 from ..discretisation.strategies import METHODS
 from ..io.batch_files import number, read_rows, run_batch
@@ -138,9 +138,14 @@ def run_plan(args) -> int:
         raise InputError("--waypoints", f"'{args.waypoints}' needs columns x,y,z")
     waypoints = np.array([[number(r, c) for c in ("x", "y", "z")] for r in rows])
     opts = _options(robot, args)
-    res = plan(robot, waypoints, floats(args.normal, "--normal", 3), args.force_min,
-               args.force_max, loads=loads, **opts)
-    if args.plot and res.converged:
+    try:
+        res = plan(robot, waypoints, floats(args.normal, "--normal", 3), args.force_min,
+                   args.force_max, loads=loads, **opts)
+    except ConvergenceError as exc:  # a waypoint the sequential IK does not reach
+        return _plan_failed(args, str(exc))
+    if not res.converged:
+        return _plan_failed(args, res.message, res)
+    if args.plot:
         from ..io.robot_figures import plot_plan
         plot_plan(res, args.plot, loads)
     if args.json:
@@ -152,7 +157,20 @@ def run_plan(args) -> int:
             print(f"waypoint {k}: force {f:.4f} N, error {1e3 * e:.2e} mm, alpha "
                   + " ".join(f"{np.degrees(v):.3f}" for v in a) + " deg, beta "
                   + " ".join(f"{1e3 * v:.3f}" for v in b) + f" mm{state}")
-    if not res.converged:
-        print(f"not converged: {res.message}", file=sys.stderr)
-        return EXIT_NOT_CONVERGED
     return EXIT_OK
+
+
+def _plan_failed(args, message: str, res=None) -> int:
+    """No plan: why, and (``res``, a plan that misses waypoints) by how much each is missed;
+    never actuations that could be taken for the plan (``--json``: ``converged: false``,
+    ``error``, each waypoint's target and miss distance)."""
+    if args.json:
+        report = {"converged": False, "error": message}
+        if res is not None:
+            report["waypoints"] = [{"target": wp.tolist(), "missed_by": float(e)}
+                                   for wp, e in zip(res.waypoints, res.errors)]
+        print_json(report)
+    for k, e in enumerate([] if res is None else res.errors, 1):
+        print(f"waypoint {k}: missed by {1e3 * e:.3g} mm", file=sys.stderr)
+    print(f"not converged: {message}", file=sys.stderr)
+    return EXIT_NOT_CONVERGED

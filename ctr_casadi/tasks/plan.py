@@ -26,7 +26,7 @@ import numpy as np
 from ..analysis.stability import stability
 from ..backend.function_cache import FunctionCache
 from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
-from ..description.errors import InputError
+from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
@@ -141,7 +141,9 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
          loads: Loads | None = None, q0=None, model: str = "multi", method="shooting",
          beta_min=None, beta_max=None, ipopt: IpoptOptions | None = None) -> PlanResult:
     """Plan actuations and contact forces through ``waypoints`` (output frame, m);
-    ``ipopt``: options of its IPOPT problems (the sequential IKs and the joint problem)."""
+    ``ipopt``: options of its IPOPT problems (the sequential IKs and the joint problem).
+    Raises `ConvergenceError` when the sequential IK that starts the plan does not reach a
+    waypoint; a plan that misses one is returned with ``converged=False``."""
     t0 = time.perf_counter()
     loads = Loads() if loads is None else loads
     waypoints, normal = _check_plan_input(waypoints, normal, force_min, force_max)
@@ -163,9 +165,9 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
         res = inverse_kinematics(robot, wp, loads=with_force(f_mid), q0=q_prev, model=model,
                                  method=method, beta_min=beta_min, beta_max=beta_max,
                                  ipopt=ipopt)
-        if not res.converged:
-            raise InputError(f"waypoint[{k + 1}]", f"not reachable with a tip force of {f_mid} N "
-                                                   f"along the normal: {res.message}")
+        if not res.converged:  # no plan (not a bad input: IK's unreachable target is not either)
+            raise ConvergenceError(f"waypoint {k + 1} is not reachable with a tip force of "
+                                   f"{f_mid} N along the normal: {res.message}")
         starts.append(res)
         q_prev = (res.alpha, res.beta)
 
