@@ -324,6 +324,65 @@ def test_failed_solve_text_output(tmp_path, capsys):
     assert not (tmp_path / "p.png").exists()
 
 
+#: `--stable` on two_tube under a 20 N lateral tip force: following the path from the
+#: aligned, unloaded robot, the branch folds at t = 0.5 with no stable equilibrium to snap
+#: to (as with 1000 N, where it ends at once): the path never reaches the requested q.
+STABLE_ENDS = ["solve", "two_tube", "--alpha=0,2", "--beta=0,0", "--tip-force=20,0,0",
+               "--stable"]
+
+
+def test_stable_path_that_ends_before_q_is_not_converged_json(tmp_path, capsys):
+    """Issue 16: `--stable` never answers another actuation: exit 1, the snaps on the way,
+    no tip (nor the statistics of a solve at another q), no figure."""
+    plot = tmp_path / "p.png"
+    code, out, err = run_cli([*STABLE_ENDS, "--json", "--plot", plot], capsys)
+    assert code == 1, err
+    report = json.loads(out)
+    assert set(report) == {"converged", "model", "error", "snaps"}
+    assert report["converged"] is False and "ended at t = 0.500" in report["error"]
+    last = report["snaps"][-1]
+    assert last["t"] == 0.5 and last["alpha"] == [0.0, 1.0] and "no stable" in last["message"]
+    assert "snap on the way at t = 0.500, alpha = 0.00, 57.30 deg: no stable" in err
+    assert "not converged" in err and "Traceback" not in err
+    assert not plot.exists()
+
+
+def test_stable_path_that_ends_before_q_is_not_converged_text(capsys):
+    code, out, err = run_cli(STABLE_ENDS, capsys)
+    assert code == 1 and out == "", out  # no tip position, no stability line
+    assert "snap on the way at t = 0.500" in err and "not converged" in err
+
+
+def test_stable_path_that_reaches_q_unstable_is_not_converged(monkeypatch, capsys):
+    """A path that reaches q on an unstable equilibrium (nothing stable to snap to there):
+    no answer either (exit 1, no tip), not the unstable equilibrium printed as a result."""
+    import ctr_casadi.analysis.path as path_module
+    from ctr_casadi.analysis.path import StablePath
+    from ctr_casadi.analysis.stability import Stability
+    sol = solve(load_robot("two_tube"), [0.0, 2.0], [0.0, 0.0])
+    snap = {"t": 1.0, "alpha": [0.0, 2.0], "tip_jump": None, "message": "no stable equilibrium"}
+    monkeypatch.setattr(path_module, "solve_stable", lambda *a, **k: StablePath(
+        sol, Stability(False, -0.1, 0.12), (snap,), True))
+    code, out, err = run_cli([*STABLE_ENDS, "--json"], capsys)
+    assert code == 1, err
+    report = json.loads(out)
+    assert report["converged"] is False and "unstable" in report["error"]
+    assert report["snaps"] == [snap] and "tip" not in report
+    code, out, err = run_cli(STABLE_ENDS, capsys)
+    assert code == 1 and out == "" and "snap on the way at t = 1.000" in err
+
+
+def test_stable_path_that_reaches_q_answers(capsys):
+    """Where the path reaches q (5 N), `--stable` answers there (exit 0): tip, stability and
+    the (no) snaps on the way."""
+    code, out, err = run_cli([*STABLE_ENDS[:4], "--tip-force=5,0,0", "--stable", "--json"],
+                             capsys)
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["converged"] is True and report["snaps"] == []
+    assert report["stability"]["stable"] is True and len(report["tip"]["position"]) == 3
+
+
 # --- batches ------------------------------------------------------------------------------
 
 BATCH = [  # alpha_1, alpha_2, beta_1, beta_2

@@ -87,16 +87,26 @@ def run(args) -> int:
     else:
         sol = solve(robot, alpha, beta, loads, model=args.model, method=args.method,
                     raise_on_failure=False)
-    failure = None if sol.converged else sol.solver.message
+    failure = None if sol is None or sol.converged else sol.solver.message
     if path is not None and not path.complete:
         failure = (f"the path from the aligned, unloaded robot ended at t = "
                    f"{path.snaps[-1]['t']:.3f} (a fold with no stable equilibrium to snap "
                    "to): no equilibrium reached at the requested q and loads")
+    elif path is not None and not (path.stability and path.stability.stable):
+        failure = ("the path from the aligned, unloaded robot reached the requested q and "
+                   "loads on an unstable equilibrium, with no stable one to snap to")
     if failure:
-        report = {"converged": False, "model": sol.model, "error": failure,
-                  "solver": sol.to_dict()["solver"]}
+        # No answer: why, and (--stable) the snaps on the way; nothing that looks like a
+        # result (no tip; the solver statistics are those of the requested solve only)
+        report = {"converged": False, "model": args.model, "error": failure}
+        if path is None:
+            report["solver"] = sol.to_dict()["solver"]
+        else:
+            report["snaps"] = list(path.snaps)
         if args.json:
             print_json(report)
+        for snap in path.snaps if path is not None else ():
+            print(_snap_text(snap), file=sys.stderr)
         print(f"not converged: {failure}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     stab = path.stability if path else stability(sol)
@@ -123,11 +133,17 @@ def run(args) -> int:
               + ")" + ("" if stab.stable else "; try --stable"))
         if path is not None:
             for snap in path.snaps:
-                print(f"snap on the way at t = {snap['t']:.3f}, alpha = {snap['alpha']}")
-    if args.stable and not stab.stable:
-        print("no stable equilibrium reached at the requested q", file=sys.stderr)
-        return EXIT_NOT_CONVERGED
+                print(_snap_text(snap))
     return EXIT_OK
+
+
+def _snap_text(snap: dict) -> str:
+    """One snap of a `StablePath` as a line of text (angles in degrees, the jump in mm)."""
+    alpha = ", ".join(f"{np.degrees(a):.2f}" for a in snap["alpha"])
+    jump = snap.get("tip_jump")
+    return (f"snap on the way at t = {snap['t']:.3f}, alpha = {alpha} deg"
+            + ("" if jump is None else f", tip jump {1e3 * jump:.3g} mm")
+            + (f": {snap['message']}" if snap.get("message") else ""))
 
 
 def _print_text(sol):
