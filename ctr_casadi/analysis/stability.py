@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..description.errors import ConvergenceError
 from ..discretisation.strategies import Shooting, make_method
 from ..solvers.result import Solution
 from ..solvers.solve import graph_for
@@ -64,8 +65,16 @@ def stability(sol: Solution) -> Stability:
     graph = graph_for(robot, sol.beta, loads, sol.model, shooting, previous=sol.graph_key)
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
     s, J = graph.numeric.jacobi(sol.w[:graph.nz], par)
-    M = J @ np.linalg.inv(J[0])  # M(0) = I; invariant to the units of z and of b
-    lowest = _lowest_real_eigenvalues(M)
+    try:
+        if not np.all(np.isfinite(J)):
+            raise np.linalg.LinAlgError("J(s) overflows")
+        M = J @ np.linalg.inv(J[0])  # M(0) = I; invariant to the units of z and of b
+        lowest = _lowest_real_eigenvalues(M)
+    except np.linalg.LinAlgError as exc:  # no answer, rather than a guess either way
+        raise ConvergenceError(
+            f"the stability test has no answer ({exc}): the Jacobi field along the robot is "
+            "not finite or singular (curvatures, stiffnesses or loads far beyond a real "
+            "robot's? a value in mm for m?)") from None
     inside = s > 0
     margin = float(np.min(lowest[inside]))
     stable = margin > 0

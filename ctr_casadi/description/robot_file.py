@@ -246,7 +246,12 @@ def _stiffness(table: dict, where: str) -> tuple[float, float]:
         if idia >= od:
             raise InputError(f"{where}.inner_diameter",
                              f"must be smaller than outer_diameter ({od} m), got {idia} m")
-        second_moment = math.pi * (od ** 4 - idia ** 4) / 64
+        try:
+            second_moment = math.pi * (od ** 4 - idia ** 4) / 64
+        except OverflowError:  # (od ** 4 beyond a float: a diameter of ~1e77 m)
+            raise InputError(f"{where}.outer_diameter", f"{od:g} m is too large for its "
+                                                        "stiffness to be computed (diameters "
+                                                        "are in metres)") from None
     if kxy is None:
         E = _number(table, "youngs_modulus", where, positive=True)
         kxy = E * second_moment
