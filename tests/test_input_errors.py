@@ -80,6 +80,8 @@ BAD_FILES = {
     "duplicate tube names": ({"2.name": "outer"}, ["tube[2].name", "'outer'", "unique"]),
     "a length in mm": ({"2.length": 300.0, "2.curved_length": 120.0},
                        ["tube[2]", "length", "at most 10 m"]),
+    "a diameter beyond floats": ({"2.outer_diameter": 1.2e77},  # (its 4th power overflows)
+                                 ["tube[2]", "outer_diameter", "too large"]),
 }
 
 
@@ -381,6 +383,17 @@ def test_stable_path_that_reaches_q_answers(capsys):
     report = json.loads(out)
     assert report["converged"] is True and report["snaps"] == []
     assert report["stability"]["stable"] is True and len(report["tip"]["position"]) == 3
+
+
+def test_a_stability_test_with_no_answer_is_not_converged(tmp_path, capsys):
+    """A curvature in 1/mm (12000 /m) solves, but the Jacobi field of its stability test
+    overflows: no answer (exit 1, JSON with converged false), not an internal error."""
+    path = write(tmp_path, robot_toml(two_tube(**{"2.curvature": 12000.0})))
+    code, out, err = run_cli(["solve", path, "--alpha=0,0", "--beta=0,0", "--json"], capsys)
+    assert code == 1, err
+    assert json.loads(out) == {"converged": False, "error": json.loads(out)["error"]}
+    assert "the stability test has no answer" in json.loads(out)["error"]
+    assert "not converged: the stability test" in err and "internal error" not in err
 
 
 # --- batches ------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from ..description.errors import ConvergenceError, InputError
+from ..description.errors import InputError
 from ..description.robot_file import load_robot
 from ..discretisation.strategies import METHODS
 from ..io.batch_files import number, read_rows, run_batch
@@ -138,13 +138,11 @@ def run_plan(args) -> int:
         raise InputError("--waypoints", f"'{args.waypoints}' needs columns x,y,z")
     waypoints = np.array([[number(r, c) for c in ("x", "y", "z")] for r in rows])
     opts = _options(robot, args)
-    try:
-        res = plan(robot, waypoints, floats(args.normal, "--normal", 3), args.force_min,
-                   args.force_max, loads=loads, **opts)
-    except ConvergenceError as exc:  # a waypoint the sequential IK does not reach
-        return _plan_failed(args, str(exc))
+    # (a waypoint the sequential IK does not reach: ConvergenceError, reported by main)
+    res = plan(robot, waypoints, floats(args.normal, "--normal", 3), args.force_min,
+               args.force_max, loads=loads, **opts)
     if not res.converged:
-        return _plan_failed(args, res.message, res)
+        return _plan_failed(args, res)
     if args.plot:
         from ..io.robot_figures import plot_plan
         plot_plan(res, args.plot, loads)
@@ -160,17 +158,15 @@ def run_plan(args) -> int:
     return EXIT_OK
 
 
-def _plan_failed(args, message: str, res=None) -> int:
-    """No plan: why, and (``res``, a plan that misses waypoints) by how much each is missed;
-    never actuations that could be taken for the plan (``--json``: ``converged: false``,
-    ``error``, each waypoint's target and miss distance)."""
+def _plan_failed(args, res) -> int:
+    """A plan that misses waypoints: why, and by how much each is missed; never actuations
+    that could be taken for the plan (``--json``: ``converged: false``, ``error``, each
+    waypoint's target and miss distance)."""
     if args.json:
-        report = {"converged": False, "error": message}
-        if res is not None:
-            report["waypoints"] = [{"target": wp.tolist(), "missed_by": float(e)}
-                                   for wp, e in zip(res.waypoints, res.errors)]
-        print_json(report)
-    for k, e in enumerate([] if res is None else res.errors, 1):
+        print_json({"converged": False, "error": res.message, "waypoints": [
+            {"target": wp.tolist(), "missed_by": float(e)}
+            for wp, e in zip(res.waypoints, res.errors)]})
+    for k, e in enumerate(res.errors, 1):
         print(f"waypoint {k}: missed by {1e3 * e:.3g} mm", file=sys.stderr)
-    print(f"not converged: {message}", file=sys.stderr)
+    print(f"not converged: {res.message}", file=sys.stderr)
     return EXIT_NOT_CONVERGED

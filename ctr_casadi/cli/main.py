@@ -189,7 +189,9 @@ def _run(argv) -> int:
         command = parser.commands.choices[args.command]
         print(f"error: {command.option_for(exc.field)}: {exc.message}", file=sys.stderr)
         return EXIT_INPUT
-    except ConvergenceError as exc:
+    except ConvergenceError as exc:  # no answer: why (also as the JSON asked for), no result
+        if getattr(args, "json", False):
+            print_json({"converged": False, "error": str(exc)})
         print(f"not converged: {exc}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     except KeyboardInterrupt:
