@@ -80,6 +80,8 @@ BAD_FILES = {
     "duplicate tube names": ({"2.name": "outer"}, ["tube[2].name", "'outer'", "unique"]),
     "a length in mm": ({"2.length": 300.0, "2.curved_length": 120.0},
                        ["tube[2]", "length", "at most 10 m"]),
+    "a diameter beyond floats": ({"2.outer_diameter": 1.2e77},  # (its 4th power overflows)
+                                 ["tube[2]", "outer_diameter", "too large"]),
 }
 
 
@@ -324,6 +326,76 @@ def test_failed_solve_text_output(tmp_path, capsys):
     assert not (tmp_path / "p.png").exists()
 
 
+#: `--stable` on two_tube under a 20 N lateral tip force: following the path from the
+#: aligned, unloaded robot, the branch folds at t = 0.5 with no stable equilibrium to snap
+#: to (as with 1000 N, where it ends at once): the path never reaches the requested q.
+STABLE_ENDS = ["solve", "two_tube", "--alpha=0,2", "--beta=0,0", "--tip-force=20,0,0",
+               "--stable"]
+
+
+def test_stable_path_that_ends_before_q_is_not_converged_json(tmp_path, capsys):
+    """Issue 16: `--stable` never answers another actuation: exit 1, the snaps on the way,
+    no tip (nor the statistics of a solve at another q), no figure."""
+    plot = tmp_path / "p.png"
+    code, out, err = run_cli([*STABLE_ENDS, "--json", "--plot", plot], capsys)
+    assert code == 1, err
+    report = json.loads(out)
+    assert set(report) == {"converged", "model", "error", "snaps"}
+    assert report["converged"] is False and "ended at t = 0.500" in report["error"]
+    last = report["snaps"][-1]
+    assert last["t"] == 0.5 and last["alpha"] == [0.0, 1.0] and "no stable" in last["message"]
+    assert "snap on the way at t = 0.500, alpha = 0.00, 57.30 deg: no stable" in err
+    assert "not converged" in err and "Traceback" not in err
+    assert not plot.exists()
+
+
+def test_stable_path_that_ends_before_q_is_not_converged_text(capsys):
+    code, out, err = run_cli(STABLE_ENDS, capsys)
+    assert code == 1 and out == "", out  # no tip position, no stability line
+    assert "snap on the way at t = 0.500" in err and "not converged" in err
+
+
+def test_stable_path_that_reaches_q_unstable_is_not_converged(monkeypatch, capsys):
+    """A path that reaches q on an unstable equilibrium (nothing stable to snap to there):
+    no answer either (exit 1, no tip), not the unstable equilibrium printed as a result."""
+    import ctr_casadi.analysis.path as path_module
+    from ctr_casadi.analysis.path import StablePath
+    from ctr_casadi.analysis.stability import Stability
+    sol = solve(load_robot("two_tube"), [0.0, 2.0], [0.0, 0.0])
+    snap = {"t": 1.0, "alpha": [0.0, 2.0], "tip_jump": None, "message": "no stable equilibrium"}
+    monkeypatch.setattr(path_module, "solve_stable", lambda *a, **k: StablePath(
+        sol, Stability(False, -0.1, 0.12), (snap,), True))
+    code, out, err = run_cli([*STABLE_ENDS, "--json"], capsys)
+    assert code == 1, err
+    report = json.loads(out)
+    assert report["converged"] is False and "unstable" in report["error"]
+    assert report["snaps"] == [snap] and "tip" not in report
+    code, out, err = run_cli(STABLE_ENDS, capsys)
+    assert code == 1 and out == "" and "snap on the way at t = 1.000" in err
+
+
+def test_stable_path_that_reaches_q_answers(capsys):
+    """Where the path reaches q (5 N), `--stable` answers there (exit 0): tip, stability and
+    the (no) snaps on the way."""
+    code, out, err = run_cli([*STABLE_ENDS[:4], "--tip-force=5,0,0", "--stable", "--json"],
+                             capsys)
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["converged"] is True and report["snaps"] == []
+    assert report["stability"]["stable"] is True and len(report["tip"]["position"]) == 3
+
+
+def test_a_stability_test_with_no_answer_is_not_converged(tmp_path, capsys):
+    """A curvature in 1/mm (12000 /m) solves, but the Jacobi field of its stability test
+    overflows: no answer (exit 1, JSON with converged false), not an internal error."""
+    path = write(tmp_path, robot_toml(two_tube(**{"2.curvature": 12000.0})))
+    code, out, err = run_cli(["solve", path, "--alpha=0,0", "--beta=0,0", "--json"], capsys)
+    assert code == 1, err
+    assert json.loads(out) == {"converged": False, "error": json.loads(out)["error"]}
+    assert "the stability test has no answer" in json.loads(out)["error"]
+    assert "not converged: the stability test" in err and "internal error" not in err
+
+
 # --- batches ------------------------------------------------------------------------------
 
 BATCH = [  # alpha_1, alpha_2, beta_1, beta_2
@@ -493,8 +565,8 @@ def test_resume_refuses_another_batch(tmp_path, capsys):
 
 
 def test_a_reader_that_closes_stdout_is_not_an_internal_error(monkeypatch, capsys):
-    """`ctr ... | head`: the output pipe closes early; the run ends quietly (exit 0), not as
-    an internal error."""
+    """`ctr ... | head`: the output pipe closes early; the run ends quietly (exit 141, as a
+    process SIGPIPE ends), not as an internal error."""
     import os
     from ctr_casadi.cli.main import main
     read, write_end = os.pipe()
@@ -503,8 +575,21 @@ def test_a_reader_that_closes_stdout_is_not_an_internal_error(monkeypatch, capsy
         monkeypatch.setattr(sys, "stdout", closed)
         code = main(["solve", "three_tube", "--alpha=0,1,2", "--beta=-0.04,-0.1,-0.13", "--json"])
         monkeypatch.undo()
-    assert code == 0
+    assert code == 141
     assert "internal error" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["solve", "two_tube", "--alpha=0,0", "--beta=0,0", "--json"],
+                                  ["solve", "--help"]])
+def test_a_closed_stdout_pipe_ends_the_console_script_quietly(argv):
+    """`ctr ... | head` with the reader gone before `ctr` writes: stdout to a pipe is
+    buffered, so the broken pipe shows when the entry flushes at exit; it exits 141 with
+    nothing on stderr, not with a BrokenPipeError traceback (exit 120)."""
+    proc = subprocess.Popen([*CTR, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader has gone
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err and "error" not in err, err
 
 
 @pytest.mark.parametrize("call, field", [
