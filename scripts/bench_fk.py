@@ -836,7 +836,8 @@ def write_figure(res, path: Path):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", default=str(ROOT / "results" / "bench"))
+    p.add_argument("--out", default=str(ROOT / "runs" / "bench_fk"),
+                   help="output folder (default runs/bench_fk, ignored by git; --out results/bench regenerates the committed results)")
     p.add_argument("--quick", action="store_true", help="smaller samples (a smoke run)")
     p.add_argument("--tubes", default="2,3,4,6")
     p.add_argument("--rows", type=int, default=200, help="rows of the headline batch")

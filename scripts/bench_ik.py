@@ -222,7 +222,8 @@ def write_figure(res, path: Path):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", default=str(ROOT / "results" / "bench"))
+    p.add_argument("--out", default=str(ROOT / "runs" / "bench_ik"),
+                   help="output folder (default runs/bench_ik, ignored by git; --out results/bench regenerates the committed results)")
     p.add_argument("--quick", action="store_true")
     p.add_argument("--targets", type=int, default=8)
     p.add_argument("--waypoints", type=int, default=4)

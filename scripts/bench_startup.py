@@ -58,8 +58,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=7, help="processes per measurement")
     ap.add_argument("--rows", type=int, default=200, help="rows of the batch")
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench",
-                    help="output directory (default results/bench)")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_startup",
+                    help="output folder (default runs/bench_startup, ignored by git; --out results/bench regenerates the committed results)")
     args = ap.parse_args(argv)
     workdir = Path(tempfile.mkdtemp(prefix="ctr_bench_startup_"))
     cache = workdir / "cache"

@@ -97,10 +97,13 @@ def main():
     ap.add_argument("--tags", help=f"comma-separated subset of: {', '.join(VARIANTS)}")
     ap.add_argument("--fit-end", type=int, default=448,
                     help="fit on training rows 0..FIT_END-1, validate on FIT_END-639")
+    ap.add_argument("--out", default=str(REPO / "runs" / "calibration_choices"),
+                    help="output folder (default runs/calibration_choices, ignored by git; --out results/validation regenerates the committed results)")
     args = ap.parse_args()
     tags = args.tags.split(",") if args.tags else list(VARIANTS)
     FIT_END = args.fit_end
-    out = REPO / "results" / "validation" / f"choices_fit_end_{FIT_END}.json"
+    out = Path(args.out) / f"choices_fit_end_{FIT_END}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     results = json.loads(out.read_text()) if out.is_file() else {}
     data = load_dataset(args.data, "ha-dupont")
     fit = data.subset(slice(0, FIT_END)).every(EVERY)

@@ -63,7 +63,8 @@ def snap_curves(robot, beta, steps=36):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", default=str(ROOT / "results" / "design"))
+    ap.add_argument("--out", default=str(ROOT / "runs" / "design_study"),
+                    help="output folder (default runs/design_study, ignored by git; --out results/design regenerates the committed results)")
     ap.add_argument("--grid", type=int, default=5, help="points per curvature in the sweep")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()

@@ -23,7 +23,8 @@ def main():
     ap.add_argument("--z0", type=float, default=0.17, help="tissue plane height, m")
     ap.add_argument("--fmin", type=float, default=0.02)
     ap.add_argument("--fmax", type=float, default=0.15)
-    ap.add_argument("--out", default="results/plan")
+    ap.add_argument("--out", default="runs/plan_demo",
+                    help="output folder (default runs/plan_demo, ignored by git; --out results/plan regenerates the committed results)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

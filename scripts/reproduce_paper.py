@@ -396,7 +396,8 @@ def main(argv=None) -> int:
                     help="alpha_m step of Fig. 9 and Table 3 (deg; the paper's 10)")
     ap.add_argument("--curved-lengths", default="0.06,0.08,0.10,0.11,0.12,0.15",
                     help="curved lengths (m) of the sensitivity sweep ('' skips it)")
-    ap.add_argument("--out", default="results/paper", help="output folder")
+    ap.add_argument("--out", default="runs/reproduce_paper",
+                    help="output folder (default runs/reproduce_paper, ignored by git; --out results/paper regenerates the committed results)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     cfg = ap.parse_args(argv)
     cfg.curved_lengths = [float(v) for v in cfg.curved_lengths.split(",") if v.strip()]

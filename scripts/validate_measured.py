@@ -70,7 +70,8 @@ def mm(stats):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(DATA))
-    ap.add_argument("--out", default=str(REPO / "results" / "validation"))
+    ap.add_argument("--out", default=str(REPO / "runs" / "validate_measured"),
+                    help="output folder (default runs/validate_measured, ignored by git; --out results/validation regenerates the committed results)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
