@@ -359,3 +359,18 @@ def test_ipopt_problems_compile_with_o3_when_small_and_o1_when_large(monkeypatch
     assert settings.cflags(True, 10) == settings.cflags(True) == ["-O2", "-g"]
     assert disk_cache.library_hash(name, "/usr/bin/gcc") != default
     assert settings.cflags() == ["-O3"]
+
+
+def test_a_first_run_says_once_that_it_compiles(tmp_path):
+    """A run that compiles says so in one line (what, about how long, that later runs reuse
+    it); the next run, which loads the libraries, says nothing of compiling."""
+    env = {**os.environ, "CTR_CASADI_CACHE": str(tmp_path / "cache"), "CTR_CASADI_CFLAGS": "-O0",
+           "CTR_CASADI_COMPILE": "always"}
+    env.pop("CTR_CASADI_CC", None)
+    argv = [*CTR, "solve", "two_tube", "--alpha=0,1", "--beta=-0.01,-0.02"]
+    first = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr
+    notices = [line for line in first.stderr.splitlines() if "later runs reuse it" in line]
+    assert notices and all(line.startswith("ctr_casadi: compiling ") for line in notices)
+    again = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "compiling" not in again.stderr, again.stderr

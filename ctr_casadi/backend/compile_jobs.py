@@ -120,6 +120,10 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
     then = (shlex.join([sys.executable or "python3", "-I", "-c", INSTALL, str(tmp_so), str(so)])
             + f" && rm -rf {shlex.quote(str(tmp))}")
     info = {"what": what, "codegen_seconds": codegen, "cc": cc, "cflags": flags}
+    megabytes = c_file.stat().st_size / 1e6
+    per_mb = {"-O3": 15.0, "-O2": 12.0, "-O1": 6.0, "-O0": 3.0}.get(flags[0] if flags else "", 10.0)
+    say(f"compiling {what} once ({'now' if wait else 'in the background'}, about "
+        f"{max(1, round(per_mb * megabytes))} s); later runs reuse it")
     return CompileJob(run_compiler(argv, wait=wait, then=then, log=tmp / "cc.log"), so, names or {},
                 t0, info, tmp)
 
