@@ -74,3 +74,18 @@ def run_cli(argv, capsys) -> tuple[int, str, str]:
         code = exc.code
     out = capsys.readouterr()
     return code, out.out, out.err
+
+
+def counting_solve(fail_at=None):
+    """A spy on a batch's per-row solve (`ctr_casadi.cli.solve.solve_tip`, which it still
+    calls): the list of calls, and KeyboardInterrupt at call number ``fail_at``."""
+    import ctr_casadi.cli.solve
+    real = ctr_casadi.cli.solve.solve_tip
+    calls = []
+
+    def spy(*args, **kwargs):
+        calls.append(args)
+        if fail_at is not None and len(calls) == fail_at:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+    return spy, calls

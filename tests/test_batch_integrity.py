@@ -20,7 +20,7 @@ import pytest
 import ctr_casadi.cli.solve
 from ctr_casadi import parse_robot, solve_tip
 from ctr_casadi.io.batch_record import lock_path, record_path
-from robot_text import robot_toml, run_cli, two_tube
+from robot_text import counting_solve, robot_toml, run_cli, two_tube
 
 HEADER = ["alpha_1", "alpha_2", "beta_1", "beta_2"]
 ROWS = [("0", "0", "-0.1", "-0.1"), ("0.5", "1.0", "-0.1", "-0.15"),
@@ -65,19 +65,6 @@ def assert_same_rows(got, want, tol=1e-9):
         if w["converged"] == "True":
             d = max(abs(float(g[c]) - float(w[c])) for c in "xyz")
             assert d <= tol, f"row {k}: tip {1e3 * d:.4g} mm from the uninterrupted run's"
-
-
-def counting_solve(fail_at=None):
-    """A spy on the batch's per-row solve; raises KeyboardInterrupt at call ``fail_at``."""
-    real = ctr_casadi.cli.solve.solve_tip
-    calls = []
-
-    def spy(*args, **kwargs):
-        calls.append(args[1])
-        if fail_at is not None and len(calls) == fail_at:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
-    return spy, calls
 
 
 @pytest.fixture

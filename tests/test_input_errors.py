@@ -25,7 +25,7 @@ from ctr_casadi.tasks.design import design
 from ctr_casadi.tasks.ik import inverse_kinematics
 from ctr_casadi.tasks.plan import plan
 from conftest import CTR
-from robot_text import Raw, TWO_TUBE, robot_toml, run_cli, two_tube
+from robot_text import Raw, TWO_TUBE, counting_solve, robot_toml, run_cli, two_tube
 
 Q = ["--alpha=0,0", "--beta=-0.1,-0.1"]
 
@@ -420,20 +420,6 @@ def write_batch(tmp_path, rows=BATCH, name="in.csv"):
 def read_out(path):
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
-
-
-def counting_solve(fail_at=None):
-    """A spy on the batch's per-row solve (cli_solve.solve_tip); raises KeyboardInterrupt at
-    call number ``fail_at``."""
-    real = ctr_casadi.cli.solve.solve_tip
-    calls = []
-
-    def spy(*args, **kwargs):
-        calls.append(args[2])
-        if fail_at is not None and len(calls) == fail_at:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
-    return spy, calls
 
 
 def check_batch_rows(rows):
