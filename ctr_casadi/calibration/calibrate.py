@@ -103,7 +103,7 @@ from tqdm import tqdm
 from ..analysis.sensitivity import tip_sensitivity
 from ..description.errors import InputError
 from ..description.loads import Loads
-from ..description.measurement import Backlash, Sensor, rz
+from ..description.measurement import Backlash, Sensor
 from ..description.robot import SECTION_PARAMS, Base, Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
@@ -227,13 +227,12 @@ def solve_rows(robot: Robot, data: Dataset, *, alpha=None, beta=None, loads: Loa
     return sols
 
 
-def sensor_points(robot: Robot, sols, sensor: Sensor | None) -> np.ndarray:
+def sensor_points(sols, sensor: Sensor | None) -> np.ndarray:
     """(N, 3) offset of the measured point from the tip, base frame: R(L) Rz(theta_n(L)) d."""
     if sensor is None or sensor.is_zero:
         return np.zeros((len(sols), 3))
     d = np.asarray(sensor.offset)
-    return np.array([s.R[-1] @ rz(s.twist_tip[robot.n - 1]) @ d if s.converged
-                     else np.full(3, np.nan) for s in sols])
+    return np.array([s.R_tip @ d if s.converged else np.full(3, np.nan) for s in sols])
 
 
 def tips_of(robot: Robot, data: Dataset, sols, sensor: Sensor | None = None
@@ -243,7 +242,7 @@ def tips_of(robot: Robot, data: Dataset, sols, sensor: Sensor | None = None
     Rb = np.asarray(robot.base.rotation)
     tb = np.asarray(robot.base.position)
     p = np.array([s.p[-1] for s in sols]) + np.outer(data.axial_shift, [0, 0, 1])
-    p = p + sensor_points(robot, sols, sensor)
+    p = p + sensor_points(sols, sensor)
     t = np.array([s.R[-1][:, 2] for s in sols])
     return p @ Rb.T + tb, t @ Rb.T
 
@@ -767,7 +766,7 @@ def point_sensitivity(sol, sensor: Sensor | None):
     R, rot = sol.R[-1], sens.rotation
     point = sens.position.copy()
     if sensor is not None and not sensor.is_zero:
-        v = R @ rz(sol.twist_tip[sol.robot.n - 1]) @ np.asarray(sensor.offset)
+        v = sol.R_tip @ np.asarray(sensor.offset)
         point -= hat(v) @ rot
     tangent = np.cross(rot, R[:, 2], axis=0)
     return point, tangent
@@ -787,7 +786,7 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
     Jt = np.zeros((N, 3, par.size))
     k0 = 2 * n
     kl = 2 * n + len(robot.params())  # the loads; the distributed force at kl + 12..15
-    offsets = sensor_points(robot, sols, sensor)
+    offsets = sensor_points(sols, sensor)
     start = par.n_base + par.n_map
     for k, sol in enumerate(tqdm(sols, desc="sensitivities", unit="row", leave=False,
                                  disable=None if progress else True)):
@@ -802,7 +801,7 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
             cols = slice(par.n_base, start)
             Jp[k, :, cols] = Rb @ P[:, k0:k0 + dparams.shape[0]] @ dparams
             Jt[k, :, cols] = Rb @ T[:, k0:k0 + dparams.shape[0]] @ dparams
-        frame = sol.R[-1] @ rz(sol.twist_tip[n - 1])
+        frame = sol.R_tip
         for c, (kind, i) in enumerate(par.extras):
             col = start + c
             if kind == "backlash":  # d tip / d alpha_i * d alpha_i / d width_i

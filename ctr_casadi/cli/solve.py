@@ -310,7 +310,7 @@ def _batch(robot, loads, args) -> int:
     counts = run_batch(rows, args.out, header, outputs, evaluate, binding=binding,
                        resume=args.resume, warm=warm_start, desc="solve")
     kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
-    unstable = sum(1 for row in read_rows(args.out)[1] if row.get("stable") == "False")
+    unstable = counts["unstable"]
     warn = f"; {unstable} UNSTABLE (column 'stable'; try --stable)" if unstable else ""
     print(f"{counts['rows']} rows: {counts['converged']} converged{warn}, {counts['failed']} "
           f"failed{kept}; wrote {args.out}", file=sys.stderr)

@@ -221,8 +221,8 @@ def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: lis
     are written empty. ``binding`` (JSON-able) is what determines the rows, recorded with
     the output and checked by ``resume=True``; ``warm`` says how a resumed batch gets the
     state back (None: it starts from ``state = None``). Returns counts over every row of
-    the output (``converged``, ``failed``), of which ``skipped`` were kept from a
-    previous run.
+    the output (``converged``, ``failed``, and ``unstable``: rows whose ``stable`` column
+    is False), of which ``skipped`` were kept from a previous run.
     """
     out = Path(out)
     fields = header + [c for c in outputs if c not in header]
@@ -247,7 +247,7 @@ def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: lis
         done = len(finished)
         ok_before = sum(_converged(r) for r in finished)
         counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
-                  "failed": done - ok_before}
+                  "failed": done - ok_before, "unstable": sum(_unstable(r) for r in finished)}
         digest = _digest(text)
         synced = time.monotonic()
         with out.open("a", newline="") as fh:
@@ -256,6 +256,7 @@ def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: lis
                                     total=len(rows), leave=False):
                     result, new_state = _evaluate(evaluate, row, state)
                     counts["converged" if _converged(result) else "failed"] += 1
+                    counts["unstable"] += _unstable(result)
                     line = _line(fields, {**{c: row.get(c, "") for c in inputs},
                                           **{c: result.get(c, "") for c in written}})
                     fh.write(line)
@@ -284,6 +285,10 @@ def _save_state(out, binding, warm: WarmStart, state, rows: int, digest):
 
 def _converged(row: dict) -> bool:
     return str(row.get("converged")) == "True"
+
+
+def _unstable(row: dict) -> bool:
+    return str(row.get("stable")) == "False"
 
 
 def iter_columns(prefix: str, n: int) -> Iterable[str]:

@@ -99,7 +99,12 @@ class Solution(_Result):
         """The tip frame in the output frame: the innermost tube's material frame
         ``R(L) Rz(theta_n(L))`` (MODEL.md "The tip pose a solver reports"), which turns with
         that tube; a tool on the tip turns with it."""
-        return self.bishop_rotation @ rz(float(self.twist_tip[-1]))
+        return self.base_rotation @ self.R_tip
+
+    @property
+    def R_tip(self) -> np.ndarray:
+        """The tip frame ``R(L) Rz(theta_n(L))`` in the robot's base frame (as ``R``)."""
+        return self.R[-1] @ rz(float(self.twist_tip[-1]))
 
     @property
     def bishop_rotation(self) -> np.ndarray:
