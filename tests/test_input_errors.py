@@ -664,3 +664,39 @@ def test_the_ctr_console_script_is_the_cli_entry():
     from ctr_casadi.cli.main import entry
     (script,) = [e for e in entry_points(group="console_scripts") if e.name == "ctr"]
     assert script.load() is entry
+
+
+def _options():
+    import argparse
+    from ctr_casadi.cli.main import build_parser
+    parser = build_parser()
+    return [(name, action) for name, command in parser.commands.choices.items()
+            for action in command._actions if not isinstance(action, argparse._HelpAction)]
+
+
+@pytest.mark.parametrize("name,action", _options(),
+                         ids=lambda v: getattr(v, "dest", v))
+def test_every_option_says_what_it_takes(name, action):
+    """Every argument of every command has help; a choice lists its allowed values, an
+    option that takes numbers names its unit (or says it is a count, a 1-based index or a
+    unit vector)."""
+    text = action.help or ""
+    assert len(text) > 10, f"ctr {name} {action.option_strings or action.dest}: no help"
+    for choice in action.choices or ():
+        assert choice in text, f"ctr {name} {action.option_strings}: {choice} not in its help"
+    numeric = action.type is float or (action.metavar or "").count(",") >= 1
+    if numeric and action.nargs != 0:
+        units = (" m", "rad", " N", "1/m", "1-based", "unit vector", "base turns", "rotations")
+        assert any(u in text for u in units), f"ctr {name} {action.option_strings}: unit?"
+
+
+def test_a_tracker_file_read_as_csv_suggests_its_format(monkeypatch, capsys):
+    """The message keeps the file's path as given (not read as option names) and says
+    which --format reads it."""
+    from pathlib import Path
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    code, _, err = run_cli(["validate", "ha_dupont", "--data",
+                            "data/ha_dupont/measured_train.txt", "--rows", "0:3"], capsys)
+    assert code == 2
+    assert err.startswith("error: data/ha_dupont/measured_train.txt line 1:")
+    assert "--format ha-dupont" in err

@@ -184,7 +184,8 @@ def read_csv(text: str, source: str = "<text>") -> Dataset:
     if n == 0:
         raise InputError(f"{source} line {header_line}",
                          "the header names no alpha_1 column (needs alpha_1..n, beta_1..n, "
-                         "x, y, z)")
+                         "x, y, z); a Ha & Dupont tracker file (numbers from its first line) "
+                         "is read with --format ha-dupont (fmt='ha-dupont' in Python)")
     needed = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
         + ["x", "y", "z"]
     missing = [c for c in needed if c not in header]

@@ -12,7 +12,7 @@ from ..description.errors import InputError
 from ..description.robot import NITI_STRAIN_LIMIT
 from ..description.robot_file import load_robot, robot_to_toml
 from ..io.batch_files import number, read_rows
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, check_outputs, floats,
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_robot_argument, check_outputs, floats,
                    loads_from_args, print_json)
 
 
@@ -24,22 +24,24 @@ def register(sub):
                     "and elastic stability (Jacobi test) at every target configuration. "
                     "Objective: the design closest to the initial one (or --objective strain: "
                     "the least bending strain).")
-    p.add_argument("robot", metavar="ROBOT")
-    p.add_argument("--targets", metavar="T.csv", required=True, help="columns x,y,z (m)")
+    add_robot_argument(p)
+    p.add_argument("--targets", metavar="T.csv", required=True, help="targets file: columns x,y,z (m, base frame)")
     p.add_argument("--vary", action="append", default=[], metavar="PARAM",
                    help="curvature or curved_length (every tube), or TUBE.curvature / "
                         "TUBE.curved_length (TUBE = t1.. or a tube name); repeatable")
     p.add_argument("--strain-limit", metavar="EPS", default=None,
                    help=f"bending strain limit (default {NITI_STRAIN_LIMIT}, NiTi); 'none' to "
                         "design without it")
-    p.add_argument("--objective", default="closest", choices=["closest", "strain"])
+    p.add_argument("--objective", default="closest", choices=["closest", "strain"],
+                   help="closest: the design nearest the initial one (default); strain: the "
+                        "least bending strain")
     p.add_argument("--beta-min", metavar="B1,..,Bn", help="lower bounds on beta, m")
     p.add_argument("--beta-max", metavar="B1,..,Bn", help="upper bounds on beta, m")
     p.add_argument("--snap-free-at", metavar="B1,..,Bn",
                    help="also require the counter-rotated equilibrium (alpha_k = pi) at this "
-                        "beta to be stable: a pair then rotates a full turn without snapping")
+                        "beta, m, to be stable: a pair then rotates a full turn without snapping")
     add_load_options(p)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
     p.add_argument("--out", metavar="NEW_ROBOT.toml", help="write the designed robot file")
     p.set_defaults(run=run_design)
 
@@ -49,17 +51,19 @@ def register(sub):
                     "workspace, snap-freedom over relative-rotation sweeps and tip stiffness; "
                     "writes DIR/sweep.csv (incrementally) and DIR/sweep.png. Points run in "
                     "parallel (--workers) or on a Dask cluster (--scheduler).")
-    p.add_argument("robot", metavar="ROBOT")
+    add_robot_argument(p)
     p.add_argument("--vary", action="append", default=[], metavar="NAME=START:STOP:COUNT",
-                   help="e.g. t1.curvature=2:20:10 or inner.curved_length=0.05,0.08; repeatable")
+                   help="e.g. t1.curvature=2:20:10 (1/m) or inner.curved_length=0.05,0.08 (m); "
+                        "repeatable")
     p.add_argument("--beta", metavar="B1,..,Bn",
-                   help="nominal beta for the snap sweeps and stiffness (default: every distal "
+                   help="nominal beta, m, for the snap sweeps and stiffness (default: every distal "
                         "end at the outer tube's full extension)")
     p.add_argument("--samples", type=int, default=12, metavar="N",
                    help="sampled rotations per sampled beta for the workspace (default 12)")
     p.add_argument("--samples-beta", type=int, default=4, metavar="N",
                    help="sampled beta vectors for the workspace (default 4)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of the workspace samples (default 0)")
     p.add_argument("--snap-steps", type=int, default=36, metavar="N",
                    help="rotation steps per base turn in the snap sweeps (default 36)")
     p.add_argument("--max-turns", type=float, default=3.0, metavar="T",
@@ -68,7 +72,7 @@ def register(sub):
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the points on an existing Dask cluster (tcp://host:port)")
     add_load_options(p)
-    p.add_argument("--out", metavar="DIR", default="sweep", help="output folder (default sweep)")
+    p.add_argument("--out", metavar="DIR", default="sweep", help="output folder (default ./sweep)")
     p.add_argument("--resume", action="store_true", help="keep the finished points of DIR/sweep.csv")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     p.set_defaults(run=run_sweep)

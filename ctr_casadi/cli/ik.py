@@ -8,11 +8,9 @@ import numpy as np
 
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
-from ..discretisation.strategies import METHODS
 from ..io.batch_files import number, read_rows, run_batch
-from ..model.mechanics import MODELS
 from ..tasks.ik import inverse_kinematics
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, batch_binding, check_outputs,
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_outputs,
                    floats, loads_from_args, print_json)
 
 
@@ -20,12 +18,13 @@ def register(sub):
     p = sub.add_parser("ik", help="inverse kinematics under load",
                        description="Find q = (alpha, beta) that puts the tip at a target under "
                                    "the given loads. Among redundant solutions: closest to q0.")
-    p.add_argument("robot", metavar="ROBOT")
-    p.add_argument("--target", metavar="X,Y,Z", help="tip target, m")
-    p.add_argument("--direction", metavar="DX,DY,DZ", help="tip tangent target (unit vector)")
+    add_robot_argument(p)
+    p.add_argument("--target", metavar="X,Y,Z", help="tip target, m (base frame)")
+    p.add_argument("--direction", metavar="DX,DY,DZ", help="tip tangent target (unit vector, base frame)")
     _common(p)
-    p.add_argument("--batch", metavar="TARGETS.csv", help="columns x,y,z (optional dx,dy,dz)")
-    p.add_argument("--out", metavar="OUT.csv")
+    p.add_argument("--batch", metavar="TARGETS.csv", help="targets file: columns x,y,z (m; optional dx,dy,dz); needs --out")
+    p.add_argument("--out", metavar="OUT.csv",
+                   help="batch output: one row per target (alpha, beta, tip, error, stability)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
     p.set_defaults(run=run_ik)
 
@@ -33,12 +32,14 @@ def register(sub):
                        description="At every waypoint the tip touches the surface, which pushes "
                                    "along NORMAL with a force in [FMIN, FMAX] N (a decision "
                                    "variable); one NLP keeps consecutive actuations close.")
-    p.add_argument("robot", metavar="ROBOT")
+    add_robot_argument(p)
     p.add_argument("--waypoints", metavar="WP.csv", required=True, help="columns x,y,z (m)")
     p.add_argument("--normal", metavar="NX,NY,NZ", required=True,
-                   help="unit surface normal, from the surface toward the robot")
-    p.add_argument("--force-min", type=float, required=True, metavar="FMIN")
-    p.add_argument("--force-max", type=float, required=True, metavar="FMAX")
+                   help="surface normal (unit vector, base frame), from the surface toward the robot")
+    p.add_argument("--force-min", type=float, required=True, metavar="FMIN",
+                   help="least contact force the surface exerts at each waypoint, N (>= 0)")
+    p.add_argument("--force-max", type=float, required=True, metavar="FMAX",
+                   help="largest contact force at each waypoint, N (>= FMIN)")
     _common(p)
     p.add_argument("--plot", metavar="FILE.png", help="the robot at each waypoint with its force")
     p.set_defaults(run=run_plan)
@@ -46,12 +47,10 @@ def register(sub):
 
 def _common(p):
     add_load_options(p)
-    p.add_argument("--q0", metavar="A1,..,An,B1,..,Bn", help="start / reference actuation")
+    p.add_argument("--q0", metavar="A1,..,An,B1,..,Bn", help="start / reference actuation: rotations, rad, then translations, m")
     p.add_argument("--beta-min", metavar="B1,..,Bn", help="lower bounds on beta, m")
     p.add_argument("--beta-max", metavar="B1,..,Bn", help="upper bounds on beta, m")
-    p.add_argument("--model", default="multi", choices=list(MODELS))
-    p.add_argument("--method", default="shooting", choices=list(METHODS))
-    p.add_argument("--json", action="store_true")
+    add_model_options(p)
 
 
 def _options(robot, args):

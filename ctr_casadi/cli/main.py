@@ -22,7 +22,9 @@ import numpy as np
 from .. import __version__
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, PointForce
-from ..description.robot_file import robot_to_toml
+from ..description.robot_file import robot_to_toml, shipped_robots
+from ..discretisation.strategies import METHODS
+from ..model.mechanics import MODELS
 from ..io.paths import check_output_path
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
@@ -50,9 +52,11 @@ class Parser(argparse.ArgumentParser):
 
     def option_for(self, field: str) -> str:
         """The ``field`` of a library error (Python parameter names, e.g. ``strain_limit``
-        or ``beta_min/beta_max``) as this command's options; other fields as they are."""
-        return "/".join(self.ALIASES.get(part, self.options.get(part, part))
-                        for part in field.split("/"))
+        or ``beta_min/beta_max``) as this command's options; other fields (a file and
+        line, say) as they are."""
+        parts = field.split("/")
+        names = [self.ALIASES.get(part, self.options.get(part)) for part in parts]
+        return field if None in names else "/".join(names)
 
     def error(self, message):
         self.print_usage(sys.stderr)
@@ -75,6 +79,25 @@ def floats(text: str | None, option: str, size: int | None = None) -> np.ndarray
     return values
 
 
+def add_robot_argument(p: argparse.ArgumentParser):
+    p.add_argument("robot", metavar="ROBOT",
+                   help="robot file (.toml) or a shipped robot's name "
+                        f"({', '.join(shipped_robots())})")
+
+
+def add_model_options(p: argparse.ArgumentParser, method: bool = True):
+    """--model (and --method) with their allowed values; --json."""
+    p.add_argument("--model", default="multi", choices=list(MODELS),
+                   help="mechanics: multi (the paper's multi-tube model, default), single "
+                        "(single-tube approximation: no torsion), rigid (torsionally rigid "
+                        "tubes)")
+    if method:
+        p.add_argument("--method", default="shooting", choices=list(METHODS),
+                       help="discretisation of the boundary value problem: shooting (multiple "
+                            "shooting, default) or collocation (orthogonal collocation)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
+
+
 def add_load_options(p: argparse.ArgumentParser):
     p.add_argument("--tip-force", metavar="FX,FY,FZ", help="tip force, N (base frame)")
     p.add_argument("--tip-moment", metavar="MX,MY,MZ", help="tip moment, N m (base frame)")
@@ -84,7 +107,7 @@ def add_load_options(p: argparse.ArgumentParser):
     p.add_argument("--distributed-force", metavar="FX,FY,FZ", help="force per length, N/m")
     p.add_argument("--distributed-moment", metavar="MX,MY,MZ", help="moment per length, N m/m")
     p.add_argument("--point-force", metavar="S,FX,FY,FZ", action="append", default=[],
-                   help="force (N) at arc length S (m); repeatable")
+                   help="force at arc length S: S in m, FX,FY,FZ in N (base frame); repeatable")
 
 
 def loads_from_args(args) -> Loads:

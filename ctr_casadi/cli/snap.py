@@ -6,8 +6,7 @@ import numpy as np
 
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
-from ..model.mechanics import MODELS
-from .main import EXIT_OK, add_load_options, check_outputs, floats, loads_from_args, print_json
+from .main import EXIT_OK, add_load_options, add_model_options, add_robot_argument, check_outputs, floats, loads_from_args, print_json
 
 
 def register(sub):
@@ -15,13 +14,12 @@ def register(sub):
                        description="Rotate one tube (default: the innermost) a full turn "
                                    "relative to the others, up and down, and report where the "
                                    "robot snaps (hysteresis) and the unstable branches.")
-    p.add_argument("robot", metavar="ROBOT")
-    p.add_argument("--beta", metavar="B1,..,Bn", required=True, help="tube translations, m")
-    p.add_argument("--alpha", metavar="A1,..,An", help="rotations at the start (default 0)")
-    p.add_argument("--tube", type=int, metavar="K", help="tube to rotate, 1-based")
+    add_robot_argument(p)
+    p.add_argument("--beta", metavar="B1,..,Bn", required=True, help="tube translations, m (<= 0)")
+    p.add_argument("--alpha", metavar="A1,..,An", help="rotations at the start, rad (default 0)")
+    p.add_argument("--tube", type=int, metavar="K", help="tube to rotate, 1-based (default: the innermost)")
     add_load_options(p)
-    p.add_argument("--model", default="multi", choices=list(MODELS))
-    p.add_argument("--json", action="store_true")
+    add_model_options(p, method=False)
     p.add_argument("--plot", metavar="FILE.png", help="tip twist vs base twist (paper Fig. 7 "
                                                       "style), unstable branches dashed")
     p.set_defaults(run=run)

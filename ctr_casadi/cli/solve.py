@@ -13,13 +13,11 @@ from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import RobotWarning
 from ..description.robot_file import load_robot
-from ..discretisation.strategies import METHODS
 from ..io.batch_files import WarmStart, iter_columns, number, read_rows, run_batch, write_table
-from ..model.mechanics import MODELS
 from ..solvers.independent import solve_tips
 from ..solvers.solve import solve, solve_tip
 from ..solvers.warm_state import tip_from_state, tip_state
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, batch_binding, check_outputs,
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_outputs,
                    floats, loads_from_args, print_json)
 
 LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
@@ -33,13 +31,11 @@ def register(sub):
     p = sub.add_parser("solve", help="forward solve: shape, tip pose and twist under loads",
                        description="Solve the robot's equilibrium at q = (alpha, beta) under loads. "
                                    "Write negative values with '=': --beta=-0.02,-0.05.")
-    p.add_argument("robot", metavar="ROBOT", help="robot file (.toml) or a shipped robot's name")
+    add_robot_argument(p)
     p.add_argument("--alpha", metavar="A1,..,An", help="tube rotations, rad (outermost first)")
     p.add_argument("--beta", metavar="B1,..,Bn", help="tube translations, m (<= 0)")
     add_load_options(p)
-    p.add_argument("--model", default="multi", choices=list(MODELS))
-    p.add_argument("--method", default="shooting", choices=list(METHODS))
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_model_options(p)
     p.add_argument("--plot", metavar="FILE.png", help="draw the robot in 3D")
     p.add_argument("--shape", metavar="FILE.csv",
                    help="write the shape sample by sample: s, p_x..p_z, t_x..t_z (tangent), "

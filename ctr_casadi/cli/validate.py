@@ -14,13 +14,11 @@ from ..calibration.datasets import FORMATS, Dataset, load_dataset
 from ..description.errors import InputError
 from ..description.robot_file import (MeasurementModel, load_measurement_model, load_robot,
                                       robot_to_toml)
-from ..discretisation.strategies import METHODS
-from ..model.mechanics import MODELS
-from .main import EXIT_NOT_CONVERGED, EXIT_OK, check_outputs, print_json
+from .main import EXIT_NOT_CONVERGED, EXIT_OK, add_model_options, add_robot_argument, check_outputs, print_json
 
 
 def _data_options(p):
-    p.add_argument("robot", metavar="ROBOT", help="robot file (.toml) or a shipped robot's name")
+    add_robot_argument(p)
     p.add_argument("--data", metavar="FILE", required=True, help="measured configurations")
     p.add_argument("--format", default="csv", choices=FORMATS,
                    help="ha-dupont: the Ha & Dupont tracker file (mm, its column map); csv: "
@@ -29,9 +27,7 @@ def _data_options(p):
     p.add_argument("--rows", metavar="A:B", help="only data rows A..B-1 (0-based, time order)")
     p.add_argument("--every", metavar="K", type=_positive_int("--every"), default=1,
                    help="only every K-th row (after --rows), for speed")
-    p.add_argument("--model", default="multi", choices=list(MODELS))
-    p.add_argument("--method", default="shooting", choices=list(METHODS))
-    p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
+    add_model_options(p)
     p.add_argument("--no-actuation", action="store_true",
                    help="ignore ROBOT's [actuation] table: the commanded rotations and "
                         "translations are the tubes' own")
@@ -76,7 +72,8 @@ def register(sub):
                         "errors: robust to rows no quasistatic model reproduces)")
     p.add_argument("--loss-scale", metavar="M", type=_positive("--loss-scale"), default=1e-3,
                    help="soft-l1: error (m) where the loss turns linear (default 0.001)")
-    p.add_argument("--max-iter", type=_positive_int("--max-iter"), default=30)
+    p.add_argument("--max-iter", type=_positive_int("--max-iter"), default=30, metavar="N",
+                   help="most iterations of the fit (default 30)")
     p.add_argument("--plot", metavar="FILE.png", help="figure of the held-out validation")
     p.set_defaults(run=run_calibrate)
 
