@@ -48,6 +48,16 @@ def spy(monkeypatch, owner, name: str) -> list:
     return calls
 
 
+@pytest.fixture
+def terminal(capsys, monkeypatch):
+    """stderr is a terminal (as for a user at a shell) and bars show at once: what long work
+    shows of its progress reaches ``capsys``'s err."""
+    from ctr_casadi.backend import progress
+    monkeypatch.setattr(progress, "DELAY", 0.0)
+    monkeypatch.setattr(progress, "interactive", lambda: True)
+    return capsys
+
+
 @pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(12345)

@@ -91,15 +91,18 @@ def test_curved_length_variable_moves_the_boundary_and_keeps_the_tube_length():
     assert variables[1].upper == pytest.approx(2 * NITI_STRAIN_LIMIT / 1.4e-3)
 
 
-def test_designed_robot_reaches_every_target_by_an_independent_solver(tmp_path, capsys):
+def test_designed_robot_reaches_every_target_by_an_independent_solver(tmp_path, terminal):
+    capsys = terminal
     targets = _targets()
     path = tmp_path / "T.csv"
     path.write_text("x,y,z\n" + "".join(",".join(f"{v:.12g}" for v in t) + "\n" for t in targets))
     out = tmp_path / "designed.toml"
     code = main(["design", "two_tube", "--targets", str(path), "--vary", "curvature", "--json",
                  "--out", str(out)])
-    res = json.loads(capsys.readouterr().out)
+    shown = capsys.readouterr()
+    res = json.loads(shown.out)
     assert code == 0 and res["converged"], res["message"]
+    assert "design" in shown.err and "round 1: NLP" in shown.err  # its progress
     designed = load_robot(out)  # the written robot file: diameters kept, new curvatures
     kappas = [t["curvature"] for t in res["tubes"]]
     assert kappas[1] > 12.5  # the shipped 12 1/m cannot reach target 2

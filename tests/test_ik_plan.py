@@ -68,22 +68,26 @@ def test_ik_with_direction_and_user_bounds():
     _check_limits(ROBOT, res.beta)
 
 
-def test_unreachable_target_reports_closest_point_and_exits_nonzero(capsys):
+def test_unreachable_target_reports_closest_point_and_exits_nonzero(terminal):
     res = inverse_kinematics(ROBOT, [0.4, 0.0, 0.1], loads=LOADS, starts=2)
     assert not res.converged and res.error > 0.05
     assert np.linalg.norm(res.tip_position - res.target) == pytest.approx(res.error)
+    terminal.readouterr()
     code = main(["ik", "three_tube", "--target=0.4,0,0.1", "--json"])
-    out = capsys.readouterr()
+    out = terminal.readouterr()
     assert code not in (0, 2)
     assert '"converged": false' in out.out and "Traceback" not in out.err
+    assert "ik: NLP solves" in out.err  # its progress, at a terminal
 
 
-def test_plan_five_waypoints_lands_with_bounded_forces_along_the_normal(tmp_path):
+def test_plan_five_waypoints_lands_with_bounded_forces_along_the_normal(tmp_path, terminal):
     normal = np.array([0.0, 0.3, -1.0]) / np.linalg.norm([0.0, 0.3, -1.0])
     waypoints = [solve(ROBOT, [0, 1.0, 2.0 + 0.1 * k], [-0.05, -0.1, -0.14],
                        Loads(tip_force=tuple(0.05 * normal))).tip_position for k in range(5)]
     res = plan(ROBOT, np.array(waypoints), normal, 0.02, 0.1)
     assert res.converged, res.message
+    shown = terminal.readouterr().err  # its progress, at a terminal
+    assert all(stage in shown for stage in ("sequential IK", "joint NLP", "check and stability"))
     assert np.all(res.forces >= 0.02 - 1e-9) and np.all(res.forces <= 0.1 + 1e-9)
     for k, (a, b, f) in enumerate(zip(res.alpha, res.beta, res.tip_forces)):
         _check_limits(ROBOT, b)

@@ -107,9 +107,12 @@ def test_cli_reports_stability(capsys):
     assert report["stability"]["method"] == "jacobi-conjugate-point"
 
 
-def test_snap_map_has_hysteresis_exactly_beyond_the_critical_length():
+def test_snap_map_has_hysteresis_exactly_beyond_the_critical_length(terminal):
     from ctr_casadi.analysis.snap import snap_map
     snappy = snap_map(_pair(2.0 / np.sqrt(C)), [0, 0], step=0.12, sweep_steps=36)
+    shown = terminal.readouterr().err  # the map's progress, stage by stage
+    assert all("snap map" in shown and stage in shown
+               for stage in ("sweep up", "sweep down", "equilibrium curve"))
     assert snappy.hysteresis and len(snappy.folds) == 2
     assert snappy.snaps_up[0] > np.pi > snappy.snaps_down[0]  # up snaps late, down early
     assert (~snappy.stable).any() and snappy.stable[0]

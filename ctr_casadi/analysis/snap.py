@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..backend.function_cache import FunctionCache
+from ..backend.progress import progress as show_progress
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
@@ -90,11 +91,18 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     # The sweeps a robot would make (stable branches, snaps where they fold).
     angles = np.linspace(0, 2 * np.pi, sweep_steps + 1)
     sweeps = []
-    for path in (angles, angles[::-1]):  # where a step does not converge, the robot snaps
-        twists = [_tip_twist(step.solution, k) if step.solution.converged else np.nan
-                  for step in follow_path(robot, alpha0 + path[:, None] * e_k, beta, loads,
-                                          model=model, check_stability=False)]
+    # (one bar: the two sweeps' steps, then the curve's degrees of base rotation)
+    bar = show_progress(total=2 * angles.size + 360, desc="snap map", unit="step")
+    for path, name in ((angles, "sweep up"), (angles[::-1], "sweep down")):
+        bar.set_postfix_str(name)
+        twists = []  # where a step does not converge, the robot snaps
+        for point in follow_path(robot, alpha0 + path[:, None] * e_k, beta, loads,
+                                 model=model, check_stability=False):
+            twists.append(_tip_twist(point.solution, k) if point.solution.converged else np.nan)
+            bar.update()
         sweeps.append((path.copy(), np.array(twists)))
+    bar.set_postfix_str("equilibrium curve")
+    shown = 0  # degrees of the curve on the bar
     snaps_up = _jumps(*sweeps[0], step=2 * np.pi / sweep_steps)
     snaps_down = _jumps(*sweeps[1], step=2 * np.pi / sweep_steps)
 
@@ -147,6 +155,10 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
             break
         pts.append((w, a))
         curve.append(plane(w, a))
+        degrees = min(int(np.degrees(a)), 360)
+        bar.update(max(0, degrees - shown))
+        shown = max(shown, degrees)
+    bar.close()
     curve = np.array(curve)
     stable = []
     for w, a in pts:

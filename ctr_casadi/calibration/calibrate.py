@@ -98,9 +98,9 @@ from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
-from tqdm import tqdm
 
 from ..analysis.sensitivity import tip_sensitivity
+from ..backend.progress import progress as show_progress
 from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.measurement import Backlash, Sensor
@@ -208,8 +208,8 @@ def solve_rows(robot: Robot, data: Dataset, *, alpha=None, beta=None, loads: Loa
     beta = data.beta if beta is None else beta
     loads = Loads() if loads is None else loads
     sols, prev = [], first_guess
-    for k in tqdm(range(len(data)), desc=desc, unit="row", disable=None if progress else True,
-                  leave=False):
+    for k in show_progress(range(len(data)), desc=desc, unit="row",
+                           show=None if progress else False):
         first = guesses[k] if guesses is not None and guesses[k] is not None else prev
         starts = [first] + ([prev] if prev is not None and prev is not first else []) + [None]
         try:
@@ -788,8 +788,8 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
     kl = 2 * n + len(robot.params())  # the loads; the distributed force at kl + 12..15
     offsets = sensor_points(sols, sensor)
     start = par.n_base + par.n_map
-    for k, sol in enumerate(tqdm(sols, desc="sensitivities", unit="row", leave=False,
-                                 disable=None if progress else True)):
+    for k, sol in enumerate(show_progress(sols, desc="sensitivities", unit="row",
+                                          show=None if progress else False)):
         P, T = point_sensitivity(sol, sensor)
         p_base = sol.p[-1] + np.array([0, 0, data.axial_shift[k]]) + offsets[k]
         t_base = sol.R[-1][:, 2]

@@ -36,7 +36,7 @@ from typing import Callable, Iterable
 from ..description.errors import CTRError, InputError
 from .batch_record import (check_binding, exclusive, read_record, remove_record,
                            write_record)
-from .progress import progress
+from ..backend.progress import progress
 
 #: Longest time between fsyncs of a batch's output (s).
 SYNC_SECONDS = 1.0

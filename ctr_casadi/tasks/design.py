@@ -100,6 +100,7 @@ import numpy as np
 from ..analysis.stability import Stability, stability
 from ..backend.function_cache import FunctionCache
 from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
+from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
@@ -544,7 +545,10 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
                      [v.upper for v in variables])
     current = design_robot(robot, variables, values)
     configs, q_prev = [], None
+    bar = show_progress(total=len(targets) + rounds, desc="design", unit="step")
+    bar.set_postfix_str("starts (IK per target)")
     for k, target in enumerate(targets):
+        bar.update()
         res = _start(current, target, loads, model, method, q_prev, beta_min, beta_max)
         if res is None:
             beta = feasible_beta(current, lo, hi, 0.5)
@@ -575,6 +579,7 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     status, message, evaluated = "", "", []
     ok = False
     for rnd in range(1, rounds + 1):
+        bar.set_postfix_str(f"round {rnd}: NLP, then re-solve and Jacobi test")
         new_keys = tuple(c.graph.key for c in configs)
         if new_keys != keys:
             ref_cfgs = [replace(c, alpha=a, beta=b) for c, (a, b) in zip(configs, refs)]
@@ -627,6 +632,7 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
             # Continue from the re-solved equilibrium, on the graph the forward model uses for
             # the new design (the NLP is rebuilt when any graph changed).
             configs[k] = _config(current, sol, a, b, loads, model, method, cfg.snap_tube)
+        bar.update()
         complete = all(e is not None for e in evaluated)
         if complete and not unstable and all(e.error <= tolerance for e in evaluated):
             ok = True
@@ -649,6 +655,7 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
         message = (f"{', '.join(names)} unstable by the Jacobi test after {rnd} round(s)"
                    if unstable else "tips off target after re-solving: rebuilt the "
                                     "discretisation")
+    bar.close()
     if len(evaluated) != len(configs) or any(e is None for e in evaluated):
         ok = False
     done = [e for e in evaluated if e is not None]

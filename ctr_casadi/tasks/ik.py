@@ -32,6 +32,7 @@ import numpy as np
 
 from ..backend.function_cache import FunctionCache
 from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
+from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import SECTION_PARAMS, Robot
@@ -314,25 +315,25 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
                 return
             q = (alpha, across)
 
-    best = None
-    tried = 0
+    def attempts():
+        """Every NLP answer in the order tried: from the starts, then the closest point."""
+        for reach in (False, True) if not beyond else (True,):
+            for q in (chain(first, candidates(starts)) if not reach else candidates(2)):
+                yield from answers(q, reach)
+
+    best, tried = None, 0
     unreached = 0  # NLP answers the robot does not reach (unstable or another branch)
-    for reach in (False, True) if not beyond else (True,):
-        for q in (chain(first, candidates(starts)) if not reach else candidates(2)):
-            for alpha, beta in answers(q, reach):
-                tried += 1
-                got = _evaluate(robot, (alpha, beta), target, direction, loads, model, method)
-                if got is None:
-                    continue
-                unreached += not got[4]
-                score = (not got[4], got[2] + (0 if got[3] is None else 1e-3 * got[3]))
-                if best is None or score < best[1]:
-                    best = ((alpha, beta), score, got)
-                if _reached(got, tolerance, direction_tolerance_deg):
-                    break
-            if best is not None and _reached(best[2], tolerance, direction_tolerance_deg):
-                break
-        if best is not None and _reached(best[2], tolerance, direction_tolerance_deg):
+    for alpha, beta in show_progress(attempts(), desc="ik: NLP solves", unit="NLP"):
+        tried += 1
+        got = _evaluate(robot, (alpha, beta), target, direction, loads, model, method)
+        if got is None:
+            continue
+        unreached += not got[4]
+        reached = _reached(got, tolerance, direction_tolerance_deg)
+        score = (not reached, not got[4], got[2] + (0 if got[3] is None else 1e-3 * got[3]))
+        if best is None or score < best[1]:
+            best = ((alpha, beta), score, got)
+        if reached:
             break
     if best is None:
         raise ConvergenceError("inverse kinematics found no valid actuation from any start; "

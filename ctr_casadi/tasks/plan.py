@@ -25,6 +25,7 @@ import numpy as np
 
 from ..analysis.stability import stability
 from ..backend.function_cache import FunctionCache
+from ..backend.progress import progress as show_progress
 from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads
@@ -161,6 +162,8 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
     # Sequential IK at the mid force: the start (and the tie-breaker) of the joint NLP.
     starts: list[IKResult] = []
     q_prev = q0
+    bar = show_progress(total=2 * len(waypoints) + 1, desc="plan", unit="step")
+    bar.set_postfix_str("sequential IK")
     for k, wp in enumerate(waypoints):
         res = inverse_kinematics(robot, wp, loads=with_force(f_mid), q0=q_prev, model=model,
                                  method=method, beta_min=beta_min, beta_max=beta_max,
@@ -170,6 +173,7 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
                                    f"{f_mid} N along the normal: {res.message}")
         starts.append(res)
         q_prev = (res.alpha, res.beta)
+        bar.update()
 
     n = robot.n
     graphs = [graph_for(robot, res.beta, with_force(f_mid), model, method,
@@ -186,8 +190,11 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
                        + [Rb.T @ (wp - np.asarray(robot.base.position)) for wp in waypoints]
                        + [np.r_[r.alpha, r.beta] for r in starts]
                        + [g.numeric.steps for g in graphs])
+    bar.set_postfix_str("joint NLP")
     out = solver(x0=np.concatenate([np.ravel(v) for v in x0]), p=p, lbx=np.concatenate(lbx),
                  ubx=np.concatenate(ubx), lbg=lbg, ubg=ubg)
+    bar.update()
+    bar.set_postfix_str("check and stability")
     sol_x = np.asarray(out["x"]).ravel()
     alphas, betas, forces = [], [], []
     offset = 0
@@ -208,6 +215,7 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
                   guess=res.solution, raise_on_failure=False)
         sols.append(s)
         tips.append(s.tip_position)
+        bar.update()
     tips = np.array(tips)
     errors = np.linalg.norm(tips - waypoints, axis=1)
     forces = np.clip(np.array(forces, dtype=float), force_min, force_max)
@@ -217,6 +225,7 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
         message = (message + "; " if message else "") + \
             f"waypoints missed by up to {errors.max():.3g} m"
     stab = tuple(stability(s) if s.converged else None for s in sols)
+    bar.close()
     unstable = [k + 1 for k, st in enumerate(stab) if st is not None and not st.stable]
     if unstable:
         message = (message + "; " if message else "") + \

@@ -51,11 +51,11 @@ from itertools import product
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from ..analysis.path import follow_path, smooth
 from ..analysis.sensitivity import jacobian_and_compliance
 from ..analysis.stability import stability
+from ..backend.progress import progress as show_progress
 from ..description.errors import CTRError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot, RobotWarning
@@ -402,10 +402,9 @@ def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
     tasks = [(k, robot, variables, p, opts) for k, p in enumerate(grid) if k not in done]
     rows = dict(done)
     runner = _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
-    with path.open("a", newline="") as fh, tqdm(total=len(grid), initial=len(done), desc="sweep",
-                                                unit="point", leave=False,
-                                                disable=None if progress is None else not progress
-                                                ) as bar:
+    with path.open("a", newline="") as fh, \
+            show_progress(total=len(grid), initial=len(done), desc="sweep", unit="point",
+                          show=progress) as bar:
         for row in runner:
             fh.write(_line(fields, row))
             fh.flush()
