@@ -1,7 +1,7 @@
 """Forward-solve benchmarks of ctr_casadi against a scipy shooting baseline, in one run.
 
     python scripts/bench_fk.py            # full run, ~10 minutes; results/bench/fk.{json,md,png}
-    python scripts/bench_fk.py --quick    # smaller samples
+    python scripts/bench_fk.py --quick    # a smoke run of under a minute
 
 Measures (all on this machine, in this run):
 
@@ -749,12 +749,13 @@ def write_markdown(res, path: Path):
                      f"{r['speedup_threads']:.2f}x | {r['speedup_vs_warm_previous']:.2f}x | "
                      f"{r['max_difference_to_cold_m']:.0e} | {r['fallback_rows']} |")
         L.append("")
-    L.append("## Cost against discretisation nodes (3 tubes, loaded, warm)\n")
-    L.append("| max_step (m) | RK4 steps | residual (us) | Jacobian (us) | warm solve (ms) |")
-    L.append("|---:|---:|---:|---:|---:|")
-    for r in res["nodes"]:
-        L.append(f"| {r['max_step']:.0e} | {r['rk4_steps']} | {r['residual_us']:.0f} | "
-                 f"{r['jacobian_us']:.0f} | {1e3 * r['solve_s']:.2f} |")
+    if "nodes" in res:
+        L.append("## Cost against discretisation nodes (3 tubes, loaded, warm)\n")
+        L.append("| max_step (m) | RK4 steps | residual (us) | Jacobian (us) | warm solve (ms) |")
+        L.append("|---:|---:|---:|---:|---:|")
+        for r in res["nodes"]:
+            L.append(f"| {r['max_step']:.0e} | {r['rk4_steps']} | {r['residual_us']:.0f} | "
+                     f"{r['jacobian_us']:.0f} | {1e3 * r['solve_s']:.2f} |")
     if "accuracy" in res:
         a = res["accuracy"]
         L.append(f"\n## Accuracy per cost ({a['cases']} cases: 4 robots of 0.1-0.4 m x 3 loads "
@@ -797,15 +798,16 @@ def write_figure(res, path: Path):
                           label=f"scipy cold ({label})")
     ax[0, 0].set(xlabel="tubes", ylabel="forward solves per second", title="Throughput")
     ax[0, 0].legend(fontsize=7)
-    nd = res["nodes"]
-    ax[0, 1].loglog([r["rk4_steps"] for r in nd], [r["jacobian_us"] for r in nd], "o-",
-                    label="Jacobian")
-    ax[0, 1].loglog([r["rk4_steps"] for r in nd], [r["residual_us"] for r in nd], "s-",
-                    label="residual")
-    ax[0, 1].loglog([r["rk4_steps"] for r in nd], [1e6 * r["solve_s"] for r in nd], "^-",
-                    label="warm solve")
-    ax[0, 1].set(xlabel="RK4 steps", ylabel="us", title="Cost against nodes (3 tubes)")
-    ax[0, 1].legend(fontsize=8)
+    if "nodes" in res:
+        nd = res["nodes"]
+        ax[0, 1].loglog([r["rk4_steps"] for r in nd], [r["jacobian_us"] for r in nd], "o-",
+                        label="Jacobian")
+        ax[0, 1].loglog([r["rk4_steps"] for r in nd], [r["residual_us"] for r in nd], "s-",
+                        label="residual")
+        ax[0, 1].loglog([r["rk4_steps"] for r in nd], [1e6 * r["solve_s"] for r in nd], "^-",
+                        label="warm solve")
+        ax[0, 1].set(xlabel="RK4 steps", ylabel="us", title="Cost against nodes (3 tubes)")
+        ax[0, 1].legend(fontsize=8)
     if "accuracy" in res:
         a = res["accuracy"]
         ax[1, 0].loglog([1e6 * r["warm_solve_s"] for r in a["shooting"]],
@@ -838,8 +840,10 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default=str(ROOT / "runs" / "bench_fk"),
                    help="output folder (default runs/bench_fk, ignored by git; --out results/bench regenerates the committed results)")
-    p.add_argument("--quick", action="store_true", help="smaller samples (a smoke run)")
-    p.add_argument("--tubes", default="2,3,4,6")
+    p.add_argument("--quick", action="store_true",
+                   help="a smoke run of under a minute: 2 tubes, the 20-row path batch, "
+                        "throughput only (no node, independent-row or accuracy studies)")
+    p.add_argument("--tubes", default=None, help="tube counts (default 2,3,4,6; --quick: 2)")
     p.add_argument("--rows", type=int, default=200, help="rows of the headline batch")
     p.add_argument("--skip-accuracy", action="store_true")
     p.add_argument("--skip-headline", action="store_true")
@@ -849,24 +853,26 @@ def main(argv=None):
     t0 = time.perf_counter()
     res = {"machine": machine()}
     q = args.quick
+    tubes = [int(v) for v in (args.tubes or ("2" if q else "2,3,4,6")).split(",")]
     work = Path(tempfile.mkdtemp(prefix="ctr_bench_"))
     try:
         if not args.skip_headline:
             print("headline batch", flush=True)
-            res["headline"] = [bench_headline(kind, args.rows, 20 if q else args.rows, work)
-                               for kind in ("random", "path")]
+            res["headline"] = [bench_headline(kind, 20 if q else args.rows,
+                                              5 if q else args.rows, work)
+                               for kind in (("path",) if q else ("random", "path"))]
         print("throughput", flush=True)
-        res["throughput"] = bench_throughput([int(v) for v in args.tubes.split(",")],
-                                             20 if q else 60, 3 if q else 10, 2 if q else 3)
-        print("independent rows", flush=True)
-        # (not 6 tubes: compiling their IPOPT fallback problems takes minutes each)
-        res["independent"] = bench_independent([int(v) for v in args.tubes.split(",")
-                                                if int(v) <= 4], 40 if q else 200, 1 if q else 3)
-        print("cost against nodes", flush=True)
-        res["nodes"] = bench_nodes(2 if q else 3)
-        if not args.skip_accuracy:
+        res["throughput"] = bench_throughput(tubes, 20 if q else 60, 3 if q else 10,
+                                             1 if q else 3)
+        if not q:
+            print("independent rows", flush=True)
+            # (not 6 tubes: compiling their IPOPT fallback problems takes minutes each)
+            res["independent"] = bench_independent([n for n in tubes if n <= 4], 200, 3)
+            print("cost against nodes", flush=True)
+            res["nodes"] = bench_nodes(3)
+        if not (args.skip_accuracy or q):
             print("accuracy", flush=True)
-            res["accuracy"] = bench_accuracy(1 if q else 3, with_collocation=True)
+            res["accuracy"] = bench_accuracy(3, with_collocation=True)
         res["memory"] = bench_memory()
     finally:
         shutil.rmtree(work, ignore_errors=True)

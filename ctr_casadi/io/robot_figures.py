@@ -17,9 +17,13 @@ TUBE_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", 
 
 
 def draw_robot(ax, sol: Solution, loads: Loads | None = None, *, label_tubes=True, alpha=1.0,
-               arrow_scale: float | None = None):
-    """Draw ``sol`` on a 3D axis; returns the axis."""
+               arrow_scale: float | None = None, box=None):
+    """Draw ``sol`` on a 3D axis; returns the axis. ``box`` = (centre, half width): only the
+    backbone inside that cube (3D axes do not clip)."""
     pts = sol.positions
+    if box is not None:
+        pts = pts.copy()
+        pts[np.any(np.abs(pts - box[0]) > box[1], axis=1)] = np.nan
     n = len(sol.tube_names)
     for i in range(n):  # outer tubes thicker, drawn first
         mask = sol.s <= sol.tube_ends[i] + 1e-12
@@ -36,17 +40,28 @@ def draw_robot(ax, sol: Solution, loads: Loads | None = None, *, label_tubes=Tru
             d = scale * force / np.linalg.norm(force)
             ax.quiver(*(tip - d), *d, color="k", lw=2, arrow_length_ratio=0.25,
                       label=f"tip force {np.linalg.norm(force):.3g} N")
-        for pf in loads.point_forces:
+        moment = rot @ np.asarray(loads.tip_moment)
+        if np.linalg.norm(moment) > 0:  # (its axis, right-hand rule)
+            d = 0.6 * scale * moment / np.linalg.norm(moment)
+            ax.quiver(*tip, *d, color="tab:purple", lw=2, arrow_length_ratio=0.25,
+                      label=f"tip moment {np.linalg.norm(moment):.3g} N m (axis)")
+        for j, pf in enumerate(loads.point_forces):
             k = int(np.argmin(np.abs(sol.s - pf.s)))
             f = np.asarray(sol.base_rotation) @ np.asarray(pf.force)
             if np.linalg.norm(f) > 0:
                 d = scale * f / np.linalg.norm(f)
-                ax.quiver(*(pts[k] - d), *d, color="tab:red", lw=1.5, arrow_length_ratio=0.25)
+                ax.quiver(*(pts[k] - d), *d, color="tab:red", lw=1.5, arrow_length_ratio=0.25,
+                          label=f"point force {np.linalg.norm(f):.3g} N at s = "
+                                f"{1e3 * pf.s:.0f} mm")
         fd = np.asarray(sol.base_rotation) @ np.asarray(loads.distributed_force)
         if np.linalg.norm(fd) > 0:
             d = 0.4 * scale * fd / np.linalg.norm(fd)
-            for k in np.linspace(0, len(pts) - 1, 8).astype(int)[1:]:
-                ax.quiver(*(pts[k] - d), *d, color="tab:gray", lw=1, arrow_length_ratio=0.3)
+            for j, k in enumerate(np.linspace(0, len(pts) - 1, 8).astype(int)[1:]):
+                ax.quiver(*(pts[k] - d), *d, color="tab:gray", lw=1, arrow_length_ratio=0.3,
+                          label=None if j else f"distributed force {np.linalg.norm(fd):.3g} N/m")
+        if np.linalg.norm(loads.distributed_moment) > 0:
+            ax.plot([], [], " ", label="distributed moment "
+                    f"{np.linalg.norm(loads.distributed_moment):.3g} N m/m (not drawn)")
     return ax
 
 
@@ -69,12 +84,21 @@ def plot_robot(sol: Solution, path: str | Path, loads: Loads | None = None, titl
 
 def _finish(fig, ax, point_sets, path, title):
     """Equal axes around the base and ``point_sets``, labels, legend; save and close."""
-    equal_axes(ax, np.vstack([np.zeros((1, 3))] + list(point_sets)))
+    _finish_axes(ax, np.vstack([np.zeros((1, 3))] + list(point_sets)), title)
+    return _save(fig, path)
+
+
+def _finish_axes(ax, points, title):
+    """Equal axes around ``points``, labels, title, legend."""
+    equal_axes(ax, points)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8)
+
+
+def _save(fig, path):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120, bbox_inches="tight")
@@ -83,17 +107,53 @@ def _finish(fig, ax, point_sets, path, title):
 
 
 def plot_plan(result, path: str | Path, loads: Loads | None = None):
-    """The robot at each planned waypoint, with the contact force on it as an arrow."""
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    pts = []
-    scale = 0.2 * float(result.solutions[0].tube_ends.max())
+    """The plan in two panels: the robot at each waypoint, and a close-up of the contact,
+    with the surface (the plane through the waypoints normal to ``result.normal``), its
+    normal and the contact force on the robot at each waypoint (arrows, length by force)."""
+    fig = plt.figure(figsize=(13, 6))
+    wps = np.asarray(result.waypoints)
+    normal = np.asarray(result.normal, dtype=float)
+    centre = wps.mean(axis=0)
+    span = max(float(np.ptp(wps, axis=0).max()), 0.005)  # m: the close-up's half width
     fmax = max(float(np.max(np.abs(result.forces))), 1e-12)
-    for k, (sol, tip_force) in enumerate(zip(result.solutions, result.tip_forces)):
-        fade = 0.35 + 0.65 * k / max(len(result.solutions) - 1, 1)
-        draw_robot(ax, sol, None, label_tubes=(k == 0), alpha=fade)
-        d = scale * tip_force / fmax
-        ax.quiver(*(sol.tip_position - d), *d, color="k", lw=1.5, arrow_length_ratio=0.25)
-        pts.append(sol.positions)
-    ax.plot(*result.waypoints.T, "kx", ms=8, label="waypoints")
-    return _finish(fig, ax, pts, path, "planned waypoints, contact force on the robot (arrows)")
+    panels = ((fig.add_subplot(1, 2, 1, projection="3d"), "the robot at each waypoint", None),
+              (fig.add_subplot(1, 2, 2, projection="3d"), "close-up of the contact", span))
+    for ax, title, zoom in panels:
+        reach = zoom or float(result.solutions[0].tube_ends.max())
+        arrow = 0.45 * (zoom or 0.4 * reach)  # length of the largest force's arrow
+        pts = []
+        for k, sol in enumerate(result.solutions):
+            fade = 0.35 + 0.65 * k / max(len(result.solutions) - 1, 1)
+            draw_robot(ax, sol, None, label_tubes=(k == 0 and zoom is None), alpha=fade,
+                       box=None if zoom is None else (centre, zoom))
+            pts.append(sol.positions if zoom is None else sol.positions[-1:])
+        _surface(ax, centre, normal, 1.3 * (zoom or 0.3 * reach))
+        for k, (wp, f, tip_force) in enumerate(zip(wps, result.forces, result.tip_forces)):
+            d = arrow * np.asarray(tip_force) / fmax
+            ax.quiver(*(wp - d), *d, color="k", lw=1.5, arrow_length_ratio=0.2,
+                      label="contact force on the robot" if k == 0 else None)
+            if zoom is not None:
+                ax.text(*(wp - (1.1 + 0.3 * (k % 2)) * d), f"{k + 1}: {f:.3g} N", fontsize=8)
+        ax.quiver(*centre, *(0.8 * arrow * normal), color="tab:green", lw=2,
+                  arrow_length_ratio=0.2, label="surface normal")
+        ax.plot(*wps.T, "kx", ms=8, label="waypoints")
+        if zoom is None:
+            _finish_axes(ax, np.vstack([np.zeros((1, 3))] + pts), title)
+        else:
+            _finish_axes(ax, np.vstack([centre - zoom, centre + zoom]), title)
+    fig.suptitle(f"plan: {len(wps)} waypoints, contact force "
+                 f"{np.min(result.forces):.3g}-{np.max(result.forces):.3g} N along the normal")
+    return _save(fig, path)
+
+
+def _surface(ax, centre, normal, half: float):
+    """A square patch of the plane through ``centre`` normal to ``normal``."""
+    e1 = np.cross(normal, [1.0, 0.0, 0.0])
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = np.cross(normal, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    u, v = np.meshgrid(np.linspace(-half, half, 2), np.linspace(-half, half, 2))
+    patch = centre[:, None, None] + e1[:, None, None] * u + e2[:, None, None] * v
+    ax.plot_surface(*patch, color="tab:pink", alpha=0.25, linewidth=0)
+    ax.plot([], [], color="tab:pink", alpha=0.5, lw=6, label="surface")  # (its legend entry)

@@ -123,6 +123,8 @@ PROXY_START = 0.02
 #: near the boundary the twist follows the base rotation steeply (a near-snap).
 SNAP_PROXY = 0.25
 KINDS = ("curvature", "curved_length")
+#: The unit of each kind's values.
+UNITS = {"curvature": "1/m", "curved_length": "m"}
 OBJECTIVES = ("closest", "strain")
 _NLPS = FunctionCache()
 
@@ -147,6 +149,12 @@ class DesignVariable:
     @property
     def name(self) -> str:
         return f"t{self.tube + 1}.{self.kind}"
+
+    @property
+    def label(self) -> str:
+        """The name with its tube's name and unit, for axes: 't1.curvature (outer, 1/m)'."""
+        tube = f"{self.tube_name}, " if self.tube_name else ""
+        return f"{self.name} ({tube}{UNITS[self.kind]})"
 
     @property
     def scale(self) -> float:

@@ -57,9 +57,12 @@ class PlanResult:
     """Per waypoint, the `Stability` of its equilibrium (None where it did not converge)."""
     seconds: float
     message: str = ""
+    normal: np.ndarray | None = None
+    """(3,) the unit surface normal (output frame), from the surface toward the robot."""
 
     def to_dict(self) -> dict:
         return {"converged": self.converged, "seconds": self.seconds, "message": self.message,
+                "normal": None if self.normal is None else self.normal.tolist(),
                 "waypoints": [
                     {"target": wp.tolist(), "alpha": a.tolist(), "beta": b.tolist(),
                      "force": float(f), "tip_force": tf.tolist(),
@@ -232,7 +235,7 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
             f"UNSTABLE equilibrium at waypoint(s) {', '.join(map(str, unstable))}"
     return PlanResult(ok, np.array(alphas), np.array(betas), forces,
                       forces[:, None] * normal[None, :], waypoints, tips, errors, tuple(sols),
-                      stab, time.perf_counter() - t0, message)
+                      stab, time.perf_counter() - t0, message, normal=normal)
 
 
 __all__ = ["PlanResult", "plan"]
