@@ -36,7 +36,8 @@ os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)
 
 from ctr_casadi import Loads, RobotWarning, load_robot, solve  # noqa: E402
 from ctr_casadi.backend import compile_jobs, nlp  # noqa: E402
-from ctr_casadi.backend import compiled
+from ctr_casadi.backend import compiled  # noqa: E402
+from ctr_casadi.backend.progress import progress  # noqa: E402
 from ctr_casadi.tasks.design import design, design_robot, design_variables  # noqa: E402
 from ctr_casadi.tasks.ik import inverse_kinematics  # noqa: E402
 from ctr_casadi.tasks.plan import plan  # noqa: E402
@@ -63,7 +64,7 @@ def targets(robot, count, seed=3):
 
 def _ik_pass(robot, tips, label):
     recs = []
-    for k, (tip, alpha, beta) in enumerate(tips):
+    for k, (tip, alpha, beta) in enumerate(progress(tips, desc=f"IK targets ({label})", unit="target")):
         t = time.perf_counter()
         res = inverse_kinematics(robot, tip, loads=LOADS)
         dt = time.perf_counter() - t
@@ -137,7 +138,7 @@ def bench_design(counts):
             out["builds"] = [b for b in compile_jobs.BUILD_LOG[before:]
                              if b["what"].startswith("the design problem")]
         recs = []
-        for count in counts:
+        for count in progress(counts, desc=f"designs ({label})", unit="design"):
             t = time.perf_counter()
             res = design(robot, tips[:count], ["curvature"])
             dt = time.perf_counter() - t

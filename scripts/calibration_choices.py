@@ -31,6 +31,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ctr_casadi import load_robot
+from ctr_casadi.backend.progress import progress
 from ctr_casadi.calibration.calibrate import calibrate
 from ctr_casadi.calibration.datasets import load_dataset
 
@@ -108,7 +109,7 @@ def main():
     data = load_dataset(args.data, "ha-dupont")
     fit = data.subset(slice(0, FIT_END)).every(EVERY)
     test = data.subset(slice(FIT_END, TEST_END))
-    for tag in tags:
+    for tag in progress(tags, desc="calibration variants", unit="fit"):
         label, groups, loss, *rest = VARIANTS[tag]
         weight = rest[0] if rest else 0.0
         t0 = time.perf_counter()

@@ -28,6 +28,7 @@ import numpy as np
 
 from ctr_casadi import load_robot, robot_to_toml, solve
 from ctr_casadi.analysis.stability import stability
+from ctr_casadi.backend.progress import progress
 from ctr_casadi.tasks.design import design, design_robot, design_variables
 from ctr_casadi.tasks.ik import inverse_kinematics
 from ctr_casadi.tasks.sweep import SweepOptions, _follow, _snaps, nominal_beta, sweep
@@ -102,7 +103,7 @@ def main():
     rows = []
     candidates = [("shipped", robot, None)] + [(k, r.robot, r) for k, r in designs.items()]
     curves = {}
-    for name, rob, res in candidates:
+    for name, rob, res in progress(candidates, desc="checks of each design", unit="robot"):
         snaps = _snaps(rob, beta_snap, SweepOptions(tuple(beta_snap), max_turns=2))
         curves[name] = snap_curves(rob, beta_snap)
         row = {"design": name, "kappa_1": float(np.hypot(*rob.tubes[0].sections[-1].curvature)),

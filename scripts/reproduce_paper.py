@@ -20,7 +20,6 @@ import csv
 import dataclasses
 import json
 import platform
-import sys
 import time
 from pathlib import Path
 
@@ -29,10 +28,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
 
 import ctr_casadi  # noqa: E402
 from ctr_casadi import Loads, load_robot, solve  # noqa: E402
+from ctr_casadi.backend.progress import progress  # noqa: E402
 
 G = 9.81  # m/s^2
 NITI_DENSITY = 6450.0  # kg/m^3 (self-weight check only)
@@ -416,8 +415,8 @@ def main(argv=None) -> int:
              + 3 * n_tab * len(cfg.curved_lengths))
     print("timing each model ...")
     times = timing(robot, beta, cfg)
-    with tqdm(total=total, desc="sweeps (solves)", disable=cfg.quiet, unit="solve",
-              mininterval=0.5 if sys.stderr.isatty() else 5.0) as bar:
+    with progress(total=total, desc="sweeps (solves)", unit="solve",
+                  show=False if cfg.quiet else None) as bar:
         bar.set_postfix_str("Figs 7-8")
         twist = fig7_fig8(robot, beta, cfg, bar)
         bar.set_postfix_str("Fig 9")
