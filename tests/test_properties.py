@@ -25,6 +25,17 @@ SCALE = int(os.environ.get("CTR_PROPERTY_SCALE", "1"))
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                       HealthCheck.too_slow])
 length_m = st.floats(0.05, 0.3)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _no_compiles():
+    """Random robots are new families each, never solved again: nothing to compile (a
+    background compile would only take the CPU from the tests). What earlier tests left
+    compiling lands first: no family switches from the VM to compiled code mid-module."""
+    compiled.wait_for_compilations()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CTR_CASADI_COMPILE", "never")
+        yield
 curvature = st.floats(0.0, 15.0)
 
 
@@ -180,21 +191,13 @@ def test_zero_load_equals_unloaded(data):
                  distributed_force=(0.0, 0.0, 0.0), distributed_moment=(0.0, 0.0, 0.0),
                  tip_frame=data.draw(st.booleans()))
     # Bit-for-bit equality needs the same numerics for both solves: no background
-    # compilation may switch a family from the VM to compiled code between them.
-    compiled.wait_for_compilations()
-    saved = os.environ.get("CTR_CASADI_COMPILE")
-    os.environ["CTR_CASADI_COMPILE"] = "never"
+    # compilation may switch a family from the VM to compiled code between them
+    # (`_no_compiles`: none runs in this module).
     try:
-        try:
-            free = solve(robot, alpha, beta)
-        except ConvergenceError:
-            assume(False)
-        loaded = solve(robot, alpha, beta, zero)
-    finally:
-        if saved is None:
-            os.environ.pop("CTR_CASADI_COMPILE")
-        else:
-            os.environ["CTR_CASADI_COMPILE"] = saved
+        free = solve(robot, alpha, beta)
+    except ConvergenceError:
+        assume(False)
+    loaded = solve(robot, alpha, beta, zero)
     for name in ("s", "p", "R", "n", "m", "u", "theta", "u_z", "twist_base", "twist_tip"):
         assert np.array_equal(getattr(free, name), getattr(loaded, name), equal_nan=True), name
     assert np.allclose(free.n, 0, atol=1e-10) and np.allclose(free.m, 0, atol=1e-10)
