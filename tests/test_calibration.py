@@ -61,7 +61,8 @@ def synthetic(robot, alpha, beta, noise, rng, backlash=None, sensor=None, loads=
                    source="synthetic", history_time=dt * np.arange(len(alpha)))
     a = None if backlash is None else backlash.effective_alpha(data)[0]
     b = None if backlash is None or not backlash.moves_beta else backlash.effective_beta(data)[0]
-    sols = solve_rows(robot, data, alpha=a, beta=b, loads=loads, method=FAST, progress=False)
+    sols = solve_rows(robot, data, alpha=a, beta=b, loads=loads, method=FAST,
+                      progress=False).solutions
     assert all(s.converged for s in sols)
     tip, tangent = tips_of(robot, data, sols, sensor)
     return replace(data, tip=tip + noise * rng.standard_normal(tip.shape), tangent=tangent)
@@ -282,7 +283,7 @@ def test_jacobian_matches_central_differences():
         rob = par.robot(xv, rot)
         act = par.actuation(xv, data)
         sols = solve_rows(rob, data, alpha=act.alpha, beta=act.beta, loads=par.loads(xv),
-                          method=FAST, guesses=guesses, progress=False)
+                          method=FAST, guesses=guesses, progress=False).solutions
         return rob, sols, _residuals(rob, data, sols, 0.05, par.sensor(xv))
 
     rob, sols, _ = evaluate(x)

@@ -33,6 +33,12 @@ Fitted parameter groups (``groups``):
     scaled together; ``kz`` scales with ``kxy``). Unloaded shapes depend on ratios only.
 ``poisson``
     one Poisson ratio ``nu`` for every tube, ``kz = kxy / (1 + nu)``.
+``transmission``
+    per tube, a stiffening factor (>= 1) of the part behind the base in every training row
+    (its transmission: carriage, collet, guides), torsion and bending together. What a
+    fit of ``poisson`` alone explained with torsion stiffer than bending (an unphysical
+    Poisson ratio below 0): a transmission that twists less than a free tube of that
+    length. A section that crosses that point is cut there first (mechanically the same).
 ``offsets``
     actuator zero offsets per tube: ``alpha`` (rad) and ``beta`` (m). An alpha offset of
     tube i is exactly a rotation of all its precurvature vectors by that angle (the model
@@ -100,16 +106,18 @@ from typing import NamedTuple
 import numpy as np
 
 from ..analysis.sensitivity import tip_sensitivity
+from ..analysis.stability import stability
 from ..backend.progress import progress as show_progress
 from ..description.errors import InputError
-from ..description.loads import Loads
+from ..description.loads import ENCODER_TOLERANCE, Loads, project_actuation
 from ..description.measurement import Backlash, Sensor
 from ..description.robot import SECTION_PARAMS, Base, Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
 from .datasets import Dataset
 
-FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "offsets", "lengths", "transitions",
+FIT_GROUPS = ("base", "curvature", "stiffness", "poisson", "transmission", "offsets", "lengths",
+              "transitions",
               "gradient", "backlash", "play", "delay",
               "sensor", "sensor_axial", "gravity")
 NP = len(SECTION_PARAMS)
@@ -169,11 +177,6 @@ def angle_deg(a, b) -> np.ndarray:
 
 # --------------------------------------------------------------------------- forward solves
 
-def _row_error(data: Dataset, k: int, exc: InputError) -> InputError:
-    return InputError(f"{data.source} line {data.lines[k]}",
-                      f"configuration rejected by the robot ({exc.field}: {exc.message})")
-
-
 def _own_graph_guess(robot: Robot, beta, guess, model, method, loads=None):
     """``guess`` such that the solve lands on the default-resolution graph of ``beta``.
 
@@ -190,16 +193,31 @@ def _own_graph_guess(robot: Robot, beta, guess, model, method, loads=None):
     return replace(guess, graph_key=(None,) + tuple(guess.graph_key[1:]))
 
 
+class Rows(NamedTuple):
+    """The solves of a dataset's rows (`solve_rows`)."""
+
+    solutions: list
+    """Per row, its `Solution` (``converged`` False also for an invalid row)."""
+    moved: np.ndarray
+    """(N,) how far (m) each row's actuation was moved onto the feasible set (0: as given)."""
+    invalid: list
+    """Per row, why its actuation is not one the robot can take ('' when it is)."""
+
+
 def solve_rows(robot: Robot, data: Dataset, *, alpha=None, beta=None, loads: Loads | None = None,
                model: str = "multi", method="shooting", guesses=None, first_guess=None,
-               progress: bool = True, desc: str = "solve"):
+               progress: bool = True, desc: str = "solve",
+               tolerance: float = ENCODER_TOLERANCE) -> Rows:
     """Solve every configuration of ``data`` for ``robot``, in order.
 
     Each solve warm-starts from ``guesses[k]`` when given (the same configuration solved
     for nearby parameters), else from the previous row's solution (the physical history;
     the first row from ``first_guess``). A failed warm start is retried cold. ``alpha``
     (N, n) replaces the data's rotations, ``beta`` its translations (e.g. after a play
-    model); ``loads`` act on every row. Returns the list of solutions (``converged`` tells).
+    model); ``loads`` act on every row. An actuation that breaks ``beta <= 0`` or the
+    telescoping by at most ``tolerance`` (m: encoder-level) is moved onto the feasible set
+    (`project_actuation`, ``moved``); one beyond it is reported (``invalid``, not
+    converged) and the run goes on.
     """
     if data.n != robot.n:
         raise InputError("data", f"'{data.source}' has {data.n} tubes per configuration, the "
@@ -208,23 +226,28 @@ def solve_rows(robot: Robot, data: Dataset, *, alpha=None, beta=None, loads: Loa
     beta = data.beta if beta is None else beta
     loads = Loads() if loads is None else loads
     sols, prev = [], first_guess
+    moved, invalid = np.zeros(len(data)), [""] * len(data)
     for k in show_progress(range(len(data)), desc=desc, unit="row",
                            show=None if progress else False):
+        try:
+            a_k, b_k, moved[k] = project_actuation(robot, alpha[k], beta[k], tolerance)
+        except InputError as exc:  # (solved where it is moved to, for its shape; not used)
+            invalid[k] = f"line {data.lines[k]}: {exc.field}: {exc.message}"
+            a_k, b_k, moved[k] = project_actuation(robot, alpha[k], beta[k], math.inf)
         first = guesses[k] if guesses is not None and guesses[k] is not None else prev
         starts = [first] + ([prev] if prev is not None and prev is not first else []) + [None]
-        try:
-            for start in starts:  # the warm start, the previous row, then cold
-                sol = solve(robot, alpha[k], beta[k], loads, model=model, method=method,
-                            guess=_own_graph_guess(robot, beta[k], start, model, method, loads),
-                            raise_on_failure=False)
-                if sol.converged:
-                    break
-        except InputError as exc:
-            raise _row_error(data, k, exc) from None
+        for start in starts:  # the warm start, the previous row, then cold
+            sol = solve(robot, a_k, b_k, loads, model=model, method=method,
+                        guess=_own_graph_guess(robot, b_k, start, model, method, loads),
+                        raise_on_failure=False)
+            if sol.converged:
+                break
+        if invalid[k]:
+            sol = replace(sol, converged=False)
         sols.append(sol)
         if sol.converged:
             prev = sol
-    return sols
+    return Rows(sols, moved, invalid)
 
 
 def sensor_points(sols, sensor: Sensor | None) -> np.ndarray:
@@ -276,12 +299,48 @@ class ValidationResult:
     backlash: Backlash | None = None
     sensor: Sensor | None = None
     loads: Loads | None = None
+    moved: np.ndarray | None = None
+    """(N,) how far (m) each row's actuation was moved onto the feasible set (encoder-level
+    violations of beta <= 0 or telescoping; 0: as measured)."""
+    invalid: tuple = ()
+    """Per row, why its actuation is not one the robot can take ('' when it is)."""
+
+    def stable(self) -> np.ndarray:
+        """(N,) whether each converged row's equilibrium is stable (the Jacobi test; False
+        where the solve failed)."""
+        return np.array([bool(s.converged) and stability(s).stable for s in self.solutions])
+
+    def flags(self) -> list[str]:
+        """Per row: '' (as measured), 'projected by X m' or 'invalid: why'."""
+        moved = np.zeros(len(self.data)) if self.moved is None else self.moved
+        invalid = self.invalid or ("",) * len(self.data)
+        return [f"invalid: {why}" if why else f"projected by {d:.3g} m" if d else ""
+                for d, why in zip(moved, invalid)]
+
+    def worst(self, count: int = 5) -> list[dict]:
+        """The ``count`` rows with the largest tip errors: row, line, error (m)."""
+        order = [k for k in np.argsort(-np.nan_to_num(self.tip_error, nan=-1.0))
+                 if np.isfinite(self.tip_error[k])][:count]
+        return [{"row": int(self.data.rows[k]), "line": int(self.data.lines[k]),
+                 "tip_error": float(self.tip_error[k])} for k in order]
+
+    def table(self) -> dict:
+        """Per row (columns): its data row and line, predicted and measured tip (m,
+        measurement frame), error (m), converged, stable and flag."""
+        return {"row": self.data.rows, "line": self.data.lines,
+                **{c: self.predicted[:, i] for i, c in enumerate("xyz")},
+                **{f"measured_{c}": self.data.tip[:, i] for i, c in enumerate("xyz")},
+                "tip_error": self.tip_error, "converged": self.converged,
+                "stable": self.stable(), "flagged": self.flags()}
 
     def summary(self) -> dict:
+        flags = self.flags()
         out = {"robot": self.robot.name, "data": self.data.source, "rows": int(len(self.data)),
                "failed": int((~self.converged).sum()),
+               "projected": sum(f.startswith("projected") for f in flags),
+               "invalid": sum(f.startswith("invalid") for f in flags),
                **_measurement_fields(self.backlash, self.sensor, self.loads),
-               "tip_error": error_stats(self.tip_error)}
+               "tip_error": error_stats(self.tip_error), "worst": self.worst()}
         out["tangent_error_deg"] = None if self.tangent_error is None else \
             error_stats(self.tangent_error)
         out["seconds"] = self.seconds
@@ -291,17 +350,24 @@ class ValidationResult:
 def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
              sensor: Sensor | None = None, loads: Loads | None = None,
              model: str = "multi", method="shooting", first_guess=None, progress: bool = True,
-             desc: str = "validate") -> ValidationResult:
+             desc: str = "validate", follow: bool = True,
+             tolerance: float = ENCODER_TOLERANCE) -> ValidationResult:
     """Solve every row of ``data`` in time order (warm-started) and compare tips.
     ``backlash``: the tubes' rotational and translational play (`actuation.Backlash`), run
     over the data's whole time history; ``sensor``: the measured point's offset from the tip
-    (`actuation.Sensor`); ``loads``: acting on every row (e.g. a fitted weight)."""
+    (`actuation.Sensor`); ``loads``: acting on every row (e.g. a fitted weight). Where rows
+    were skipped (``data.every(K)``), ``follow`` solves along the recorded actuations between
+    them (`Dataset.path`), so the equilibria are those of the dense data, also where the
+    robot is bistable. ``tolerance``: see `solve_rows`."""
     t0 = time.perf_counter()
-    alpha = None if backlash is None else backlash.effective_alpha(data)[0]
+    path, kept = data.path() if follow else (data, np.arange(len(data)))
+    alpha = None if backlash is None else backlash.effective_alpha(path)[0]
     beta = None if backlash is None or not backlash.moves_beta else \
-        backlash.effective_beta(data)[0]
-    sols = solve_rows(robot, data, alpha=alpha, beta=beta, loads=loads, model=model,
-                      method=method, first_guess=first_guess, progress=progress, desc=desc)
+        backlash.effective_beta(path)[0]
+    rows = solve_rows(robot, path, alpha=alpha, beta=beta, loads=loads, model=model,
+                      method=method, first_guess=first_guess, progress=progress, desc=desc,
+                      tolerance=tolerance)
+    sols = [rows.solutions[k] for k in kept]
     pred, tang = tips_of(robot, data, sols, sensor)
     ok = np.array([s.converged for s in sols])
     pred[~ok] = np.nan
@@ -311,7 +377,8 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     if terr is not None:
         terr[~ok] = np.nan
     return ValidationResult(robot, data, pred, tang, ok, err, terr, time.perf_counter() - t0,
-                            sols, backlash, sensor, loads)
+                            sols, backlash, sensor, loads, rows.moved[kept],
+                            tuple(rows.invalid[k] for k in kept))
 
 
 # --------------------------------------------------------------------------- parametrisation
@@ -324,6 +391,20 @@ class FitParameter:
     """SI unit of ``value``."""
     display: tuple[str, float]
     """(unit, factor) for human-readable output: value * factor in unit."""
+    lower: float = -math.inf
+    """The physical range of the value (`BOUNDS`); the fit stays inside it."""
+    upper: float = math.inf
+
+
+#: The physical ranges of the fitted values, by group: NiTi's Poisson ratio; a tube's
+#: bending stiffness relative to the outer tube's within a factor of 4 of its nominal
+#: ratio (wall and modulus tolerances); precurvatures within 50 % of nominal (shape
+#: setting); curved lengths within 50 %; a curvature gradient that does not reverse the
+#: curvature; plays, delay >= 0; a transmission stiffening of at least 1 (a guide or
+#: collet can only stiffen the tube behind the base).
+BOUNDS = {"poisson": (0.0, 0.5), "stiffness": (0.25, 4.0), "curvature": 0.5, "lengths": 0.5,
+          "gradient": (-1.0, 1.0), "backlash": (0.0, math.inf), "play": (0.0, math.inf),
+          "delay": (0.0, math.inf), "transmission": (1.0, 100.0)}
 
 
 def parse_fit(text) -> tuple[str, ...]:
@@ -373,8 +454,8 @@ class Parametrisation:
         self.n_base = len(x0)
         syms: list[ca.SX] = []
 
-        def new(name, group, unit, display, value):
-            self.params.append(FitParameter(name, group, unit, display))
+        def new(name, group, unit, display, value, lower=-math.inf, upper=math.inf):
+            self.params.append(FitParameter(name, group, unit, display, lower, upper))
             x0.append(float(value))
             s = ca.SX.sym(name.replace(".", "_").replace("'", ""))
             syms.append(s)
@@ -404,14 +485,18 @@ class Parametrisation:
                     label = f"curvature.{tube.name}.{j + 1}"
                     if i == 0 and j == curved[0][0] and "base" in self.groups:
                         mag = math.hypot(ux, uy)
-                        k = new(f"{label}.magnitude", "curvature", "1/m", ("1/m", 1.0), mag)
+                        k = new(f"{label}.magnitude", "curvature", "1/m", ("1/m", 1.0), mag,
+                                (1 - BOUNDS["curvature"]) * mag, (1 + BOUNDS["curvature"]) * mag)
                         vx, vy = k * (ux / mag), k * (uy / mag)
                         self.notes.append(f"the direction of {tube.name}'s curvature (section "
                                           f"{j + 1}) is held: with the base fitted, a common "
                                           "rotation of all tubes about z is the base's")
                     else:
-                        vx = new(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux)
-                        vy = new(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy)
+                        d = BOUNDS["curvature"] * math.hypot(ux, uy)
+                        vx = new(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux,
+                                 ux - d, ux + d)
+                        vy = new(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy,
+                                 uy - d, uy + d)
                     for jj in run:
                         secs[i][jj][1], secs[i][jj][2] = vx, vy
         if "gradient" in self.groups:
@@ -421,7 +506,8 @@ class Parametrisation:
                     self.notes.append(f"curvature gradient of {tube.name} not fitted: its "
                                       "distal curved run is one section (cut it into pieces)")
                     continue
-                g = new(f"curvature_gradient.{tube.name}", "gradient", "1", ("", 1.0), 0.0)
+                g = new(f"curvature_gradient.{tube.name}", "gradient", "1", ("", 1.0), 0.0,
+                        *BOUNDS["gradient"])
                 lens = [tube.sections[jj].length for jj in run]
                 total = sum(lens)
                 ends = np.cumsum(lens)
@@ -429,22 +515,44 @@ class Parametrisation:
                     factor = 1 + g * (mid / total - 0.5)
                     secs[i][jj][1] = secs[i][jj][1] * factor
                     secs[i][jj][2] = secs[i][jj][2] * factor
-        if "stiffness" in self.groups:
-            k1 = robot.tubes[0].sections[0].bending_stiffness
+        if "stiffness" in self.groups:  # (of the distal sections: a stiffened transmission
+            k1 = robot.tubes[0].sections[-1].bending_stiffness  # behind the base is apart)
             for i in range(1, robot.n):
                 tube = robot.tubes[i]
-                ratio0 = tube.sections[0].bending_stiffness / k1
-                r = new(f"stiffness_ratio.{tube.name}", "stiffness", "1", ("", 1.0), ratio0)
+                ratio0 = tube.sections[-1].bending_stiffness / k1
+                lo, hi = BOUNDS["stiffness"]
+                r = new(f"stiffness_ratio.{tube.name}", "stiffness", "1", ("", 1.0), ratio0,
+                        lo * ratio0, hi * ratio0)
                 for sec in secs[i]:
                     sec[3] = sec[3] * (r / ratio0)
                     sec[4] = sec[4] * (r / ratio0)
         if "poisson" in self.groups:
             ratios = [s.bending_stiffness / s.torsional_stiffness - 1
                       for t in robot.tubes for s in t.sections]
-            nu = new("poisson_ratio", "poisson", "1", ("", 1.0), float(np.mean(ratios)))
+            nu0 = float(np.clip(np.mean(ratios), *BOUNDS["poisson"]))
+            nu = new("poisson_ratio", "poisson", "1", ("", 1.0), nu0, *BOUNDS["poisson"])
             for tube_secs in secs:
                 for sec in tube_secs:
                     sec[4] = sec[3] / (1 + nu)
+        if "transmission" in self.groups:
+            for i, tube in enumerate(robot.tubes):
+                # The sections behind the base in every training row: the transmission.
+                behind = [j for j, end in enumerate(np.cumsum(robot.section_lengths[i]))
+                          if float(np.max(data.beta[:, i])) + end <= 1e-12]
+                if not behind:
+                    self.notes.append(f"transmission of {tube.name} not fitted: none of its "
+                                      "sections lies behind the base in every training row")
+                    continue
+                f = new(f"transmission_stiffening.{tube.name}", "transmission", "1",
+                        ("", 1.0), 1.0, *BOUNDS["transmission"])
+                for j in behind:
+                    secs[i][j][3] = secs[i][j][3] * f
+                    secs[i][j][4] = secs[i][j][4] * f
+                self.notes.append(
+                    f"transmission of {tube.name}: the stiffness of its first "
+                    f"{1e3 * sum(robot.section_lengths[i][:len(behind)]):.4g} mm (behind the "
+                    "base in every training row: carriage, collet, guides) times the fitted "
+                    "factor; torsion and bending together, their ratio kept")
         if "offsets" in self.groups:
             for i, tube in enumerate(robot.tubes):
                 if "curvature" in self.groups and curved[i]:
@@ -490,7 +598,8 @@ class Parametrisation:
                                       " its straight/curved transition is not in front of the "
                                       "base in any training row")
                     continue
-                lc = new(f"curved_length.{tube.name}", "lengths", "m", ("mm", 1e3), L0)
+                lc = new(f"curved_length.{tube.name}", "lengths", "m", ("mm", 1e3), L0,
+                         (1 - BOUNDS["lengths"]) * L0, (1 + BOUNDS["lengths"]) * L0)
                 secs[i][j][0] = secs[i][j][0] + (lc - L0)
                 if moves:
                     secs[i][j - 1][0] = secs[i][j - 1][0] - (lc - L0)
@@ -530,7 +639,7 @@ class Parametrisation:
                                       "constant in the training data")
                     continue
                 self.params.append(FitParameter(f"backlash.{tube.name}", "backlash", "rad",
-                                                ("deg", 180 / math.pi)))
+                                                ("deg", 180 / math.pi), *BOUNDS["backlash"]))
                 x0.append(float(self.backlash0[i]))
                 self.extras.append(("backlash", i))
         if "play" in self.groups:
@@ -539,7 +648,8 @@ class Parametrisation:
                     self.notes.append(f"translational play of {tube.name} not fitted: its beta "
                                       "is constant in the training data")
                     continue
-                self.params.append(FitParameter(f"play.{tube.name}", "play", "m", ("mm", 1e3)))
+                self.params.append(FitParameter(f"play.{tube.name}", "play", "m", ("mm", 1e3),
+                                                *BOUNDS["play"]))
                 x0.append(float(self.play0[i]))
                 self.extras.append(("play", i))
         if "delay" in self.groups:
@@ -547,7 +657,8 @@ class Parametrisation:
                 raise InputError("groups", f"delay needs the data's time stamps, and "
                                           f"'{data.source}' has none (csv format: a 'time' "
                                           "column, s)")
-            self.params.append(FitParameter("delay", "delay", "s", ("ms", 1e3)))
+            self.params.append(FitParameter("delay", "delay", "s", ("ms", 1e3),
+                                            *BOUNDS["delay"]))
             x0.append(float(self.delay0[0]))
             self.extras.append(("delay", 0))
         if "sensor" in self.groups and "sensor_axial" in self.groups:
@@ -569,6 +680,8 @@ class Parametrisation:
         self.x0 = np.array(x0, dtype=float)
         if not self.params:
             raise InputError("groups", "nothing to fit")
+        self.lower = np.array([q.lower for q in self.params])
+        self.upper = np.array([q.upper for q in self.params])
 
     def _section_indices(self, i):
         start = sum(len(t.sections) for t in self.robot0.tubes[:i])
@@ -592,13 +705,9 @@ class Parametrisation:
         return out
 
     def project(self, x) -> np.ndarray:
-        """``x`` with its bounded entries (the play widths and the delay, >= 0) clipped to the
-        bounds."""
-        x = np.array(x, dtype=float)
-        start = self.n_base + self.n_map
-        for k, (kind, _) in enumerate(self.extras):
-            if kind in ("backlash", "play", "delay"):
-                x[start + k] = max(x[start + k], 0.0)
+        """``x`` clipped to every parameter's physical range (`BOUNDS`), its curved lengths
+        moved to keep the training rows telescoping."""
+        x = np.clip(np.array(x, dtype=float), self.lower, self.upper)
         if self._distal_lengths:
             x = self._telescope(x)
         return x
@@ -714,10 +823,12 @@ class CalibrationResult:
     """The fitted (or given) sensor offset; None without one."""
     loads: Loads | None = None
     """The fitted (or given) distributed force; None without one."""
+    unused: list = field(default_factory=list)
+    """The training rows left out of the fit: dict(line, why)."""
 
     def to_dict(self) -> dict:
         return {"robot": self.robot.name, "groups": list(self.groups), "split": self.split,
-                "fit_rows": self.fit_rows, "loss": self.loss,
+                "fit_rows": self.fit_rows, "loss": self.loss, "unused_rows": self.unused,
                 **_measurement_fields(self.backlash, self.sensor, self.loads),
                 "parameters": self.parameters, "notes": self.notes,
                 "sigma": self.sigma, "train": self.train.summary(),
@@ -828,10 +939,19 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
 def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = None,
               model: str = "multi", method="shooting", tangent_weight: float = 0.0,
               loss: str = "l2", loss_scale: float = 1e-3, backlash: Backlash | None = None,
-              sensor: Sensor | None = None, loads: Loads | None = None, max_iter: int = 30, tol: float = 1e-6, progress: bool = True, log=None,
-              name: str | None = None, split: str = "") -> CalibrationResult:
+              sensor: Sensor | None = None, loads: Loads | None = None, max_iter: int = 30,
+              tol: float = 1e-6, fit_every: int = 1, tolerance: float = ENCODER_TOLERANCE,
+              progress: bool = True, log=None, name: str | None = None,
+              split: str = "") -> CalibrationResult:
     """Fit ``groups`` of ``robot`` to the measured tips of ``train`` (Levenberg-Marquardt,
-    AD sensitivities); validate the result on ``train`` and ``test``.
+    AD sensitivities; on every ``fit_every``-th row only); validate the result on ``train``
+    and ``test``.
+
+    Every training row stays an actuation the robot can take (within the encoder
+    ``tolerance``, m, of `solve_rows`) under the fitted parameters: a step that would break
+    that for a row (e.g. beta offsets past a telescoping limit) is refused (and noted). Rows that cannot be used
+    (infeasible as measured, or whose solve fails at the start) are left out of the fit
+    and listed (``unused``); the fit is never lost to them.
 
     ``tangent_weight`` (m per rad) adds the tip tangents to the residual. ``loss``: 'l2'
     (least squares of the tip position errors) or 'soft-l1' (about the sum of the tip errors,
@@ -857,19 +977,26 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         raise InputError("loss_scale", f"must be a number > 0 (m), got {loss_scale!r}")
     if len(train) == 0:
         raise InputError("train", "no training configurations")
+    if "transmission" in groups:
+        robot = split_at_base(robot, train)
     par = Parametrisation(robot, groups, train, backlash, sensor, loads)
     x = par.x0.copy()
     base_rot = np.asarray(robot.base.rotation, dtype=float)
     current = par.robot(x, base_rot)
-    act = par.actuation(x, train)
-    sols = solve_rows(current, train, alpha=act.alpha, beta=act.beta, loads=par.loads(x),
-                      model=model, method=method, progress=progress, desc="initial solves")
-    ok = np.array([s.converged for s in sols])
-    fit_data = train
+    # The rows that must stay feasible: every training row that is, as measured.
+    keep_feasible = _feasible(current, par.actuation(x, train), tolerance)
+    fit_data = train.every(fit_every)
+    start = validate(current, fit_data, backlash=par.backlash(x), sensor=par.sensor(x),
+                     loads=par.loads(x), model=model, method=method, progress=progress,
+                     desc="initial solves", tolerance=tolerance)
+    sols, ok = start.solutions, start.converged
+    unused = [{"line": int(line), "why": why or "no equilibrium found at the start"}
+              for line, why, o in zip(fit_data.lines, start.invalid, ok) if not o]
     if not ok.all():
-        log(f"dropping {int((~ok).sum())} training rows whose solve failed at the start "
-            f"(lines {', '.join(str(v) for v in train.lines[~ok][:10])})")
-        fit_data = train.subset(ok)
+        log(f"leaving out {int((~ok).sum())} training rows that cannot be used (lines "
+            f"{', '.join(str(v) for v in fit_data.lines[~ok][:10])}): invalid actuations or "
+            "no equilibrium at the start")
+        fit_data = fit_data.subset(ok)
         sols = [s for s, o in zip(sols, ok) if o]
     N = len(fit_data)
     if 3 * N <= par.size:
@@ -893,6 +1020,7 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     log(f"calibrate: {par.size} parameters, {N} configurations, loss {loss}; initial tip "
         f"error mean {1e3 * _tip_mean(r, N):.3f} mm, RMS {1e3 * _tip_rms(r, N):.3f} mm")
     lam = 1e-3
+    limit = None  # the line of a training row whose feasibility refused a step
     for it in range(1, max_iter + 1):
         A = J.T @ J
         g = J.T @ rho
@@ -909,14 +1037,21 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
             predicted = -(2 * g @ step + step @ A @ step)
             try:
                 trial = par.robot(x_new, base_rot)
-                act = par.actuation(x_new, fit_data)
-                trial_sols = solve_rows(trial, fit_data, alpha=act.alpha, beta=act.beta,
-                                        loads=par.loads(x_new), model=model, method=method,
-                                        guesses=sols, progress=progress,
-                                        desc=f"iteration {it}")
-                good = all(s.converged for s in trial_sols)
+                # (a step after which a training row breaks the telescoping: refused)
+                feasible = _feasible(trial, par.actuation(x_new, train), tolerance)
+                good = feasible[keep_feasible].all()
+                if not good:
+                    limit = int(train.lines[np.flatnonzero(keep_feasible & ~feasible)[0]])
+                if good:
+                    act = par.actuation(x_new, fit_data)
+                    trial_sols = solve_rows(trial, fit_data, alpha=act.alpha, beta=act.beta,
+                                            loads=par.loads(x_new), model=model,
+                                            method=method, guesses=sols, progress=progress,
+                                            desc=f"iteration {it}",
+                                            tolerance=tolerance).solutions
+                    good = all(s.converged for s in trial_sols)
             except InputError:
-                good = False  # e.g. a step that breaks the tubes' telescoping
+                good = False  # e.g. a robot the step makes invalid
             if good:
                 r_new, rho_new, _ = objective(trial, trial_sols, False, x_new)
                 cost_new = float(rho_new @ rho_new)
@@ -945,6 +1080,9 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
             f"{1e3 * _tip_rms(r, N):.4f} mm; relative decrease {rel:.2e}, lambda {lam:.1e}")
         if done:
             break
+    notes = list(par.notes) + ([] if limit is None else [
+        f"steps that would make training row line {limit} (or others) an actuation the robot "
+        "cannot take (telescoping, beta <= 0) were refused: the fit may stop at that limit"])
     dof = max(m - par.size, 1)
     sigma2 = cost / dof
     cov = sigma2 * np.linalg.pinv(J.T @ J)
@@ -958,27 +1096,66 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         if p.name.startswith("base.rotation"):
             c = "xyz".index(p.name[-1])
             value, initial = float(rv_final[c]), float(rv_initial[c])
+        bound = "lower" if x[k] <= p.lower + 1e-9 * max(1.0, abs(p.lower)) else \
+            "upper" if x[k] >= p.upper - 1e-9 * max(1.0, abs(p.upper)) else None
         parameters.append({"name": p.name, "group": p.group, "unit": p.unit, "value": value,
                            "initial": initial, "std_error": float(se[k]),
-                           "display_unit": p.display[0], "display_factor": p.display[1]})
+                           "display_unit": p.display[0], "display_factor": p.display[1],
+                           "bounds": [p.lower, p.upper], "active_bound": bound})
     log("validating the calibrated robot (time order, warm-started)")
     final_backlash = par.backlash(x) if {"backlash", "play", "delay"} & set(groups) or \
         backlash is not None else None
     final_sensor = par.sensor(x) if {"sensor", "sensor_axial"} & set(groups) or \
         sensor is not None else None
     final_loads = par.loads(x) if "gravity" in groups or loads is not None else None
-    extra = dict(backlash=final_backlash, sensor=final_sensor, loads=final_loads)
+    extra = dict(backlash=final_backlash, sensor=final_sensor, loads=final_loads,
+                 tolerance=tolerance)
     train_val = validate(final, train, **extra, model=model, method=method,
                          progress=progress, desc="train")
+    listed = {u["line"] for u in unused}
+    unused += [{"line": int(line), "why": why or "no equilibrium found (calibrated robot)"}
+               for line, why, o in zip(train.lines, train_val.invalid, train_val.converged)
+               if not o and int(line) not in listed]
     test_val = None
     if test is not None and len(test):
         last = next((s for s in reversed(train_val.solutions) if s.converged), None)
         test_val = validate(final, test, **extra, model=model, method=method,
                             first_guess=last,
                             progress=progress, desc="held-out")
-    return CalibrationResult(final, parameters, groups, par.notes, train_val, test_val, history,
+    return CalibrationResult(final, parameters, groups, notes, train_val, test_val, history,
                              math.sqrt(sigma2), time.perf_counter() - t_start, N, split,
-                             loss, final_backlash, final_sensor, final_loads)
+                             loss, final_backlash, final_sensor, final_loads, unused)
+
+
+def split_at_base(robot: Robot, data: Dataset, margin: float = 1e-3) -> Robot:
+    """``robot`` with the section of each tube that holds the most proximal base position of
+    ``data`` (``-max beta``) cut there (into two of the same parameters, when the cut is at
+    least ``margin`` from the section's ends): mechanically the same robot, whose first
+    sections are behind the base in every row."""
+    tubes = []
+    for i, tube in enumerate(robot.tubes):
+        cut, start, secs = -float(np.max(data.beta[:, i])), 0.0, []
+        for sec in tube.sections:
+            if start + margin < cut < start + sec.length - margin:
+                secs += [replace(sec, length=cut - start),
+                         replace(sec, length=start + sec.length - cut)]
+            else:
+                secs.append(sec)
+            start += sec.length
+        tubes.append(replace(tube, sections=tuple(secs)))
+    return replace(robot, tubes=tuple(tubes))
+
+
+def _feasible(robot: Robot, act: Actuated, tolerance: float) -> np.ndarray:
+    """(N,) whether each row's actuation is one ``robot`` can take (within ``tolerance``,
+    `project_actuation`)."""
+    out = np.ones(len(act.alpha), dtype=bool)
+    for k, (a, b) in enumerate(zip(act.alpha, act.beta)):
+        try:
+            project_actuation(robot, a, b, tolerance)
+        except InputError:
+            out[k] = False
+    return out
 
 
 def _tip_mean(r, N):
@@ -995,6 +1172,9 @@ def format_parameters(parameters) -> list[str]:
     for p in parameters:
         f = p["display_factor"]
         unit = p["display_unit"]
+        bound = p.get("active_bound")
+        at = "" if bound is None else \
+            f", AT ITS {bound.upper()} BOUND {p['bounds'][bound == 'upper'] * f:.5g}"
         lines.append(f"  {p['name']:<34} {p['value'] * f:12.5g} +- {p['std_error'] * f:<10.3g}"
-                     f"{unit:<4} (initial {p['initial'] * f:.5g})")
+                     f"{unit:<4} (initial {p['initial'] * f:.5g}{at})")
     return lines

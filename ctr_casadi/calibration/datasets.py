@@ -108,6 +108,45 @@ class Dataset:
             raise InputError("every", f"must be an integer >= 1, got {k!r}")
         return self.subset(slice(None, None, int(k)))
 
+    def path(self, max_alpha: float = 0.1, max_beta: float = 2e-3
+             ) -> tuple["Dataset", np.ndarray]:
+        """``(path, kept)``: these rows with the recorded actuations between consecutive
+        ones where rows were skipped (`every`), thinned to steps of at most ``max_alpha``
+        (rad) and ``max_beta`` (m): the way the robot went, for a solve that follows it from
+        row to row; ``kept`` indexes these rows in it. The added rows have no measured tip
+        (NaN) and line 0."""
+        known = np.all(np.isfinite(self.history_alpha), axis=1) & \
+            np.all(np.isfinite(self.history_beta), axis=1)
+        chosen = [int(self.rows[0])] if len(self) else []
+        for r0, r1 in zip(self.rows[:-1], self.rows[1:]):
+            last = r0
+            for j in range(r0 + 1, r1):
+                nxt = j + 1
+                if not (known[j] and known[nxt]):
+                    continue
+                if np.max(np.abs(self.history_alpha[nxt] - self.history_alpha[last])) > max_alpha \
+                        or np.max(np.abs(self.history_beta[nxt] - self.history_beta[last])) > max_beta:
+                    chosen.append(j)
+                    last = j
+            chosen.append(int(r1))
+        rows = np.array(chosen, dtype=int)
+        if len(rows) == len(self):
+            return self, np.arange(len(self))
+        kept = np.searchsorted(rows, self.rows)
+        tip = np.full((len(rows), 3), np.nan)
+        tip[kept] = self.tip
+        tangent = None
+        if self.tangent is not None:
+            tangent = np.full((len(rows), 3), np.nan)
+            tangent[kept] = self.tangent
+        lines = np.zeros(len(rows), dtype=int)
+        lines[kept] = self.lines
+        shift = np.zeros(len(rows))
+        shift[kept] = self.axial_shift
+        return replace(self, alpha=self.history_alpha[rows], beta=self.history_beta[rows],
+                       tip=tip, tangent=tangent, rows=rows, lines=lines,
+                       axial_shift=shift), kept
+
     def split(self, train_fraction: float = 0.7) -> tuple["Dataset", "Dataset"]:
         """Contiguous time split: the first ``train_fraction`` of the rows, and the rest."""
         if not (isinstance(train_fraction, (int, float)) and 0 < train_fraction < 1):

@@ -12,6 +12,8 @@ from ..calibration.calibrate import (FIT_GROUPS, LOSSES, calibrate, error_stats,
                                      parse_fit, validate)
 from ..calibration.datasets import FORMATS, Dataset, load_dataset
 from ..description.errors import InputError
+from ..description.loads import ENCODER_TOLERANCE
+from ..io.batch_files import write_table
 from ..description.robot_file import (MeasurementModel, load_measurement_model, load_robot,
                                       robot_to_toml)
 from .main import EXIT_NOT_CONVERGED, EXIT_OK, add_model_options, add_robot_argument, check_outputs, print_json
@@ -26,7 +28,13 @@ def _data_options(p):
                         "(default)")
     p.add_argument("--rows", metavar="A:B", help="only data rows A..B-1 (0-based, time order)")
     p.add_argument("--every", metavar="K", type=_positive_int("--every"), default=1,
-                   help="only every K-th row (after --rows), for speed")
+                   help="only every K-th row (after --rows), for speed; the solves follow the "
+                        "recorded actuations between them (the branch of the dense rows)")
+    p.add_argument("--encoder-tolerance", metavar="M", type=_nonnegative,
+                   default=ENCODER_TOLERANCE,
+                   help="rows that break beta <= 0 or telescoping by at most this much (m, "
+                        f"default {ENCODER_TOLERANCE:g}) are projected and flagged; beyond it "
+                        "a row is invalid, reported, and not used")
     add_model_options(p)
     p.add_argument("--no-actuation", action="store_true",
                    help="ignore ROBOT's [actuation] table: the commanded rotations and "
@@ -46,6 +54,9 @@ def register(sub):
     _data_options(p)
     p.add_argument("--plot", metavar="FILE.png", help="figure: error distribution, "
                                                       "measured vs predicted tips")
+    p.add_argument("--out", metavar="ROWS.csv",
+                   help="per row: row, line, predicted x,y,z and measured_x..z (m), tip_error "
+                        "(m), converged, stable, flagged (projected or invalid actuation)")
     p.set_defaults(run=run_validate)
 
     p = sub.add_parser(
@@ -191,23 +202,31 @@ def _describe(m: MeasurementModel, source) -> list[str]:
 
 
 def run_validate(args) -> int:
-    check_outputs(args, "plot")
+    check_outputs(args, "plot", "out")
     robot = load_robot(args.robot)
     meas, backlash_source = _measurement(args)
     backlash = meas.backlash
     data = _load(args)
     result = validate(robot, data, backlash=backlash, sensor=meas.sensor, loads=meas.loads,
-                      model=args.model, method=args.method)
+                      model=args.model, method=args.method, tolerance=args.encoder_tolerance)
     summary = result.summary()
     summary["model"] = args.model
     summary["actuation_source"] = backlash_source
     if args.plot:
         from ..io.validation_figures import plot_validation
         plot_validation(result, args.plot)
+    if args.out:
+        write_table(args.out, result.table())
     if args.json:
         print_json(summary)
     else:
         _print_validation(f"{robot.name} on {data.source}", summary)
+        if summary["projected"] or summary["invalid"]:
+            print(f"  {summary['projected']} row(s) with encoder-level violations of the "
+                  f"actuation limits projected, {summary['invalid']} invalid (beyond "
+                  f"{1e3 * args.encoder_tolerance:g} mm; not used)")
+        print("  worst rows: " + ", ".join(f"line {w['line']} {1e3 * w['tip_error']:.2f} mm"
+                                           for w in summary["worst"][:3]))
         for line in _describe(meas, backlash_source):
             print("  " + line)
         print(f"  {summary['seconds']:.1f} s")
@@ -237,21 +256,16 @@ def run_calibrate(args) -> int:
     else:
         train, test = data, None
         held = "nothing held out"
-    fit_rows = train.every(args.fit_every)
     split = (f"contiguous time split of {len(data)} rows: data rows {train.rows[0]}-"
-             f"{train.rows[-1]} train (fitted on every {args.fit_every}: {len(fit_rows)} rows), "
-             f"{held}")
+             f"{train.rows[-1]} train (fitted on every {args.fit_every}: "
+             f"{len(train.every(args.fit_every))} rows), {held}")
     name = args.name or out.stem
-    result = calibrate(robot, fit_rows, args.fit, test=test, model=args.model,
+    # (the reported training error is over every training row, not only the fitted ones)
+    result = calibrate(robot, train, args.fit, test=test, model=args.model,
                        method=args.method, tangent_weight=args.tangent_weight, loss=args.loss,
                        loss_scale=args.loss_scale, backlash=meas.backlash, sensor=meas.sensor,
-                       loads=meas.loads, max_iter=args.max_iter, name=name, split=split)
-    # The reported training error is over every training row, not only the fitted ones.
-    if args.fit_every > 1:
-        train_val = validate(result.robot, train, backlash=result.backlash,
-                             sensor=result.sensor, loads=result.loads, model=args.model,
-                             method=args.method, desc="train (all rows)")
-        result = _with_train(result, train_val)
+                       loads=meas.loads, max_iter=args.max_iter, fit_every=args.fit_every,
+                       tolerance=args.encoder_tolerance, name=name, split=split)
     measurement = MeasurementModel(result.backlash, result.sensor, result.loads)
     out.write_text(_header(args, robot, result) + robot_to_toml(result.robot, measurement)
                    + "\n")
@@ -272,15 +286,18 @@ def run_calibrate(args) -> int:
         print("\n".join(format_parameters(result.parameters)))
         for note in result.notes:
             print(f"  note: {note}")
+        _print_unused(result.unused)
         _print_validation("train", result.train.summary())
         if result.test is not None:
             _print_validation("held-out", result.test.summary())
     return EXIT_OK
 
 
-def _with_train(result, train_val):
-    from dataclasses import replace
-    return replace(result, train=train_val)
+def _print_unused(unused):
+    if unused:
+        print(f"  {len(unused)} training row(s) left out of the fit: "
+              + "; ".join(f"line {u['line']} ({u['why']})" for u in unused[:5])
+              + ("; ..." if len(unused) > 5 else ""))
 
 
 def _command(args) -> str:
@@ -289,7 +306,8 @@ def _command(args) -> str:
              "--fit", args.fit, "--out", str(args.out)]
     defaults = {"rows": None, "every": 1, "model": "multi", "method": "shooting",
                 "train_fraction": 0.7, "fit_every": 1, "tangent_weight": 0.0, "loss": "l2",
-                "loss_scale": 1e-3, "max_iter": 30, "name": None}
+                "loss_scale": 1e-3, "max_iter": 30, "name": None,
+                "encoder_tolerance": ENCODER_TOLERANCE}
     for flag in ("no_sensor", "no_loads"):
         if getattr(args, flag):
             parts.append(f"--{flag.replace('_', '-')}")
@@ -348,6 +366,7 @@ def _header(args, robot, result) -> str:
     lines.append("# fitted values +- standard errors (display units):")
     lines += ["#" + line[1:] for line in format_parameters(result.parameters)]
     lines += [f"# note: {n}" for n in result.notes]
+    lines += [f"# left out of the fit: line {u['line']} ({u['why']})" for u in result.unused]
     return "\n".join(lines) + "\n"
 
 

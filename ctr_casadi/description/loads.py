@@ -135,6 +135,38 @@ def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
         if ends[i] < ends[i - 1] - 1e-12:
             raise InputError(f"beta[{i + 1}]",
                              f"distal ends must telescope (inner tubes end at or beyond outer ones): "
-                             f"tube {i + 1} ends at {ends[i]:.6g} m, inside tube {i} which ends at "
-                             f"{ends[i - 1]:.6g} m")
+                             f"tube {i + 1} ends at {ends[i]:.9g} m, {ends[i - 1] - ends[i]:.3g} m "
+                             f"inside tube {i} which ends at {ends[i - 1]:.9g} m")
     return tuple(arrays)
+
+
+#: Measured actuations may break ``beta <= 0`` or the telescoping of the distal ends by
+#: encoder-level amounts; up to this much (m) `project_actuation` moves them onto the
+#: feasible set.
+ENCODER_TOLERANCE = 5e-4
+
+
+def project_actuation(robot: Robot, alpha, beta, tolerance: float = ENCODER_TOLERANCE
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(alpha, beta, moved)``: ``beta`` moved onto the feasible set (``beta <= 0``, every
+    tube in front of the base, distal ends telescoping: the least change, inner tubes pushed
+    out first), ``moved`` the largest change (m; 0 for a feasible ``beta``). A ``beta``
+    more than ``tolerance`` away raises the `InputError` of `check_actuation`."""
+    try:
+        return (*check_actuation(robot, alpha, beta), 0.0)
+    except InputError as exc:
+        if not exc.field.startswith("beta["):
+            raise
+        error = exc
+    given = np.array(beta, dtype=float).ravel()
+    lengths = np.asarray(robot.tube_lengths, dtype=float)
+    b = np.clip(given, -lengths + 1e-9, 0.0)
+    for i in range(1, robot.n):  # an inner tube that ends inside the outer one: out
+        b[i] = min(max(b[i], b[i - 1] + lengths[i - 1] - lengths[i]), 0.0)
+    for i in range(robot.n - 2, -1, -1):  # (an inner tube at beta = 0: the outer ones back)
+        b[i] = min(b[i], b[i + 1] + lengths[i + 1] - lengths[i])
+    moved = float(np.max(np.abs(b - given)))
+    if moved > tolerance:
+        raise error
+    alpha, b = check_actuation(robot, alpha, b)
+    return alpha, b, moved

@@ -141,13 +141,22 @@ def _finished_rows(out: Path, fields: list[str], inputs: list[str], rows: list[d
 
 
 def write_table(path: str | Path, columns: dict):
-    """Equal-length columns as a CSV file (12 significant digits), written atomically."""
+    """Equal-length columns as a CSV file, written atomically: numbers to 12 significant
+    digits (NaN empty), booleans and text as they are."""
     names = list(columns)
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(names)
-    writer.writerows(zip(*(("" if v != v else f"{v:.12g}" for v in columns[k]) for k in names)))
+    writer.writerows(zip(*((_cell(v) for v in columns[k]) for k in names)))
     _write_atomically(Path(path), buf.getvalue())
+
+
+def _cell(v) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, bool) or type(v).__name__ in ("bool", "bool_"):  # (numpy's too)
+        return str(bool(v))
+    return "" if v != v else f"{v:.12g}"
 
 
 def _write_atomically(path: Path, text: str):

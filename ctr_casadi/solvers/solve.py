@@ -6,7 +6,9 @@ Jacobians); a warm start from a previous solution of the same event order begins
 its inverse Newton matrix. When Newton fails, from the guess and from a cold start, the
 solve follows the path from the unloaded, aligned robot to the requested rotations and
 loads (continuation); when that fails too, IPOPT solves the feasibility problem
-``min 0 s.t. g = 0`` from the same start."""
+``min 0 s.t. g = 0`` from the same start; the last fallback follows that path with shorter
+steps where a step fails and snaps where the branch folds (an unloaded robot always has an
+equilibrium: it finds one, and says where it snapped)."""
 
 from __future__ import annotations
 
@@ -176,7 +178,8 @@ def fallbacks(robot, alpha, beta, loads, graph: Graph, par, w0, best, short_trie
     ``short_tried``: the continuation's first path was followed already (`batched`)."""
     w, iters, res, how, matrix = best
     # continuation first: a few ms, where IPOPT takes ~0.1 s (compiled) to 0.5 s
-    w_ct, it_ct, res_ct = _continuation(robot, alpha, beta, loads, graph, short_tried=short_tried)
+    w_ct, it_ct, res_ct, _ = _continuation(robot, alpha, beta, loads, graph,
+                                           short_tried=short_tried)
     iters += it_ct
     if res_ct < res:
         w, res, how, matrix = w_ct, res_ct, "newton+continuation", None
@@ -186,6 +189,14 @@ def fallbacks(robot, alpha, beta, loads, graph: Graph, par, w0, best, short_trie
         res_ip = _residual(graph, w_ip, par)
         if res_ip < res:
             w, res, how, matrix = w_ip, res_ip, "ipopt", None
+    if not res <= TOLERANCE:  # the last: the path from the aligned robot, snapping at folds
+        w_sn, it_sn, res_sn, snaps = _continuation(robot, alpha, beta, loads, graph, snap=True)
+        iters += it_sn
+        if res_sn < res:  # (the branch: the one that path reaches; where it snapped)
+            w, res, matrix = w_sn, res_sn, None
+            how = "continuation from the aligned robot" + (
+                "" if not snaps else " (snapped at t = " + ", ".join(f"{t:.3g}" for t in snaps)
+                + " of the path)")
     return w, iters, res, how, matrix
 
 
@@ -195,8 +206,8 @@ def solver_stats(graph: Graph, how: str, iters: int, res: float, t0: float) -> S
         seconds=time.perf_counter() - t0,
         message="" if res <= TOLERANCE else
         (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, load "
-         "continuation and IPOPT; try a warm start from a nearby solved q, smaller loads, or "
-         "a finer discretisation (Shooting(max_step=...))"))
+         "continuation, IPOPT and continuation with snaps; try a warm start from a nearby "
+         "solved q, smaller loads, or a finer discretisation (Shooting(max_step=...))"))
 
 
 def _warm_matrix(guess, graph: Graph):
@@ -325,14 +336,22 @@ def _feasibility(graph: Graph, w0, par):
     return np.asarray(out["x"]).ravel(), solver.stats().get("iter_count", 0)
 
 
-def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False):
+def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False,
+                  snap=False, min_step=1 / 256):
     """Follow the path from the unloaded robot with all tubes aligned (alpha_i = alpha_1, a
-    configuration with a unique, stable equilibrium) to the requested alpha and loads, in
-    ``steps`` Newton solves, each warm-started from the last: ``(w, iterations, max |g|)``
-    at the requested q (``(None, iterations, inf)`` if no path gets there). The equations
-    are 2 pi-periodic in each alpha_i: the rotations go the short way first (relative
-    rotations wrapped to [-pi, pi)), then, if a fold (a snap) stops that path, the way the
-    alpha are written (only that one with ``short_tried``)."""
+    configuration with a unique, stable equilibrium) to the requested alpha and loads, by
+    Newton solves each warm-started from the last, in steps of ``1 / steps`` of the path:
+    ``(w, iterations, max |g|, snaps)`` at the requested q (``(None, iterations, inf, ())``
+    if no path gets there). The equations are 2 pi-periodic in each alpha_i: the rotations
+    go the short way first (relative rotations wrapped to [-pi, pi)), then, if that path
+    ends, the way the alpha are written (only that one with ``short_tried``).
+
+    Without ``snap`` the path ends where a step fails. With ``snap`` a failed step is
+    halved (down to ``min_step``); where even that fails the branch has folded: the robot
+    snaps, to an equilibrium off the lost branch (`_snap_starts`), and the path goes on
+    from it (``snaps``: the fractions of the path where it did). An unloaded robot always
+    has an equilibrium; this path finds one."""
+    min_step = min_step if snap else 1.0 / steps
     iters = 0
     aligned = np.full_like(alpha, alpha[0])
     short = np.mod(alpha - aligned + np.pi, 2 * np.pi) - np.pi
@@ -340,22 +359,69 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False):
         ([alpha - aligned] if not np.allclose(short, alpha - aligned) else [])
     num = _numeric(graph)
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
+
+    def at(t):
+        return at_alpha(aligned + t * turn, t)
+
+    def at_alpha(a, t):
+        return graph.par.pack(a, beta, robot.params(), loads.scaled(t).vector())
+
+    def cold(par_t):
+        return np.asarray(num.guess(np.zeros(graph.nz), par_t)).ravel()
+
     for turn in turns:
-        w = None
-        for t in np.linspace(0, 1, steps + 1):
-            par_t = graph.par.pack(aligned + t * turn, beta, robot.params(),
-                                   loads.scaled(t).vector())
-            start = np.asarray(num.guess(np.zeros(graph.nz), par_t)).ravel() if w is None else w
-            w, it, res, _ = _newton(graph, start, par_t)
+        w, it, res, _ = _newton(graph, cold(at(0.0)), at(0.0))
+        iters += it
+        t, h, snaps = 0.0, 1.0 / steps, []
+        while res <= TOLERANCE and t < 1:
+            t_next = min(1.0, t + h)
+            w_next, it, res, _ = _newton(graph, w, at(t_next))
             iters += it
-            if not res <= TOLERANCE:
-                break
-        else:  # the path's end is the requested q, up to whole turns: the same equilibrium
+            if not res <= TOLERANCE and h > min_step:
+                h, res = h / 2, 0.0  # (a steep part: a shorter step)
+                continue
+            if not res <= TOLERANCE and snap:  # a fold: where the robot snaps to, there or
+                for t_try in np.unique(np.minimum(1.0, t_next + np.arange(steps + 1) / steps)):
+                    found = next(_snap_starts(graph, at(t_try), aligned + t_try * turn, w,
+                                              lambda a: at_alpha(a, t_try)), None)  # further on
+                    if found is not None:
+                        (w_next, it), res, t_next = found, 0.0, float(t_try)
+                        iters += it
+                        snaps.append(t_next)
+                        break
+            w, t, h = w_next, t_next, min(2 * h, 1.0 / steps)
+        if res <= TOLERANCE:  # the path's end is the requested q, up to whole turns
             w, it, res, _ = _newton(graph, np.asarray(num.guess(w[:graph.nz], par)).ravel(), par)
             iters += it
             if res <= TOLERANCE:
-                return w, iters, res
-    return None, iters, np.inf
+                return w, iters, res, tuple(snaps)
+    return None, iters, np.inf, ()
+
+
+#: Turns (rad) of the inner tubes from which `_snap_starts` looks for another branch.
+SNAP_TURNS = (0.5, -0.5, 1.0, -1.0, 2.0, -2.0)
+
+
+def _snap_starts(graph: Graph, par, alpha, w_lost, par_at):
+    """Equilibria at ``par`` (rotations ``alpha``) off the branch that ended at ``w_lost``:
+    Newton from the cold start, then from the equilibria with the inner tubes turned by
+    each of `SNAP_TURNS` (each from ``w_lost``; ``par_at(alpha)`` packs those): yields
+    ``(w, iterations)`` of each that converges, the way `path.snap_target` looks."""
+    num = _numeric(graph)
+    w, iters, res, _ = _newton(graph, np.asarray(num.guess(np.zeros(graph.nz), par)).ravel(),
+                               par)
+    if res <= TOLERANCE:
+        yield w, iters
+    inner = np.arange(len(alpha)) > 0
+    for turn in SNAP_TURNS:
+        w_b, it_b, res_b, _ = _newton(graph, w_lost, par_at(alpha + turn * inner))
+        iters += it_b
+        if res_b <= TOLERANCE:
+            w, it, res, _ = _newton(graph, w_b, par)
+            iters += it
+            if res <= TOLERANCE:
+                yield w, iters
+                iters = 0
 
 
 def _solution(robot, loads, graph: Graph, w, par, alpha, beta, stats, matrix=None) -> Solution:
