@@ -45,8 +45,12 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import root
 
 ROOT = Path(__file__).resolve().parents[1]
+#: --quick: the user's compile cache (what a second run reuses); else a fresh one, so that
+#: every compilation is measured.
+QUICK = "--quick" in sys.argv[1:]
 TMP_CACHE = Path(tempfile.mkdtemp(prefix="ctr_bench_cache_"))
-os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)  # before ctr_casadi is imported
+if not QUICK:
+    os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)
 
 from ctr_casadi import (Collocation, Loads, RobotWarning, Shooting, load_robot,  # noqa: E402
                         parse_robot, solve, solve_tip, solve_tips)
@@ -774,10 +778,11 @@ def write_markdown(res, path: Path):
                  + ", ".join(f"{o:.2f}" for o in a["shooting_orders"]) + "; collocation "
                  + "; ".join(f"degree {d}: " + ", ".join(f"{o:.2f}" for o in v)
                              for d, v in a["collocation_orders"].items()) + ".\n")
-    mem = res["memory"]
-    L.append(f"## Memory\n\ntracemalloc peak over 100 warm solves: "
-             f"{mem['tracemalloc_peak_kb_100_warm_solves']:.0f} KB; benchmark process max RSS "
-             f"{mem['process_max_rss_kb'] / 1024:.0f} MB.\n")
+    if "memory" in res:
+        mem = res["memory"]
+        L.append(f"## Memory\n\ntracemalloc peak over 100 warm solves: "
+                 f"{mem['tracemalloc_peak_kb_100_warm_solves']:.0f} KB; benchmark process max "
+                 f"RSS {mem['process_max_rss_kb'] / 1024:.0f} MB.\n")
     path.write_text("\n".join(L) + "\n")
 
 
@@ -841,8 +846,8 @@ def main(argv=None):
     p.add_argument("--out", default=str(ROOT / "runs" / "bench_fk"),
                    help="output folder (default runs/bench_fk, ignored by git; --out results/bench regenerates the committed results)")
     p.add_argument("--quick", action="store_true",
-                   help="a smoke run of under a minute: 2 tubes, the 20-row path batch, "
-                        "throughput only (no node, independent-row or accuracy studies)")
+                   help="a smoke run of under a minute (after its first run, which compiles "
+                        "into the user's cache): throughput of 2 tubes only")
     p.add_argument("--tubes", default=None, help="tube counts (default 2,3,4,6; --quick: 2)")
     p.add_argument("--rows", type=int, default=200, help="rows of the headline batch")
     p.add_argument("--skip-accuracy", action="store_true")
@@ -856,11 +861,10 @@ def main(argv=None):
     tubes = [int(v) for v in (args.tubes or ("2" if q else "2,3,4,6")).split(",")]
     work = Path(tempfile.mkdtemp(prefix="ctr_bench_"))
     try:
-        if not args.skip_headline:
+        if not (args.skip_headline or q):
             print("headline batch", flush=True)
-            res["headline"] = [bench_headline(kind, 20 if q else args.rows,
-                                              5 if q else args.rows, work)
-                               for kind in (("path",) if q else ("random", "path"))]
+            res["headline"] = [bench_headline(kind, args.rows, args.rows, work)
+                               for kind in ("random", "path")]
         print("throughput", flush=True)
         res["throughput"] = bench_throughput(tubes, 20 if q else 60, 3 if q else 10,
                                              1 if q else 3)
@@ -873,7 +877,8 @@ def main(argv=None):
         if not (args.skip_accuracy or q):
             print("accuracy", flush=True)
             res["accuracy"] = bench_accuracy(3, with_collocation=True)
-        res["memory"] = bench_memory()
+        if not q:
+            res["memory"] = bench_memory()
     finally:
         shutil.rmtree(work, ignore_errors=True)
         compiled.wait_for_compilations()

@@ -264,6 +264,18 @@ def test_strain_beyond_limit_warns_and_solves(tmp_path, capsys):
     assert code == 0 and "0.084" in err
 
 
+def test_torsion_stiffer_than_bending_warns_and_solves(tmp_path, capsys):
+    """Issue 18: a file's torsional stiffness whose ratio to the bending stiffness no NiTi
+    tube has (a Poisson ratio below 0: what an unbounded fit once wrote) is named, once."""
+    tubes = two_tube(**{"2.poisson_ratio": None, "2.torsional_stiffness": 1.2 * 50e9 * 3.1416
+                        * (1.4e-3 ** 4 - 1.0e-3 ** 4) / 64})
+    path = write(tmp_path, robot_toml(tubes))
+    code, out, err = run_cli(["solve", path, *Q], capsys)
+    assert code == 0 and "tip position" in out
+    assert err.count("warning") == 1 and "tube[2] ('inner').section[1] and 1 other" in err
+    assert "Poisson ratio of -0.167" in err and "--fit transmission" in err, err
+
+
 def test_subprocess_exit_code_and_no_traceback(tmp_path):
     path = write(tmp_path, robot_toml(two_tube(**{"2.outer_diameter": 1.7e-3})))
     proc = subprocess.run([*CTR, "solve", str(path), *Q],

@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -39,7 +40,7 @@ import numpy as np
 
 from .errors import InputError
 from .loads import Loads
-from .robot import Base, Robot, Section, Tube
+from .robot import Base, Robot, RobotWarning, Section, Tube
 
 if TYPE_CHECKING:  # imported where a file has these tables (most robot files do not)
     from .measurement import Backlash, Sensor
@@ -113,6 +114,7 @@ def parse_robot(text: str, *, name: str = "robot") -> Robot:
     if not isinstance(tubes_data, list) or not tubes_data:
         raise InputError("tube", "the robot file needs one [[tube]] table per tube, outermost first")
     tubes = tuple(_parse_tube(t, i) for i, t in enumerate(tubes_data, start=1))
+    _warn_unphysical_torsion(tubes)
     base = _parse_base(data["base"]) if "base" in data else Base()
     _parse_measurement(data, len(tubes))  # validated here too: a bad table fails on load
     return Robot(tubes=tubes, name=str(data.get("name", name)), base=base)
@@ -265,6 +267,22 @@ def _stiffness(table: dict, where: str) -> tuple[float, float]:
                              "missing: give poisson_ratio (0.3 for NiTi), shear_modulus "
                              "or torsional_stiffness")
     return kxy, kz
+
+
+def _warn_unphysical_torsion(tubes) -> None:
+    """One warning naming the sections whose torsional/bending stiffness ratio implies a
+    Poisson ratio outside NiTi's [0, 0.5] (an isotropic tube: kz = kxy / (1 + nu))."""
+    odd = [(f"tube[{i}] ('{t.name}').section[{j}]", s.bending_stiffness / s.torsional_stiffness - 1)
+           for i, t in enumerate(tubes, start=1) for j, s in enumerate(t.sections, start=1)
+           if not -1e-9 <= s.bending_stiffness / s.torsional_stiffness - 1 <= 0.5 + 1e-9]
+    if odd:
+        warnings.warn(f"{odd[0][0]}" + (f" and {len(odd) - 1} other section(s)" if len(odd) > 1
+                                          else "")
+                      + f": torsional_stiffness / bending_stiffness implies a Poisson ratio of "
+                      f"{odd[0][1]:.3g}, outside NiTi's [0, 0.5] (torsion stiffer than bending, "
+                      "or far softer); a calibration may have absorbed another effect in it "
+                      "(`ctr calibrate --fit transmission` names one)", RobotWarning,
+                      stacklevel=3)
 
 
 def _parse_tube(data: dict, i: int) -> Tube:
