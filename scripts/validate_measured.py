@@ -291,8 +291,10 @@ def _choices(out) -> list[str]:
         "A precurvature that varies along the inner tube's curved section (2 free pieces, or "
         "a linear ramp over 4) makes the tangents worse on both splits.",
         "",
-        "Shipped: the joint least-squares fit of the mechanics and the delay; the earlier "
-        "robot (mechanics and rotational backlash) is kept for comparison as "
+        "Shipped: the joint least-squares fit of the mechanics, the delay and the "
+        "transmission stiffening, within the physical bounds; the unbounded fit of the "
+        "mechanics and the delay is kept as `ha_dupont_calibrated_unconstrained.toml`, the "
+        "earlier robot (mechanics and rotational backlash) as "
         "`ha_dupont_calibrated_backlash.toml`."]
     return lines
 
@@ -332,6 +334,20 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         tan = te.summary()["tangent_error_deg"]["mean"]
         lines.append(f"| {name} | {mm(tr.summary()['tip_error'])} | "
                      f"{mm(te.summary()['tip_error'])} | {tan:.2f} |")
+    unconstrained = next((k for k in rows if "unconstrained" in k), None)
+    if unconstrained is not None:
+        te_free = 1e3 * rows[unconstrained][1].summary()["tip_error"]["mean"]
+        lines += [
+            "", "**Physical parameters.** The shipped robot is fitted within the physical range "
+            "of every parameter (`calibrate.BOUNDS`: the Poisson ratio in [0, 0.5], stiffness "
+            "ratios within a factor 4 of nominal, ...). The Poisson ratio ends at its lower "
+            "bound 0 (torsion as stiff as bending, no stiffer), and the `transmission` group "
+            "carries what the earlier unbounded fit put into a Poisson ratio of -0.159: the "
+            "tubes behind the base twist less than free tubes of that length (carriage, "
+            "collets). The unbounded fit is kept as "
+            "`ha_dupont_calibrated_unconstrained.toml`: held-out mean "
+            f"{te_free:.3f} mm against the shipped {te_mean:.3f} mm; the bounds cost "
+            f"{te_mean - te_free:+.3f} mm."]
     lines += [
         "",
         f"Registration alone: rotation {math.degrees(np.linalg.norm(rv)):.2f} deg, translation "
@@ -448,6 +464,9 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "- `ha_dupont_calibrated_backlash.toml`: the earlier shipped calibration (mechanics and "
         "rotational backlash, `--fit base,curvature,stiffness,poisson,offsets,backlash`), for "
         "comparison.",
+        "- `ha_dupont_calibrated_unconstrained.toml`: the calibration shipped before the "
+        "physical bounds (`--fit base,curvature,stiffness,poisson,offsets,delay`, Poisson "
+        "ratio -0.159), for comparison.",
         "",
     ]
     (out / "README.md").write_text("\n".join(lines))

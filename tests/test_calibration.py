@@ -36,7 +36,6 @@ from ctr_casadi.description.robot_file import (MeasurementModel, parse_measureme
 from conftest import CTR
 
 REPO = Path(__file__).resolve().parents[1]
-MEASURED = REPO / "data" / "ha_dupont" / "measured_train.txt"
 FAST = Shooting(max_step=8e-3)  # coarse but consistent: data and fit use the same method
 
 
@@ -525,20 +524,34 @@ def test_validate_api_on_synthetic_csv():
 
 # ----------------------------------------------------------------------------- measured data
 
-@pytest.mark.skipif(not MEASURED.is_file(),
-                    reason=f"the measured Ha & Dupont data is not at {MEASURED}")
-def test_cli_validate_calibrated_robot_on_measured_data():
+def test_cli_validate_calibrated_robot_on_measured_held_out_rows():
+    """Issue 18's measure: the shipped calibration on the held-out rows 640-913 (never
+    fitted) of the measured robot, below 2.3 mm mean tip error (the nominal robot: 5.4 mm
+    in the data's frame, 4.1 mm with a registered base)."""
     relative = Path("data") / "ha_dupont" / "measured_train.txt"  # from REPO
     out = subprocess.run(
         [*CTR, "validate", "ha_dupont_calibrated", "--data",
-         str(relative), "--format", "ha-dupont", "--json", "--every", "20"],
+         str(relative), "--format", "ha-dupont", "--rows", "640:914", "--json"],
         capture_output=True, text=True, cwd=REPO, timeout=600)
     assert out.returncode == 0, out.stderr
+    assert "warning" not in out.stderr  # (no unphysical stiffness in the shipped file)
     report = json.loads(out.stdout)
-    assert report["rows"] == 46 and report["failed"] == 0
-    assert 0 < report["tip_error"]["mean"] < 0.004  # m; nominal robot: 0.0054
+    assert report["rows"] == 274 and report["failed"] == 0
+    assert 0 < report["tip_error"]["mean"] < 0.0023  # m
     assert report["tangent_error_deg"]["mean"] < 10
     assert report["actuation_source"] == "[actuation] table"
+
+
+def test_the_shipped_calibration_has_physical_stiffnesses():
+    """Torsional over bending stiffness in [1/1.5, 1] (NiTi's Poisson ratio 0-0.5) in every
+    section; the file's header reports the bound that holds the Poisson ratio."""
+    from ctr_casadi import load_robot
+    robot = load_robot("ha_dupont_calibrated")
+    for tube in robot.tubes:
+        for sec in tube.sections:
+            assert 1 / 1.5 - 1e-12 <= sec.torsional_stiffness / sec.bending_stiffness <= 1 + 1e-12
+    text = (REPO / "ctr_casadi" / "robots" / "ha_dupont_calibrated.toml").read_text()
+    assert "transmission" in text and "AT ITS LOWER BOUND" in text
 
 
 def test_cli_validate_no_actuation_switches_the_table_off(tmp_path, capsys):
