@@ -1,5 +1,6 @@
 """Shared fixtures: robot builders and the bridge to the independent scipy reference."""
 
+import os
 import sys
 from pathlib import Path
 
@@ -9,6 +10,12 @@ import pytest
 import ctr_casadi
 from ctr_casadi import Robot, Section, Tube
 from ctr_casadi.backend import compiled
+
+#: The suite's compiler flags, unless the environment sets others: the same arithmetic as
+#: the defaults (-O3), compiled several times faster; the suite compiles every family and
+#: IPOPT problem it meets, on a cold cache in CI.
+os.environ.setdefault("CTR_CASADI_CFLAGS", "-O1")
+os.environ.setdefault("CTR_CASADI_NLP_CFLAGS", "-O0")
 
 #: The checkout under test (the package these tests import, wherever ``ctr_casadi`` is
 #: installed).

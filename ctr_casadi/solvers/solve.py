@@ -366,11 +366,8 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False,
     def at_alpha(a, t):
         return graph.par.pack(a, beta, robot.params(), loads.scaled(t).vector())
 
-    def cold(par_t):
-        return np.asarray(num.guess(np.zeros(graph.nz), par_t)).ravel()
-
     for turn in turns:
-        w, it, res, _ = _newton(graph, cold(at(0.0)), at(0.0))
+        w, it, res, _ = _newton(graph, _initial_guess(graph, at(0.0), None), at(0.0))
         iters += it
         t, h, snaps = 0.0, 1.0 / steps, []
         while res <= TOLERANCE and t < 1:
@@ -407,9 +404,7 @@ def _snap_starts(graph: Graph, par, alpha, w_lost, par_at):
     Newton from the cold start, then from the equilibria with the inner tubes turned by
     each of `SNAP_TURNS` (each from ``w_lost``; ``par_at(alpha)`` packs those): yields
     ``(w, iterations)`` of each that converges, the way `path.snap_target` looks."""
-    num = _numeric(graph)
-    w, iters, res, _ = _newton(graph, np.asarray(num.guess(np.zeros(graph.nz), par)).ravel(),
-                               par)
+    w, iters, res, _ = _newton(graph, _initial_guess(graph, par, None), par)
     if res <= TOLERANCE:
         yield w, iters
     inner = np.arange(len(alpha)) > 0
