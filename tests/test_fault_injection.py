@@ -57,10 +57,9 @@ def test_sigkilled_batch_resumes_to_the_uninterrupted_rows(tmp_path):
     src = tmp_path / "sweep.csv"
     src.write_text("alpha_1,alpha_2,beta_1,beta_2\n" + "".join(
         f"0,{float(a)!r},-0.05,-0.1\n" for a in np.linspace(0, 2 * np.pi, SWEEP_ROWS)))
-    # the family compiled first (or found in the cache, with the suite's flags): every run
-    # the same arithmetic, and the fast one (-O3 solves this sweep twice as fast as -O0)
+    # the family compiled first (or found in the cache, with the suite's flags, -O1: the
+    # sweep about as fast as -O3's, twice -O0's): every run the same arithmetic
     env = _env(CTR_CASADI_COMPILE="always")
-    env.pop("CTR_CASADI_CFLAGS", None)
     clean, out = tmp_path / "clean.csv", tmp_path / "out.csv"
     solve = [*CTR, "solve", "two_tube", "--batch", str(src)]
     proc = subprocess.run([*solve, "--out", str(clean)], env=env, capture_output=True,

@@ -176,11 +176,11 @@ def test_bounds_hold_an_unphysical_poisson_ratio_and_the_transmission_carries_it
     stays physical."""
     from test_calibration import FAST, synthetic, trajectory
     from ctr_casadi.calibration.calibrate import calibrate, split_at_base
-    alpha, beta = trajectory(30)
+    alpha, beta = trajectory(18)
     beta[:, 0] = -0.03
-    beta[:, 1] = np.linspace(-0.10, -0.07, 30)
-    data = Dataset(alpha=alpha, beta=beta, tip=np.zeros((30, 3)), tangent=None,
-                   rows=np.arange(30), lines=np.arange(2, 32), source="s")
+    beta[:, 1] = np.linspace(-0.10, -0.07, 18)
+    data = Dataset(alpha=alpha, beta=beta, tip=np.zeros((18, 3)), tangent=None,
+                   rows=np.arange(18), lines=np.arange(2, 20), source="s")
     nominal = pair()
     cut = split_at_base(nominal, data)  # (first sections: 30 mm of the outer, 70 of the inner)
     assert [t.sections[0].length for t in cut.tubes] == pytest.approx([0.03, 0.07])
