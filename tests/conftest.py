@@ -11,9 +11,13 @@ import ctr_casadi
 from ctr_casadi import Robot, Section, Tube
 from ctr_casadi.backend import compiled
 
-#: The suite's compiler flags, unless the environment sets others: the same arithmetic as
-#: the defaults (-O3), compiled several times faster; the suite compiles every family and
-#: IPOPT problem it meets, on a cold cache in CI.
+#: Unless the environment says otherwise, the suite runs on the CasADi VM, and compiles
+#: only where a test asks for it (the tests of the compiled path set CTR_CASADI_COMPILE
+#: themselves and check compiled == VM): compiling every family and IPOPT problem the
+#: suite meets in the background would take most of CI's two cores, on its cold cache.
+#: What is compiled uses flags with the defaults' arithmetic (-O3), several times faster
+#: to compile.
+os.environ.setdefault("CTR_CASADI_COMPILE", "never")
 os.environ.setdefault("CTR_CASADI_CFLAGS", "-O1")
 os.environ.setdefault("CTR_CASADI_NLP_CFLAGS", "-O0")
 
