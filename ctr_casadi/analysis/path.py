@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..backend.progress import progress as show_progress
 from ..description.loads import Loads
 from ..solvers.result import Solution
 from ..solvers.solve import solve
@@ -152,8 +153,9 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
     ts = np.linspace(0, 1, steps + 1)
     path = [aligned + t * (alpha - aligned) for t in ts]
     snaps, sol, st = [], None, None
-    for step in follow_path(robot, path, beta, [loads.scaled(t) for t in ts], model=model,
-                            method=method, accept=smooth, refine=4):
+    for step in show_progress(follow_path(robot, path, beta, [loads.scaled(t) for t in ts],
+                                          model=model, method=method, accept=smooth, refine=4),
+                              total=steps + 1, desc="stable path", unit="step"):
         where = {"t": float(ts[step.index]), "alpha": path[step.index].tolist()}
         if step.snapped:
             if step.stability is None or not step.stability.stable:  # nowhere to snap to
