@@ -203,3 +203,45 @@ def test_bounds_hold_an_unphysical_poisson_ratio_and_the_transmission_carries_it
     for tube in both.robot.tubes:
         for sec in tube.sections:
             assert 1 / 1.5 <= sec.torsional_stiffness / sec.bending_stiffness <= 1
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_projection_lands_on_a_feasible_actuation_within_the_tolerance(seed):
+    """Random actuations around the feasible set of random tube lengths: a feasible one is
+    kept as it is; one within the tolerance of it is moved onto it by at most the
+    tolerance; one farther is refused with the error of `check_actuation`."""
+    from ctr_casadi import InputError
+    from ctr_casadi.description.loads import check_actuation
+    rng = np.random.default_rng(seed)
+    seen = set()
+    for _ in range(200):
+        n = int(rng.integers(2, 4))
+        lengths = np.sort(rng.uniform(0.1, 0.3, n))
+        robot = Robot(tubes=tuple(Tube(f"t{i}", (Section(float(L), (0.0, 0.0), KXY, KXY / 1.3),))
+                                  for i, L in enumerate(lengths)))
+        ends = np.sort(rng.uniform(0.02, lengths.min(), n))
+        ties = rng.random(n) < 0.5  # distal ends together, or a tube at beta = 0
+        ends[1:][ties[1:]] = ends[:-1][ties[1:]]
+        beta = np.minimum(ends - lengths, 0)
+        beta[rng.random(n) < 0.3] = 0.0
+        for i in range(1, n):  # telescoping (where beta <= 0 allows it)
+            beta[i] = min(0.0, max(beta[i], beta[i - 1] + lengths[i - 1] - lengths[i]))
+        beta = beta + rng.normal(0, 3e-4, n)  # then off it by encoder-level amounts
+        try:
+            check_actuation(robot, np.zeros(n), beta)
+            feasible = True
+        except InputError:
+            feasible = False
+        try:
+            _, moved_to, moved = project_actuation(robot, np.zeros(n), beta)
+        except InputError:
+            assert not feasible
+            seen.add("refused")
+            continue
+        check_actuation(robot, np.zeros(n), moved_to)  # (raises if not feasible)
+        assert moved <= ENCODER_TOLERANCE
+        assert moved == pytest.approx(np.max(np.abs(moved_to - beta)), abs=1e-15)
+        if feasible:
+            assert moved == 0 and np.array_equal(moved_to, beta)
+        seen.add("kept" if feasible else "projected")
+    assert seen == {"kept", "projected", "refused"}  # (every case met)
