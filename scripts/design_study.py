@@ -31,7 +31,8 @@ from ctr_casadi.analysis.stability import stability
 from ctr_casadi.backend.progress import progress
 from ctr_casadi.tasks.design import design, design_robot, design_variables
 from ctr_casadi.tasks.ik import inverse_kinematics
-from ctr_casadi.tasks.sweep import SweepOptions, _follow, _snaps, nominal_beta, sweep
+from ctr_casadi.tasks.sweep import (SweepOptions, nominal_beta, rotation_sweep, snap_sweeps,
+                                    sweep)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -57,8 +58,8 @@ def snap_curves(robot, beta, steps=36):
     """Relative tip twist over warm-started base rotations of the inner tube, up and down."""
     opts = SweepOptions(tuple(beta), snap_steps=steps)
     path = np.linspace(0, 2 * np.pi, steps + 1)
-    up = _follow(robot, beta, opts, 1, path, None)
-    down = _follow(robot, beta, opts, 1, path[::-1], up[4])
+    up = rotation_sweep(robot, beta, opts, 1, path, None)
+    down = rotation_sweep(robot, beta, opts, 1, path[::-1], up[4])
     return up, down
 
 
@@ -104,7 +105,7 @@ def main():
     candidates = [("shipped", robot, None)] + [(k, r.robot, r) for k, r in designs.items()]
     curves = {}
     for name, rob, res in progress(candidates, desc="checks of each design", unit="robot"):
-        snaps = _snaps(rob, beta_snap, SweepOptions(tuple(beta_snap), max_turns=2))
+        snaps = snap_sweeps(rob, beta_snap, SweepOptions(tuple(beta_snap), max_turns=2))
         curves[name] = snap_curves(rob, beta_snap)
         row = {"design": name, "kappa_1": float(np.hypot(*rob.tubes[0].sections[-1].curvature)),
                "kappa_2": float(np.hypot(*rob.tubes[1].sections[-1].curvature)),

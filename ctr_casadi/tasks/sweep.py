@@ -166,7 +166,7 @@ def _workspace(robot, opts):
             "z_max_m": float(along.max()) if len(tips) else float("nan")}
 
 
-def _follow(robot, beta, opts, k, path, sol, stop_twist=None):
+def rotation_sweep(robot, beta, opts, k, path, sol, stop_twist=None):
     """Warm-started solves along base rotations ``path`` of tube ``k`` (`follow_path`);
     returns the angles reached, the snap step indices, the margins, the relative tip twists
     and the last solution. With ``stop_twist``, stops once the relative tip twist has moved
@@ -210,7 +210,7 @@ def _follow(robot, beta, opts, k, path, sol, stop_twist=None):
     return np.array(angles), snapped, margins, np.array(twist), sol
 
 
-def _snaps(robot, beta, opts):
+def snap_sweeps(robot, beta, opts):
     """Warm-started relative-rotation sweeps of every inner tube, up then back down. The up
     sweep goes on until the relative tip twist has covered a full turn (every relative
     orientation of the tips) or ``max_turns`` base turns."""
@@ -219,10 +219,10 @@ def _snaps(robot, beta, opts):
     swept, covered = [], []
     for k in range(1, robot.n):
         up = np.arange(0, 2 * np.pi * opts.max_turns + step / 2, step)
-        a_up, snaps_up, m_up, tw_up, last = _follow(robot, beta, opts, k, up, None,
-                                                    stop_twist=2 * np.pi)
+        a_up, snaps_up, m_up, tw_up, last = rotation_sweep(robot, beta, opts, k, up, None,
+                                                           stop_twist=2 * np.pi)
         down = a_up[::-1]
-        a_dn, snaps_dn, m_dn, _, _ = _follow(robot, beta, opts, k, down, last)
+        a_dn, snaps_dn, m_dn, _, _ = rotation_sweep(robot, beta, opts, k, down, last)
         margins += m_up + m_dn
         swept.append(float(a_up[-1]) if a_up.size else 0.0)
         covered.append(float(np.ptp(tw_up)) if tw_up.size else 0.0)
@@ -261,7 +261,7 @@ def evaluate_point(task) -> dict:
                        for t in point.tubes if t.outer_diameter is not None]
             row["max_strain"] = max(strains) if strains else np.nan
             row.update(_workspace(point, opts))
-            row.update(_snaps(point, beta, opts))
+            row.update(snap_sweeps(point, beta, opts))
             row.update(_stiffness(point, beta, opts))
         row["ok"], row["error"] = True, ""
     except CTRError as exc:
@@ -504,4 +504,4 @@ def _edges(g):
 
 
 __all__ = ["METRICS", "SweepOptions", "SweepResult", "evaluate_point", "nominal_beta",
-           "parse_axis", "plot_sweep", "sweep"]
+           "parse_axis", "plot_sweep", "rotation_sweep", "snap_sweeps", "sweep"]
