@@ -64,8 +64,10 @@ def test_encoder_level_violations_are_projected_flagged_and_the_rest_validated(t
     robot_path, data = rows_file(tmp_path, robot, alpha, beta)
     out = tmp_path / "per_row.csv"
     code = main(["validate", str(robot_path), "--data", str(data), "--out", str(out), "--json"])
-    report = json.loads(capsys.readouterr().out)
+    shown = capsys.readouterr()
+    report = json.loads(shown.out)
     assert code == 1  # one row could not be used: said, the others validated
+    assert "1 invalid actuation(s): line 8: beta[2]:" in shown.err
     assert (report["rows"], report["projected"], report["invalid"], report["failed"]) == (8, 3, 1, 1)
     # The projected rows are where the robot was: its tips, to the solver's accuracy.
     assert report["tip_error"]["max"] < 1e-9

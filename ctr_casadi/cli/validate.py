@@ -231,9 +231,16 @@ def run_validate(args) -> int:
             print("  " + line)
         print(f"  {summary['seconds']:.1f} s")
     if summary["failed"]:
-        print(f"not converged: {summary['failed']} configurations (lines "
-              f"{', '.join(str(v) for v in data.lines[~result.converged][:10])}); the errors "
-              "are over the others", file=sys.stderr)
+        invalid = [why for why in result.invalid if why]
+        unsolved = [line for line, ok, why in zip(data.lines, result.converged,
+                                                  result.invalid or ("",) * len(data))
+                    if not ok and not why]
+        print(f"not converged: {summary['failed']} configurations could not be used (the "
+              "errors are over the others)"
+              + (f"; no equilibrium found at lines {', '.join(map(str, unsolved[:10]))}"
+                 if unsolved else "")
+              + (f"; {len(invalid)} invalid actuation(s): {invalid[0]}"
+                 + (" ..." if len(invalid) > 1 else "") if invalid else ""), file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK
 
