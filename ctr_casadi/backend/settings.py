@@ -186,11 +186,6 @@ def cflags(nlp: bool = False, c_bytes: int | None = None) -> list[str]:
     return ["-O3" if c_bytes < NLP_O3_BYTES else "-O1"]
 
 
-def cache_enabled() -> bool:
-    """False when there is no disk cache (``CTR_CASADI_CACHE=off``)."""
-    return settings().cache is not None
-
-
 def cache_dir() -> Path:
     """The disk cache's directory (where it would be, when it is off)."""
     s = settings()
