@@ -295,15 +295,15 @@ class ValidationResult:
     tangent_error: np.ndarray | None
     """(N,) angle between model and measured tip tangents, deg (None without tangents)."""
     seconds: float
+    moved: np.ndarray
+    """(N,) how far (m) each row's actuation was moved onto the feasible set (encoder-level
+    violations of beta <= 0 or telescoping; 0: as measured)."""
+    invalid: tuple
+    """Per row, why its actuation is not one the robot can take ('' when it is)."""
     solutions: list = field(repr=False, default_factory=list)
     backlash: Backlash | None = None
     sensor: Sensor | None = None
     loads: Loads | None = None
-    moved: np.ndarray | None = None
-    """(N,) how far (m) each row's actuation was moved onto the feasible set (encoder-level
-    violations of beta <= 0 or telescoping; 0: as measured)."""
-    invalid: tuple = ()
-    """Per row, why its actuation is not one the robot can take ('' when it is)."""
 
     def stable(self) -> np.ndarray:
         """(N,) whether each converged row's equilibrium is stable (the Jacobi test; False
@@ -312,10 +312,8 @@ class ValidationResult:
 
     def flags(self) -> list[str]:
         """Per row: '' (as measured), 'projected by X m' or 'invalid: why'."""
-        moved = np.zeros(len(self.data)) if self.moved is None else self.moved
-        invalid = self.invalid or ("",) * len(self.data)
         return [f"invalid: {why}" if why else f"projected by {d:.3g} m" if d else ""
-                for d, why in zip(moved, invalid)]
+                for d, why in zip(self.moved, self.invalid)]
 
     def worst(self, count: int = 5) -> list[dict]:
         """The ``count`` rows with the largest tip errors: row, line, error (m)."""
@@ -377,8 +375,8 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     if terr is not None:
         terr[~ok] = np.nan
     return ValidationResult(robot, data, pred, tang, ok, err, terr, time.perf_counter() - t0,
-                            sols, backlash, sensor, loads, rows.moved[kept],
-                            tuple(rows.invalid[k] for k in kept))
+                            rows.moved[kept], tuple(rows.invalid[k] for k in kept), sols,
+                            backlash, sensor, loads)
 
 
 # --------------------------------------------------------------------------- parametrisation

@@ -232,8 +232,7 @@ def run_validate(args) -> int:
         print(f"  {summary['seconds']:.1f} s")
     if summary["failed"]:
         invalid = [why for why in result.invalid if why]
-        unsolved = [line for line, ok, why in zip(data.lines, result.converged,
-                                                  result.invalid or ("",) * len(data))
+        unsolved = [line for line, ok, why in zip(data.lines, result.converged, result.invalid)
                     if not ok and not why]
         print(f"not converged: {summary['failed']} configurations could not be used (the "
               "errors are over the others)"

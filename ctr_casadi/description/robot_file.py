@@ -272,9 +272,9 @@ def _stiffness(table: dict, where: str) -> tuple[float, float]:
 def _warn_unphysical_torsion(tubes) -> None:
     """One warning naming the sections whose torsional/bending stiffness ratio implies a
     Poisson ratio outside NiTi's [0, 0.5] (an isotropic tube: kz = kxy / (1 + nu))."""
-    odd = [(f"tube[{i}] ('{t.name}').section[{j}]", s.bending_stiffness / s.torsional_stiffness - 1)
-           for i, t in enumerate(tubes, start=1) for j, s in enumerate(t.sections, start=1)
-           if not -1e-9 <= s.bending_stiffness / s.torsional_stiffness - 1 <= 0.5 + 1e-9]
+    implied = [(f"tube[{i}] ('{t.name}').section[{j}]", s.bending_stiffness / s.torsional_stiffness - 1)
+               for i, t in enumerate(tubes, start=1) for j, s in enumerate(t.sections, start=1)]
+    odd = [(where, nu) for where, nu in implied if not -1e-9 <= nu <= 0.5 + 1e-9]
     if odd:
         warnings.warn(f"{odd[0][0]}" + (f" and {len(odd) - 1} other section(s)" if len(odd) > 1
                                           else "")
