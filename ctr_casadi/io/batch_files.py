@@ -207,7 +207,7 @@ def _restore(warm: WarmStart | None, rows, finished, saved, text: str, evaluate,
             pass
     state = None
     for k, (row, done) in enumerate(progress(list(zip(rows, finished)), desc=f"{desc} (replay)",
-                                             unit="row", leave=False), start=1):
+                                             unit="row"), start=1):
         again, state = _evaluate(evaluate, row, state)
         differ = warm.agrees(done, again)
         if differ:
@@ -262,7 +262,7 @@ def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: lis
         with out.open("a", newline="") as fh:
             try:
                 for row in progress(rows[done:], desc=desc, unit="row", initial=done,
-                                    total=len(rows), leave=False):
+                                    total=len(rows)):
                     result, new_state = _evaluate(evaluate, row, state)
                     counts["converged" if _converged(result) else "failed"] += 1
                     counts["unstable"] += _unstable(result)
