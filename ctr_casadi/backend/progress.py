@@ -20,9 +20,8 @@ def interactive() -> bool:
 
 def progress(iterable=None, *, show: bool | None = None, **options):
     """``tqdm(iterable, **options)`` (cleared when done, unless ``leave``) when ``show``
-    (None: when stderr is a terminal), else
-    ``iterable`` itself. With no ``iterable``, a bar to `update` by hand (a silent one when
-    not shown); either works as a context manager."""
+    (None: when stderr is a terminal), else ``iterable`` itself. With no ``iterable``, a bar
+    to `update` by hand (a silent one when not shown); either works as a context manager."""
     if show is None:
         show = interactive()
     if not show:
