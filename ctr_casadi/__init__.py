@@ -16,13 +16,13 @@ from .description.robot import Base, Robot, RobotWarning, Section, Tube
 from .description.robot_file import load_robot, parse_robot, robot_to_toml, shipped_robots
 from .discretisation.strategies import Collocation, Shooting
 from .solvers.independent import solve_tips
-from .solvers.result import Solution, SolverStats, TipSolution
+from .solvers.result import Solution, SolverStats, Status, TipSolution
 from .solvers.solve import solve, solve_tip
 
 __all__ = [
     "BackendSettings", "Base", "Collocation", "ConvergenceError", "CTRError", "InputError",
     "IpoptOptions", "Loads", "PointForce", "Robot", "RobotWarning", "Section", "Shooting",
-    "Solution", "SolverStats", "TipSolution", "Tube", "configure", "load_robot", "parse_robot",
+    "Solution", "SolverStats", "Status", "TipSolution", "Tube", "configure", "load_robot", "parse_robot",
     "robot_to_toml", "shipped_robots", "solve", "solve_tip", "solve_tips",
 ]
 __version__ = "0.1.0"

@@ -59,7 +59,7 @@ def test_compiled_mapped_rows_are_cold_solves(threads, mapped_calls):
     got = solve_tips(ROBOT, ALPHA, BETA, LOADS, method=COARSE, threads=threads)
     _assert_same(got, want)
     methods = {s.solver.method for s in got}
-    assert {"shooting/newton (mapped)", "shooting/newton+continuation (mapped)"} <= methods
+    assert {"shooting/newton (mapped)", "shooting/newton+continuation"} <= methods
     if threads > 1:
         assert mapped_calls and all(name == "newton" and nthreads == threads
                                     and columns >= batched.MIN_MAPPED

@@ -16,7 +16,6 @@ from ctr_casadi import Loads, PointForce, Shooting, load_robot, solve_tip
 from ctr_casadi import solve
 from ctr_casadi.backend import compile_jobs, compiled, disk_cache, settings
 from ctr_casadi.model import graph as graph_module
-from ctr_casadi.backend import newton_kernels as kernels
 from ctr_casadi.solvers.solve import graph_for
 
 from conftest import CTR, spy
@@ -264,28 +263,36 @@ def test_prune_cache_removes_the_least_recently_used(cache, monkeypatch):
 
 
 def _kernel_matches_newton(g, par, sol, start):
-    """The quasi-Newton kernel from ``start`` (with the solution's inverse Newton matrix)
-    converges to the Newton solution, and its tip is the graph's tip there."""
-    w, inv, gmax, its, p, R = g.numeric.quasi_newton(start, sol.newton_matrix, par, 1e-10)
-    assert gmax <= 1e-10 and 1 <= its <= kernels.QUASI_NEWTON_STEPS
-    assert np.max(np.abs(g.numeric.residual(w, par))) == pytest.approx(gmax, abs=1e-15)
-    assert np.allclose(w, sol.w, rtol=0, atol=1e-8)
-    p_ref, R_ref = g.numeric.tip(w, par)
-    assert np.allclose(p, p_ref, rtol=0, atol=1e-14) and np.allclose(R, R_ref, atol=1e-13)
-    assert inv.shape == sol.newton_matrix.shape
+    """The Newton kernel from ``start`` with the solution's inverse Newton matrix converges
+    by Broyden steps alone (no new Jacobian) to the cold Newton solution, and its tip is
+    the graph's tip there."""
+    out = g.numeric.newton(start, sol.newton_matrix, par, 1e-10)
+    assert out.residual <= 1e-10 and 1 <= out.iterations <= 6 and out.jacobians == 0
+    assert np.max(np.abs(g.numeric.residual(out.w, par))) == pytest.approx(out.residual,
+                                                                           abs=1e-15)
+    assert np.allclose(out.w, sol.w, rtol=0, atol=1e-8)
+    p_ref, R_ref = g.numeric.tip(out.w, par)
+    assert np.allclose(out.tip[:3], p_ref, rtol=0, atol=1e-14)
+    assert np.allclose(out.tip[3:].reshape(3, 3).T, R_ref, atol=1e-13)
+    assert out.inverse.shape == sol.newton_matrix.shape
 
 
-def test_quasi_newton_kernel_on_the_vm_and_compiled(compiler_calls):
+def test_newton_kernel_on_the_vm_and_compiled(compiler_calls):
     g, par, sol = _graph()
     start = sol.w * (1 + 1e-3)  # a nearby start, as a warm start from the previous row
     assert g.numeric.backend == "vm"
     _kernel_matches_newton(g, par, sol, start)
     assert compiled.compile_graph(g) and g.numeric.backend == "compiled"
     _kernel_matches_newton(g, par, sol, start)
-    # Far away (a step that does not halve |g| is refused): it stops and says so.
-    w, _, gmax, its, _, _ = g.numeric.quasi_newton(start + 5.0, sol.newton_matrix, par, 1e-10)
-    assert gmax > 1e-10 and its < kernels.QUASI_NEWTON_STEPS
-    assert np.all(np.isfinite(w))
+    # Far away, the matrix's steps do not halve |g|: Newton steps take over.
+    far = g.numeric.newton(start + 5.0, sol.newton_matrix, par, 1e-10)
+    assert far.jacobians >= 1 and np.all(np.isfinite(far.w))
+    # The passes asked for bound the iteration: one pass from a cold start is not enough.
+    cold = sol.w * (1 + 0.2)
+    one = g.numeric.newton(cold, None, par, 1e-10, passes=1)
+    assert one.iterations == 1 and one.residual > 1e-10 and one.jacobians == 1
+    full = g.numeric.newton(cold, None, par, 1e-10)
+    assert full.residual <= 1e-10 and full.iterations > 1
 
 
 def test_exiting_cli_compiles_what_ran_on_the_vm(tmp_path, cache, monkeypatch):

@@ -20,7 +20,7 @@ import pytest
 import ctr_casadi.cli.solve
 from ctr_casadi import (ConvergenceError, InputError, Loads, PointForce, Robot, Section, Tube,
                         load_robot, parse_robot, robot_to_toml)
-from ctr_casadi import solve
+from ctr_casadi import Status, solve
 from ctr_casadi.tasks.design import design
 from ctr_casadi.tasks.ik import inverse_kinematics
 from ctr_casadi.tasks.plan import plan
@@ -308,7 +308,7 @@ def test_failed_solve_cli(tmp_path, capsys):
     assert code == 1, err
     assert "Traceback" not in out + err
     report = json.loads(out)
-    assert report["converged"] is False
+    assert report["converged"] is False and report["status"] == "not converged"
     assert "residual" in report["error"] and "try" in report["error"]
     assert report["solver"]["iterations"] > 0 and report["solver"]["residual"] > 1e-10
     assert "tip" not in report  # nothing that looks like a result
@@ -319,8 +319,9 @@ def test_failed_solve_cli(tmp_path, capsys):
 def test_failed_solve_api(tmp_path):
     robot = parse_robot(robot_toml(WIRE))
     sol = solve(robot, [0.0], [0.0], Loads(tip_force=HUGE), raise_on_failure=False)
-    assert sol.converged is False
+    assert sol.converged is False and sol.status is Status.NOT_CONVERGED
     assert sol.solver.residual > 1e-10 and "residual" in sol.solver.message
+    assert solve(robot, [0.0], [0.0]).status is Status.CONVERGED
     # the raising form (the default) carries the same last iterate
     with pytest.raises(ConvergenceError) as info:
         solve(robot, [0.0], [0.0], Loads(tip_force=HUGE))

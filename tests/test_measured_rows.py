@@ -15,7 +15,7 @@ import json
 import numpy as np
 import pytest
 
-from ctr_casadi import Robot, Section, Tube, load_robot, robot_to_toml, solve
+from ctr_casadi import Robot, Section, Status, Tube, load_robot, robot_to_toml, solve
 from ctr_casadi.calibration.calibrate import validate
 from ctr_casadi.calibration.datasets import Dataset, write_csv
 from ctr_casadi.cli.main import main
@@ -163,6 +163,7 @@ def test_an_unloaded_robot_next_to_a_snap_is_solved_and_says_where_it_snapped():
     sol = solve(robot, alpha, beta)
     assert sol.converged and sol.solver.residual < 1e-9
     assert "continuation from the aligned robot (snapped at t = " in sol.solver.method
+    assert sol.status is Status.SNAPPED and sol.to_dict()["status"] == "snapped"
     assert stability(sol).stable
     path = solve_stable(robot, alpha, beta)
     assert path.complete and path.snaps  # (it snaps on the way too)

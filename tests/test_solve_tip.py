@@ -72,10 +72,14 @@ def test_warm_full_solves_equal_cold_ones(monkeypatch):
     """solve(guess=...) starts from the guess's inverse Newton matrix (Broyden updates, no
     new Jacobian while |g| halves per step) and reaches the cold solve's equilibrium."""
     from ctr_casadi.backend import compiled
-    jacobians = []
-    real = compiled.Numeric.residual_jacobian
-    monkeypatch.setattr(compiled.Numeric, "residual_jacobian",
-                        lambda self, w, par: jacobians.append(1) or real(self, w, par))
+    jacobians = []  # the Newton steps (fresh Jacobians) of every kernel call
+    real = compiled.Numeric.newton
+
+    def counted(self, *args, **kwargs):
+        out = real(self, *args, **kwargs)
+        jacobians.extend([1] * out.jacobians)
+        return out
+    monkeypatch.setattr(compiled.Numeric, "newton", counted)
     path = _path()
     colds = [solve(ROBOT, alpha, beta, LOADS) for alpha, beta in path]
     cold_jacobians = len(jacobians)

@@ -20,16 +20,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..backend.evaluators import FunctionEvaluator
 from ..backend.function_cache import FunctionCache
+from ..backend.newton_kernels import newton_kernel, run
 from ..backend.progress import progress as show_progress
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
-from ..solvers.solve import TOLERANCE, graph_for, linear_solve, solve
+from ..solvers.solve import TOLERANCE, graph_for, solve
 from .path import follow_path
 from .stability import stability
 
-_TWIST = FunctionCache()
+_CORRECTORS = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -62,17 +64,25 @@ class SnapMap:
                 "curve_points": int(self.stable.size)}
 
 
-def _twist_function(graph, k):
+def _corrector(graph, k: int):
+    """The arclength corrector of the curve of tube ``k``: the Newton kernel
+    (`newton_kernels`) on ``F(y) = [g(w, par(a)); t . ((a, twist) - target)]``, ``y = [w;
+    a]``, parametric in ``[par0; t; target]`` (``par(a)``: alpha_k of par0 plus ``a``); its
+    second output is the tip twist (`_tip_twist`)."""
     key = (graph.key, k)
-    if key not in _TWIST:
-        w = ca.SX.sym("w", graph.nw)
-        par = ca.SX.sym("par", graph.par.size)
-        theta = graph.nodes(w=w, par=par)["theta"]
-        ends = graph.tube_end_nodes
-        tw = theta[k, ends[k]] - theta[0, ends[0]]
-        _TWIST[key] = ca.Function("tip_twist", [w, par], [tw, ca.jacobian(tw, w),
-                                                          ca.jacobian(tw, par)])
-    return _TWIST[key]
+    if key not in _CORRECTORS:
+        num, nw, npar = graph.numeric, graph.nw, graph.par.size
+        y, p, steps = ca.MX.sym("y", nw + 1), ca.MX.sym("p", npar + 4), \
+            ca.MX.sym("steps", num.steps.size)
+        w, a = y[:nw], y[nw]
+        par = p[:npar] + a * ca.DM(np.eye(npar)[k])  # (alpha_k is par[k])
+        twist = num.symbolic_twist(w, par, steps, k)
+        F = ca.vertcat(num.symbolic_tip(w, par, steps)[0],
+                       p[npar] * (a - p[npar + 2]) + p[npar + 1] * (twist - p[npar + 3]))
+        res = ca.Function("snap_residual", [y, p, steps], [F, twist])
+        jac = ca.Function("snap_jacobian", [y, p, steps], [F, ca.jacobian(F, y)])
+        _CORRECTORS[key] = FunctionEvaluator(newton_kernel(res, jac, "snap"))
+    return _CORRECTORS[key]
 
 
 def _tip_twist(sol, k):
@@ -109,52 +119,29 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     # The equilibrium curve by pseudo-arclength continuation in (a, tip twist).
     sol0 = solve(robot, alpha0, beta, loads, model=model)
     graph = graph_for(robot, beta, loads, model, "shooting", previous=sol0.graph_key)
-    sens = graph.numeric.sensitivity
-    twist = _twist_function(graph, k)
-    ia = k  # index of alpha_k in par
+    corrector = _corrector(graph, k)
     par0 = graph.par.pack(alpha0, beta, robot.params(), loads.vector())
-
-    def par_at(a):
-        p = par0.copy()
-        p[ia] += a
-        return p
-
-    def plane(w, a):
-        return np.array([a, float(twist(w, par_at(a))[0])])
-
     second = solve(robot, alpha0 + 1e-3 * e_k, beta, loads, model=model, guess=sol0)
     pts = [(sol0.w, 0.0), (second.w, 1e-3)]
-    curve = [plane(*pts[0]), plane(*pts[1])]
+    curve = [np.array([0.0, _tip_twist(sol0, k)]), np.array([1e-3, _tip_twist(second, k)])]
     while len(pts) < max_points and curve[-1][0] < 2 * np.pi:
         (w1, a1), (w0, a0) = pts[-1], pts[-2]
         d = curve[-1] - curve[-2]
         t = d / np.linalg.norm(d)
         h = step
-        for _ in range(8):
+        for _ in range(8):  # predict along the secant, correct; halve the step if need be
             frac = h / np.linalg.norm(d)
-            w, a = w1 + frac * (w1 - w0), a1 + frac * (a1 - a0)
-            target = curve[-1] + h * t
-            ok = False
-            for _ in range(12):
-                out = sens(w, par_at(a), [ia])
-                g = np.asarray(graph.residual(w, par_at(a))).ravel()
-                tw, tw_w, tw_p = (np.asarray(v.full()) for v in twist(w, par_at(a)))
-                arc = t @ (np.array([a, tw.item()]) - target)
-                F = np.r_[g, arc]
-                if np.max(np.abs(g)) <= TOLERANCE and abs(arc) < 1e-10:
-                    ok = True
-                    break
-                jac = np.block([[np.asarray(out["g_w"]), np.asarray(out["g_par"])],
-                                [t[1] * tw_w, np.array([[t[0] + t[1] * tw_p[0, ia]]])]])
-                delta = linear_solve(ca.DM(jac), -F)
-                w, a = w + delta[:-1], a + delta[-1]
-            if ok:
+            start = np.r_[w1 + frac * (w1 - w0), a1 + frac * (a1 - a0)]
+            out = run(corrector, start, None, np.r_[par0, t, curve[-1] + h * t],
+                      graph.numeric.steps, TOLERANCE, passes=12)
+            if out.residual <= TOLERANCE:
                 break
             h /= 2
-        if not ok:
+        else:
             break
+        w, a = out.w[:-1], float(out.w[-1])
         pts.append((w, a))
-        curve.append(plane(w, a))
+        curve.append(np.array([a, float(out.tip[0])]))
         degrees = min(int(np.degrees(a)), 360)
         bar.update(max(0, degrees - shown))
         shown = max(shown, degrees)

@@ -236,13 +236,12 @@ class Numeric:
     def guess(self, z, par):
         return self.family.call("guess", z, par)[0]
 
-    def quasi_newton(self, w, inv, par, tol):
-        """The family's compiled quasi-Newton kernel (`kernels.quasi_newton_kernel`):
-        ``(w, inv, max |g| (inf if not finite), iterations, tip position, tip rotation)``."""
-        w, inv, g, its, tip = self.family.call("quasi_newton", w, inv.ravel(order="F"), par,
-                                               self.steps, tol)
-        gmax = float(np.abs(g).max())  # NaN propagates: reported as inf
-        return w, inv, gmax if gmax <= np.inf else np.inf, int(its[0]), tip[:3], tip[3:].reshape(3, 3).T
+    def newton(self, w0, inverse, par, tol, passes=kernels.NEWTON_PASSES
+               ) -> kernels.NewtonResult:
+        """The family's compiled Newton kernel (`newton_kernels`) from ``w0`` and an
+        optional inverse Newton matrix."""
+        return kernels.run(lambda *a: self.family.call("newton", *a), w0, inverse, par,
+                           self.steps, tol, passes)
 
     def nodes(self, w, par) -> dict:
         m = self.family.call("nodes", w, par, self.steps)[0][:, self.node_index]
@@ -314,6 +313,13 @@ class Numeric:
         """Margins of the event order (all >= 0 while ``q`` keeps this layout)."""
         return self.family.symbolic("order")(par)
 
+    def symbolic_twist(self, w, par, steps, k: int):
+        """The tip twist of tube ``k`` relative to tube 1, ``theta_k(d_k) - theta_1(d_1)``,
+        as an expression of the family's node states (as `symbolic_tip`)."""
+        m = self.family.symbolic("nodes")(w, par, steps)
+        row, cols = 4 + self.nx, self.node_index[list(self.tube_end_nodes)]
+        return m[row + k, int(cols[k])] - m[row, int(cols[0])]
+
 
 class GraphNumeric:
     """A graph's own Functions through function buffers (keys without a family)."""
@@ -324,16 +330,32 @@ class GraphNumeric:
         self._graph = graph
         self._fn = {name: FunctionEvaluator(getattr(graph, name))
                     for name in ("residual", "guess", "nodes", "tip")}
-        # Small Newton systems: a dense numpy Jacobian; large sparse ones keep the DM.
-        self._jac = FunctionEvaluator(graph.residual_jacobian) if graph.nw <= 300 else None
+        self._newton = None
+        self.dense = graph.nw <= 300
 
     def residual(self, w, par):
         return self._fn["residual"](w, par)[0]
 
     def residual_jacobian(self, w, par):
-        if self._jac is None:
-            return tuple(self._graph.residual_jacobian(w, par))
-        return tuple(self._jac(w, par))
+        return tuple(self._graph.residual_jacobian(w, par))
+
+    def newton(self, w0, inverse, par, tol, passes=kernels.NEWTON_PASSES
+               ) -> kernels.NewtonResult:
+        """The Newton kernel (`newton_kernels`) on the graph's own Functions, on the VM:
+        dense (with its inverse matrix) up to 300 unknowns, sparse LU beyond."""
+        if self._newton is None:
+            g = self._graph
+            w, p, steps = ca.MX.sym("w", g.nw), ca.MX.sym("par", g.par.size), ca.MX.sym("s", 0)
+            p_tip, r_tip = g.tip(w, p)
+            res_tip = ca.Function("res_tip", [w, p, steps],
+                                  [g.residual(w, p), ca.vertcat(p_tip, ca.vec(r_tip))])
+            res_jac = ca.Function("res_jac", [w, p, steps], list(g.residual_jacobian(w, p)))
+            self._lu = None if self.dense else \
+                kernels.sparse_lu("graph_lu", res_jac.sparsity_out(1))
+            self._newton = FunctionEvaluator(kernels.newton_kernel(
+                res_tip, res_jac, "graph", sparse_solve=self._lu))
+        return kernels.run(self._newton, w0, inverse, par, self.steps, tol, passes,
+                           dense=self.dense)
 
     def guess(self, z, par):
         return self._fn["guess"](z, par)[0]
@@ -359,6 +381,10 @@ class GraphNumeric:
 
     def symbolic_order(self, par):
         return self._graph.order(par)
+
+    def symbolic_twist(self, w, par, steps, k: int):
+        theta, ends = self._graph.nodes(w=w, par=par)["theta"], self._graph.tube_end_nodes
+        return theta[k, ends[k]] - theta[0, ends[0]]
 
     def jacobi(self, z, par):
         """As `Numeric.jacobi`, shooting the graph's own segment functions from the base."""
@@ -741,10 +767,7 @@ def wait_for_compilations(timeout: float | None = None):
 
 def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
     """A family's functions (`looped_shooting.looped_functions`) with its root-finding loops
-    (`newton_kernels`: ``quasi_newton`` and ``newton``), and their metadata."""
+    (`newton_kernels`: ``newton``), and their metadata."""
     fns, meta = looped_functions(graph, prefix, bits)
-    nz, npar, nseg = graph.nz, graph.par.size, len(meta["presence"])
-    fns["quasi_newton"] = kernels.quasi_newton_kernel(fns["residual_tip"], prefix, nz, npar, nseg)
-    fns["newton"] = kernels.newton_kernel(fns["residual_tip"], fns["residual_jacobian"], prefix,
-                                          nz, npar, nseg)
+    fns["newton"] = kernels.newton_kernel(fns["residual_tip"], fns["residual_jacobian"], prefix)
     return fns, meta

@@ -100,7 +100,8 @@ def run(args) -> int:
     if failure:
         # No answer: why, and (--stable) the snaps on the way; nothing that looks like a
         # result (no tip; the solver statistics are those of the requested solve only)
-        report = {"converged": False, "model": args.model, "error": failure}
+        report = {"converged": False, "status": "not converged", "model": args.model,
+                  "error": failure}
         if path is None:
             report["solver"] = sol.to_dict()["solver"]
         else:

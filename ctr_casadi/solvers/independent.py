@@ -4,16 +4,15 @@ For rows that do not follow each other (workspace samples, unrelated configurati
 warm start from the previous row buys little and each row starts cold. Here the rows of
 one family (`compiled.Family`: same layout, model and block structure; the step counts
 are an input) are solved together, by one call of the family's compiled **Newton
-kernel mapped over the rows** (`kernels.newton_kernel`, ``Function.map(m, "thread",
-cores)``): `solve._newton` from the cold start, step for step, in C, the rows shared out
-over the cores, with no Python between the steps. The rows it leaves unconverged follow
-the continuation from the aligned, unloaded robot, batched the same way (one mapped call
-per continuation step), and what is still unconverged then takes the rest of
-`solve_tip`'s sequence (the other way round, IPOPT) one row at a time. Every row gets
-the equilibrium a cold `solve_tip` of it finds, to the same tolerance (to rounding).
+kernel mapped over the rows** (`newton_kernels`, ``Function.map(m, "thread",
+cores)``): the forward solve's Newton from the cold start, in C, the rows shared out
+over the cores, with no Python between the steps. The rows it leaves unconverged take
+the rest of `solve_tip`'s sequence (`solve.fallbacks`: continuation, IPOPT) one row at a
+time. Every row gets the equilibrium a cold `solve_tip` of it finds, to the same
+tolerance (to rounding).
 
 Where it pays: rows without a useful warm start (results/bench/fk.md). Along a path,
-`solve_tip` warm-started from the previous row (one compiled quasi-Newton call per row)
+`solve_tip` warm-started from the previous row (one compiled Newton call per row)
 is faster: that is what ``ctr solve --batch`` does unless told ``--independent``. Before
 a family is compiled, its rows run the kernel one by one on the VM.
 """
@@ -28,6 +27,7 @@ import numpy as np
 
 from ..backend.compiled import Numeric
 from ..backend.function_cache import FunctionCache
+from ..backend.newton_kernels import NEWTON_PASSES
 from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
@@ -63,88 +63,33 @@ def _mapped(family, name: str, columns: int, nthreads: int):
     return f
 
 
-class _Evaluator:
-    """One family's kernels on a subset of its rows: one mapped call for a compiled family
-    (at least `MIN_MAPPED` rows, more than one thread), else row by row
-    (`compiled.Family.call`; on the VM that also accounts the time that makes the family
-    compile when hot)."""
-
-    def __init__(self, family, graphs, par: np.ndarray, steps: np.ndarray, nthreads: int):
-        self.family, self.graphs, self.nthreads = family, graphs, nthreads
-        self.par, self.steps = par, steps  # (N, size): every row's, read at ``rows``
-
-    def pack(self, row: int, alpha, beta, params, loads) -> np.ndarray:
-        return self.graphs[row].par.pack(alpha, beta, params, loads)
-
-    def guess(self, rows, par, z=None) -> np.ndarray:
-        """The unknowns the family's guess makes of ``z`` (default 0: a cold start)."""
-        nz = self.graphs[rows[0]].nz
-        return np.array([np.ravel(self.family.call(
-            "guess", np.zeros(nz) if z is None else z[j], par[j])[0])
-            for j in range(len(rows))])
-
-    def newton(self, w0: np.ndarray, rows: np.ndarray):
-        """The family's Newton kernel (`kernels.newton_kernel`: `solve._newton` from ``w0``
-        without a matrix) for ``rows``: ``(w, max |g|, tip, inverse matrix (NaN: none),
-        iterations)``, one row each."""
-        m = len(rows)
-        if self.family.backend == "compiled" and m >= MIN_MAPPED and self.nthreads > 1:
-            out = _mapped(self.family, "newton", m, self.nthreads)(
-                w0.T, self.par[rows].T, self.steps[rows].T, TOLERANCE)
-            w, g, its, tip, inv, has = (np.asarray(o) for o in out)
-            nz = w.shape[0]
-            w, g, tip, its, has = w.T, g.T, tip.T, its.ravel(), has.ravel()
-            inv = inv.reshape(nz, m, nz).transpose(1, 0, 2)
-        else:
-            outs = [self.family.call("newton", w0[j], self.par[r], self.steps[r], TOLERANCE)
-                    for j, r in enumerate(rows)]
-            w, g, its, tip, inv, has = (np.array(col) for col in zip(*outs))
-            its, has = its.ravel(), has.ravel()
-        inv = np.where(has[:, None, None] > 0, inv, np.nan)
-        return w, _max_abs(g), tip, inv, its.astype(int)
+def _newton_rows(graphs, w0: np.ndarray, par: np.ndarray, nthreads: int):
+    """The Newton kernel (`newton_kernels`) of one family's rows (``graphs``, their cold
+    starts ``w0`` and ``par``), without a matrix: one mapped call when the family is
+    compiled (at least `MIN_MAPPED` rows, more than one thread), else row by row (on the
+    VM that also accounts the time that makes the family compile when hot).
+    ``(w, max |g|, tip, inverse matrix (NaN: none), iterations)``, one row each."""
+    family, (m, nz) = graphs[0].numeric.family, w0.shape
+    if family.backend == "compiled" and m >= MIN_MAPPED and nthreads > 1:
+        steps = np.array([g.numeric.steps for g in graphs])
+        out = _mapped(family, "newton", m, nthreads)(
+            w0.T, np.zeros((nz, nz)), 0.0, par.T, steps.T, TOLERANCE, NEWTON_PASSES)
+        w, g, its, tip, inv, has, _ = (np.asarray(o) for o in out)
+        inv = np.where(has.ravel()[:, None, None] > 0,
+                       inv.reshape(nz, m, nz).transpose(1, 0, 2), np.nan)
+        return w.T, _max_abs(g.T), tip.T, inv, its.ravel().astype(int)
+    outs = [g.numeric.newton(w, None, p, TOLERANCE) for g, w, p in zip(graphs, w0, par)]
+    inv = [np.full((nz, nz), np.nan) if o.inverse is None else o.inverse for o in outs]
+    return (np.array([o.w for o in outs]), np.array([o.residual for o in outs]),
+            np.array([o.tip for o in outs]), np.array(inv),
+            np.array([o.iterations for o in outs]))
 
 
 def _max_abs(g: np.ndarray) -> np.ndarray:
-    """Row-wise max |g| (inf where not finite), as `solve._max_abs`."""
+    """Row-wise max |g| (inf where not finite)."""
     with np.errstate(invalid="ignore"):
         out = np.abs(g).max(axis=1)
     return np.where(np.all(np.isfinite(g), axis=1), out, np.inf)
-
-
-def _continuation(ev: _Evaluator, loads, robot, alpha, beta, rows, steps=8):
-    """`solve._continuation`'s first path (the rotations the short way round, from the
-    aligned, unloaded robot, in ``steps`` cold-matrix Newton solves), for ``rows`` at once:
-    ``(w, max |g|, tip, iterations)`` (max |g| = inf where the path stops)."""
-    n = robot.n
-    params = robot.params()
-    target = ev.par[rows].copy()
-    aligned = np.repeat(alpha[rows, :1], n, axis=1)
-    turn = np.mod(alpha[rows] - aligned + np.pi, 2 * np.pi) - np.pi
-    m = len(rows)
-    w = np.zeros((m, ev.graphs[rows[0]].nw))
-    live = np.arange(m)  # rows whose path has not stopped
-    iters = np.zeros(m, dtype=int)
-    for step_k, t in enumerate(np.linspace(0, 1, steps + 1)):
-        k = rows[live]
-        ev.par[k] = [ev.pack(r, aligned[j] + t * turn[j], beta[r], params,
-                          loads[r].scaled(t).vector()) for j, r in zip(live, k)]
-        start = ev.guess(k, ev.par[k]) if step_k == 0 else w[live]
-        w_t, gmax, _, _, its = ev.newton(start, k)
-        iters[live] += its
-        w[live] = w_t
-        live = live[gmax <= TOLERANCE]
-        if live.size == 0:
-            break
-    ev.par[rows] = target
-    gmax = np.full(m, np.inf)
-    tip = np.full((m, 12), np.nan)
-    if live.size:  # at the requested q, up to whole turns: the same equilibrium
-        k = rows[live]
-        start = ev.guess(k, ev.par[k], w[live, :ev.graphs[k[0]].nz])
-        w_t, gmax[live], tip[live], _, its = ev.newton(start, k)
-        w[live] = w_t
-        iters[live] += its
-    return w, gmax, tip, iters
 
 
 def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None = None, *,
@@ -183,40 +128,25 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
             groups.setdefault(graph.numeric.family.name, []).append(k)
     for members in groups.values():
         t0 = time.perf_counter()
-        rows = np.array(members)
-        par = np.zeros((N, len(pars[members[0]])))
-        steps = np.zeros((N, graphs[members[0]].numeric.steps.size))
-        for k in members:
-            par[k], steps[k] = pars[k], graphs[k].numeric.steps
-        ev = _Evaluator(graphs[members[0]].numeric.family, graphs, par, steps, nthreads)
-        w, gmax, tip, inv, iters = ev.newton(ev.guess(rows, par[rows]), rows)
-        how = np.full(len(rows), "newton (mapped)", dtype=object)
-        bad = np.flatnonzero(~(gmax <= TOLERANCE))
-        if bad.size:  # as `solve._equilibrium`: continuation after a failed cold Newton
-            wc, gc, tc, itc = _continuation(ev, loads, robot, alpha, beta, rows[bad])
-            iters[bad] += itc
-            ok = gc <= TOLERANCE
-            won = bad[ok]
-            w[won], gmax[won], tip[won] = wc[ok], gc[ok], tc[ok]
-            inv[won] = np.nan
-            how[won] = "newton+continuation (mapped)"
-        seconds = (time.perf_counter() - t0) / len(rows)
+        fam = [graphs[k] for k in members]
+        par = np.array([pars[k] for k in members])
+        w0 = np.array([np.ravel(g.numeric.guess(np.zeros(g.nz), p)) for g, p in zip(fam, par)])
+        w, gmax, tip, inv, iters = _newton_rows(fam, w0, par, nthreads)
+        seconds = (time.perf_counter() - t0) / len(members)
         for j, k in enumerate(members):
             if gmax[j] <= TOLERANCE:
-                stats = SolverStats(f"{graphs[k].method.name}/{how[j]}", int(iters[j]),
+                stats = SolverStats(f"{graphs[k].method.name}/newton (mapped)", int(iters[j]),
                                     float(gmax[j]), seconds)
-                out[k] = _from_kernel(robot, loads[k], graphs[k], alpha[k], beta[k], w[j], tip[j],
-                                      inv[j], stats)
-        for j in np.flatnonzero(~(gmax <= TOLERANCE)):  # `solve_tip`'s remaining fallbacks
-            k = members[j]
-            t1 = time.perf_counter()
-            best = (w[j], int(iters[j]), float(gmax[j]), str(how[j]), None)
-            wf, its, res, how_f, _ = fallbacks(robot, alpha[k], beta[k], loads[k], graphs[k],
-                                               pars[k], ev.guess(rows[j:j + 1], par[[k]])[0],
-                                               best, short_tried=True)
-            out[k] = tip_solution(robot, loads[k], graphs[k], alpha[k].copy(), beta[k].copy(), wf,
-                                   *graphs[k].numeric.tip(wf, pars[k]),
-                                   solver_stats(graphs[k], how_f, its, res, t1), None)
+                out[k] = _from_kernel(robot, loads[k], graphs[k], alpha[k], beta[k], w[j],
+                                      tip[j], inv[j], stats)
+                continue
+            t1 = time.perf_counter()  # as `solve._equilibrium`: the fallbacks, row by row
+            best = (w[j], int(iters[j]), float(gmax[j]), "newton", None)
+            wf, its, res, how, _ = fallbacks(robot, alpha[k], beta[k], loads[k], graphs[k],
+                                             pars[k], w0[j], best)
+            out[k] = tip_solution(robot, loads[k], graphs[k], alpha[k].copy(), beta[k].copy(),
+                                  wf, *graphs[k].numeric.tip(wf, pars[k]),
+                                  solver_stats(graphs[k], how, its, res, t1), None)
     for k in range(N):  # no family: `solve_tip` one by one
         if out[k] is None:
             out[k] = solve_tip(robot, alpha[k], beta[k], loads[k], model=model, method=method,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 
 import numpy as np
 
@@ -10,6 +11,19 @@ from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.measurement import rz
 from ..description.robot import Robot
+
+
+class Status(str, Enum):
+    """How a forward solve ended (`SolverStats.status`)."""
+
+    CONVERGED = "converged"
+    """An equilibrium, to the solver's tolerance."""
+    SNAPPED = "snapped"
+    """An equilibrium, found by the last fallback: the path from the aligned, unloaded robot,
+    which snapped where its branch folded (the method string says where). The robot
+    reaches it that way; a path without snaps may reach another branch."""
+    NOT_CONVERGED = "not converged"
+    """No equilibrium found: `SolverStats.message` says what to try."""
 
 
 @dataclass(frozen=True)
@@ -21,10 +35,20 @@ class SolverStats:
     """Max-norm of the discretised BVP residual at the returned iterate."""
     seconds: float
     message: str = ""
+    """Empty when converged; else what was tried and what to try next."""
+    status: Status = Status.CONVERGED
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", Status(self.status))  # (from a saved state: text)
 
 
 class _Result:
     """What `Solution` and `TipSolution` share: the tip tangent and the problem solved."""
+
+    @property
+    def status(self) -> Status:
+        """How the solve ended (``converged`` is ``status is not NOT_CONVERGED``)."""
+        return self.solver.status
 
     @property
     def tip_tangent(self) -> np.ndarray:
@@ -134,6 +158,7 @@ class Solution(_Result):
         """JSON-ready summary (MODEL.md units: m, rad, N)."""
         return {
             "converged": bool(self.converged),
+            "status": self.status.value,
             "model": self.model,
             "alpha": self.alpha.tolist(),
             "beta": self.beta.tolist(),

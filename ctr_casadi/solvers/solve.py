@@ -1,8 +1,8 @@
 """Forward solves: the entry functions `solve` (the shape) and `solve_tip` (the tip only).
 
-The discretised BVP ``g(w; par) = 0`` is solved by a Newton root-finder on the same
-residual (dense or sparse LU, backtracking line search, Broyden updates between
-Jacobians); a warm start from a previous solution of the same event order begins with
+The discretised BVP ``g(w; par) = 0`` is solved by the Newton root-finder of
+`newton_kernels` (one CasADi Function: dense or sparse LU, backtracking line search,
+Broyden updates between Jacobians); a warm start from a previous solution of the same event order begins with
 its inverse Newton matrix. When Newton fails, from the guess and from a cold start, the
 solve follows the path from the unloaded, aligned robot to the requested rotations and
 loads (continuation); when that fails too, IPOPT solves the feasibility problem
@@ -28,7 +28,8 @@ from ..discretisation.strategies import make_method
 from ..model.graph import Graph
 from ..model.layout import layout_and_segments
 from ..model.lazy_casadi import ca
-from .result import Solution, SolverStats, TipSolution
+from ..backend.newton_kernels import NewtonResult
+from .result import Solution, SolverStats, Status, TipSolution
 
 #: Max-norm of the residual accepted as converged (N, N m and state units).
 TOLERANCE = 1e-10
@@ -94,7 +95,7 @@ def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str =
     loads, alpha, beta, graph = prepare_solve(robot, alpha, beta, loads, model, method, guess)
     t0 = time.perf_counter()
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
-    w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
+    w, iters, res, how, matrix, _ = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
     stats = solver_stats(graph, how, iters, res, t0)
     sol = _solution(robot, loads, graph, w, par, alpha, beta, stats, matrix)
     if not sol.converged and raise_on_failure:
@@ -108,24 +109,18 @@ def solve_tip(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: s
     """The tip pose of the equilibrium `solve` finds (same arguments, same tolerance),
     without the shape: the fast path for batches and loops over many ``q``.
 
-    Warm-started from a ``guess`` of the same transition-point order, the whole Newton
-    iteration is one call of the compiled quasi-Newton kernel (`compiled`); if that does
-    not converge, or without such a guess, it falls back on `solve`'s sequence (Newton,
-    cold start, continuation, IPOPT)."""
+    Warm-started from a ``guess`` of the same transition-point order, the Newton
+    iteration starts from its inverse matrix (Broyden steps, one compiled call of the
+    kernel, `newton_kernels`); the fallbacks are `solve`'s (cold start, continuation,
+    IPOPT)."""
     loads, alpha, beta, graph = prepare_solve(robot, alpha, beta, loads, model, method, guess)
     t0 = time.perf_counter()
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
-    num = _numeric(graph)
-    tip = None
-    matrix = _warm_matrix(guess, graph)
-    if matrix is not None and hasattr(num, "quasi_newton"):
-        w, matrix, res, iters, *tip = num.quasi_newton(guess.w, matrix, par, TOLERANCE)
-        how = "quasi-newton"
-    if tip is None or not res <= TOLERANCE:
-        w, iters, res, how, matrix = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
-        tip = num.tip(w, par)
-    sol = tip_solution(robot, loads, graph, alpha, beta, w, tip[0], tip[1],
-                        solver_stats(graph, how, iters, res, t0), matrix)
+    w, iters, res, how, matrix, tip = _equilibrium(robot, alpha, beta, loads, graph, par, guess)
+    p_tip, r_tip = _numeric(graph).tip(w, par) if tip is None else \
+        (tip[:3], tip[3:12].reshape(3, 3).T)
+    sol = tip_solution(robot, loads, graph, alpha, beta, w, p_tip, r_tip,
+                       solver_stats(graph, how, iters, res, t0), matrix)
     if not sol.converged and raise_on_failure:
         raise ConvergenceError(sol.solver.message, sol)
     return sol
@@ -156,30 +151,32 @@ def prepare_solve(robot, alpha, beta, loads, model, method, guess):
 
 
 def _equilibrium(robot, alpha, beta, loads, graph: Graph, par, guess):
-    """Newton from the guess, a cold start, continuation, IPOPT, until one converges:
-    ``(w, iterations, max |g|, how, inverse Newton matrix)``."""
+    """Newton from the guess (with its inverse matrix, where it applies), a cold start,
+    continuation, IPOPT, until one converges: ``(w, iterations, max |g|, how, inverse
+    Newton matrix, tip)``, ``tip`` the kernel's [p(L); vec R_tip] (None after a fallback)."""
     w0 = _initial_guess(graph, par, guess)
-    w, iters, res, matrix = _newton(graph, w0, par, _warm_matrix(guess, graph))
-    how = "newton"
-    if not res <= TOLERANCE and guess is not None:  # the branch may have folded: start cold
-        w0 = _initial_guess(graph, par, None)
-        w_cold, it_cold, res_cold, m_cold = _newton(graph, w0, par)
-        iters += it_cold
-        if res_cold < res:
-            w, res, how, matrix = w_cold, res_cold, "newton (cold start)", m_cold
-    if not res <= TOLERANCE:
-        return fallbacks(robot, alpha, beta, loads, graph, par, w0, (w, iters, res, how, matrix))
-    return w, iters, res, how, matrix
+    matrix = _warm_matrix(guess, graph)
+    best = _newton(graph, w0, par, matrix)
+    how = "quasi-newton" if matrix is not None and best.jacobians == 0 else "newton"
+    iters = best.iterations
+    if not best.residual <= TOLERANCE and guess is not None:  # the branch may have folded:
+        w0 = _initial_guess(graph, par, None)  # start cold
+        cold = _newton(graph, w0, par)
+        iters += cold.iterations
+        if cold.residual < best.residual:
+            best, how = cold, "newton (cold start)"
+    if not best.residual <= TOLERANCE:
+        return (*fallbacks(robot, alpha, beta, loads, graph, par, w0,
+                           (best.w, iters, best.residual, how, best.inverse)), None)
+    return best.w, iters, best.residual, how, best.inverse, best.tip
 
 
-def fallbacks(robot, alpha, beta, loads, graph: Graph, par, w0, best, short_tried=False):
+def fallbacks(robot, alpha, beta, loads, graph: Graph, par, w0, best):
     """After Newton failed (``best``: its ``(w, iterations, max |g|, how, matrix)``):
-    continuation, then IPOPT from the cold start ``w0``; the same tuple, of the best.
-    ``short_tried``: the continuation's first path was followed already (`batched`)."""
+    continuation, then IPOPT from the cold start ``w0``; the same tuple, of the best."""
     w, iters, res, how, matrix = best
     # continuation first: a few ms, where IPOPT takes ~0.1 s (compiled) to 0.5 s
-    w_ct, it_ct, res_ct, _ = _continuation(robot, alpha, beta, loads, graph,
-                                           short_tried=short_tried)
+    w_ct, it_ct, res_ct, _ = _continuation(robot, alpha, beta, loads, graph)
     iters += it_ct
     if res_ct < res:
         w, res, how, matrix = w_ct, res_ct, "newton+continuation", None
@@ -201,13 +198,16 @@ def fallbacks(robot, alpha, beta, loads, graph: Graph, par, w0, best, short_trie
 
 
 def solver_stats(graph: Graph, how: str, iters: int, res: float, t0: float) -> SolverStats:
+    converged = res <= TOLERANCE
     return SolverStats(
         method=f"{graph.method.name}/{how}", iterations=int(iters), residual=float(res),
         seconds=time.perf_counter() - t0,
-        message="" if res <= TOLERANCE else
+        message="" if converged else
         (f"no equilibrium found: residual {res:.3g} > {TOLERANCE:g} after Newton, load "
          "continuation, IPOPT and continuation with snaps; try a warm start from a nearby "
-         "solved q, smaller loads, or a finer discretisation (Shooting(max_step=...))"))
+         "solved q, smaller loads, or a finer discretisation (Shooting(max_step=...))"),
+        status=Status.NOT_CONVERGED if not converged else
+        Status.SNAPPED if "snapped at" in how else Status.CONVERGED)
 
 
 def _warm_matrix(guess, graph: Graph):
@@ -235,79 +235,14 @@ def _initial_guess(graph: Graph, par, guess: Solution | None) -> np.ndarray:
 
 
 def _residual(graph: Graph, w, par) -> float:
-    return _max_abs(np.asarray(_numeric(graph).residual(w, par)).ravel())
-
-
-def _newton(graph: Graph, w0, par, matrix=None, max_iter: int = 40):
-    """Newton on g(w) = 0: ``(w, iterations, max |g(w)|, inverse iteration matrix)``.
-
-    A step with a fresh Jacobian is damped by a backtracking line search on |g|. Between
-    Jacobians (each costs about as much as six residuals), steps reuse the last inverse
-    matrix with Broyden's update (Sherman-Morrison form) while they at least halve |g|;
-    ``matrix`` (the inverse matrix of a nearby solve) starts that way. Dense systems only:
-    sparse ones take a Jacobian every step."""
-    num = _numeric(graph)
-    w = np.asarray(w0, dtype=float).copy()
-    g = np.asarray(num.residual(w, par)).ravel()
-    norm = np.linalg.norm(g) if np.all(np.isfinite(g)) else np.inf
-    inv = matrix if isinstance(matrix, np.ndarray) and matrix.shape == (w.size, w.size) else None
-    quasi = False  # the last step was a quasi-Newton one
-    for it in range(max_iter):
-        gmax = _max_abs(g)
-        if gmax <= TOLERANCE:
-            if quasi:  # one more step: converging superlinearly, not quadratically, a
-                # quasi-Newton iterate just inside the tolerance is less exact than a Newton
-                # one (finite differences of solutions would see it)
-                trial = w - inv @ g
-                g_trial = np.asarray(num.residual(trial, par)).ravel()
-                if _max_abs(g_trial) < gmax:
-                    w, gmax = trial, _max_abs(g_trial)
-            return w, it, gmax, inv
-        if inv is not None:  # a quasi-Newton step, kept only if |g| falls fast
-            step = -inv @ g
-            trial = w + step
-            g_trial = np.asarray(num.residual(trial, par)).ravel()
-            n_trial = np.linalg.norm(g_trial)
-            if np.isfinite(n_trial) and n_trial <= 0.5 * norm:
-                inv = _broyden(inv, step, g_trial - g)
-                w, g, norm, quasi = trial, g_trial, n_trial, True
-                continue
-        _, jac = num.residual_jacobian(w, par)
-        try:
-            if isinstance(jac, np.ndarray):
-                inv = np.linalg.inv(jac)
-                step = -inv @ g
-            else:
-                inv, step = None, -linear_solve(jac, g)
-        except (np.linalg.LinAlgError, RuntimeError):
-            break
-        t = 1.0
-        while t > 1e-4:
-            trial = w + t * step
-            g_trial = np.asarray(num.residual(trial, par)).ravel()
-            n_trial = np.linalg.norm(g_trial)
-            if np.isfinite(n_trial) and n_trial <= (1 - 1e-4 * t) * norm:
-                break
-            t /= 2
-        else:
-            break
-        # Far from the solution (a damped step) the next step takes a new Jacobian.
-        inv = _broyden(inv, step, g_trial - g) if inv is not None and t == 1.0 else None
-        w, g, norm, quasi = trial, g_trial, n_trial, False
-    return w, max_iter, _max_abs(g), None
-
-
-def _max_abs(g) -> float:
+    g = np.asarray(_numeric(graph).residual(w, par)).ravel()
     return float(np.max(np.abs(g))) if np.all(np.isfinite(g)) else np.inf
 
 
-def _broyden(inv, step, dg):
-    """Broyden's update of an inverse Jacobian after the step ``step`` changed g by ``dg``."""
-    h_dg = inv @ dg
-    denom = step @ h_dg
-    if not np.isfinite(denom) or abs(denom) < 1e-300:
-        return None
-    return inv + np.outer(step - h_dg, step @ inv) / denom
+def _newton(graph: Graph, w0, par, matrix=None) -> NewtonResult:
+    """The Newton kernel of ``graph``'s numerics (`newton_kernels`) on g(w) = 0 from ``w0``
+    and, optionally, the inverse Newton matrix of a nearby solve."""
+    return _numeric(graph).newton(w0, matrix, par, TOLERANCE)
 
 
 def _numeric(graph: Graph):
@@ -336,15 +271,14 @@ def _feasibility(graph: Graph, w0, par):
     return np.asarray(out["x"]).ravel(), solver.stats().get("iter_count", 0)
 
 
-def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False,
-                  snap=False, min_step=1 / 256):
+def _continuation(robot, alpha, beta, loads, graph, steps=8, snap=False, min_step=1 / 256):
     """Follow the path from the unloaded robot with all tubes aligned (alpha_i = alpha_1, a
     configuration with a unique, stable equilibrium) to the requested alpha and loads, by
     Newton solves each warm-started from the last, in steps of ``1 / steps`` of the path:
     ``(w, iterations, max |g|, snaps)`` at the requested q (``(None, iterations, inf, ())``
     if no path gets there). The equations are 2 pi-periodic in each alpha_i: the rotations
     go the short way first (relative rotations wrapped to [-pi, pi)), then, if that path
-    ends, the way the alpha are written (only that one with ``short_tried``).
+    ends, the way the alpha are written.
 
     Without ``snap`` the path ends where a step fails. With ``snap`` a failed step is
     halved (down to ``min_step``); where even that fails the branch has folded: the robot
@@ -355,7 +289,7 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False,
     iters = 0
     aligned = np.full_like(alpha, alpha[0])
     short = np.mod(alpha - aligned + np.pi, 2 * np.pi) - np.pi
-    turns = ([] if short_tried else [short]) + \
+    turns = [short] + \
         ([alpha - aligned] if not np.allclose(short, alpha - aligned) else [])
     num = _numeric(graph)
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
@@ -367,12 +301,12 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False,
         return graph.par.pack(a, beta, robot.params(), loads.scaled(t).vector())
 
     for turn in turns:
-        w, it, res, _ = _newton(graph, _initial_guess(graph, at(0.0), None), at(0.0))
+        w, it, res, *_ = _newton(graph, _initial_guess(graph, at(0.0), None), at(0.0))
         iters += it
         t, h, snaps = 0.0, 1.0 / steps, []
         while res <= TOLERANCE and t < 1:
             t_next = min(1.0, t + h)
-            w_next, it, res, _ = _newton(graph, w, at(t_next))
+            w_next, it, res, *_ = _newton(graph, w, at(t_next))
             iters += it
             if not res <= TOLERANCE and h > min_step:
                 h, res = h / 2, 0.0  # (a steep part: a shorter step)
@@ -388,7 +322,7 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8, short_tried=False,
                         break
             w, t, h = w_next, t_next, min(2 * h, 1.0 / steps)
         if res <= TOLERANCE:  # the path's end is the requested q, up to whole turns
-            w, it, res, _ = _newton(graph, np.asarray(num.guess(w[:graph.nz], par)).ravel(), par)
+            w, it, res, *_ = _newton(graph, np.asarray(num.guess(w[:graph.nz], par)).ravel(), par)
             iters += it
             if res <= TOLERANCE:
                 return w, iters, res, tuple(snaps)
@@ -404,15 +338,15 @@ def _snap_starts(graph: Graph, par, alpha, w_lost, par_at):
     Newton from the cold start, then from the equilibria with the inner tubes turned by
     each of `SNAP_TURNS` (each from ``w_lost``; ``par_at(alpha)`` packs those): yields
     ``(w, iterations)`` of each that converges, the way `path.snap_target` looks."""
-    w, iters, res, _ = _newton(graph, _initial_guess(graph, par, None), par)
+    w, iters, res, *_ = _newton(graph, _initial_guess(graph, par, None), par)
     if res <= TOLERANCE:
         yield w, iters
     inner = np.arange(len(alpha)) > 0
     for turn in SNAP_TURNS:
-        w_b, it_b, res_b, _ = _newton(graph, w_lost, par_at(alpha + turn * inner))
+        w_b, it_b, res_b, *_ = _newton(graph, w_lost, par_at(alpha + turn * inner))
         iters += it_b
         if res_b <= TOLERANCE:
-            w, it, res, _ = _newton(graph, w_b, par)
+            w, it, res, *_ = _newton(graph, w_b, par)
             iters += it
             if res <= TOLERANCE:
                 yield w, iters
