@@ -367,7 +367,8 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         *header,
         "```",
         "",
-        "The fit is Levenberg-Marquardt on the measured points of the training rows; the "
+        "The fit (`scipy.optimize.least_squares`, trust-region reflective, inside the "
+        "parameters' physical bounds) is on the measured points of the training rows; the "
         "Jacobian comes from the IFT/AD sensitivities of every forward solution (tip "
         "position, tip frame and the inner tube's tip twist, `calibrate.point_sensitivity`) "
         "chained onto the fitted parameters (the map from fitted parameters to the robot's "
@@ -439,7 +440,7 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         rep_ = json.loads(report.read_text())
         lines.append(f"- the shipped calibration (`ctr calibrate`, {rep_['fit_rows']} rows, "
                      f"{len(rep_['parameters'])} parameters): {rep_['seconds']:.0f} s, "
-                     f"{rep_['iterations']} Levenberg-Marquardt iterations (each: one warm-"
+                     f"{rep_['iterations']} iterations (each: one warm-"
                      "started solve and one sensitivity per row)")
     lines += [f"- {k}: {v:.1f} s" for k, v in timing.items()]
     lines += [

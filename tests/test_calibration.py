@@ -298,6 +298,30 @@ def test_jacobian_matches_central_differences():
                                    err_msg=par.params[j].name)
 
 
+def test_base_rotation_columns_are_exact_away_from_the_start():
+    """The fitted base rotation is ``exp(hat(x[:3])) R0`` (x[:3] = 0 at the start): its
+    Jacobian columns (through the SO(3) left Jacobian) match central differences at a large
+    rotation. (The base moves no solution: no re-solves.)"""
+    robot = small_robot(base=Base(rotation=tuple(map(tuple, rotation_from_vector([0.1, 0.2, -0.3])))))
+    alpha, beta = trajectory(4)
+    data = synthetic(robot, alpha, beta, 0.0, np.random.default_rng(16))
+    par = Parametrisation(robot, ("base",), data)
+    rot = np.asarray(robot.base.rotation)
+    x = par.x0.copy()
+    x[:3] = [0.4, -0.7, 0.9]
+    sols = solve_rows(robot, data, method=FAST, progress=False).solutions
+    J = _jacobian(par, x, par.robot(x, rot), data, sols, 0.05, Loads(), False,
+                  par.actuation(x, data))
+    for j in range(3):
+        h = 1e-6
+        plus, minus = x.copy(), x.copy()
+        plus[j] += h
+        minus[j] -= h
+        fd = (_residuals(par.robot(plus, rot), data, sols, 0.05)
+              - _residuals(par.robot(minus, rot), data, sols, 0.05)) / (2 * h)
+        np.testing.assert_allclose(J[:, j], fd, atol=1e-8 * max(1.0, np.abs(fd).max()))
+
+
 def test_calibration_recovers_a_measurement_delay():
     """Tips measured 45 ms after the commands beside them (rows 0.1 s apart): the fit from
     no delay recovers it, with the inner tube's curvature."""

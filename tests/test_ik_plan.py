@@ -233,3 +233,29 @@ def test_ik_json_states_stability_and_the_closest_point_is_the_same_in_a_batch(t
     assert rows[0]["stable"] == "True" and float(rows[0]["margin"]) > 0
     tip = [float(rows[1][c]) for c in ("tip_x", "tip_y", "tip_z")]
     np.testing.assert_allclose(tip, alone["tip"]["position"], atol=1e-9)
+
+
+def test_targets_draw_their_starts_from_one_set_of_random_samples(monkeypatch):
+    """The random samples IK picks its starts from are solved once per robot, loads and
+    bounds: a second target solves none; each gets the samples nearest to it."""
+    from ctr_casadi import solve_tip
+    from ctr_casadi.tasks import ik
+    from conftest import spy
+    ik._sample_tips.cache_clear()
+    calls = spy(monkeypatch, ik, "solve_tips")
+    lo, hi = ik.joint_bounds(ROBOT)
+    targets = [np.array([0.02, -0.01, 0.2]), np.array([-0.03, 0.04, 0.17])]
+    picked = [ik._nearest_samples(ROBOT, t, LOADS, "multi", "shooting", lo, hi, 0, 3)
+              for t in targets]
+    assert len(calls) == 1
+    alphas, betas, tips = ik._sample_tips(ROBOT, LOADS, "multi", "shooting", tuple(lo),
+                                          tuple(hi), 0)
+    for target, starts in zip(targets, picked):
+        assert len(starts) == 3
+        dist = np.linalg.norm(tips - target, axis=1)
+        chosen = [int(np.flatnonzero((alphas == a).all(axis=1))[0]) for a, _ in starts]
+        others = np.delete(dist, chosen)
+        assert max(dist[chosen]) <= np.nanmin(others)
+        for k in chosen:  # the stored tips are the forward model's
+            tip = solve_tip(ROBOT, alphas[k], betas[k], LOADS).tip_position
+            assert np.linalg.norm(tip - tips[k]) < 1e-9

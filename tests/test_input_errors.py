@@ -353,7 +353,8 @@ def test_stable_path_that_ends_before_q_is_not_converged_json(tmp_path, capsys):
     code, out, err = run_cli([*STABLE_ENDS, "--json", "--plot", plot], capsys)
     assert code == 1, err
     report = json.loads(out)
-    assert set(report) == {"converged", "model", "error", "snaps"}
+    assert set(report) == {"converged", "status", "model", "error", "snaps"}
+    assert report["status"] == "not converged"
     assert report["converged"] is False and "ended at t = 0.500" in report["error"]
     last = report["snaps"][-1]
     assert last["t"] == 0.5 and last["alpha"] == [0.0, 1.0] and "no stable" in last["message"]

@@ -6,8 +6,8 @@ branch a real robot is on depends on where it came from), and compares the model
 (the robot's ``base`` pose applied) with the measured one.
 
 Calibration (`calibrate`) is a nonlinear least-squares fit of the tip positions over a
-training set of configurations, by Levenberg-Marquardt (Gauss-Newton with Marquardt
-damping). The Jacobian of every residual comes from the implicit-function-theorem
+training set of configurations, by `scipy.optimize.least_squares` (trust-region reflective,
+inside `BOUNDS`). The Jacobian of every residual comes from the implicit-function-theorem
 sensitivities of the forward solutions (`sensitivity.tip_sensitivity`: CasADi AD of the
 discretised BVP) chained onto the fitted parameters, whose map to the robot's parameter
 vector is itself a CasADi expression differentiated by AD: no finite differences.
@@ -16,7 +16,7 @@ Fitted parameter groups (``groups``):
 
 ``base``
     the 6 rigid degrees of freedom of the robot base in the measurement frame
-    (a small rotation vector, left-multiplied, and the translation); written as ``[base]``.
+    (a rotation vector left-multiplying the initial one, and the translation); ``[base]``.
 ``curvature``
     per tube, the precurvature vector ``(ux, uy)`` of each curved section. When ``base``
     is fitted too, the direction of the outer tube's first curved section is held (only
@@ -67,7 +67,7 @@ Fitted parameter groups (``groups``):
 ``backlash``
     the half-width of each tube's rotational play (`actuation.Backlash`: the tube lags its
     commanded rotation until the command has moved that far back), run over the data's time
-    history; fitted for tubes whose alpha varies, kept >= 0 by projecting the steps. It is
+    history; fitted for tubes whose alpha varies, kept >= 0 (a bound). It is
     not robot mechanics: `ctr calibrate` writes it to the robot file's ``[actuation]`` table.
 ``play``
     the half-width (m) of each tube's translational play (the play operator on ``beta``),
@@ -104,6 +104,7 @@ from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from ..analysis.sensitivity import tip_sensitivity
 from ..analysis.stability import stability
@@ -137,6 +138,14 @@ def rotation_from_vector(phi) -> np.ndarray:
     if angle < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + math.sin(angle) / angle * K + (1 - math.cos(angle)) / angle ** 2 * K @ K
+
+
+def left_jacobian(phi) -> np.ndarray:
+    """SO(3)'s J_l: ``exp(hat(phi + d)) = exp(hat(J_l d)) exp(hat(phi))`` to first order."""
+    t, K = float(np.linalg.norm(phi)), hat(phi)
+    if t < 1e-8:
+        return np.eye(3) + K / 2
+    return np.eye(3) + (1 - math.cos(t)) / t ** 2 * K + (t - math.sin(t)) / t ** 3 * K @ K
 
 
 def rotation_vector(R) -> np.ndarray:
@@ -425,8 +434,8 @@ def parse_fit(text) -> tuple[str, ...]:
 class Parametrisation:
     """The fitted vector ``x = [base (6), mechanics, extras]`` and its map onto a `Robot`.
 
-    The base part is a left-multiplied small rotation (re-anchored after every accepted
-    step, so it is 0 at the current iterate) and the translation (m). The mechanics map onto
+    The base part is a rotation vector ``phi`` (the rotation ``exp(hat(phi)) R0``, ``R0``
+    the initial one) and the translation (m). The mechanics map onto
     ``Robot.params()`` by a CasADi expression (so its Jacobian is AD, exact). The extras
     (``self.extras``: play widths, sensor offset components, distributed force components)
     act on the actuation (`actuation`), the measured point (`sensor`) and the loads
@@ -703,9 +712,12 @@ class Parametrisation:
         return out
 
     def project(self, x) -> np.ndarray:
-        """``x`` clipped to every parameter's physical range (`BOUNDS`), its curved lengths
-        moved to keep the training rows telescoping."""
+        """``x`` clipped to every parameter's physical range (`BOUNDS`; within 1e-6 of a bound:
+        on it), its curved lengths moved to keep the training rows telescoping."""
         x = np.clip(np.array(x, dtype=float), self.lower, self.upper)
+        for b in (self.lower, self.upper):  # (trf only nears them, from inside)
+            near = np.isfinite(b) & (np.abs(x - b) <= 1e-6 * np.maximum(1.0, np.abs(b)))
+            x[near] = b[near]
         if self._distal_lengths:
             x = self._telescope(x)
         return x
@@ -808,7 +820,8 @@ class CalibrationResult:
     train: ValidationResult
     test: ValidationResult | None
     history: list
-    """Per accepted LM iteration: dict(iteration, cost, tip_rms, tip_mean, lambda, seconds)."""
+    """Per accepted iterate (0: the start): dict(iteration, cost (sum of the squared
+    residuals), tip_rms, tip_mean, lambda (None: scipy's trf has none), seconds)."""
     sigma: float
     """Residual standard deviation per coordinate (m; of the loss's residual for soft-l1)."""
     seconds: float
@@ -897,15 +910,16 @@ def _jacobian(par: Parametrisation, x, robot: Robot, data: Dataset, sols, tangen
     kl = 2 * n + len(robot.params())  # the loads; the distributed force at kl + 12..15
     offsets = sensor_points(sols, sensor)
     start = par.n_base + par.n_map
+    Jl = left_jacobian(x[:3]) if par.n_base else None  # d (left rotation) / d phi
     for k, sol in enumerate(show_progress(sols, desc="sensitivities", unit="row",
                                           show=None if progress else False)):
         P, T = point_sensitivity(sol, sensor)
         p_base = sol.p[-1] + np.array([0, 0, data.axial_shift[k]]) + offsets[k]
         t_base = sol.R[-1][:, 2]
         if par.n_base:
-            Jp[k, :, 0:3] = -hat(Rb @ p_base)
+            Jp[k, :, 0:3] = -hat(Rb @ p_base) @ Jl
             Jp[k, :, 3:6] = np.eye(3)
-            Jt[k, :, 0:3] = -hat(Rb @ t_base)
+            Jt[k, :, 0:3] = -hat(Rb @ t_base) @ Jl
         if dparams.shape[1]:
             cols = slice(par.n_base, start)
             Jp[k, :, cols] = Rb @ P[:, k0:k0 + dparams.shape[0]] @ dparams
@@ -941,15 +955,18 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
               tol: float = 1e-6, fit_every: int = 1, tolerance: float = ENCODER_TOLERANCE,
               progress: bool = True, log=None, name: str | None = None,
               split: str = "") -> CalibrationResult:
-    """Fit ``groups`` of ``robot`` to the measured tips of ``train`` (Levenberg-Marquardt,
-    AD sensitivities; on every ``fit_every``-th row only); validate the result on ``train``
-    and ``test``.
+    """Fit ``groups`` of ``robot`` to the measured tips of ``train`` (`least_squares`, trf,
+    inside `BOUNDS`; AD Jacobian; on every ``fit_every``-th row only); validate the result
+    on ``train`` and ``test``.
 
     Every training row stays an actuation the robot can take (within the encoder
     ``tolerance``, m, of `solve_rows`) under the fitted parameters: a step that would break
-    that for a row (e.g. beta offsets past a telescoping limit) is refused (and noted). Rows that cannot be used
-    (infeasible as measured, or whose solve fails at the start) are left out of the fit
-    and listed (``unused``); the fit is never lost to them.
+    that for a row (e.g. beta offsets past a telescoping limit), make the robot invalid or
+    fail a solve is refused (a NaN residual: the trust region shrinks; noted). Rows that
+    cannot be used (infeasible as measured, or whose solve fails at the start) are left out
+    of the fit and listed (``unused``); the fit is never lost to them. It stops after
+    ``max_iter`` accepted steps (0: none), a relative cost decrease below ``tol`` (``ftol``)
+    or a step that moves no parameter by 1e-3 of its size (of 1e-3 for smaller ones).
 
     ``tangent_weight`` (m per rad) adds the tip tangents to the residual. ``loss``: 'l2'
     (least squares of the tip position errors) or 'soft-l1' (about the sum of the tip errors,
@@ -978,14 +995,13 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     if "transmission" in groups:
         robot = split_at_base(robot, train)
     par = Parametrisation(robot, groups, train, backlash, sensor, loads)
-    x = par.x0.copy()
-    base_rot = np.asarray(robot.base.rotation, dtype=float)
-    current = par.robot(x, base_rot)
+    x0, base_rot = par.x0, np.asarray(robot.base.rotation, dtype=float)
+    current = par.robot(x0, base_rot)
     # The rows that must stay feasible: every training row that is, as measured.
-    keep_feasible = _feasible(current, par.actuation(x, train), tolerance)
-    fit_data = train.every(fit_every)
-    start = validate(current, fit_data, backlash=par.backlash(x), sensor=par.sensor(x),
-                     loads=par.loads(x), model=model, method=method, progress=progress,
+    keep_feasible = _feasible(current, par.actuation(x0, train), tolerance)
+    fit_data, fit_rows = train.every(fit_every), np.arange(len(train))[::fit_every]
+    start = validate(current, fit_data, backlash=par.backlash(x0), sensor=par.sensor(x0),
+                     loads=par.loads(x0), model=model, method=method, progress=progress,
                      desc="initial solves", tolerance=tolerance)
     sols, ok = start.solutions, start.converged
     unused = [{"line": int(line), "why": why or "no equilibrium found at the start"}
@@ -994,95 +1010,99 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         log(f"leaving out {int((~ok).sum())} training rows that cannot be used (lines "
             f"{', '.join(str(v) for v in fit_data.lines[~ok][:10])}): invalid actuations or "
             "no equilibrium at the start")
-        fit_data = fit_data.subset(ok)
+        fit_data, fit_rows = fit_data.subset(ok), fit_rows[ok]
         sols = [s for s, o in zip(sols, ok) if o]
     N = len(fit_data)
     if 3 * N <= par.size:
         raise InputError("train", f"{N} configurations cannot determine {par.size} parameters")
 
-    def objective(rob, sol_list, with_jacobian, xv):
-        r = _residuals(rob, fit_data, sol_list, tangent_weight, par.sensor(xv))
-        J = None
-        if with_jacobian:
-            J = _jacobian(par, xv, rob, fit_data, sol_list, tangent_weight, par.loads(xv),
-                          progress, par.actuation(xv, fit_data), par.sensor(xv))
-        rho, Jrho = _robust(r, J, loss, loss_scale)
-        return r, rho, Jrho
+    history, path = [], []  # (path: the last two accepted points' evaluations)
+    tried = scipy_z = stop = limit = None  # (limit: the line of a training row that refused)
 
-    r, rho, J = objective(current, sols, True, x)
-    cost = float(rho @ rho)
-    m = rho.size
-    history = [{"iteration": 0, "cost": cost, "tip_rms": _tip_rms(r, N),
-                "tip_mean": _tip_mean(r, N), "lambda": None,
-                "seconds": time.perf_counter() - t_start}]
-    log(f"calibrate: {par.size} parameters, {N} configurations, loss {loss}; initial tip "
-        f"error mean {1e3 * _tip_mean(r, N):.3f} mm, RMS {1e3 * _tip_rms(r, N):.3f} mm")
-    lam = 1e-3
-    limit = None  # the line of a training row whose feasibility refused a step
-    for it in range(1, max_iter + 1):
-        A = J.T @ J
-        g = J.T @ rho
-        D = np.diag(np.maximum(np.diag(A), 1e-12 * max(float(np.max(np.diag(A))), 1e-300)))
-        accepted = False
-        while lam < 1e10:
-            try:
-                step = -np.linalg.solve(A + lam * D, g)
-            except np.linalg.LinAlgError:
-                lam *= 10
-                continue
-            x_new = par.project(x + step)  # backlash widths stay >= 0
-            step = x_new - x
-            predicted = -(2 * g @ step + step @ A @ step)
-            try:
-                trial = par.robot(x_new, base_rot)
-                # (a step after which a training row breaks the telescoping: refused)
-                feasible = _feasible(trial, par.actuation(x_new, train), tolerance)
-                good = feasible[keep_feasible].all()
-                if not good:
-                    limit = int(train.lines[np.flatnonzero(keep_feasible & ~feasible)[0]])
-                if good:
-                    act = par.actuation(x_new, fit_data)
-                    trial_sols = solve_rows(trial, fit_data, alpha=act.alpha, beta=act.beta,
-                                            loads=par.loads(x_new), model=model,
-                                            method=method, guesses=sols, progress=progress,
-                                            desc=f"iteration {it}",
-                                            tolerance=tolerance).solutions
-                    good = all(s.converged for s in trial_sols)
-            except InputError:
-                good = False  # e.g. a robot the step makes invalid
-            if good:
-                r_new, rho_new, _ = objective(trial, trial_sols, False, x_new)
-                cost_new = float(rho_new @ rho_new)
-                if cost_new < cost:
-                    accepted = True
-                    break
-            lam *= 4
-        if not accepted:
-            log(f"iteration {it}: no decrease (lambda {lam:.1e}); stopping")
-            break
-        rel = (cost - cost_new) / cost
-        ratio = (cost - cost_new) / predicted if predicted > 0 else 0.0
-        if par.n_base:  # re-anchor the base rotation: its increment is 0 at the iterate
-            base_rot = np.asarray(trial.base.rotation)
-            x_new = x_new.copy()
-            x_new[:3] = 0
-        x, current, sols, cost = x_new, trial, trial_sols, cost_new
-        lam = max(lam / (3 if ratio > 0.25 else 1), 1e-9)
-        small = np.max(np.abs(step) / np.maximum(np.abs(x), 1e-3)) < 1e-3
-        done = rel < tol or small  # the cost or the parameters stopped moving
-        r, rho, J = objective(current, sols, True, x)
-        history.append({"iteration": it, "cost": cost, "tip_rms": _tip_rms(r, N),
-                        "tip_mean": _tip_mean(r, N), "lambda": lam,
-                        "seconds": time.perf_counter() - t_start})
-        log(f"iteration {it}: tip error mean {1e3 * _tip_mean(r, N):.4f} mm, RMS "
-            f"{1e3 * _tip_rms(r, N):.4f} mm; relative decrease {rel:.2e}, lambda {lam:.1e}")
-        if done:
-            break
+    def at(x, sols=None):
+        """The fit at ``par.project(x)`` (the start: at ``x``, its ``sols``), kept for the
+        next call: dict(key, x, robot, act, sols, r, rho (None: refused), J)."""
+        nonlocal tried, limit
+        if tried is not None and np.array_equal(tried["key"], x):
+            return tried
+        y = x if sols is not None else par.project(x)
+        e = tried = {"key": np.array(x, dtype=float), "x": y, "rho": None, "J": None}
+        try:
+            rob = par.robot(y, base_rot)
+            act = par.actuation(y, train)  # (the play runs over the whole history anyway)
+            broken = np.flatnonzero(keep_feasible & ~_feasible(rob, act, tolerance))
+            if len(broken):
+                limit = int(train.lines[broken[0]])
+                return e
+            act = Actuated._make(None if a is None else a[fit_rows] for a in act)
+            sols = sols or solve_rows(
+                rob, fit_data, alpha=act.alpha, beta=act.beta, loads=par.loads(y), model=model,
+                method=method, guesses=path[-1]["sols"], progress=progress,
+                desc=f"iteration {len(history)}", tolerance=tolerance).solutions
+        except InputError:  # e.g. a robot the step makes invalid
+            return e
+        if all(s.converged for s in sols):
+            r = _residuals(rob, fit_data, sols, tangent_weight, par.sensor(y))
+            e.update(robot=rob, act=act, sols=sols, r=r, rho=_robust(r, None, loss, loss_scale)[0])
+        return e
+
+    def jac(e):  # (scipy asks at its start and at every accepted point)
+        if e["J"] is None:
+            J = _jacobian(par, e["x"], e["robot"], fit_data, e["sols"], tangent_weight,
+                          par.loads(e["x"]), progress, e["act"], par.sensor(e["x"]))
+            e["J"] = _robust(e["r"], J, loss, loss_scale)[1]
+        return e["J"]
+
+    def record(e):
+        tips = e["r"][:3 * N].reshape(-1, 3)
+        path[:] = [*path[-1:], e]
+        history.append({"iteration": len(history), "cost": float(e["rho"] @ e["rho"]),
+                        "tip_rms": math.sqrt(float(np.mean(np.sum(tips ** 2, axis=1)))),
+                        "tip_mean": float(np.mean(np.linalg.norm(tips, axis=1))),
+                        "lambda": None, "seconds": time.perf_counter() - t_start})
+        h = history[-1]
+        log(f"iteration {h['iteration']}: tip error mean {1e3 * h['tip_mean']:.4f} mm, RMS "
+            f"{1e3 * h['tip_rms']:.4f} mm" + (f"; relative decrease "
+            f"{1 - h['cost'] / history[-2]['cost']:.2e}" if len(path) > 1 else ""))
+
+    def fun(z):
+        nonlocal scipy_z
+        scipy_z = np.array(z) if scipy_z is None else scipy_z  # (its start, inside the bounds)
+        rho = at(x_of(z))["rho"]
+        return np.full(path[-1]["rho"].size, np.nan) if rho is None else rho
+
+    def step(intermediate_result):  # after every trf iteration
+        nonlocal scipy_z, stop
+        if np.array_equal(intermediate_result.x, scipy_z):
+            return  # (no step accepted)
+        scipy_z = np.array(intermediate_result.x)
+        record(at(x_of(scipy_z)))
+        y = path[-1]["x"]
+        small = np.max(np.abs(y - path[-2]["x"]) / np.maximum(np.abs(y), 1e-3)) < 1e-3
+        stop = "max_iter reached" if len(history) > max_iter else \
+            "the parameters stopped moving" if small else None
+        if stop:
+            raise StopIteration
+
+    log(f"calibrate: {par.size} parameters, {N} configurations, loss {loss}")
+    record(at(x0, sols))
+    # scipy's variables: z = 1 + scale (x - x0), scale the column norms of the Jacobian at the
+    # start (z's steps in metres of tip). trf's first trust radius, the norm of its (scaled)
+    # start, is then large (the first step Gauss-Newton's), not ~0 for parameters from 0.
+    scale = np.linalg.norm(jac(path[0]), axis=0)
+    scale[scale == 0] = 1.0
+    x_of = lambda z: x0 + (z - 1) / scale  # noqa: E731
+    if max_iter:  # (no gradient test, as before; xtol: no step left)
+        fit = least_squares(fun, np.ones(par.size), lambda z: jac(at(x_of(z))) / scale,
+                            bounds=(1 + scale * (par.lower - x0), 1 + scale * (par.upper - x0)),
+                            method="trf", ftol=tol, gtol=None, x_scale="jac", callback=step)
+        log(f"stopped after {len(history) - 1} iterations: {stop or fit.message}")
+    x, current, rho, J = path[-1]["x"], path[-1]["robot"], path[-1]["rho"], jac(path[-1])
     notes = list(par.notes) + ([] if limit is None else [
         f"steps that would make training row line {limit} (or others) an actuation the robot "
         "cannot take (telescoping, beta <= 0) were refused: the fit may stop at that limit"])
-    dof = max(m - par.size, 1)
-    sigma2 = cost / dof
+    dof = max(rho.size - par.size, 1)
+    sigma2 = float(rho @ rho) / dof
     cov = sigma2 * np.linalg.pinv(J.T @ J)
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
     final = current if name is None else replace(current, name=name)
@@ -1154,14 +1174,6 @@ def _feasible(robot: Robot, act: Actuated, tolerance: float) -> np.ndarray:
         except InputError:
             out[k] = False
     return out
-
-
-def _tip_mean(r, N):
-    return float(np.mean(np.linalg.norm(r[:3 * N].reshape(-1, 3), axis=1)))
-
-
-def _tip_rms(r, N):
-    return math.sqrt(float(np.mean(r[:3 * N] ** 2)) * 3)
 
 
 def format_parameters(parameters) -> list[str]:

@@ -60,7 +60,7 @@ def register(sub):
     p.set_defaults(run=run_validate)
 
     p = sub.add_parser(
-        "calibrate", help="fit robot parameters to measured tips (Levenberg-Marquardt, AD)",
+        "calibrate", help="fit robot parameters to measured tips (scipy least_squares, AD Jacobian)",
         description="Nonlinear least squares over the training part of FILE (a contiguous time "
                     "split: the first --train-fraction of the rows; the rest is held out) with "
                     "AD sensitivities of the forward solutions. Writes the calibrated robot.")

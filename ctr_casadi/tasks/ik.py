@@ -17,7 +17,10 @@ in another order, which one NLP cannot reach. A target out of reach ends with
 An answer counts only where the robot goes: its angles are wrapped to the 2 pi equivalents
 nearest ``q0``, and the path from the aligned, unloaded robot to it (`path.solve_stable`,
 what ``ctr solve --stable`` does) must reach a stable equilibrium with the tip where the
-NLP put it; otherwise the next start is tried. The closest point of an unreachable target
+NLP put it; otherwise the next start is tried. An NLP answer whose tip misses the target
+(it stopped short, e.g. on its event order's border) is judged that way only when no answer
+reaches the target. Every target draws its starts from one set of random samples per
+robot, loads and bounds (solved once in a process). The closest point of an unreachable target
 is searched from the same starts whatever the warm start (``warm``, as a batch passes),
 so that it is the same alone and in a batch.
 """
@@ -30,7 +33,7 @@ from itertools import chain
 
 import numpy as np
 
-from ..backend.function_cache import FunctionCache
+from ..backend.function_cache import FunctionCache, memoised
 from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
@@ -197,7 +200,8 @@ def _to_base(robot: Robot, target, direction):
 
 def _solve_from(robot, q, target_b, direction_b, loads, model, method, lo, hi, q_ref, reach,
                 ipopt):
-    """One IPOPT run of the IK NLP started at q (its FK solve gives w)."""
+    """One IPOPT run of the IK NLP started at q (its FK solve gives w): ``(alpha, beta,
+    graph, distance of the answer's tip from the target)``."""
     alpha, beta = q
     start = solve(robot, alpha, beta, loads, model=model, method=method, raise_on_failure=False)
     graph = graph_for(robot, beta, loads, model, method, previous=start.graph_key)
@@ -212,7 +216,10 @@ def _solve_from(robot, q, target_b, direction_b, loads, model, method, lo, hi, q
     x0 = np.r_[start.w, alpha, np.clip(beta, lo, hi)]
     out = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     x = np.asarray(out["x"]).ravel()
-    return x[graph.nw:graph.nw + n], x[graph.nw + n:], graph
+    alpha, beta = x[graph.nw:graph.nw + n], x[graph.nw + n:]
+    tip, _ = graph.numeric.tip(x[:graph.nw], graph.par.pack(alpha, beta, robot.params(),
+                                                            loads.vector()))
+    return alpha, beta, graph, float(np.linalg.norm(np.ravel(tip) - target_b))
 
 
 def _across_border(graph, robot, alpha, beta, loads, lo, hi, step: float = 2e-3):
@@ -290,8 +297,8 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         """q_ref, then the nearest random samples (drawn only when needed)."""
         yield q_ref
         if count > 1 and not samples:
-            samples.extend(_nearest_samples(robot, target, loads, model, method, lo, hi,
-                                            np.random.default_rng(seed), starts - 1))
+            samples.extend(_nearest_samples(robot, target, loads, model, method, lo, hi, seed,
+                                            starts - 1))
         yield from samples[:count - 1]
 
     first = [] if warm is None else [check_actuation(robot, *warm)]
@@ -303,13 +310,13 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         event order's border where the answer stops on it (one NLP keeps its order)."""
         for _ in range(1 + (BORDER_CROSSINGS if reach else 0)):
             try:
-                alpha, beta, graph = _solve_from(robot, q, target_b, direction_b, loads, model,
-                                                 method, lo, hi, q_ref, reach, ipopt)
+                alpha, beta, graph, miss = _solve_from(robot, q, target_b, direction_b, loads,
+                                                       model, method, lo, hi, q_ref, reach, ipopt)
             except (InputError, ConvergenceError):
                 return
             alpha = q_ref[0] + np.remainder(alpha - q_ref[0] + np.pi, 2 * np.pi) - np.pi
             beta = np.clip(beta, lo, hi)  # IPOPT keeps bounds to its tolerance only
-            yield alpha, beta
+            yield alpha, beta, miss
             across = _across_border(graph, robot, alpha, beta, loads, lo, hi)
             if across is None:
                 return
@@ -323,18 +330,29 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
 
     best, tried = None, 0
     unreached = 0  # NLP answers the robot does not reach (unstable or another branch)
-    for alpha, beta in show_progress(attempts(), desc="ik: NLP solves", unit="NLP"):
-        tried += 1
+    missed = []  # NLP answers whose tip misses the target: judged only if none reaches it
+
+    def judge(alpha, beta):
+        nonlocal best, unreached
         got = _evaluate(robot, (alpha, beta), target, direction, loads, model, method)
         if got is None:
-            continue
+            return False
         unreached += not got[4]
         reached = _reached(got, tolerance, direction_tolerance_deg)
         score = (not reached, not got[4], got[2] + (0 if got[3] is None else 1e-3 * got[3]))
         if best is None or score < best[1]:
             best = ((alpha, beta), score, got)
-        if reached:
+        return reached
+
+    for alpha, beta, miss in show_progress(attempts(), desc="ik: NLP solves", unit="NLP"):
+        tried += 1
+        if miss > tolerance:
+            missed.append((alpha, beta))
+        elif judge(alpha, beta):
             break
+    else:  # no answer reached the target: the closest the robot reaches
+        for alpha, beta in missed:
+            judge(alpha, beta)
     if best is None:
         raise ConvergenceError("inverse kinematics found no valid actuation from any start; "
                                "try --q0 near a known configuration or wider beta bounds")
@@ -354,19 +372,38 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     return result
 
 
-def _nearest_samples(robot, target, loads, model, method, lo, hi, rng, count: int,
-                     samples: int = 64) -> list:
-    """The ``count`` actuations among ``samples`` random ones (seeded) whose tips lie
+def _nearest_samples(robot, target, loads, model, method, lo, hi, seed: int, count: int
+                     ) -> list:
+    """The ``count`` actuations among `SAMPLES` random ones (seeded) whose tips lie
     nearest ``target``: starts in the target's neighbourhood, and so mostly in its event
     order, which one NLP cannot leave."""
     if count == 0:
         return []
-    alphas = rng.uniform(-np.pi, np.pi, (samples, robot.n))
-    betas = np.array([feasible_beta(robot, lo, hi, rng.uniform(0.05, 0.95, robot.n))
-                      for _ in range(samples)])
-    tips = solve_tips(robot, alphas, betas, loads, model=model, method=method)
-    dist = [np.linalg.norm(t.tip_position - target) if t.converged else np.inf for t in tips]
-    return [(alphas[k], betas[k]) for k in np.argsort(dist)[:count]]
+    alphas, betas, tips = _sample_tips(robot, loads, model, method, tuple(lo), tuple(hi), seed)
+    dist = np.linalg.norm(tips - target, axis=1)
+    return [(alphas[k], betas[k]) for k in np.argsort(np.where(np.isnan(dist), np.inf, dist),
+                                                      kind="stable")[:count]]
+
+
+#: Random actuations `_nearest_samples` chooses starts from.
+SAMPLES = 64
+
+
+@memoised(maxsize=16)
+def _sample_tips(robot, loads, model, method, lo, hi, seed):
+    """`SAMPLES` random actuations within the bounds (seeded: the same for every target)
+    and their tips (NaN where no equilibrium is found), solved once per robot, loads and
+    bounds in a process: a batch of targets draws its starts from one set."""
+    rng = np.random.default_rng(seed)
+    alphas = rng.uniform(-np.pi, np.pi, (SAMPLES, robot.n))
+    betas = np.array([feasible_beta(robot, np.array(lo), np.array(hi),
+                                    rng.uniform(0.05, 0.95, robot.n)) for _ in range(SAMPLES)])
+    tips = np.array([t.tip_position if t.converged else np.full(3, np.nan)
+                     for t in solve_tips(robot, alphas, betas, loads, model=model,
+                                         method=method)])
+    for a in (alphas, betas, tips):
+        a.flags.writeable = False
+    return alphas, betas, tips
 
 
 def _reached(got, tolerance, direction_tolerance_deg):
