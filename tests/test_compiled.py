@@ -381,3 +381,18 @@ def test_a_first_run_says_once_that_it_compiles(tmp_path):
     assert notices and all(line.startswith("ctr_casadi: compiling ") for line in notices)
     again = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "compiling" not in again.stderr, again.stderr
+
+
+def test_snap_map_compiled_equals_the_vm():
+    """The snap map's arclength corrector is compiled with a family's analyses: the same
+    curve, folds and stability as on the VM."""
+    from ctr_casadi.analysis.snap import snap_map
+    robot, beta = load_robot("two_tube"), [-0.05, -0.1]
+    vm = snap_map(robot, beta, step=0.12, sweep_steps=36)
+    g = graph_for(robot, np.asarray(beta), Loads(), "multi", "shooting")
+    assert compiled.compile_graph(g) and g.numeric.family.analysis().compile(wait=True)
+    assert g.numeric.family.analysis().backend == "compiled"
+    cc = snap_map(robot, beta, step=0.12, sweep_steps=36)
+    assert vm.folds and np.allclose(cc.folds, vm.folds, rtol=0, atol=1e-9)
+    assert np.allclose(cc.tip_twist, vm.tip_twist, rtol=0, atol=1e-8)
+    assert np.array_equal(cc.stable, vm.stable)

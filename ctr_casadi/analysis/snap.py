@@ -20,18 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..backend.evaluators import FunctionEvaluator
-from ..backend.function_cache import FunctionCache
-from ..backend.newton_kernels import newton_kernel, run
 from ..backend.progress import progress as show_progress
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
-from ..model.lazy_casadi import ca
 from ..solvers.solve import TOLERANCE, graph_for, solve
 from .path import follow_path
 from .stability import stability
-
-_CORRECTORS = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -62,27 +56,6 @@ class SnapMap:
                 "folds_deg": np.degrees(self.folds).tolist(),
                 "unstable_points": int(np.count_nonzero(~self.stable)),
                 "curve_points": int(self.stable.size)}
-
-
-def _corrector(graph, k: int):
-    """The arclength corrector of the curve of tube ``k``: the Newton kernel
-    (`newton_kernels`) on ``F(y) = [g(w, par(a)); t . ((a, twist) - target)]``, ``y = [w;
-    a]``, parametric in ``[par0; t; target]`` (``par(a)``: alpha_k of par0 plus ``a``); its
-    second output is the tip twist (`_tip_twist`)."""
-    key = (graph.key, k)
-    if key not in _CORRECTORS:
-        num, nw, npar = graph.numeric, graph.nw, graph.par.size
-        y, p, steps = ca.MX.sym("y", nw + 1), ca.MX.sym("p", npar + 4), \
-            ca.MX.sym("steps", num.steps.size)
-        w, a = y[:nw], y[nw]
-        par = p[:npar] + a * ca.DM(np.eye(npar)[k])  # (alpha_k is par[k])
-        twist = num.symbolic_twist(w, par, steps, k)
-        F = ca.vertcat(num.symbolic_tip(w, par, steps)[0],
-                       p[npar] * (a - p[npar + 2]) + p[npar + 1] * (twist - p[npar + 3]))
-        res = ca.Function("snap_residual", [y, p, steps], [F, twist])
-        jac = ca.Function("snap_jacobian", [y, p, steps], [F, ca.jacobian(F, y)])
-        _CORRECTORS[key] = FunctionEvaluator(newton_kernel(res, jac, "snap"))
-    return _CORRECTORS[key]
 
 
 def _tip_twist(sol, k):
@@ -119,11 +92,13 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     # The equilibrium curve by pseudo-arclength continuation in (a, tip twist).
     sol0 = solve(robot, alpha0, beta, loads, model=model)
     graph = graph_for(robot, beta, loads, model, "shooting", previous=sol0.graph_key)
-    corrector = _corrector(graph, k)
     par0 = graph.par.pack(alpha0, beta, robot.params(), loads.vector())
+    dpar = np.zeros_like(par0)
+    dpar[k] = 1.0  # (alpha_k is par[k])
     second = solve(robot, alpha0 + 1e-3 * e_k, beta, loads, model=model, guess=sol0)
     pts = [(sol0.w, 0.0), (second.w, 1e-3)]
     curve = [np.array([0.0, _tip_twist(sol0, k)]), np.array([1e-3, _tip_twist(second, k)])]
+    inverse = None
     while len(pts) < max_points and curve[-1][0] < 2 * np.pi:
         (w1, a1), (w0, a0) = pts[-1], pts[-2]
         d = curve[-1] - curve[-2]
@@ -132,9 +107,10 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
         for _ in range(8):  # predict along the secant, correct; halve the step if need be
             frac = h / np.linalg.norm(d)
             start = np.r_[w1 + frac * (w1 - w0), a1 + frac * (a1 - a0)]
-            out = run(corrector, start, None, np.r_[par0, t, curve[-1] + h * t],
-                      graph.numeric.steps, TOLERANCE, passes=12)
-            if out.residual <= TOLERANCE:
+            out = graph.numeric.corrector(start, inverse, np.r_[par0, t, curve[-1] + h * t,
+                                                                dpar], k, TOLERANCE, passes=12)
+            if out.residual <= TOLERANCE:  # (its matrix starts the next point's Broyden steps)
+                inverse = out.inverse
                 break
             h /= 2
         else:

@@ -86,7 +86,7 @@ from .settings import NLP_PREFIX, cache_dir, compiler, mode, say
 CAPACITIES = (5, 7, 10)
 _FAMILIES: dict = {}
 #: The functions of a family's analysis part (`Family.analysis`), and its name's suffix.
-ANALYSIS = ("jacobi", "tip_rates")
+ANALYSIS = ("jacobi", "tip_rates", "corrector")
 ANALYSIS_SUFFIX = "_analysis"
 _JACOBI = FunctionCache()
 _SENS = FunctionCache()
@@ -313,12 +313,17 @@ class Numeric:
         """Margins of the event order (all >= 0 while ``q`` keeps this layout)."""
         return self.family.symbolic("order")(par)
 
-    def symbolic_twist(self, w, par, steps, k: int):
-        """The tip twist of tube ``k`` relative to tube 1, ``theta_k(d_k) - theta_1(d_1)``,
-        as an expression of the family's node states (as `symbolic_tip`)."""
-        m = self.family.symbolic("nodes")(w, par, steps)
-        row, cols = 4 + self.nx, self.node_index[list(self.tube_end_nodes)]
-        return m[row + k, int(cols[k])] - m[row, int(cols[0])]
+    def corrector(self, y0, inverse, p, k: int, tol: float, passes: int
+                  ) -> kernels.NewtonResult:
+        """The arclength corrector of the family (`newton_kernels.arclength_kernel` on the
+        tip twist of tube ``k`` relative to tube 1) from ``y0 = [w; a]`` and an optional
+        inverse matrix (of the previous point's), ``p = [par0; t; target; dpar]`` (the
+        twist's selection appended here)."""
+        cols = self.node_index[list(self.tube_end_nodes)]
+        cp = twist_selection(self.n, self.family.meta["node_columns"], k, int(cols[k]),
+                             int(cols[0]))
+        return kernels.run(lambda *a: self.family.call("corrector", *a), y0, inverse,
+                           np.r_[p, cp], self.steps, tol, passes)
 
 
 class GraphNumeric:
@@ -330,7 +335,7 @@ class GraphNumeric:
         self._graph = graph
         self._fn = {name: FunctionEvaluator(getattr(graph, name))
                     for name in ("residual", "guess", "nodes", "tip")}
-        self._newton = None
+        self._newton = self._corrector = None
         self.dense = graph.nw <= 300
 
     def residual(self, w, par):
@@ -382,9 +387,22 @@ class GraphNumeric:
     def symbolic_order(self, par):
         return self._graph.order(par)
 
-    def symbolic_twist(self, w, par, steps, k: int):
-        theta, ends = self._graph.nodes(w=w, par=par)["theta"], self._graph.tube_end_nodes
-        return theta[k, ends[k]] - theta[0, ends[0]]
+    def corrector(self, y0, inverse, p, k: int, tol: float, passes: int
+                  ) -> kernels.NewtonResult:
+        """As `Numeric.corrector`, on the graph's own Functions (VM)."""
+        g = self._graph
+        if self._corrector is None:
+            w, par, steps = ca.MX.sym("w", g.nw), ca.MX.sym("par", g.par.size), ca.MX.sym("s", 0)
+            res = ca.Function("res", [w, par, steps], [g.residual(w, par)])
+            theta = lambda ww, pp, ss: g.nodes(w=ww, par=pp)["theta"]  # noqa: E731
+            n_nodes = g.nodes.size2_out(g.nodes.index_out("theta"))
+            self._corrector = FunctionEvaluator(kernels.arclength_kernel(res, _twist_coordinate(
+                theta, w.sparsity(), par.sparsity(), steps.sparsity(), g.par.n, n_nodes,
+                "graph"), "graph"))
+        ends = g.tube_end_nodes
+        cp = twist_selection(g.par.n, g.nodes.size2_out(g.nodes.index_out("theta")), k,
+                             ends[k], ends[0])
+        return kernels.run(self._corrector, y0, inverse, np.r_[p, cp], self.steps, tol, passes)
 
     def jacobi(self, z, par):
         """As `Numeric.jacobi`, shooting the graph's own segment functions from the base."""
@@ -770,4 +788,30 @@ def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
     (`newton_kernels`: ``newton``), and their metadata."""
     fns, meta = looped_functions(graph, prefix, bits)
     fns["newton"] = kernels.newton_kernel(fns["residual_tip"], fns["residual_jacobian"], prefix)
+    nodes, nx, n = fns["nodes"], meta["nx"], meta["n"]
+    fns["corrector"] = kernels.arclength_kernel(fns["residual_tip"], _twist_coordinate(
+        lambda w, par, steps: nodes(w, par, steps)[4 + nx:4 + nx + n, :], nodes.sparsity_in(0),
+        nodes.sparsity_in(1), nodes.sparsity_in(2), n, nodes.size2_out(0), prefix), prefix)
+    meta["node_columns"] = nodes.size2_out(0)
     return fns, meta
+
+
+def _twist_coordinate(theta, w_sp, par_sp, steps_sp, n: int, nodes: int, prefix: str):
+    """``c(w, par, steps, cp)``: the tip twist of a tube relative to tube 1 from the twist
+    angles ``theta(w, par, steps)`` (n, nodes), selected by ``cp = [e_k (n); one-hot of tube
+    k's end node; one-hot of tube 1's]`` (`twist_selection`)."""
+    w, par, steps = ca.MX.sym("w", w_sp), ca.MX.sym("par", par_sp), ca.MX.sym("steps", steps_sp)
+    cp = ca.MX.sym("cp", n + 2 * nodes)
+    th = theta(w, par, steps)
+    c = ca.mtimes(ca.mtimes(cp[:n].T, th), cp[n:n + nodes]) - \
+        ca.mtimes(th[0, :], cp[n + nodes:])
+    return ca.Function(f"{prefix}_twist", [w, par, steps, cp], [c])
+
+
+def twist_selection(n: int, nodes: int, k: int, end_k: int, end_1: int) -> np.ndarray:
+    """The ``cp`` of `_twist_coordinate` for tube ``k``, whose end is node column ``end_k``."""
+    cp = np.zeros(n + 2 * nodes)
+    cp[k] = 1.0
+    cp[n + end_k] = 1.0
+    cp[n + nodes + end_1] = 1.0
+    return cp

@@ -231,3 +231,24 @@ def newton_kernel(res_tip: ca.Function, res_jac: ca.Function, prefix: str, *,
                        [cur[0], cur[1], its_out, cur[3], cur[4], cur[5], cur[8]],
                        ["w0", "inv0", "has_inv0", "par", "steps", "tol", "passes"],
                        ["w", "g", "iterations", "tip", "inv", "has_inv", "jacobians"])
+
+
+def arclength_kernel(residual: ca.Function, coordinate: ca.Function, prefix: str
+                     ) -> ca.Function:
+    """`newton_kernel` of the pseudo-arclength corrector of an equilibrium curve in the plane
+    of (a parameter ``a``, a scalar ``c`` of the solution): unknowns ``y = [w; a]``,
+    parameters ``p = [par0; t (2); target (2); dpar; cp]``, residual ``F = [g(w, par0 + a
+    dpar); t . ((a, c(w, par, cp)) - target)]``; its second output is ``c``.
+    ``residual(w, par, steps) -> g`` (first output), ``coordinate(w, par, steps, cp) -> c``."""
+    nw, npar, nseg = residual.size1_in(0), residual.size1_in(1), residual.size1_in(2)
+    ncp = coordinate.size1_in(3)
+    y, p, steps = ca.MX.sym("y", nw + 1), ca.MX.sym("p", 2 * npar + 4 + ncp), \
+        ca.MX.sym("steps", nseg)
+    w, a = y[:nw], y[nw]
+    t, target = p[npar:npar + 2], p[npar + 2:npar + 4]
+    par = p[:npar] + a * p[npar + 4:2 * npar + 4]
+    c = coordinate(w, par, steps, p[2 * npar + 4:])
+    F = ca.vertcat(residual(w, par, steps)[0], t[0] * (a - target[0]) + t[1] * (c - target[1]))
+    return newton_kernel(ca.Function(f"{prefix}_arc_residual", [y, p, steps], [F, c]),
+                         ca.Function(f"{prefix}_arc_jacobian", [y, p, steps],
+                                     [F, ca.jacobian(F, y)]), f"{prefix}_arc")
