@@ -259,3 +259,23 @@ def test_targets_draw_their_starts_from_one_set_of_random_samples(monkeypatch):
         for k in chosen:  # the stored tips are the forward model's
             tip = solve_tip(ROBOT, alphas[k], betas[k], LOADS).tip_position
             assert np.linalg.norm(tip - tips[k]) < 1e-9
+
+
+def test_a_closest_point_near_the_target_is_polished_by_the_exact_nlp(monkeypatch):
+    """A reachable target (the tip of a random actuation) that no start's NLP reaches: the
+    closest-point search stops about 1e-6 m short (its objective is flat there); the exact
+    NLP restarted from that point reaches it, and FK of the answer hits the target."""
+    from ctr_casadi.tasks import ik
+    from conftest import spy
+    loads = Loads(tip_force=(0.05, -0.03, 0.0))
+    # (target 7 of scripts/bench_ik.py)
+    alpha = np.array([-0.4036738186851505, 0.48351336013866075, 0.44432961628423495])
+    beta = np.array([-0.06515780589440379, -0.06275848442942658, -0.10594651785830947])
+    target = solve_stable(ROBOT, alpha, beta, loads).solution.tip_position
+    calls = spy(monkeypatch, ik, "_solve_from")
+    res = inverse_kinematics(ROBOT, target, loads=loads)
+    assert res.converged and res.error < 1e-8, res.message
+    reach = [c[10] for c in calls]
+    assert True in reach and reach[-1] is False  # polished after the closest-point search
+    sol = solve_stable(ROBOT, res.alpha, res.beta, loads).solution
+    assert np.linalg.norm(sol.tip_position - target) < 1e-8

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..backend.newton_kernels import CORRECTOR_PASSES
 from ..backend.progress import progress as show_progress
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
@@ -107,8 +108,8 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
         for _ in range(8):  # predict along the secant, correct; halve the step if need be
             frac = h / np.linalg.norm(d)
             start = np.r_[w1 + frac * (w1 - w0), a1 + frac * (a1 - a0)]
-            out = graph.numeric.corrector(start, inverse, np.r_[par0, t, curve[-1] + h * t,
-                                                                dpar], k, TOLERANCE, passes=12)
+            p = np.r_[par0, t, curve[-1] + h * t, dpar]
+            out = graph.numeric.corrector(start, inverse, p, k, TOLERANCE, CORRECTOR_PASSES)
             if out.residual <= TOLERANCE:  # (its matrix starts the next point's Broyden steps)
                 inverse = out.inverse
                 break

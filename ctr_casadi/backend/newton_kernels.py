@@ -26,6 +26,8 @@ from ..model.lazy_casadi import ca
 #: step (t = 1, 1/2, .. while t > 1e-4).
 NEWTON_PASSES = 40
 LINE_SEARCH_TRIALS = 14
+#: Most passes of the arclength corrector (a step that needs more is halved).
+CORRECTOR_PASSES = 12
 
 
 class NewtonResult(NamedTuple):
@@ -118,12 +120,12 @@ def sparse_lu(name: str, sparsity):
 
 
 def newton_kernel(res_tip: ca.Function, res_jac: ca.Function, prefix: str, *,
-                  sparse_solve=None) -> ca.Function:
+                  sparse_solve=None, max_passes: int = NEWTON_PASSES) -> ca.Function:
     """``newton(w0, inv0, has_inv0, par, steps, tol, passes) -> (w, g, iterations, tip, inv,
     has_inv, jacobians)`` for ``res_tip(w, par, steps) -> (g, tip)`` and ``res_jac(w, par,
     steps) -> (g, dg/dw)`` (module docstring); ``inv0`` is used where ``has_inv0``. With a
     ``sparse_solve`` (of the Jacobian's sparsity) the matrices are 0 x 0 (no inverse is
-    kept)."""
+    kept). ``passes`` (at run time) is at most ``max_passes`` (unrolled in the Function)."""
     MX = ca.MX
     nz, npar, nseg = res_tip.size1_in(0), res_tip.size1_in(1), res_tip.size1_in(2)
     dense = sparse_solve is None
@@ -223,10 +225,10 @@ def newton_kernel(res_tip: ca.Function, res_jac: ca.Function, prefix: str, *,
     g0, tip0 = res_tip(w0, par0, steps0)
     cur = [w0, g0, _norm(g0), tip0, inv0, has0 if dense else MX(0), MX(0), MX(0), MX(0),
            MX(1)]
-    for k in range(NEWTON_PASSES):  # (a stopped iteration passes its state through)
+    for k in range(max_passes):  # (a stopped iteration passes its state through)
         cur = list(pass_if(cur[9] * (k < limit), *cur, par0, steps0, tol0))
     # Still going after the passes asked for: all of them counted.
-    its_out = ca.if_else(cur[9], ca.fmin(limit, NEWTON_PASSES), cur[7])
+    its_out = ca.if_else(cur[9], ca.fmin(limit, max_passes), cur[7])
     return ca.Function(f"{prefix}_newton", [w0, inv0, has0, par0, steps0, tol0, limit],
                        [cur[0], cur[1], its_out, cur[3], cur[4], cur[5], cur[8]],
                        ["w0", "inv0", "has_inv0", "par", "steps", "tol", "passes"],
@@ -251,4 +253,5 @@ def arclength_kernel(residual: ca.Function, coordinate: ca.Function, prefix: str
     F = ca.vertcat(residual(w, par, steps)[0], t[0] * (a - target[0]) + t[1] * (c - target[1]))
     return newton_kernel(ca.Function(f"{prefix}_arc_residual", [y, p, steps], [F, c]),
                          ca.Function(f"{prefix}_arc_jacobian", [y, p, steps],
-                                     [F, ca.jacobian(F, y)]), f"{prefix}_arc")
+                                     [F, ca.jacobian(F, y)]), f"{prefix}_arc",
+                         max_passes=CORRECTOR_PASSES)

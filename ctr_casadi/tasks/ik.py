@@ -11,7 +11,8 @@ user bounds; the NLP also keeps the event order of its graph. When a start fails
 starts are tried: the actuations among random samples (seeded, reproducible) whose tips are
 nearest the target. Then the closest point is searched (from q0 and the nearest sample),
 restarted across the border of its event order where it stops there: the target may lie
-in another order, which one NLP cannot reach. A target out of reach ends with
+in another order, which one NLP cannot reach; a closest point near the target restarts
+the exact NLP from it (`POLISH_DISTANCE`). A target out of reach ends with
 ``converged=False`` and the closest reachable point.
 
 An answer counts only where the robot goes: its angles are wrapped to the 2 pi equivalents
@@ -51,6 +52,9 @@ from ..solvers.solve import graph_for, solve
 IK_TOLERANCE = 1e-6
 #: How often one closest-point answer is restarted across its event order's border.
 BORDER_CROSSINGS = 2
+#: A closest-point answer this near the target (m) restarts the exact IK NLP from it (the
+#: target is likely reachable there; the closest-point objective is flat near its minimum).
+POLISH_DISTANCE = 1e-3
 _NLPS = FunctionCache()
 
 
@@ -316,6 +320,8 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
                 return
             alpha = q_ref[0] + np.remainder(alpha - q_ref[0] + np.pi, 2 * np.pi) - np.pi
             beta = np.clip(beta, lo, hi)  # IPOPT keeps bounds to its tolerance only
+            if reach and tolerance < miss < POLISH_DISTANCE:
+                yield from answers((alpha, beta), False)
             yield alpha, beta, miss
             across = _across_border(graph, robot, alpha, beta, loads, lo, hi)
             if across is None:
