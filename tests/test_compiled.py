@@ -396,3 +396,27 @@ def test_snap_map_compiled_equals_the_vm():
     assert vm.folds and np.allclose(cc.folds, vm.folds, rtol=0, atol=1e-9)
     assert np.allclose(cc.tip_twist, vm.tip_twist, rtol=0, atol=1e-8)
     assert np.array_equal(cc.stable, vm.stable)
+
+
+def test_arclength_corrector_of_a_family_and_of_a_graph_agree():
+    """One corrector step of the snap map's curve from the same point: the family's kernel
+    and the one on a graph's own functions (multiple shooting, no family) land on the same
+    (base twist, tip twist) point, on the arc and in equilibrium."""
+    from ctr_casadi.solvers.solve import TOLERANCE
+    robot, beta, a0 = load_robot("two_tube"), np.array([-0.05, -0.1]), np.zeros(2)
+    t, h = np.array([1.0, 1.0]) / np.sqrt(2), 0.05
+    points = []
+    for method in ("shooting", Shooting(condensed=False)):
+        sol = solve(robot, a0, beta, method=method)
+        g = graph_for(robot, beta, Loads(), "multi", method, previous=sol.graph_key)
+        par0 = g.par.pack(a0, beta, robot.params(), Loads().vector())
+        dpar = np.eye(par0.size)[1]  # (alpha_2)
+        start = np.array([0.0, sol.twist_tip[1] - sol.twist_tip[0]])
+        out = g.numeric.corrector(np.r_[sol.w, 0.0], None, np.r_[par0, t, start + h * t, dpar],
+                                  1, TOLERANCE, 12)
+        assert out.residual <= TOLERANCE
+        point = np.array([out.w[-1], out.tip[0]])
+        assert abs(t @ (point - start) - h) < 1e-12  # on the arc
+        points.append(point)
+    assert type(g.numeric).__name__ == "GraphNumeric"
+    assert np.allclose(points[0], points[1], rtol=0, atol=1e-10)

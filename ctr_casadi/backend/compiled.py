@@ -320,7 +320,7 @@ class Numeric:
         inverse matrix (of the previous point's), ``p = [par0; t; target; dpar]`` (the
         twist's selection appended here)."""
         cols = self.node_index[list(self.tube_end_nodes)]
-        cp = twist_selection(self.n, self.family.meta["node_columns"], k, int(cols[k]),
+        cp = _twist_selection(self.n, self.family.meta["node_columns"], k, int(cols[k]),
                              int(cols[0]))
         return kernels.run(lambda *a: self.family.call("corrector", *a), y0, inverse,
                            np.r_[p, cp], self.steps, tol, passes)
@@ -391,17 +391,16 @@ class GraphNumeric:
                   ) -> kernels.NewtonResult:
         """As `Numeric.corrector`, on the graph's own Functions (VM)."""
         g = self._graph
+        n_nodes = g.nodes.size2_out(g.nodes.index_out("theta"))
         if self._corrector is None:
             w, par, steps = ca.MX.sym("w", g.nw), ca.MX.sym("par", g.par.size), ca.MX.sym("s", 0)
             res = ca.Function("res", [w, par, steps], [g.residual(w, par)])
             theta = lambda ww, pp, ss: g.nodes(w=ww, par=pp)["theta"]  # noqa: E731
-            n_nodes = g.nodes.size2_out(g.nodes.index_out("theta"))
             self._corrector = FunctionEvaluator(kernels.arclength_kernel(res, _twist_coordinate(
                 theta, w.sparsity(), par.sparsity(), steps.sparsity(), g.par.n, n_nodes,
                 "graph"), "graph"))
         ends = g.tube_end_nodes
-        cp = twist_selection(g.par.n, g.nodes.size2_out(g.nodes.index_out("theta")), k,
-                             ends[k], ends[0])
+        cp = _twist_selection(g.par.n, n_nodes, k, ends[k], ends[0])
         return kernels.run(self._corrector, y0, inverse, np.r_[p, cp], self.steps, tol, passes)
 
     def jacobi(self, z, par):
@@ -799,7 +798,7 @@ def family_functions(graph: Graph, prefix: str, bits: int) -> tuple[dict, dict]:
 def _twist_coordinate(theta, w_sp, par_sp, steps_sp, n: int, nodes: int, prefix: str):
     """``c(w, par, steps, cp)``: the tip twist of a tube relative to tube 1 from the twist
     angles ``theta(w, par, steps)`` (n, nodes), selected by ``cp = [e_k (n); one-hot of tube
-    k's end node; one-hot of tube 1's]`` (`twist_selection`)."""
+    k's end node; one-hot of tube 1's]`` (`_twist_selection`)."""
     w, par, steps = ca.MX.sym("w", w_sp), ca.MX.sym("par", par_sp), ca.MX.sym("steps", steps_sp)
     cp = ca.MX.sym("cp", n + 2 * nodes)
     th = theta(w, par, steps)
@@ -808,7 +807,7 @@ def _twist_coordinate(theta, w_sp, par_sp, steps_sp, n: int, nodes: int, prefix:
     return ca.Function(f"{prefix}_twist", [w, par, steps, cp], [c])
 
 
-def twist_selection(n: int, nodes: int, k: int, end_k: int, end_1: int) -> np.ndarray:
+def _twist_selection(n: int, nodes: int, k: int, end_k: int, end_1: int) -> np.ndarray:
     """The ``cp`` of `_twist_coordinate` for tube ``k``, whose end is node column ``end_k``."""
     cp = np.zeros(n + 2 * nodes)
     cp[k] = 1.0

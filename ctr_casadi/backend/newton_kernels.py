@@ -250,7 +250,8 @@ def arclength_kernel(residual: ca.Function, coordinate: ca.Function, prefix: str
     t, target = p[npar:npar + 2], p[npar + 2:npar + 4]
     par = p[:npar] + a * p[npar + 4:2 * npar + 4]
     c = coordinate(w, par, steps, p[2 * npar + 4:])
-    F = ca.vertcat(residual(w, par, steps)[0], t[0] * (a - target[0]) + t[1] * (c - target[1]))
+    F = ca.vertcat(residual.call([w, par, steps])[0],
+                   t[0] * (a - target[0]) + t[1] * (c - target[1]))
     return newton_kernel(ca.Function(f"{prefix}_arc_residual", [y, p, steps], [F, c]),
                          ca.Function(f"{prefix}_arc_jacobian", [y, p, steps],
                                      [F, ca.jacobian(F, y)]), f"{prefix}_arc",
