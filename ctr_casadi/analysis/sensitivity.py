@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..backend.compiled import get_graph
+from ..backend.newton_kernels import superlu_solve
 from ..model.graph import Graph
 from ..solvers.result import Solution, TipSolution
-from ..solvers.solve import linear_solve
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ def implicit_derivative(out: dict) -> np.ndarray:
     if isinstance(g_w, np.ndarray) or g_w.size1() <= 300:
         dw = -np.linalg.solve(_dense(g_w), g_par)
     else:
-        dw = -np.column_stack([linear_solve(g_w, g_par[:, j]) for j in range(g_par.shape[1])])
+        dw = -superlu_solve(g_w, g_par)
     return y_par + y_w @ dw
 
 

@@ -82,15 +82,24 @@ def _broyden(inv, step, dg):
     return inv + ca.mtimes(step - h, ca.mtimes(step.T, inv)) / denom, ok
 
 
+def superlu_solve(jac, rhs) -> np.ndarray:
+    """``jac^-1 rhs`` for a sparse CasADi matrix ``jac`` by SuperLU (scipy's ``splu``,
+    fill-reducing column order), one factorisation for every column of ``rhs``."""
+    from scipy.sparse import csc_matrix
+    from scipy.sparse.linalg import splu
+    rows, cols = jac.sparsity().get_triplet()
+    mat = csc_matrix((np.array(jac.nonzeros()), (rows, cols)), shape=jac.shape)
+    return splu(mat).solve(np.asarray(rhs, dtype=float))
+
+
 def sparse_lu(name: str, sparsity):
-    """A Function ``x = A^-1 b`` for a sparse ``A`` of ``sparsity`` by SuperLU (scipy's
-    ``splu``, fill-reducing column order), inside a kernel on the VM; NaN where ``A`` is
-    singular. Keep a reference while the kernel lives (CasADi does not)."""
+    """A Function ``x = A^-1 b`` for a sparse ``A`` of ``sparsity`` (`superlu_solve`),
+    inside a kernel on the VM; NaN where ``A`` is singular. Keep a reference while the
+    kernel lives (CasADi does not)."""
 
     class SparseLU(ca.Callback):  # (defined here: importing casadi only when used)
         def __init__(self):
             ca.Callback.__init__(self)
-            self._rows, self._cols = (np.array(v) for v in sparsity.get_triplet())
             self.construct(name, {})
 
         def get_n_in(self):
@@ -106,15 +115,10 @@ def sparse_lu(name: str, sparsity):
             return ca.Sparsity.dense(sparsity.size1(), 1)
 
         def eval(self, args):
-            from scipy.sparse import csc_matrix
-            from scipy.sparse.linalg import splu
-            n = sparsity.size1()
-            mat = csc_matrix((np.array(args[0].nonzeros()), (self._rows, self._cols)),
-                             shape=(n, n))
             try:
-                return [splu(mat).solve(np.asarray(args[1]).ravel())]
+                return [superlu_solve(args[0], np.asarray(args[1]).ravel())]
             except RuntimeError:  # singular
-                return [np.full(n, np.nan)]
+                return [np.full(sparsity.size1(), np.nan)]
 
     return SparseLU()
 

@@ -251,19 +251,6 @@ def _numeric(graph: Graph):
     return graph.numeric if graph.numeric is not None else graph
 
 
-def linear_solve(jac: ca.DM, rhs: np.ndarray) -> np.ndarray:
-    """Solve jac x = rhs: dense LU for small systems, sparse LU (SuperLU) for large ones."""
-    if isinstance(jac, np.ndarray):  # dense, from compiled.Numeric
-        return np.linalg.solve(jac, rhs)
-    if jac.size1() <= 300:
-        return np.linalg.solve(jac.full(), rhs)
-    from scipy.sparse import csc_matrix
-    from scipy.sparse.linalg import splu
-    rows, cols = jac.sparsity().get_triplet()
-    mat = csc_matrix((np.array(jac.nonzeros()), (rows, cols)), shape=jac.shape)
-    return splu(mat).solve(rhs)
-
-
 def _feasibility(graph: Graph, w0, par):
     solver = _ipopt(graph)
     steps = np.zeros(0) if graph.numeric is None else graph.numeric.steps
