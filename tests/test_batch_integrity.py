@@ -89,6 +89,7 @@ def batch(tmp_path, capsys):
     (["--model", "single"], 'model "multi" then, "single" now'),
     (["--method", "collocation"], 'method "shooting" then, "collocation" now'),
     (["--independent"], "independent false then, true now"),
+    (["--no-stability"], "stability true then, false now"),
 ])
 def test_resume_refuses_other_options(batch, extra, differs, capsys):
     src, out, text = batch
@@ -96,6 +97,24 @@ def test_resume_refuses_other_options(batch, extra, differs, capsys):
                            capsys)
     assert_input_error(code, err, "--resume", differs, "another --out", "options that wrote it")
     assert out.read_text() == text  # nothing mixed in
+
+
+def test_no_stability_leaves_the_stability_columns_empty_and_the_rest_alone(batch, tmp_path,
+                                                                            capsys):
+    """--no-stability skips the Jacobi test of each row: 'stable' and 'margin' are empty,
+    every other cell is the full batch's."""
+    src, out, _ = batch
+    fast = tmp_path / "fast.csv"
+    code, _, err = run_cli(["solve", "two_tube", "--batch", src, "--out", fast,
+                            "--no-stability"], capsys)
+    assert code == 0, err
+    full, quick = read_out(out), read_out(fast)
+    assert len(full) == len(quick) == len(ROWS)
+    for f, q in zip(full, quick):
+        assert f["stable"] in ("True", "False") and f["margin"]
+        assert q["stable"] == q["margin"] == ""
+        assert {k: v for k, v in q.items() if k not in ("stable", "margin")} == \
+            {k: v for k, v in f.items() if k not in ("stable", "margin")}
 
 
 def test_resume_refuses_another_robot(tmp_path, capsys):

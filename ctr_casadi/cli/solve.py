@@ -51,6 +51,10 @@ def register(sub):
     p.add_argument("--rotation", action="store_true",
                    help="with --batch: add the tip frame as columns r11..r33 (row-major, output "
                         "frame; the innermost tube's material frame)")
+    p.add_argument("--no-stability", action="store_true",
+                   help="with --batch: skip the Jacobi test of each row (columns 'stable' and "
+                        "'margin' left empty): a batch about 3x faster, for paths whose "
+                        "equilibria are known to be stable")
     p.add_argument("--stable", action="store_true",
                    help="follow the actuation path from the aligned, unloaded robot and return "
                         "the stable equilibrium reached (reports snaps on the way)")
@@ -277,8 +281,9 @@ def _batch(robot, loads, args) -> int:
             out.update(zip("xyz", (f"{v:.12g}" for v in sol.tip_position)))
             out.update(zip(TANGENT_COLUMNS, (f"{v:.12g}" for v in sol.tip_tangent)))
             out.update(zip(rot_columns, (f"{v:.12g}" for v in sol.tip_rotation.ravel())))
-            stab = stability(sol)
-            out.update(stable=stab.stable, margin=f"{stab.margin:.6g}")
+            if not args.no_stability:
+                stab = stability(sol)
+                out.update(stable=stab.stable, margin=f"{stab.margin:.6g}")
             if jac_columns:
                 d = jacobian_and_compliance(sol)
                 values = np.concatenate([d["jacobian"].ravel(), d["compliance"].ravel()])
@@ -298,7 +303,7 @@ def _batch(robot, loads, args) -> int:
                             raise_on_failure=False))
     binding = batch_binding("solve", robot, loads, model=args.model, method=args.method,
                             independent=bool(args.independent), jacobian=bool(args.jacobian),
-                            rotation=bool(args.rotation))
+                            rotation=bool(args.rotation), stability=not args.no_stability)
     warm_start = None if args.independent else WarmStart(
         dump=lambda sol: None if sol is None else tip_state(sol),
         load=lambda data: None if data is None else tip_from_state(
