@@ -61,7 +61,8 @@ def cache(warm, tmp_path):
 
 def _library(cache: Path) -> Path:
     """The family's main library (the one every solve loads)."""
-    (so,) = [p for p in cache.glob("ctr_*.so") if "_analysis_" not in p.name]
+    (so,) = [p for p in cache.glob("ctr_*.so")
+             if "_analysis_" not in p.name and "_snap_" not in p.name]
     return so
 
 

@@ -208,7 +208,7 @@ def test_warm_batch_does_not_import_casadi(tmp_path, cache):
     loads = Loads(tip_force=(0.2, -0.1, 0.05))
     g, _, _ = _graph(loads=loads, method=Shooting())
     assert compiled.compile_graph(g)
-    assert g.numeric.family.analysis().compile(wait=True)  # the rows' stability columns
+    assert g.numeric.family.part("_analysis").compile(wait=True)  # the rows' stability columns
     q = [([0.3 + 0.01 * k, 2.0 - 0.01 * k], [-0.08, -0.05]) for k in range(5)]
     rows = tmp_path / "in.csv"
     rows.write_text("alpha_1,alpha_2,beta_1,beta_2\n" + "".join(
@@ -384,14 +384,16 @@ def test_a_first_run_says_once_that_it_compiles(tmp_path):
 
 
 def test_snap_map_compiled_equals_the_vm():
-    """The snap map's arclength corrector is compiled with a family's analyses: the same
-    curve, folds and stability as on the VM."""
+    """The snap map's arclength corrector is compiled in a part of its own (and the Jacobi
+    test in the analyses'): the same curve, folds and stability as on the VM."""
     from ctr_casadi.analysis.snap import snap_map
     robot, beta = load_robot("two_tube"), [-0.05, -0.1]
     vm = snap_map(robot, beta, step=0.12, sweep_steps=36)
     g = graph_for(robot, np.asarray(beta), Loads(), "multi", "shooting")
-    assert compiled.compile_graph(g) and g.numeric.family.analysis().compile(wait=True)
-    assert g.numeric.family.analysis().backend == "compiled"
+    family = g.numeric.family
+    assert compiled.compile_graph(g) and all(family.part(suffix).compile(wait=True)
+                                             for suffix in ("_analysis", "_snap"))
+    assert family.part("_snap").backend == family.part("_analysis").backend == "compiled"
     cc = snap_map(robot, beta, step=0.12, sweep_steps=36)
     assert vm.folds and np.allclose(cc.folds, vm.folds, rtol=0, atol=1e-9)
     assert np.allclose(cc.tip_twist, vm.tip_twist, rtol=0, atol=1e-8)

@@ -13,9 +13,9 @@ step counts per segment a runtime *input*. Every resolution and every robot of t
 event order shares one family, so a batch whose rows change the segment lengths (and hence
 the step counts: 140 graph keys, but 4 families, in 200 random rows of ``three_tube``)
 builds and compiles a handful of functions instead of one per key. A family also holds the
-root-finding loops of `newton_kernels`, compiled with it, and an analysis part compiled on
-its own (`Family.analysis`: the Jacobi test's J(s), the forward sensitivities of the IFT
-derivatives). The unrolled SX graph itself is far too large for a C compiler (~17 MB of C,
+root-finding loops of `newton_kernels`, compiled with it, and parts compiled on their own
+(`Family.part`, `PARTS`: the analyses, i.e. the Jacobi test's J(s) and the forward
+sensitivities of the IFT derivatives; the snap map's arclength corrector). The unrolled SX graph itself is far too large for a C compiler (~17 MB of C,
 minutes of gcc). Other discretisations run the graph's own functions on the VM.
 
 **The disk cache** (`disk_cache`; ``$CTR_CASADI_CACHE``, default ``~/.cache/ctr_casadi``; ``off``
@@ -40,7 +40,8 @@ When to compile (`settings.BackendSettings.compile`, ``CTR_CASADI_COMPILE``):
 - ``auto`` (default): once a family has spent ``CTR_CASADI_COMPILE_AFTER`` seconds
   (default 0.3) on the VM, compile it in the background; the process keeps solving on the
   VM and switches when the library is ready (~10 s of gcc -O3 for three tubes; its
-  analysis part, once hot, about a minute: -O1 would halve that and double its run time).
+  analysis part, once hot, about a minute: -O1 would halve that and double its run time;
+  the snap map's corrector about half a minute).
   A compilation still running at exit finishes and lands in the cache for the next
   process. One-off solves never wait for a compiler.
 - ``always``: compile a family as soon as it is made or loaded, and wait.
@@ -85,9 +86,14 @@ from .settings import NLP_PREFIX, cache_dir, compiler, mode, say
 #: of 1, 2, 4, ... steps, each on or off (the bits of the step count).
 CAPACITIES = (5, 7, 10)
 _FAMILIES: dict = {}
-#: The functions of a family's analysis part (`Family.analysis`), and its name's suffix.
-ANALYSIS = ("jacobi", "tip_rates", "corrector")
-ANALYSIS_SUFFIX = "_analysis"
+#: The parts of a family with a library of their own (`Family.part`), each compiled when it is
+#: first hot: its name's suffix -> its functions (and what the compiler's line calls it). The
+#: analyses (the Jacobi test's J(s), the forward sensitivities) and the snap map's arclength
+#: corrector: a family compiles as fast as without them, and a user who never draws a snap
+#: map never compiles its corrector.
+PARTS = {"_analysis": ("jacobi", "tip_rates"), "_snap": ("corrector",)}
+PART_TEXT = {"": "", "_analysis": "the analyses of ", "_snap": "the snap-map corrector of "}
+_IN_PARTS = {f: suffix for suffix, names in PARTS.items() for f in names}
 _JACOBI = FunctionCache()
 _SENS = FunctionCache()
 _WARNED: set = set()
@@ -115,28 +121,28 @@ def family_hash(family: tuple) -> str:
 class Family(Compilable):
     """The looped numerics of one family, on the VM or compiled; shared by its graph keys.
 
-    Its library holds the functions of the solves; the analyses' functions (`ANALYSIS`: the
-    Jacobi test's J(s), the forward sensitivities) are a part of their own (`analysis`),
-    compiled when hot, so that a family compiles as fast as without them."""
+    Its library holds the functions of the solves; the other functions are in parts of
+    their own (`PARTS`, `part`), compiled when hot."""
 
     def __init__(self, family: tuple, name: str, functions: dict, meta: dict, *,
-                 backend: str, path: Path | None = None, names: dict | None = None):
+                 backend: str, path: Path | None = None, suffix: str = ""):
         self.family, self.name, self.meta = family, name, meta
         self.backend, self.path = backend, path
-        #: The functions of this library (key: C name); by default all but `ANALYSIS`.
-        self.names = names if names is not None else \
-            {k: v for k, v in meta["functions"].items() if k not in ANALYSIS}
-        self.part = names is not None  # the analysis part of a family
+        #: The part this is (a key of `PARTS`), "" for a family's own library.
+        self.suffix = suffix
+        #: The functions of this library (key: C name).
+        self.names = {k: v for k, v in meta["functions"].items()
+                      if _IN_PARTS.get(k, "") == suffix}
         # ``functions``: CasADi Functions on the VM (kept to generate C from), or a compiled
         # `Library`.
         self._vm_functions = functions if backend == "vm" else None
         self._fn = functions if backend == "compiled" else \
             {k: FunctionEvaluator(f) for k, f in functions.items() if k in self.names}
-        self._analysis = None
+        self._parts: dict = {}
 
     def call(self, name: str, *args):
         if name not in self.names:
-            return self.analysis().call(name, *args)
+            return self.part(_IN_PARTS[name]).call(name, *args)
         if self.backend == "compiled":
             return self._fn[name](*args)
         t = time.perf_counter()
@@ -144,28 +150,28 @@ class Family(Compilable):
         self._ran_on_vm(time.perf_counter() - t)
         return out
 
-    def analysis(self) -> Family:
-        """The family's `ANALYSIS` functions as a part with a library of its own: compiled
-        when its library is in the cache, else on the VM."""
+    def part(self, suffix: str) -> Family:
+        """The family's functions of ``PARTS[suffix]`` as a part with a library of its own:
+        compiled when its library is in the cache, else on the VM."""
         with LOCK:
-            if self._analysis is None:
-                names = {k: self.meta["functions"][k] for k in ANALYSIS}
-                name = f"{self.name}{ANALYSIS_SUFFIX}"
+            if suffix not in self._parts:
+                names = {k: self.meta["functions"][k] for k in PARTS[suffix]}
+                name = f"{self.name}{suffix}"
                 so = None if not cache_ok() or mode() == "never" else _library_path(name)
+                part = None
                 if so is not None and so.is_file():
                     try:
-                        self._analysis = Family(self.family, name, Library(so, names),
-                                                self.meta, backend="compiled", path=so,
-                                                names=names)
+                        part = Family(self.family, name, Library(so, names), self.meta,
+                                      backend="compiled", path=so, suffix=suffix)
                     except (OSError, AttributeError):  # a damaged library: the VM, rebuilt
                         pass
-                if self._analysis is None:
-                    self._analysis = Family(self.family, name,
-                                            {k: self.symbolic(k) for k in names}, self.meta,
-                                            backend="vm", names=names)
+                if part is None:
+                    part = Family(self.family, name, {k: self.symbolic(k) for k in names},
+                                  self.meta, backend="vm", suffix=suffix)
                     if mode() == "always":
-                        self._analysis.compile(wait=True)
-            return self._analysis
+                        part.compile(wait=True)
+                self._parts[suffix] = part
+            return self._parts[suffix]
 
     def _use(self, job) -> bool:
         self._fn = Library(job.so, job.names)
@@ -619,13 +625,13 @@ def _new_family(fam: tuple, graph: Graph) -> Family:
 
 
 def _library_path(name: str) -> Path | None:
-    """Where the compiled library of ``name`` (a family or its analysis part) is: this
+    """Where the compiled library of ``name`` (a family or one of its `PARTS`) is: this
     compiler's; with no compiler now, the newest any compiler made (it still works)."""
     cc = compiler()
     if cc is not None:
         return cache_dir() / f"{library_hash(name, cc)}.so"
     found = sorted((p for p in cache_dir().glob(f"{name}_*.so")
-                    if not p.name.startswith(f"{name}{ANALYSIS_SUFFIX}")),
+                    if not p.name.startswith(tuple(f"{name}{suffix}" for suffix in PARTS))),
                    key=lambda p: p.stat().st_mtime)
     return found[-1] if found else None
 
@@ -650,7 +656,7 @@ def _load_family(fam: tuple) -> Family | None:
     so = None if mode() == "never" else _library_path(name)
     if so is not None and so.is_file():
         try:
-            core = {k: v for k, v in meta["functions"].items() if k not in ANALYSIS}
+            core = {k: v for k, v in meta["functions"].items() if k not in _IN_PARTS}
             return Family(fam, name, Library(so, core), meta,
                           backend="compiled", path=so)
         except Exception:  # noqa: BLE001 - a damaged library: fall back to the VM form
@@ -677,7 +683,7 @@ def _start_compile(family: Family, wait: bool):
     if cc is None or not cache_ok():
         return None
     meta_path = entry_paths(family.name)["meta"]
-    if not family.part and not meta_path.is_file():  # the cache was cleared meanwhile
+    if not family.suffix and not meta_path.is_file():  # the cache was cleared meanwhile
         try:
             write_atomic(meta_path, json.dumps(family.meta, indent=1))
         except OSError as exc:
@@ -691,7 +697,7 @@ def _start_compile(family: Family, wait: bool):
         cg.generate(str(c_file.parent) + os.sep)
     meta = family.meta
     what = (f"{meta['model']} model, {meta['n']} tubes, {len(meta['presence'])} segments "
-            f"({'the analyses of ' if family.part else ''}family {family.name})")
+            f"({PART_TEXT[family.suffix]}family {family.name})")
     return start_library_compile(library_hash(family.name, cc), generate, what, wait,
                                  dict(family.names))
 
@@ -699,15 +705,15 @@ def _start_compile(family: Family, wait: bool):
 def compile_cache(wait: bool = True, names=None) -> int:
     """Compile every family in the disk cache (or those of ``names``) that has no library for
     this compiler yet, one after the other (e.g. after a run that made them; ``wait=False``
-    starts only the first); the analysis part of a family (`Family.analysis`) when ``names``
-    has ``<family>_analysis``. Returns the number of compilations started."""
+    starts only the first); a part of a family (`Family.part`) when ``names`` has
+    ``<family><suffix>``. Returns the number of compilations started."""
     cc = compiler()
     if cc is None or not cache_ok():
         return 0
     started = 0
     for meta_path in sorted(cache_dir().glob("ctr_*.json")):
         name = meta_path.stem
-        wanted = [m for m in (name, f"{name}{ANALYSIS_SUFFIX}")
+        wanted = [m for m in (name, *(f"{name}{suffix}" for suffix in PARTS))
                   if (m == name if names is None else m in names)
                   and not (cache_dir() / f"{library_hash(m, cc)}.so").is_file()]
         if name.startswith(NLP_PREFIX) or not wanted:
@@ -721,7 +727,8 @@ def compile_cache(wait: bool = True, names=None) -> int:
         except Exception:  # noqa: BLE001 - not a family of this version: leave it
             continue
         for member in wanted:
-            job = _start_compile(family if member == name else family.analysis(), wait)
+            job = _start_compile(family if member == name else
+                                 family.part(member[len(name):]), wait)
             if job is not None:
                 started += 1
                 if not wait:
@@ -732,14 +739,13 @@ def compile_cache(wait: bool = True, names=None) -> int:
 
 def compile_in_background() -> int:
     """Start one detached process that compiles, one after the other, the families (and
-    analysis parts) this process ran on the CasADi VM without compiling them (``auto``
+    their parts) this process ran on the CasADi VM without compiling them (``auto``
     mode), so that the next
     process finds them compiled: a short run never reaches `compile_after` seconds of VM
     time. The `ctr` command calls it when it exits. Returns the number of families."""
     if mode() != "auto" or compiler() is None or not cache_ok():
         return 0
-    parts = list(_FAMILIES.values()) + [f._analysis for f in _FAMILIES.values()
-                                        if f._analysis is not None]
+    parts = list(_FAMILIES.values()) + [p for f in _FAMILIES.values() for p in f._parts.values()]
     names = [f.name for f in parts if f.backend == "vm" and f._job is None
              and not f.compile_failed and f._vm_seconds > 0]
     if names:
