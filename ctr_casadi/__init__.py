@@ -15,7 +15,7 @@ from .description.loads import Loads, PointForce
 from .description.robot import Base, Robot, RobotWarning, Section, Tube
 from .description.robot_file import load_robot, parse_robot, robot_to_toml, shipped_robots
 from .discretisation.strategies import Collocation, Shooting
-from .solvers.independent import solve_tips
+from .solvers.rows import solve_tips
 from .solvers.result import Solution, SolverStats, Status, TipSolution
 from .solvers.solve import solve, solve_tip
 

@@ -57,7 +57,7 @@ from ctr_casadi import (Collocation, Loads, RobotWarning, Shooting, load_robot, 
 from ctr_casadi.backend import compiled, nlp, settings  # noqa: E402
 from ctr_casadi.io.benchmark import (CTR, best_of, run_process,  # noqa: E402
                                      wait_for_background_compiles)
-from ctr_casadi.solvers.independent import cores  # noqa: E402
+from ctr_casadi.solvers.rows import cores  # noqa: E402
 from ctr_casadi.solvers.solve import graph_for  # noqa: E402
 
 warnings.simplefilter("ignore", RobotWarning)

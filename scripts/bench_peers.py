@@ -45,7 +45,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ctr_casadi import Loads, RobotWarning, Shooting, configure, load_robot, solve_tip  # noqa: E402
+from ctr_casadi import (Loads, RobotWarning, Shooting, configure, load_robot,  # noqa: E402
+                        solve_tip, solve_tips)
 from ctr_casadi.analysis.sensitivity import jacobian_and_compliance  # noqa: E402
 from ctr_casadi.io.benchmark import CTR, run_process, wait_for_background_compiles  # noqa: E402
 
@@ -53,9 +54,11 @@ ROOT = Path(__file__).resolve().parents[1]
 PEER = Path(__file__).resolve().parent / "peers" / "timclab"
 ROBOT, PARAMS, DRIVER = PEER / "robot.toml", PEER / "timclab_params.csv", PEER / "timclab_driver.cpp"
 #: ctr_casadi settings: (label, RK4 steps of at most max_step, substeps per interval)
-OURS = [("ctr 1 step/seg", Shooting(max_step=0.06, substeps=1)),
-        ("ctr h=0.03", Shooting(max_step=0.03)), ("ctr h=0.0125", Shooting(max_step=0.0125)),
-        ("ctr h=0.005 (default)", Shooting())]
+OURS = [("1 step/seg", Shooting(max_step=0.06, substeps=1)), ("h=0.03", Shooting(max_step=0.03)),
+        ("h=0.0125", Shooting(max_step=0.0125)), ("h=0.005 (default)", Shooting())]
+#: How our rows are solved: a loop of warm-started `solve_tip` calls, or `solve_tips` with
+#: ``path=True`` (the same equilibria; the Newton kernel folded over the rows).
+MODES = ("loop", "fold")
 #: the peer's nIntPoints (RK4 steps per segment = nIntPoints - 1)
 PEER_POINTS = (2, 3, 4, 6, 11)
 REFERENCE, CHECK = Shooting(max_step=2.5e-4), Shooting(max_step=5e-4)
@@ -115,15 +118,20 @@ def write_path(rows, path: Path):
     path.write_text(header + "\n" + "".join(",".join(repr(float(v)) for v in r) + "\n" for r in rows))
 
 
-def ours(robot, rows, method, guess):
-    """One warm pass of `solve_tip` over the rows: (seconds, tips, last solution)."""
-    tips = np.empty((len(rows), 3))
+def ours(robot, q, method, guess, mode="loop"):
+    """One warm pass over the rows ``q = (alpha, beta, loads)`` (`MODES`): (seconds, tips,
+    last solution)."""
     t = time.perf_counter()
-    for k, r in enumerate(rows):
-        guess = solve_tip(robot, r[:3], r[3:6], Loads(tip_force=tuple(r[6:])), method=method,
-                          guess=guess)
-        tips[k] = guess.tip_position
-    return time.perf_counter() - t, tips, guess
+    if mode == "fold":
+        sols = solve_tips(robot, *q, method=method, path=True, guess=guess)
+    else:
+        sols = []
+        for a, b, lo in zip(*q):
+            guess = solve_tip(robot, a, b, lo, method=method, guess=guess)
+            sols.append(guess)
+    dt = time.perf_counter() - t
+    assert all(s.converged for s in sols)
+    return dt, np.array([s.tip_position for s in sols]), sols[-1]
 
 
 def peer(exe: Path, path: Path, work: Path, jacobian=False):
@@ -181,25 +189,29 @@ def main(argv=None):
     robot, rows = load_robot(ROBOT), path_rows()
     path = work / "path.csv"
     write_path(rows, path)
+    q = (np.array([r[:3] for r in rows]), np.array([r[3:6] for r in rows]),
+         [Loads(tip_force=tuple(r[6:])) for r in rows])
     res = {"load_start": os.getloadavg()}
 
-    _, ref, last = ours(robot, rows, REFERENCE, None)
-    _, ref, last = ours(robot, rows, REFERENCE, last)
-    res["reference_vs_5e-4"] = error(ours(robot, rows, CHECK, last)[1], ref)
+    _, ref, last = ours(robot, q, REFERENCE, None)
+    _, ref, last = ours(robot, q, REFERENCE, last)
+    res["reference_vs_5e-4"] = error(ours(robot, q, CHECK, last)[1], ref)
     print(f"reference against max_step 5e-4: {res['reference_vs_5e-4']:.1e} m", flush=True)
 
-    state, times, err = {}, {}, {}
-    for label, method in OURS:  # compile, then one warm pass for the accuracy
-        _, tips, state[label] = ours(robot, rows, method, ours(robot, rows, method, None)[2])
-        err[label], times[label] = error(tips, ref), []
-    settings = [(label, "ours") for label, _ in OURS] + \
-        [(f"TIMClab {n - 1} step/seg", n) for n in PEER_POINTS]
+    state, times, err, settings = {}, {}, {}, []
+    for name, method in OURS:  # compile, then one warm pass for the accuracy
+        for mode in MODES:
+            label = f"ctr {mode} {name}"
+            _, tips, state[label] = ours(robot, q, method, ours(robot, q, method, None)[2], mode)
+            err[label] = error(tips, ref)
+            settings.append((label, (method, mode)))
+    settings += [(f"TIMClab {n - 1} step/seg", n) for n in PEER_POINTS]
     for rep in range(args.reps):
         for label, what in (settings if rep % 2 == 0 else settings[::-1]):
-            if what == "ours":
-                method = dict(OURS)[label]
-                _, _, state[label] = ours(robot, rows, method, state[label])  # untimed pass
-                dt, _, state[label] = ours(robot, rows, method, state[label])
+            if label.startswith("ctr"):
+                method, mode = what
+                _, _, state[label] = ours(robot, q, method, state[label], mode)  # untimed pass
+                dt, _, state[label] = ours(robot, q, method, state[label], mode)
             else:
                 dt, tips, _ = peer(exes[what], path, work)
                 err[label] = error(tips, ref)
@@ -210,11 +222,15 @@ def main(argv=None):
     res["in_process"] = table
     res["matched"] = {}
     for target in TARGETS:
-        c = at_error([(t["max_error_m"], t["ms_per_solve"]) for t in table if t["setting"].startswith("ctr")], target)
-        p = at_error([(t["max_error_m"], t["ms_per_solve"]) for t in table if t["setting"].startswith("TIM")], target)
-        res["matched"][f"{target:g}"] = {"ours_ms": c, "peer_ms": p, "ratio": p / c if c and p else None}
+        def curve(prefix):
+            return [(t["max_error_m"], t["ms_per_solve"]) for t in table if t["setting"].startswith(prefix)]
+        p = at_error(curve("TIM"), target)
+        entry = res["matched"][f"{target:g}"] = {"peer_ms": p}
+        for mode in MODES:
+            c = at_error(curve(f"ctr {mode}"), target)
+            entry.update({f"ours_{mode}_ms": c, f"ratio_{mode}": p / c if c and p else None})
 
-    res["jacobian"] = jacobian(robot, rows, path, work, exes, args.reps)
+    res["jacobian"] = jacobian(robot, q, path, work, exes, args.reps)
     res["process"] = processes(path, work, cache, exes, ref, args.reps)
     res["load_end"] = os.getloadavg()
     shutil.rmtree(work, ignore_errors=True)
@@ -226,35 +242,35 @@ def main(argv=None):
     return 0
 
 
-def jacobian(robot, rows, path, work, exes, reps):
+def jacobian(robot, q, path, work, exes, reps):
     """Cost of the Jacobian over a solve, ours (exact, IFT) and the peer's (finite
     differences), and the peer's position rows against ours (at our default resolution,
     whose tips are within a few nm: far below a finite difference's error)."""
-    loads = [Loads(tip_force=tuple(r[6:])) for r in rows]
-    sol = state = ours(robot, rows, Shooting(), None)[2]
+    rows = len(q[0])
+    sol = state = ours(robot, q, Shooting(), None)[2]
     jacobian_and_compliance(sol)  # (compiles the analysis part first)
     solve_ms, both_ms = [], []
     for _ in range(reps):
-        dt, _, state = ours(robot, rows, Shooting(), state)
-        solve_ms.append(1e3 * dt / len(rows))
+        dt, _, state = ours(robot, q, Shooting(), state)
+        solve_ms.append(1e3 * dt / rows)
         exact = []
         t = time.perf_counter()
-        for r, load in zip(rows, loads):
-            sol = solve_tip(robot, r[:3], r[3:6], load, guess=sol)
+        for a, b, lo in zip(*q):
+            sol = solve_tip(robot, a, b, lo, guess=sol)
             exact.append(jacobian_and_compliance(sol)["jacobian"][:3])
-        both_ms.append(1e3 * (time.perf_counter() - t) / len(rows))
+        both_ms.append(1e3 * (time.perf_counter() - t) / rows)
     exact = np.array(exact)
     scale = np.abs(exact).max(axis=(1, 2))
     out = {}
-    out["ctr h=0.005 (default)"] = {"solve_ms": float(np.median(solve_ms)),
+    out["ctr loop h=0.005 (default)"] = {"solve_ms": float(np.median(solve_ms)),
                                     "solve_and_jacobian_ms": float(np.median(both_ms))}
     for n in (2, 6):
-        solve_ms = [1e3 * peer(exes[n], path, work)[0] / len(rows) for _ in range(reps)]
+        solve_ms = [1e3 * peer(exes[n], path, work)[0] / rows for _ in range(reps)]
         runs = [peer(exes[n], path, work, jacobian=True) for _ in range(reps)]
         rel = np.abs(runs[-1][2] - exact).max(axis=(1, 2)) / scale
         out[f"TIMClab {n - 1} step/seg"] = {
             "solve_ms": float(np.median(solve_ms)),
-            "solve_and_jacobian_ms": float(np.median([1e3 * r[0] / len(rows) for r in runs])),
+            "solve_and_jacobian_ms": float(np.median([1e3 * r[0] / rows for r in runs])),
             "jacobian_relative_error_max": float(rel.max()),
             "jacobian_relative_error_median": float(np.median(rel))}
     return out
@@ -299,12 +315,19 @@ def write_markdown(res, path: Path):
              "## In-process, per warm tip solve", "", "| setting | max error (m) | ms per solve |",
              "|---|---:|---:|"]
     lines += [f"| {t['setting']} | {t['max_error_m']:.2e} | {t['ms_per_solve']:.4f} |" for t in res["in_process"]]
-    lines += ["", "| matched max error | ours (ms) | peer (ms) | peer / ours | target |", "|---|---:|---:|---:|---|"]
+    lines += ["", "| matched max error | peer (ms) | ours, loop (ms) | peer / loop | ours, fold (ms) | "
+              "peer / fold | target |", "|---|---:|---:|---:|---:|---:|---|"]
+
+    def cell(v, digits):
+        return "n/a" if v is None else f"{v:.{digits}f}"
     for target, m in res["matched"].items():
-        goal = ">= 5" if target == "1e-06" else ""
-        lines.append(f"| {target} m | {m['ours_ms']:.4f} | {m['peer_ms']:.4f} | {m['ratio']:.2f} | {goal} |"
-                     if m["ratio"] else f"| {target} m | n/a | n/a | n/a | {goal} |")
-    lines += ["", "At 1e-05 m both solvers are at their coarsest setting (already ~5e-6 m).", "",
+        goal = "peer / ours >= 5" if target == "1e-06" else ""
+        lines.append(f"| {target} m | {cell(m['peer_ms'], 4)} | {cell(m['ours_loop_ms'], 4)} | "
+                     f"{cell(m['ratio_loop'], 2)} | {cell(m['ours_fold_ms'], 4)} | {cell(m['ratio_fold'], 2)} "
+                     f"| {goal} |")
+    lines += ["", "loop: a `solve_tip` call per row, each from the last; fold: `solve_tips(..., path=True)`, "
+              "the same equilibria with the Newton kernel folded over the rows. At 1e-05 m both solvers "
+              "are at their coarsest setting (already ~5e-6 m).", "",
               "## Jacobian", "", "| solver | solve (ms) | solve + Jacobian (ms) | ratio | Jacobian error |",
               "|---|---:|---:|---:|---|"]
     for label, j in res["jacobian"].items():
@@ -332,7 +355,8 @@ def write_markdown(res, path: Path):
 
 def write_figure(res, path: Path):
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    for prefix, color, name in (("ctr", "#4477aa", "ctr_casadi"), ("TIM", "#cc6677", "TIMClab")):
+    for prefix, color, name in (("ctr loop", "#4477aa", "ctr_casadi, solve_tip loop"),
+                                ("ctr fold", "#228833", "ctr_casadi, path fold"), ("TIM", "#cc6677", "TIMClab")):
         pts = sorted((t["max_error_m"], t["ms_per_solve"]) for t in res["in_process"] if t["setting"].startswith(prefix))
         a.loglog(*zip(*pts), "o-", color=color, label=name)
     a.set_xlabel("max tip error over the path (m)")

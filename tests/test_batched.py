@@ -1,6 +1,8 @@
-"""Independent rows solved together (ctr_casadi/batched.py, ``Function.map``): every row gets
-what a cold `solve_tip` of it gets, on the VM and compiled, on one thread or several; the
-CLI's ``--independent`` batch. No timing here (that is scripts/bench_fk.py)."""
+"""Many rows solved together (ctr_casadi/solvers/rows.py): independent rows (``Function.map``)
+get what a cold `solve_tip` of each gets, on the VM and compiled, on one thread or several;
+the CLI's ``--independent`` batch; a path (``path=True``, the kernel folded over the rows)
+gets what a loop of warm-started `solve_tip` calls gets. No timing here (that is
+scripts/bench_fk.py and scripts/bench_peers.py)."""
 
 import subprocess
 
@@ -9,7 +11,7 @@ import pytest
 
 from ctr_casadi import InputError, Loads, Shooting, load_robot, solve_tip, solve_tips
 from ctr_casadi.backend import compiled
-from ctr_casadi.solvers import independent as batched
+from ctr_casadi.solvers import rows as batched
 from ctr_casadi.solvers.solve import graph_for
 
 from conftest import CTR, spy
@@ -95,6 +97,54 @@ def test_per_row_loads_and_bad_rows():
         solve_tips(ROBOT, ALPHA[:3], BETA[:3], loads[:2], method=COARSE)
     with pytest.raises(InputError, match="alpha/beta"):
         solve_tips(ROBOT, ALPHA[:3], BETA[:2], method=COARSE)
+
+
+def _loop(alpha, beta, loads=LOADS, guess=None):
+    """`solve_tip` along the rows, each from the last converged row's solution."""
+    out = []
+    for a, b in zip(alpha, beta):
+        sol = solve_tip(ROBOT, a, b, loads, method=COARSE, guess=guess, raise_on_failure=False)
+        out.append(sol)
+        guess = sol if sol.converged else guess
+    return out
+
+
+def test_a_path_folded_is_the_loop_of_warm_solves(monkeypatch):
+    """A smooth path of 90 rows whose insertion crosses transition points (three families):
+    folded calls of powers of two rows (and single rows), every row the warm-started loop's
+    to the last digit, with its method and iterations."""
+    calls = spy(monkeypatch, batched, "_folded")
+    t = np.linspace(0, 1, 90)
+    alpha = np.c_[0.3 * t, 1.5 + 2 * np.sin(3 * t)]
+    beta = np.c_[-0.1 + 0.04 * t, -0.09 + 0.05 * t]
+    for b in beta:
+        assert compiled.compile_graph(graph_for(ROBOT, b, LOADS, "multi", COARSE))
+    want = _loop(alpha, beta)
+    assert len({s.graph_key[0] for s in want}) == 3  # the layout changes on the way
+    got = solve_tips(ROBOT, alpha, beta, LOADS, method=COARSE, path=True)
+    _assert_same(got, want)
+    for g, w in zip(got, want):
+        assert np.array_equal(g.tip_position, w.tip_position) and np.array_equal(g.w, w.w)
+        assert (g.solver.method, g.solver.iterations) == (w.solver.method, w.solver.iterations)
+    sizes = [args[1] for args in calls]
+    assert sizes and all(m & (m - 1) == 0 and 1 < m <= batched.FOLD_ROWS for m in sizes)
+    assert sum(sizes) > 80  # (the few rows left over go one by one)
+
+
+def test_a_path_through_rows_that_fail_the_fold():
+    """Unrelated rows as a path: most warm starts fail, and those rows take solve_tip's
+    cold start and fallbacks; the fold goes on after each. Every row is the loop's."""
+    for b in BETA:
+        assert compiled.compile_graph(graph_for(ROBOT, b, LOADS, "multi", COARSE))
+    want = _loop(ALPHA, BETA)
+    assert {"newton (cold start)", "newton+continuation"} <= \
+        {s.solver.method.split("/")[1] for s in want}
+    guess = solve_tip(ROBOT, ALPHA[0], BETA[0], LOADS, method=COARSE)
+    _assert_same(solve_tips(ROBOT, ALPHA, BETA, LOADS, method=COARSE, path=True), want)
+    _assert_same(solve_tips(ROBOT, ALPHA[1:], BETA[1:], LOADS, method=COARSE, path=True,
+                            guess=guess), _loop(ALPHA[1:], BETA[1:], guess=guess))
+    with pytest.raises(InputError, match="guess: .*path=True"):
+        solve_tips(ROBOT, ALPHA, BETA, LOADS, method=COARSE, guess=guess)
 
 
 def test_cli_independent_batch(tmp_path):

@@ -14,7 +14,7 @@ from ..description.loads import Loads
 from ..description.robot import RobotWarning
 from ..description.robot_file import load_robot
 from ..io.batch_files import WarmStart, iter_columns, number, read_rows, run_batch, write_table
-from ..solvers.independent import solve_tips
+from ..solvers.rows import solve_tips
 from ..solvers.solve import solve, solve_tip
 from ..solvers.warm_state import tip_from_state, tip_state
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_outputs,

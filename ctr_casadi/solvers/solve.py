@@ -137,8 +137,9 @@ def tip_solution(robot, loads, graph: Graph, alpha, beta, w, p_tip, r_tip,
                        robot=robot, loads=loads)
 
 
-def prepare_solve(robot, alpha, beta, loads, model, method, guess):
-    """Validated inputs and the graph of a solve."""
+def prepare_solve(robot, alpha, beta, loads, model, method, guess, previous=None):
+    """Validated inputs and the graph of a solve (`graph_for` near the ``guess``'s graph, or
+    near the graph key ``previous`` without a guess)."""
     loads = Loads() if loads is None else loads
     if not isinstance(loads, Loads):
         raise InputError("loads", "must be a ctr_casadi.Loads")
@@ -146,7 +147,7 @@ def prepare_solve(robot, alpha, beta, loads, model, method, guess):
         raise InputError("guess", "must be a Solution from a previous solve")
     alpha, beta = check_actuation(robot, alpha, beta)
     graph = graph_for(robot, beta, loads, model, method,
-                      previous=None if guess is None else guess.graph_key)
+                      previous=previous if guess is None else guess.graph_key)
     return loads, alpha, beta, graph
 
 
@@ -154,8 +155,7 @@ def _equilibrium(robot, alpha, beta, loads, graph: Graph, par, guess):
     """Newton from the guess (with its inverse matrix, where it applies), a cold start,
     continuation, IPOPT, until one converges: ``(w, iterations, max |g|, how, inverse
     Newton matrix, tip)``, ``tip`` the kernel's [p(L); vec R_tip] (None after a fallback)."""
-    w0 = _initial_guess(graph, par, guess)
-    matrix = _warm_matrix(guess, graph)
+    w0, matrix = warm_start(graph, par, guess)
     best = _newton(graph, w0, par, matrix)
     how = "quasi-newton" if matrix is not None and best.jacobians == 0 else "newton"
     iters = best.iterations
@@ -208,6 +208,12 @@ def solver_stats(graph: Graph, how: str, iters: int, res: float, t0: float) -> S
          "solved q, smaller loads, or a finer discretisation (Shooting(max_step=...))"),
         status=Status.NOT_CONVERGED if not converged else
         Status.SNAPPED if "snapped at" in how else Status.CONVERGED)
+
+
+def warm_start(graph: Graph, par, guess):
+    """Where the Newton iteration of a solve of ``graph`` at ``par`` starts from ``guess``
+    (None: cold): its unknowns, and the inverse Newton matrix where one applies (else None)."""
+    return _initial_guess(graph, par, guess), _warm_matrix(guess, graph)
 
 
 def _warm_matrix(guess, graph: Graph):

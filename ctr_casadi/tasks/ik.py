@@ -44,7 +44,7 @@ from ..model.graph import Graph
 from ..model.lazy_casadi import ca
 from ..analysis.path import solve_stable
 from ..analysis.stability import Stability, stability
-from ..solvers.independent import solve_tips
+from ..solvers.rows import solve_tips
 from ..solvers.result import Solution
 from ..solvers.solve import graph_for, solve
 
