@@ -18,7 +18,7 @@ import numpy as np
 from ..backend.progress import progress as show_progress
 from ..description.loads import Loads
 from ..solvers.result import Solution
-from ..solvers.solve import solve
+from ..solvers.solve import SNAP_TURNS, solve
 from .stability import Stability, stability
 
 
@@ -38,9 +38,12 @@ class PathStep:
 
 def snap_target(robot, alpha, beta, loads, model, method, previous):
     """A stable equilibrium at q from starts other than the lost branch:
-    ``(solution, stability)``, or None."""
+    ``(solution, stability)``, or None. The starts are those of the forward solve's snapping
+    path (`solve._snap_starts`): a cold start, and the equilibria with the inner tubes
+    turned by each of `SNAP_TURNS` (approaching q from both sides in rotation), here full
+    solves (with their fallbacks) and the first stable one taken."""
     guesses = [None]
-    for da in (0.5, -0.5, 1.0, -1.0, 2.0, -2.0):  # approach q from both sides in rotation
+    for da in SNAP_TURNS:
         bent = alpha + da * (np.arange(len(alpha)) > 0)
         g = solve(robot, bent, beta, loads, model=model, method=method, guess=previous,
                   raise_on_failure=False)
