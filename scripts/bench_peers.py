@@ -369,7 +369,7 @@ def write_figure(res, path: Path):
         [f"TIMClab\n{k}" for k in p["peer_max_error_m"]]
     values = list(p["seconds"].values())
     b.bar(range(len(values)), values, color=["#4477aa", "#4477aa", "#999999"] + ["#cc6677"] * (len(values) - 3))
-    b.set_xticks(range(len(values)), labels, fontsize=7)
+    b.set_xticks(range(len(values)), labels, fontsize=7, rotation=30, ha="right")
     b.set_ylabel("whole process, 200 rows (s)")
     b.set_title("Whole process (warm)")
     fig.tight_layout()
