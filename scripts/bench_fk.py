@@ -547,10 +547,10 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
             "--out", str(workdir / f"out_{rows_kind}.csv"), f"--tip-force={force}"]
     runs = {}
     for label in ("cold", "warm", "warm2"):
-        if label == "warm":  # finish what the cold run left: every family compiled
-            wait_for_background_compiles(cache)
+        if label == "warm":  # finish what the cold run left: every family and its
+            wait_for_background_compiles(cache)  # analyses compiled (the stability columns)
             os.environ["CTR_CASADI_CACHE"] = str(cache)
-            runs["compiled_after_cold"] = compiled.compile_cache(wait=True)
+            runs["compiled_after_cold"] = compiled.compile_cache(wait=True, parts=("_analysis",))
             os.environ["CTR_CASADI_CACHE"] = str(TMP_CACHE)
         wall, rc, err, rss = run_process(argv, env, workdir)
         runs[label] = {"seconds": wall, "exit": rc, "per_solve_s": wall / n_rows,

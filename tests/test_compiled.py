@@ -239,6 +239,8 @@ def test_compile_cache_compiles_what_a_run_left(cache, compiler_calls, monkeypat
     assert g.numeric.backend == "vm" and not list(cache.glob("*.so"))
     assert compiled.compile_cache() == 1 and len(compiler_calls) == 1
     assert compiled.compile_cache() == 0  # nothing left to do
+    assert compiled.compile_cache(parts=("_analysis",)) == 1  # the analyses too, when asked
+    assert [p.name for p in cache.glob("*_analysis_*.so")] and len(compiler_calls) == 2
     compiled.reset()
     monkeypatch.setenv("CTR_CASADI_COMPILE", "auto")
     g2, _, again = _graph()

@@ -702,11 +702,12 @@ def _start_compile(family: Family, wait: bool):
                                  dict(family.names))
 
 
-def compile_cache(wait: bool = True, names=None) -> int:
-    """Compile every family in the disk cache (or those of ``names``) that has no library for
-    this compiler yet, one after the other (e.g. after a run that made them; ``wait=False``
-    starts only the first); a part of a family (`Family.part`) when ``names`` has
-    ``<family><suffix>``. Returns the number of compilations started."""
+def compile_cache(wait: bool = True, names=None, *, parts: tuple[str, ...] = ()) -> int:
+    """Compile every family in the disk cache (and its `PARTS` of the suffixes ``parts``),
+    or those of ``names``, that has no library for this compiler yet, one after the other
+    (e.g. after a run that made them; ``wait=False`` starts only the first); a part of a
+    family (`Family.part`) when ``names`` has ``<family><suffix>``. Returns the number of
+    compilations started."""
     cc = compiler()
     if cc is None or not cache_ok():
         return 0
@@ -714,7 +715,7 @@ def compile_cache(wait: bool = True, names=None) -> int:
     for meta_path in sorted(cache_dir().glob("ctr_*.json")):
         name = meta_path.stem
         wanted = [m for m in (name, *(f"{name}{suffix}" for suffix in PARTS))
-                  if (m == name if names is None else m in names)
+                  if (m in names if names is not None else m[len(name):] in ("", *parts))
                   and not (cache_dir() / f"{library_hash(m, cc)}.so").is_file()]
         if name.startswith(NLP_PREFIX) or not wanted:
             continue
