@@ -332,6 +332,13 @@ class Numeric:
                            np.r_[p, cp], self.steps, tol, passes)
 
 
+#: Most unknowns of a graph without a family whose Newton kernel is dense (Broyden steps on
+#: an inverse matrix); beyond, a sparse LU a step. The kernel on the VM copies its state,
+#: the inverse matrix with it, through every pass: warm solves of three_tube with 150-300
+#: unknowns (collocation, multiple shooting) took up to 1.6x longer dense than sparse.
+DENSE_UNKNOWNS = 100
+
+
 class GraphNumeric:
     """A graph's own Functions through function buffers (keys without a family)."""
 
@@ -342,7 +349,7 @@ class GraphNumeric:
         self._fn = {name: FunctionEvaluator(getattr(graph, name))
                     for name in ("residual", "guess", "nodes", "tip")}
         self._newton = self._corrector = None
-        self.dense = graph.nw <= 300
+        self.dense = graph.nw <= DENSE_UNKNOWNS
 
     def residual(self, w, par):
         return self._fn["residual"](w, par)[0]
@@ -353,7 +360,7 @@ class GraphNumeric:
     def newton(self, w0, inverse, par, tol, passes=kernels.NEWTON_PASSES
                ) -> kernels.NewtonResult:
         """The Newton kernel (`newton_kernels`) on the graph's own Functions, on the VM:
-        dense (with its inverse matrix) up to 300 unknowns, sparse LU beyond."""
+        dense (with its inverse matrix) up to `DENSE_UNKNOWNS` unknowns, sparse LU beyond."""
         if self._newton is None:
             g = self._graph
             w, p, steps = ca.MX.sym("w", g.nw), ca.MX.sym("par", g.par.size), ca.MX.sym("s", 0)

@@ -85,17 +85,24 @@ def _broyden(inv, step, dg):
 def superlu_solve(jac, rhs) -> np.ndarray:
     """``jac^-1 rhs`` for a sparse CasADi matrix ``jac`` by SuperLU (scipy's ``splu``,
     fill-reducing column order), one factorisation for every column of ``rhs``."""
+    sp = jac.sparsity()
+    return _superlu(np.array(jac.nonzeros()), np.array(sp.row()), np.array(sp.colind()),
+                    jac.shape, np.asarray(rhs, dtype=float))
+
+
+def _superlu(data, row, colind, shape, rhs) -> np.ndarray:
+    """``A^-1 rhs`` for ``A`` in compressed columns (CasADi's nonzero order)."""
     from scipy.sparse import csc_matrix
     from scipy.sparse.linalg import splu
-    rows, cols = jac.sparsity().get_triplet()
-    mat = csc_matrix((np.array(jac.nonzeros()), (rows, cols)), shape=jac.shape)
-    return splu(mat).solve(np.asarray(rhs, dtype=float))
+    return splu(csc_matrix((data, row, colind), shape=shape)).solve(rhs)
 
 
 def sparse_lu(name: str, sparsity):
-    """A Function ``x = A^-1 b`` for a sparse ``A`` of ``sparsity`` (`superlu_solve`),
-    inside a kernel on the VM; NaN where ``A`` is singular. Keep a reference while the
-    kernel lives (CasADi does not)."""
+    """A Function ``x = A^-1 b`` for a sparse ``A`` of ``sparsity`` (SuperLU, as
+    `superlu_solve`, on the nonzeros' buffers), inside a kernel on the VM; NaN where ``A``
+    is singular. Keep a reference while the kernel lives (CasADi does not)."""
+    row, colind = np.array(sparsity.row()), np.array(sparsity.colind())
+    n = sparsity.size1()
 
     class SparseLU(ca.Callback):  # (defined here: importing casadi only when used)
         def __init__(self):
@@ -109,16 +116,22 @@ def sparse_lu(name: str, sparsity):
             return 1
 
         def get_sparsity_in(self, i):
-            return sparsity if i == 0 else ca.Sparsity.dense(sparsity.size1(), 1)
+            return sparsity if i == 0 else ca.Sparsity.dense(n, 1)
 
         def get_sparsity_out(self, i):
-            return ca.Sparsity.dense(sparsity.size1(), 1)
+            return ca.Sparsity.dense(n, 1)
 
-        def eval(self, args):
+        def has_eval_buffer(self):
+            return True
+
+        def eval_buffer(self, args, res):
+            out = np.frombuffer(res[0], dtype=float)
             try:
-                return [superlu_solve(args[0], np.asarray(args[1]).ravel())]
+                out[:] = _superlu(np.frombuffer(args[0], dtype=float), row, colind, (n, n),
+                                  np.frombuffer(args[1], dtype=float))
             except RuntimeError:  # singular
-                return [np.full(sparsity.size1(), np.nan)]
+                out[:] = np.nan
+            return 0
 
     return SparseLU()
 
