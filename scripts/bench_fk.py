@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import platform
 import resource
@@ -56,7 +55,7 @@ from ctr_casadi import (Collocation, Loads, RobotWarning, Shooting, load_robot, 
                         parse_robot, solve, solve_tip, solve_tips)
 from ctr_casadi.backend import compiled, nlp, settings  # noqa: E402
 from ctr_casadi.io.benchmark import (CTR, best_of, run_process,  # noqa: E402
-                                     wait_for_background_compiles)
+                                     wait_for_background_compiles, write_results)
 from ctr_casadi.solvers.rows import cores  # noqa: E402
 from ctr_casadi.solvers.solve import graph_for  # noqa: E402
 
@@ -885,10 +884,7 @@ def main(argv=None):
         shutil.rmtree(TMP_CACHE, ignore_errors=True)
     res["load_average_end"] = os.getloadavg()
     res["seconds"] = time.perf_counter() - t0
-    (out / "fk.json").write_text(json.dumps(res, indent=1, default=float))
-    write_markdown(res, out / "fk.md")
-    write_figure(res, out / "fk.png")
-    print(f"wrote {out / 'fk.json'}, fk.md, fk.png in {res['seconds']:.0f} s")
+    write_results(out, "fk", res, write_markdown, write_figure, res["seconds"])
 
 
 if __name__ == "__main__":

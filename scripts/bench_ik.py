@@ -19,7 +19,6 @@ The forward model's compiled libraries go to a fresh temporary cache (as scripts
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import shutil
@@ -38,6 +37,7 @@ from ctr_casadi import Loads, RobotWarning, load_robot, solve  # noqa: E402
 from ctr_casadi.backend import compile_jobs, nlp  # noqa: E402
 from ctr_casadi.backend import compiled  # noqa: E402
 from ctr_casadi.backend.progress import progress  # noqa: E402
+from ctr_casadi.io.benchmark import write_results  # noqa: E402
 from ctr_casadi.tasks.design import design, design_robot, design_variables  # noqa: E402
 from ctr_casadi.tasks.ik import inverse_kinematics  # noqa: E402
 from ctr_casadi.tasks.plan import plan  # noqa: E402
@@ -245,10 +245,7 @@ def main(argv=None):
         shutil.rmtree(TMP_CACHE, ignore_errors=True)
     res["seconds"] = time.perf_counter() - t0
     res["max_rss_kb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    (out / "ik.json").write_text(json.dumps(res, indent=1, default=float))
-    write_markdown(res, out / "ik.md")
-    write_figure(res, out / "ik.png")
-    print(f"wrote {out / 'ik.json'}, ik.md, ik.png in {res['seconds']:.0f} s")
+    write_results(out, "ik", res, write_markdown, write_figure, res["seconds"])
 
 
 if __name__ == "__main__":

@@ -48,7 +48,8 @@ import numpy as np  # noqa: E402
 from ctr_casadi import (Loads, RobotWarning, Shooting, configure, load_robot,  # noqa: E402
                         solve_tip, solve_tips)
 from ctr_casadi.analysis.sensitivity import jacobian_and_compliance  # noqa: E402
-from ctr_casadi.io.benchmark import CTR, run_process, wait_for_background_compiles  # noqa: E402
+from ctr_casadi.io.benchmark import (CTR, run_process, wait_for_background_compiles,  # noqa: E402
+                                     write_results)
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER = Path(__file__).resolve().parent / "peers" / "timclab"
@@ -234,11 +235,7 @@ def main(argv=None):
     res["process"] = processes(path, work, cache, exes, ref, args.reps)
     res["load_end"] = os.getloadavg()
     shutil.rmtree(work, ignore_errors=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "peers.json").write_text(json.dumps(res, indent=1) + "\n")
-    write_markdown(res, args.out / "peers.md")
-    write_figure(res, args.out / "peers.png")
-    print(f"wrote {args.out / 'peers.md'}")
+    write_results(args.out, "peers", res, write_markdown, write_figure)
     return 0
 
 

@@ -14,7 +14,6 @@ compilations of a cold cache).
 """
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -27,7 +26,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ctr_casadi.io.benchmark import CTR, run_process, wait_for_background_compiles  # noqa: E402
+from ctr_casadi.io.benchmark import (CTR, run_process, wait_for_background_compiles,  # noqa: E402
+                                     write_results)
 
 ROOT = Path(__file__).resolve().parents[1]
 SOLVE = ["solve", "three_tube", "--alpha=0,1,2", "--beta=-0.05,-0.1,-0.15",
@@ -93,11 +93,7 @@ def main(argv=None):
                "batch_jacobian_over_batch": jac / results["batch"]["seconds"],
                "targets": {"solve_over_import_numpy": 3.0, "batch_jacobian_over_batch": 2.0},
                "runs": results}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "startup.json").write_text(json.dumps(summary, indent=1) + "\n")
-    write_markdown(summary, args.out / "startup.md")
-    write_figure(summary, args.out / "startup.png")
-    print(f"wrote {args.out / 'startup.md'}")
+    write_results(args.out, "startup", summary, write_markdown, write_figure)
     return 0
 
 

@@ -15,8 +15,9 @@ the step counts: 140 graph keys, but 4 families, in 200 random rows of ``three_t
 builds and compiles a handful of functions instead of one per key. A family also holds the
 root-finding loops of `newton_kernels`, compiled with it, and parts compiled on their own
 (`Family.part`, `PARTS`: the analyses, i.e. the Jacobi test's J(s) and the forward
-sensitivities of the IFT derivatives; the snap map's arclength corrector). The unrolled SX graph itself is far too large for a C compiler (~17 MB of C,
-minutes of gcc). Other discretisations run the graph's own functions on the VM.
+sensitivities of the IFT derivatives; the snap map's arclength corrector). The unrolled SX
+graph itself is far too large for a C compiler (~17 MB of C, minutes of gcc). Other
+discretisations run the graph's own functions on the VM.
 
 **The disk cache** (`disk_cache`; ``$CTR_CASADI_CACHE``, default ``~/.cache/ctr_casadi``; ``off``
 disables it) holds per family ``<family>.json`` (metadata), ``<family>.casadi`` (the
@@ -753,7 +754,7 @@ def compile_in_background() -> int:
     time. The `ctr` command calls it when it exits. Returns the number of families."""
     if mode() != "auto" or compiler() is None or not cache_ok():
         return 0
-    parts = list(_FAMILIES.values()) + [p for f in _FAMILIES.values() for p in f._parts.values()]
+    parts = [*_FAMILIES.values(), *(p for f in _FAMILIES.values() for p in f._parts.values())]
     names = [f.name for f in parts if f.backend == "vm" and f._job is None
              and not f.compile_failed and f._vm_seconds > 0]
     if names:

@@ -1,8 +1,10 @@
-"""What the benchmark scripts share: timing a call at its best of several runs, and one child
-process's wall time, exit code, stderr and peak memory."""
+"""What the benchmark scripts share: timing a call at its best of several runs, one child
+process's wall time, exit code, stderr and peak memory, and writing a result's JSON, table
+and figure."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import time
@@ -37,6 +39,18 @@ def wait_for_background_compiles(cache: Path, timeout: float = 300):
     t = time.time()
     while list(cache.glob("tmp-*")) and time.time() - t < timeout:
         time.sleep(0.2)
+
+
+def write_results(out: Path, stem: str, results: dict, markdown, figure,
+                  seconds: float | None = None):
+    """``stem.json`` (``results``), ``stem.md`` (``markdown(results, path)``) and ``stem.png``
+    (``figure(results, path)``) in the folder ``out``, and a line saying so."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{stem}.json").write_text(json.dumps(results, indent=1, default=float) + "\n")
+    markdown(results, out / f"{stem}.md")
+    figure(results, out / f"{stem}.png")
+    print(f"wrote {out / stem}.json, {stem}.md, {stem}.png"
+          + ("" if seconds is None else f" in {seconds:.0f} s"))
 
 
 #: The `ctr` command as a child process, isolated from the current directory.

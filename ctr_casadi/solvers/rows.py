@@ -1,12 +1,12 @@
 """Many forward solves at once: `solve_tips`, for independent rows or for a path.
 
-**Independent rows.** For rows that do not follow each other (workspace samples, unrelated configurations), a
-warm start from the previous row buys little and each row starts cold. Here the rows of
-one family (`compiled.Family`: same layout, model and block structure; the step counts
-are an input) are solved together, by one call of the family's compiled **Newton
-kernel mapped over the rows** (`newton_kernels`, ``Function.map(m, "thread",
-cores)``): the forward solve's Newton from the cold start, in C, the rows shared out
-over the cores, with no Python between the steps. The rows it leaves unconverged take
+**Independent rows.** For rows that do not follow each other (workspace samples, unrelated
+configurations), a warm start from the previous row buys little and each row starts cold.
+Here the rows of one family (`compiled.Family`: same layout, model and block structure;
+the step counts are an input) are solved together, by one call of the family's compiled
+**Newton kernel mapped over the rows** (`newton_kernels`, ``Function.map(m, "thread",
+cores)``): the forward solve's Newton from the cold start, in C, the rows shared out over
+the cores, with no Python between the steps. The rows it leaves unconverged take
 the rest of `solve_tip`'s sequence (`solve.fallbacks`: continuation, IPOPT) one row at a
 time. Every row gets the equilibrium a cold `solve_tip` of it finds, to the same
 tolerance (to rounding).
