@@ -251,6 +251,8 @@ def test_batch_option_errors(tmp_path, capsys):
     (tmp_path / "cols.csv").write_text("alpha_1,beta_1\n0,0\n")
     assert_input_error(*run_cli(["solve", "two_tube", "--batch", tmp_path / "cols.csv", "--out",
                                  tmp_path / "out.csv"], capsys), "alpha_2", "beta_2")
+    assert_input_error(*run_cli(["solve", "two_tube", *Q, "--no-stability"], capsys),
+                       "--no-stability", "only with --batch")
 
 
 def test_strain_beyond_limit_warns_and_solves(tmp_path, capsys):

@@ -80,6 +80,9 @@ def run(args) -> int:
         if not args.out:
             raise InputError("--out", "a batch needs --out OUT.csv")
         return _batch(robot, loads, args)
+    if args.no_stability:
+        raise InputError("--no-stability", "only with --batch: a single solve always reports "
+                                           "its stability (it costs about a millisecond)")
     if args.alpha is None or args.beta is None:
         raise InputError("--alpha/--beta", f"give --alpha and --beta ({robot.n} values each), "
                                            "or --batch IN.csv --out OUT.csv")
