@@ -132,8 +132,7 @@ class Family(Compilable):
         #: The part this is (a key of `PARTS`), "" for a family's own library.
         self.suffix = suffix
         #: The functions of this library (key: C name).
-        self.names = {k: v for k, v in meta["functions"].items()
-                      if _IN_PARTS.get(k, "") == suffix}
+        self.names = _functions_of(meta, suffix)
         # ``functions``: CasADi Functions on the VM (kept to generate C from), or a compiled
         # `Library`.
         self._vm_functions = functions if backend == "vm" else None
@@ -156,7 +155,7 @@ class Family(Compilable):
         compiled when its library is in the cache, else on the VM."""
         with LOCK:
             if suffix not in self._parts:
-                names = {k: self.meta["functions"][k] for k in PARTS[suffix]}
+                names = _functions_of(self.meta, suffix)
                 name = f"{self.name}{suffix}"
                 so = None if not cache_ok() or mode() == "never" else _library_path(name)
                 part = None
@@ -186,8 +185,7 @@ class Family(Compilable):
         """A family function on the VM (differentiable), also for a compiled family."""
         with LOCK:
             if self._vm_functions is None:
-                de = ca.StringDeserializer(read_verified(entry_paths(self.name)["vm"]).decode())
-                self._vm_functions = {key: de.unpack() for key in sorted(self.meta["functions"])}
+                self._vm_functions = _read_vm_functions(self.name, self.meta)
             return self._vm_functions[name]
 
     def _load(self) -> bool:
@@ -632,6 +630,18 @@ def _new_family(fam: tuple, graph: Graph) -> Family:
     return family
 
 
+def _functions_of(meta: dict, suffix: str = "") -> dict:
+    """The functions (key: C name) of a family's own library (``suffix`` "") or of its part
+    ``suffix`` (`PARTS`)."""
+    return {k: v for k, v in meta["functions"].items() if _IN_PARTS.get(k, "") == suffix}
+
+
+def _read_vm_functions(name: str, meta: dict) -> dict:
+    """A family's VM functions from its serialized entry in the disk cache (verified)."""
+    de = ca.StringDeserializer(read_verified(entry_paths(name)["vm"]).decode())
+    return {key: de.unpack() for key in sorted(meta["functions"])}
+
+
 def _library_path(name: str) -> Path | None:
     """Where the compiled library of ``name`` (a family or one of its `PARTS`) is: this
     compiler's; with no compiler now, the newest any compiler made (it still works)."""
@@ -664,15 +674,12 @@ def _load_family(fam: tuple) -> Family | None:
     so = None if mode() == "never" else _library_path(name)
     if so is not None and so.is_file():
         try:
-            core = {k: v for k, v in meta["functions"].items() if k not in _IN_PARTS}
-            return Family(fam, name, Library(so, core), meta,
+            return Family(fam, name, Library(so, _functions_of(meta)), meta,
                           backend="compiled", path=so)
         except Exception:  # noqa: BLE001 - a damaged library: fall back to the VM form
             pass
     try:
-        de = ca.StringDeserializer(read_verified(paths["vm"]).decode())
-        functions = {key: de.unpack() for key in sorted(meta["functions"])}
-        return Family(fam, name, functions, meta, backend="vm")
+        return Family(fam, name, _read_vm_functions(name, meta), meta, backend="vm")
     except Exception:  # noqa: BLE001 - a damaged or foreign entry: rebuild it
         return None
 
@@ -729,10 +736,8 @@ def compile_cache(wait: bool = True, names=None, *, parts: tuple[str, ...] = ())
             continue
         try:
             meta = json.loads(read_verified(meta_path))
-            de = ca.StringDeserializer(read_verified(entry_paths(name)["vm"]).decode())
-            functions = {key: de.unpack() for key in sorted(meta["functions"])}
-            family = Family((None, meta["model"], meta["bits"]), name, functions, meta,
-                            backend="vm")
+            family = Family((None, meta["model"], meta["bits"]), name,
+                            _read_vm_functions(name, meta), meta, backend="vm")
         except Exception:  # noqa: BLE001 - not a family of this version: leave it
             continue
         for member in wanted:

@@ -202,9 +202,10 @@ def _path(robot, alpha, beta, loads, model, method, guess) -> list[TipSolution]:
     and a row the fold leaves unconverged, by `solve_tip`."""
     out: list[TipSolution] = []
     previous, k, N = guess, 0, len(alpha)
+    rows: list = []  # rows k, k+1, ... of one compiled family, prepared with their graphs
     while k < N:
-        rows, key = [], None if previous is None else previous.graph_key
-        for j in range(k, min(N, k + FOLD_ROWS)):  # the graphs solve_tip would use
+        key = rows[-1][3].key if rows else None if previous is None else previous.graph_key
+        for j in range(k + len(rows), min(N, k + FOLD_ROWS)):  # the graphs solve_tip would use
             lo, a, b, graph = _prepare_row(j, robot, alpha[j], beta[j], loads[j], model,
                                            method, previous if j == k else None, key)
             num = graph.numeric
@@ -216,6 +217,9 @@ def _path(robot, alpha, beta, loads, model, method, guess) -> list[TipSolution]:
             key = graph.key
         m = 1 << (len(rows).bit_length() - 1) if rows else 0
         done = _fold(robot, rows[:m], previous) if m > 1 else []
+        # Every row folded converged: the rows prepared beyond the power of two stay valid
+        # (each from the one before), for the next fold.
+        rows = rows[m:] if m > 1 and len(done) == m else []
         if len(done) < max(m, 1):  # a row not folded, or the first the fold left unconverged
             j = k + len(done)
             done.append(solve_tip(robot, alpha[j], beta[j], loads[j], model=model,
