@@ -250,10 +250,11 @@ def test_targets_draw_their_starts_from_one_set_of_random_samples(monkeypatch):
     assert len(calls) == 1
     alphas, betas, tips = ik._sample_tips(ROBOT, LOADS, "multi", "shooting", tuple(lo),
                                           tuple(hi), 0)
-    for target, starts in zip(targets, picked):
+    for target, (starts, distances) in zip(targets, picked):
         assert len(starts) == 3
         dist = np.linalg.norm(tips - target, axis=1)
         chosen = [int(np.flatnonzero((alphas == a).all(axis=1))[0]) for a, _ in starts]
+        np.testing.assert_allclose(distances, dist[chosen], rtol=1e-12)
         others = np.delete(dist, chosen)
         assert max(dist[chosen]) <= np.nanmin(others)
         for k in chosen:  # the stored tips are the forward model's

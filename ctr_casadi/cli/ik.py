@@ -24,7 +24,7 @@ def register(sub):
     _common(p)
     p.add_argument("--batch", metavar="TARGETS.csv", help="targets file: columns x,y,z (m; optional dx,dy,dz); needs --out")
     p.add_argument("--out", metavar="OUT.csv",
-                   help="batch output: one row per target (alpha, beta, tip, error, stability)")
+                   help="batch output: one row per target (alpha, beta, tip, error, stability, NLP starts and seconds)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
     p.set_defaults(run=run_ik)
 
@@ -101,7 +101,7 @@ def _ik_batch(robot, loads, options, args) -> int:
     n = robot.n
     q_cols = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
     outputs = q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "stable", "margin", "converged",
-                        "error"]
+                        "starts", "seconds", "error"]
 
     def evaluate(row, previous):
         target = [number(row, c) for c in ("x", "y", "z")]
@@ -114,7 +114,7 @@ def _ik_batch(robot, loads, options, args) -> int:
                **dict(zip(("tip_x", "tip_y", "tip_z"), (f"{v:.12g}" for v in res.tip_position))),
                "error_m": f"{res.error:.3g}", "stable": res.stability.stable,
                "margin": f"{res.stability.margin:.6g}", "converged": res.converged,
-               "error": res.message}
+               "starts": res.starts, "seconds": f"{res.seconds:.4g}", "error": res.message}
         return out, (res.alpha, res.beta) if res.converged else previous
 
     binding = batch_binding("ik", robot, loads, **{

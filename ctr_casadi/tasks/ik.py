@@ -9,7 +9,9 @@ lengths ``L``, the innermost tube's length). Joint limits always hold: ``beta_i 
 ``beta_i > -L_i`` (no tube entirely behind the base), telescoping distal ends, optional
 user bounds; the NLP also keeps the event order of its graph. When a start fails, other
 starts are tried: the actuations among random samples (seeded, reproducible) whose tips are
-nearest the target. Then the closest point is searched (from q0 and the nearest sample),
+nearest the target. The nearest is tried before q0 where it lies in another event order
+than q0: an NLP from q0 cannot leave q0's order, and would end infeasible after tens of
+iterations. Then the closest point is searched (from q0 and the nearest sample),
 restarted across the border of its event order where it stops there: the target may lie
 in another order, which one NLP cannot reach; a closest point near the target restarts
 the exact NLP from it (`POLISH_DISTANCE`). A target out of reach ends with
@@ -41,12 +43,13 @@ from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import SECTION_PARAMS, Robot
 from ..model.graph import Graph
+from ..model.layout import layout_and_segments
 from ..model.lazy_casadi import ca
 from ..analysis.path import solve_stable
 from ..analysis.stability import Stability, stability
 from ..solvers.rows import solve_tips
 from ..solvers.result import Solution
-from ..solvers.solve import graph_for, solve
+from ..solvers.solve import graph_for, solve, solve_tip
 
 #: Tip error (m) below which an IK answer counts as reaching its target.
 IK_TOLERANCE = 1e-6
@@ -55,6 +58,9 @@ BORDER_CROSSINGS = 2
 #: A closest-point answer this near the target (m) restarts the exact IK NLP from it (the
 #: target is likely reachable there; the closest-point objective is flat near its minimum).
 POLISH_DISTANCE = 1e-3
+#: A q0 whose tip is this near the target (m) is always the first start (as in a plan, from
+#: the last waypoint's answer).
+NEAR_START = 0.01
 _NLPS = FunctionCache()
 
 
@@ -295,15 +301,38 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     else:
         q_ref = check_actuation(robot, *q0)
     target_b, direction_b = _to_base(robot, target, direction)
-    samples = []
+    samples, distances = [], []  # the nearest random samples, their tips' distances
 
-    def candidates(count):
-        """q_ref, then the nearest random samples (drawn only when needed)."""
+    def draw():
+        """The nearest random samples (drawn once, when first needed)."""
+        if not samples:
+            near, dist = _nearest_samples(robot, target, loads, model, method, lo, hi, seed,
+                                          starts - 1)
+            samples.extend(near)
+            distances.extend(dist)
+        return samples
+
+    def nearest_first() -> bool:
+        """Whether the nearest sample is a better first start than q_ref: q_ref's tip is not
+        near the target, the sample's is nearer, and it lies in another event order (the
+        target's neighbourhood is there, which an NLP from q_ref cannot leave: it would end
+        infeasible after tens of iterations)."""
+        at_ref = solve_tip(robot, *q_ref, loads, model=model, method=method,
+                           raise_on_failure=False)
+        miss = np.linalg.norm(at_ref.tip_position - target) if at_ref.converged else np.inf
+        if miss <= NEAR_START or not draw():
+            return False
+        return distances[0] < miss and \
+            _order(robot, samples[0][1], loads) != _order(robot, q_ref[1], loads)
+
+    def candidates(count, reordered=True):
+        """q_ref, then the nearest random samples; with ``reordered``, the nearest first
+        where it is the better start (`nearest_first`)."""
+        lead = 1 if reordered and count > 1 and nearest_first() else 0
+        yield from draw()[:1] if lead else ()
         yield q_ref
-        if count > 1 and not samples:
-            samples.extend(_nearest_samples(robot, target, loads, model, method, lo, hi, seed,
-                                            starts - 1))
-        yield from samples[:count - 1]
+        if count > 1:
+            yield from draw()[lead:count - 1]
 
     first = [] if warm is None else [check_actuation(robot, *warm)]
     # |p(L)| <= L, the longest distal end: farther targets go to the closest-point search.
@@ -331,7 +360,8 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     def attempts():
         """Every NLP answer in the order tried: from the starts, then the closest point."""
         for reach in (False, True) if not beyond else (True,):
-            for q in (chain(first, candidates(starts)) if not reach else candidates(2)):
+            for q in (chain(first, candidates(starts)) if not reach else
+                      candidates(2, reordered=False)):
                 yield from answers(q, reach)
 
     best, tried = None, 0
@@ -381,14 +411,15 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
 def _nearest_samples(robot, target, loads, model, method, lo, hi, seed: int, count: int
                      ) -> list:
     """The ``count`` actuations among `SAMPLES` random ones (seeded) whose tips lie
-    nearest ``target``: starts in the target's neighbourhood, and so mostly in its event
-    order, which one NLP cannot leave."""
+    nearest ``target``, and their tips' distances from it: starts in the target's
+    neighbourhood, and so mostly in its event order, which one NLP cannot leave."""
     if count == 0:
-        return []
+        return [], []
     alphas, betas, tips = _sample_tips(robot, loads, model, method, tuple(lo), tuple(hi), seed)
     dist = np.linalg.norm(tips - target, axis=1)
-    return [(alphas[k], betas[k]) for k in np.argsort(np.where(np.isnan(dist), np.inf, dist),
-                                                      kind="stable")[:count]]
+    dist = np.where(np.isnan(dist), np.inf, dist)
+    near = np.argsort(dist, kind="stable")[:count]
+    return [(alphas[k], betas[k]) for k in near], dist[near]
 
 
 #: Random actuations `_nearest_samples` chooses starts from.
@@ -410,6 +441,12 @@ def _sample_tips(robot, loads, model, method, lo, hi, seed):
     for a in (alphas, betas, tips):
         a.flags.writeable = False
     return alphas, betas, tips
+
+
+def _order(robot: Robot, beta, loads: Loads):
+    """The event order (layout) of the transition points at ``beta``."""
+    return layout_and_segments(robot.structure, beta, robot.section_lengths,
+                               [p.s for p in loads.point_forces])[0]
 
 
 def _reached(got, tolerance, direction_tolerance_deg):
