@@ -17,7 +17,9 @@ warm-started from the previous one:
 3. the Jacobian: its cost over a solve, and the peer's finite-difference error against
    ctr_casadi's exact (IFT) Jacobian;
 4. whole processes: ``ctr solve --batch`` (warm cache; tips, tangents and the stability test
-   per row) against the peer's executable on the same file, interpolated to our accuracy.
+   per row) and ctr_casadi's path executable (``ctr compile-path``: the Newton kernel in C,
+   no Python at run time; one per setting of 2.) against the peer's executable on the same
+   file, interpolated to our batch's accuracy and to matched errors.
 
 The path's insertions sit on the peer's 10-um grid (it floors every segment length to a
 multiple of 1e-5 m; ``path_rows``). Writes peers.json, peers.md and peers.png to ``--out``
@@ -50,6 +52,7 @@ from ctr_casadi import (Loads, RobotWarning, Shooting, configure, load_robot,  #
 from ctr_casadi.analysis.sensitivity import jacobian_and_compliance  # noqa: E402
 from ctr_casadi.io.benchmark import (CTR, run_process, wait_for_background_compiles,  # noqa: E402
                                      write_results)
+from ctr_casadi.tasks.path_executable import build_path_executable  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER = Path(__file__).resolve().parent / "peers" / "timclab"
@@ -232,7 +235,7 @@ def main(argv=None):
             entry.update({f"ours_{mode}_ms": c, f"ratio_{mode}": p / c if c and p else None})
 
     res["jacobian"] = jacobian(robot, q, path, work, exes, args.reps)
-    res["process"] = processes(path, work, cache, exes, ref, args.reps)
+    res["process"] = processes(robot, rows, path, work, cache, exes, ref, args.reps)
     res["load_end"] = os.getloadavg()
     shutil.rmtree(work, ignore_errors=True)
     write_results(args.out, "peers", res, write_markdown, write_figure)
@@ -273,7 +276,7 @@ def jacobian(robot, q, path, work, exes, reps):
     return out
 
 
-def processes(path, work, cache, exes, ref, reps):
+def processes(robot, rows, path, work, cache, exes, ref, reps):
     """Whole processes on the same 200-row file: the best of ``reps`` each."""
     env = {k: v for k, v in os.environ.items() if k != "CTR_CASADI_COMPILE"}
     env.update(CTR_CASADI_CACHE=str(cache), OMP_NUM_THREADS="1")
@@ -284,22 +287,43 @@ def processes(path, work, cache, exes, ref, reps):
         wait_for_background_compiles(cache)
     runs = {"ctr solve --batch": ctr, "ctr solve --batch --no-stability": ctr + ["--no-stability"],
             NUMPY: [sys.executable, "-c", "import numpy"]}
+    compiled = {}  # our path executables, one per setting
+    no_rows = work / "no_rows.csv"  # (the header only: start-up and I/O, no row)
+    no_rows.write_text(path.read_text().splitlines()[0] + "\n")
+    for name, method in OURS:
+        exe = build_path_executable(robot, rows[0][3:6], work / f"path_{len(compiled)}",
+                                    method=method)
+        compiled[name] = work / f"e{len(compiled)}.csv"
+        runs[f"ctr path executable {name}"] = [str(exe), str(path), str(compiled[name])]
+        runs[f"ctr path executable {name}, no rows"] = [str(exe), str(no_rows),
+                                                        str(work / "e_none.csv")]
     for n, exe in exes.items():
         runs[f"TIMClab {n - 1} step/seg"] = [str(exe), str(PARAMS), str(path), str(work / f"p{n}.csv"),
                                              "--warmup", "0", "--passes", "1"]
     best = {label: min(run_process(cmd, env, work)[0] for _ in range(reps)) for label, cmd in runs.items()}
-    tips = np.array([[float(r[c]) for c in "xyz"] for r in csv.DictReader(out_csv.open())])
-    errors = {n: error(np.array([[float(r[c]) for c in "xyz"] for r in csv.DictReader((work / f"p{n}.csv").open())]), ref)
-              for n in exes}
-    ours_err = error(tips, ref)
+
+    def tips_of(csv_path):
+        return np.array([[float(r[c]) for c in "xyz"] for r in csv.DictReader(csv_path.open())])
+    errors = {n: error(tips_of(work / f"p{n}.csv"), ref) for n in exes}
+    exe_errors = {name: error(tips_of(f), ref) for name, f in compiled.items()}
+    ours_err = error(tips_of(out_csv), ref)
     curve = [(errors[n], best[f"TIMClab {n - 1} step/seg"]) for n in exes]
+    exe_curve = [(exe_errors[name], best[f"ctr path executable {name}"]) for name in compiled]
+    # The executable's cost per row: its time beyond that of the same process without rows.
+    row_ms = {name: 1e3 * (best[f"ctr path executable {name}"]
+                           - best[f"ctr path executable {name}, no rows"]) / len(rows)
+              for name in compiled}
+    row_curve = [(exe_errors[name], row_ms[name]) for name in compiled]
     matched = {}
-    for label, target in (("our accuracy", ours_err), ("1 um", 1e-6)):
-        p = at_error(curve, target)
-        matched[label] = {"peer_s": p,
+    for label, target in (("our accuracy", ours_err), ("1 um", 1e-6), ("0.1 um", 1e-7)):
+        p, e = at_error(curve, target), at_error(exe_curve, target)
+        matched[label] = {"peer_s": p, "executable_s": e,
                           "ratio": p and p / best["ctr solve --batch"],
-                          "ratio --no-stability": p and p / best["ctr solve --batch --no-stability"]}
+                          "ratio --no-stability": p and p / best["ctr solve --batch --no-stability"],
+                          "ratio executable": p and e and p / e,
+                          "executable_row_ms": at_error(row_curve, target)}
     return {"seconds": best, "ours_max_error_m": ours_err,
+            "executable_max_error_m": exe_errors, "executable_row_ms": row_ms,
             "peer_max_error_m": {f"{n - 1} step/seg": e for n, e in errors.items()}, "matched": matched}
 
 
@@ -340,13 +364,33 @@ def write_markdown(res, path: Path):
               f"| the same with `--no-stability` (tip and tangent per row) | "
               f"{p['seconds']['ctr solve --batch --no-stability']:.3f} | {p['ours_max_error_m']:.1e} |",
               f"| `{NUMPY}` | {p['seconds'][NUMPY]:.3f} | |"]
+    lines += [f"| ctr path executable {k} (`ctr compile-path`) | "
+              f"{p['seconds']['ctr path executable ' + k]:.3f} | {e:.1e} |"
+              for k, e in p["executable_max_error_m"].items()]
     lines += [f"| TIMClab {k} | {p['seconds']['TIMClab ' + k]:.3f} | {e:.1e} |" for k, e in p["peer_max_error_m"].items()]
-    lines += ["", "| peer interpolated to | peer (s) | peer / ours | peer / ours `--no-stability` | target |",
-              "|---|---:|---:|---:|---|"]
+    lines += ["", "| interpolated to | peer (s) | peer / `ctr solve --batch` | peer / the same "
+              "`--no-stability` | ours, path executable (s) | peer / path executable | target |",
+              "|---|---:|---:|---:|---:|---:|---|"]
     for label, m in p["matched"].items():
         goal = ">= 1" if label == "1 um" else ""
-        lines.append(f"| {label} | {m['peer_s']:.3f} | {m['ratio']:.2f} | {m['ratio --no-stability']:.2f} | {goal} |"
-                     if m["peer_s"] else f"| {label} | n/a | n/a | n/a | {goal} |")
+        lines.append(f"| {label} | {cell(m['peer_s'], 3)} | {cell(m['ratio'], 2)} | "
+                     f"{cell(m['ratio --no-stability'], 2)} | {cell(m.get('executable_s'), 3)} | "
+                     f"{cell(m.get('ratio executable'), 2)} | {goal} |")
+    lines += ["", "Per row, the path executable's loop (its time beyond the same process on the header "
+              "alone) against the peer's in-process time per warm solve:", "",
+              "| matched max error | peer in-process (ms) | path executable per row (ms) | peer / ours "
+              "| target |", "|---|---:|---:|---:|---|"]
+    for target, m in res["matched"].items():
+        row = next((v.get("executable_row_ms") for k, v in p["matched"].items()
+                    if k == {"1e-06": "1 um", "1e-07": "0.1 um"}.get(target)), None)
+        goal = "peer / ours >= 5" if target == "1e-06" else ""
+        if row is not None:
+            lines.append(f"| {target} m | {cell(m['peer_ms'], 4)} | {cell(row, 4)} | "
+                         f"{cell(m['peer_ms'] / row if m['peer_ms'] and row else None, 2)} | {goal} |")
+    lines += ["", "The path executable (`ctr compile-path ROBOT --beta ... --out EXE`, then `EXE ROWS.csv "
+              "OUT.csv`) is the family's Newton kernel and a C driver: each row warm-started from the "
+              "last, tip and tangent per row, no stability column, one event order (this path keeps "
+              "one)."]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -363,9 +407,13 @@ def write_figure(res, path: Path):
     a.grid(True, which="both", alpha=0.3)
     p = res["process"]
     labels = ["ctr solve\n--batch", "--no-\nstability", "import\nnumpy"] + \
+        [f"ctr exe\n{k}" for k in p["executable_max_error_m"]] + \
         [f"TIMClab\n{k}" for k in p["peer_max_error_m"]]
-    values = list(p["seconds"].values())
-    b.bar(range(len(values)), values, color=["#4477aa", "#4477aa", "#999999"] + ["#cc6677"] * (len(values) - 3))
+    values = [v for label, v in p["seconds"].items() if not label.endswith("no rows")]
+    k = len(p["executable_max_error_m"])
+    b.bar(range(len(values)), values, color=["#4477aa", "#4477aa", "#999999"] + ["#228833"] * k
+          + ["#cc6677"] * (len(values) - 3 - k))
+    b.set_yscale("log")
     b.set_xticks(range(len(values)), labels, fontsize=7, rotation=30, ha="right")
     b.set_ylabel("whole process, 200 rows (s)")
     b.set_title("Whole process (warm)")

@@ -135,11 +135,13 @@ def main(argv=None):
     ap.add_argument("--commands", action=argparse.BooleanOptionalAction, default=True,
                     help="also time snap, ik, plan and design (default on)")
     ap.add_argument("--targets", type=int, default=12, help="IK targets (--commands)")
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="disk cache to use and keep (default: a fresh one, removed after)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_startup",
                     help="output folder (default runs/bench_startup, ignored by git; --out results/bench regenerates the committed results)")
     args = ap.parse_args(argv)
     workdir = Path(tempfile.mkdtemp(prefix="ctr_bench_startup_"))
-    cache = workdir / "cache"
+    cache = args.cache or workdir / "cache"
     env = {**os.environ, "CTR_CASADI_CACHE": str(cache), "CTR_CASADI_COMPILE": "always"}
     ctr = [sys.executable, *CTR]
     batch = workdir / "path.csv"

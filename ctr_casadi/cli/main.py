@@ -174,7 +174,7 @@ def _json_default(o):
 #: Each command's module (its `register` adds the subparser).
 COMMANDS = {"solve": "solve", "ik": "ik", "plan": "ik", "snap": "snap",
             "validate": "validate", "calibrate": "validate", "design": "design",
-            "sweep": "design"}
+            "sweep": "design", "compile-path": "compile_path"}
 
 
 def build_parser(command: str | None = None) -> Parser:

@@ -1,0 +1,125 @@
+"""The standalone path executable (`ctr compile-path`): its rows are the equilibria of
+`solve_tip` (to the solver's tolerance), rows it cannot solve are marked and the rest go
+on, and bad input is refused with a message naming the column or row (exit 2)."""
+
+import csv
+import subprocess
+
+import numpy as np
+import pytest
+
+from ctr_casadi import Loads, load_robot, solve_tip
+from ctr_casadi.backend.settings import compiler
+from ctr_casadi.cli.main import main
+
+pytestmark = pytest.mark.skipif(compiler() is None, reason="needs a C compiler")
+
+ROBOT = load_robot("three_tube")
+BETA = np.array([-0.055, -0.113, -0.171])  # (no two transition points near each other)
+BASE_LOAD = Loads(tip_moment=(0.0, 0.002, 0.0))
+HEADER = "alpha_1,alpha_2,alpha_3,beta_1,beta_2,beta_3,tip_force_x,tip_force_y,tip_force_z\n"
+
+
+@pytest.fixture(scope="module")
+def exe(tmp_path_factory):
+    path = tmp_path_factory.mktemp("exe") / "path_solver"
+    code = main(["compile-path", "three_tube", f"--beta={','.join(map(str, BETA))}",
+                 "--tip-moment=0,0.002,0", "--out", str(path)])
+    assert code == 0 and path.is_file()
+    return path
+
+
+def _rows(count=12):
+    """A smooth path in one event order, with a tip force that grows along it."""
+    t = np.linspace(0.0, 1.0, count)
+    return np.column_stack([0.3 * t, 1.0 + 2 * t, 2.0 - 1.5 * t, BETA[0] + 0.002 * t,
+                            BETA[1] + 0.003 * t, BETA[2] + 0.004 * t, 0.1 * t,
+                            -0.05 * t, np.zeros_like(t)])
+
+
+def _run(exe, tmp_path, text):
+    rows, out = tmp_path / "rows.csv", tmp_path / "out.csv"
+    rows.write_text(text)
+    res = subprocess.run([str(exe), str(rows), str(out)], capture_output=True, text=True)
+    got = list(csv.DictReader(out.open())) if out.is_file() else []
+    return res, got
+
+
+def _expected(row):
+    loads = Loads(tip_force=tuple(row[6:9]), tip_moment=BASE_LOAD.tip_moment)
+    return solve_tip(ROBOT, row[:3], row[3:6], loads)
+
+
+def test_rows_are_the_equilibria_of_solve_tip(exe, tmp_path):
+    rows = _rows()
+    res, got = _run(exe, tmp_path, HEADER + "".join(",".join(repr(float(v)) for v in r) + "\n"
+                                                     for r in rows))
+    assert res.returncode == 0, res.stderr
+    assert len(got) == len(rows)
+    for row, out in zip(rows, got):
+        assert out["converged"] == "True"
+        ref = _expected(row)
+        tip = np.array([float(out[c]) for c in "xyz"])
+        tangent = np.array([float(out[c]) for c in ("tx", "ty", "tz")])
+        assert np.linalg.norm(tip - ref.tip_position) < 1e-9
+        assert np.linalg.norm(tangent - ref.tip_rotation[:, 2]) < 1e-8
+        assert float(out["residual"]) <= 1e-10
+        assert [float(out[c]) for c in ("alpha_1", "beta_3")] == [row[0], row[5]]
+
+
+def test_a_row_it_cannot_solve_is_marked_and_the_rest_go_on(exe, tmp_path):
+    rows = _rows(6)
+    other_order = rows[2].copy()
+    other_order[3:6] = [-0.02, -0.113, -0.171]  # the outer tube further out: another order
+    infeasible = rows[3].copy()
+    infeasible[3] = 0.01  # beta > 0
+    text = HEADER + "".join(",".join(repr(float(v)) for v in r) + "\n"
+                            for r in (rows[0], rows[1], other_order, infeasible, rows[4]))
+    res, got = _run(exe, tmp_path, text)
+    assert res.returncode == 1
+    assert "5 rows: 3 converged, 2 failed" in res.stderr
+    assert [r["converged"] for r in got] == ["True", "True", "False", "False", "True"]
+    assert got[2]["x"] == "" and got[3]["x"] == ""
+    ref = _expected(rows[4])
+    assert np.linalg.norm(np.array([float(got[4][c]) for c in "xyz"]) - ref.tip_position) < 1e-9
+
+
+def test_without_force_columns_the_built_in_loads_apply(exe, tmp_path):
+    row = _rows(3)[1]
+    res, got = _run(exe, tmp_path, "beta_1,beta_2,beta_3,alpha_1,alpha_2,alpha_3\n"
+                    + ",".join(repr(float(v)) for v in (*row[3:6], *row[:3])) + "\n")
+    assert res.returncode == 0, res.stderr
+    ref = solve_tip(ROBOT, row[:3], row[3:6], BASE_LOAD)
+    assert np.linalg.norm(np.array([float(got[0][c]) for c in "xyz"]) - ref.tip_position) < 1e-9
+
+
+@pytest.mark.parametrize("text, message", [
+    ("alpha_1,alpha_2,beta_1,beta_2,beta_3\n0,0,-0.05,-0.1,-0.15\n", "lacks the column alpha_3"),
+    (HEADER + "0,1,2,-0.055,-0.113,-0.171,0,0,0\n0,1,x,-0.055,-0.113,-0.171,0,0,0\n",
+     "row 2: column alpha_3 is not a number: 'x'"),
+    ("", "is empty"),
+])
+def test_bad_input_exits_2_naming_the_column_or_row(exe, tmp_path, text, message):
+    res, got = _run(exe, tmp_path, text)
+    assert res.returncode == 2
+    assert message in res.stderr
+    if "row 2" in message:  # the rows before it are written
+        assert len(got) == 1 and got[0]["converged"] == "True"
+
+
+def test_usage_without_two_files_exits_2(exe):
+    res = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert res.returncode == 2 and "usage:" in res.stderr
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--beta=0.1,-0.1,-0.2"], "beta[1]: must be <= 0"),
+    (["--beta=-0.05,-0.1"], "--beta: needs 3 comma-separated values"),
+    (["--beta=-0.05,-0.1,-0.15", "--max-step=-1"], "--max-step: must be a number > 0"),
+    (["--beta=-0.05,-0.1,-0.15", "--tip-force=0.1,0,0", "--tip-frame"], "--tip-frame"),
+])
+def test_compile_path_refuses_bad_options_naming_them(tmp_path, capsys, argv, message):
+    code = main(["compile-path", "three_tube", *argv, "--out", str(tmp_path / "exe")])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "Traceback" not in err
+    assert not (tmp_path / "exe").exists()
