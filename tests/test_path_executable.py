@@ -117,9 +117,10 @@ def test_usage_without_two_files_exits_2(exe):
     (["--beta=-0.05,-0.1"], "--beta: needs 3 comma-separated values"),
     (["--beta=-0.05,-0.1,-0.15", "--max-step=-1"], "--max-step: must be a number > 0"),
     (["--beta=-0.05,-0.1,-0.15", "--tip-force=0.1,0,0", "--tip-frame"], "--tip-frame"),
+    (["--beta=-0.05,-0.1,-0.15", "--out", "."], "--out: '.' is a directory"),
 ])
 def test_compile_path_refuses_bad_options_naming_them(tmp_path, capsys, argv, message):
-    code = main(["compile-path", "three_tube", *argv, "--out", str(tmp_path / "exe")])
+    code = main(["compile-path", "three_tube", "--out", str(tmp_path / "exe"), *argv])
     err = capsys.readouterr().err
     assert code == 2 and message in err and "Traceback" not in err
     assert not (tmp_path / "exe").exists()

@@ -6,7 +6,8 @@ import sys
 
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
-from .main import EXIT_OK, add_load_options, add_robot_argument, floats, loads_from_args
+from .main import (EXIT_OK, add_load_options, add_robot_argument, check_outputs, floats,
+                   loads_from_args)
 
 
 def register(sub):
@@ -33,6 +34,7 @@ def register(sub):
 
 
 def run(args) -> int:
+    check_outputs(args, "out")
     from ..discretisation.strategies import Shooting
     from ..tasks.path_executable import build_path_executable
     robot = load_robot(args.robot)
