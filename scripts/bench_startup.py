@@ -75,7 +75,7 @@ def ik_targets(ctr, env, workdir: Path, count: int) -> Path:
     rows, tips = workdir / "ik_actuations.csv", workdir / "ik_tips.csv"
     rows.write_text(ik_actuations(count))
     run_process(ctr + ["solve", "three_tube", "--batch", str(rows), "--out", str(tips),
-                       *IK_LOADS], env, workdir)
+                       "--no-stability", *IK_LOADS], env, workdir)
     with tips.open() as fh:
         got = [r for r in csv.DictReader(fh) if r["converged"] == "True"]
     out = workdir / "ik_targets.csv"

@@ -231,6 +231,7 @@ def test_ik_json_states_stability_and_the_closest_point_is_the_same_in_a_batch(t
     rows = list(csv.DictReader(out.open()))
     assert [r["converged"] for r in rows] == ["True", "False"]
     assert rows[0]["stable"] == "True" and float(rows[0]["margin"]) > 0
+    assert all(int(r["starts"]) >= 1 and float(r["seconds"]) > 0 for r in rows)
     tip = [float(rows[1][c]) for c in ("tip_x", "tip_y", "tip_z")]
     np.testing.assert_allclose(tip, alone["tip"]["position"], atol=1e-9)
 

@@ -75,7 +75,7 @@ def path_row_function(robot: Robot, beta, loads: Loads | None = None, method=Non
     if not (isinstance(method, Shooting) and method.condensed):
         raise InputError("method", "the path executable runs condensed shooting "
                                    "(Shooting(condensed=True)) only")
-    alpha0, beta0 = check_actuation(robot, np.zeros(robot.n), beta)
+    _, beta0 = check_actuation(robot, np.zeros(robot.n), beta)
     graph = graph_for(robot, beta0, loads, model, method)
     # The family that holds HEADROOM times the steps at ``beta``: the rows' segments vary.
     num = get_graph(graph.layout, model, method,
