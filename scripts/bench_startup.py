@@ -96,7 +96,8 @@ def command_runs(ctr, workdir: Path, targets: Path) -> dict:
                      str(workdir / "ik_out.csv"), *IK_LOADS],
         "plan": ctr + ["plan", "three_tube", "--waypoints", str(waypoints),
                        "--normal=0,0,-1", "--force-min=0.02", "--force-max=0.15"],
-        "design": ctr + ["design", "two_tube", "--targets", str(design_targets)],
+        "design": ctr + ["design", "two_tube", "--targets", str(design_targets), "--vary",
+                         "curvature"],
     }
 
 

@@ -60,22 +60,28 @@ def test_ik_problem_of_a_family_compiles_and_agrees_with_the_vm(cache, monkeypat
 def test_another_process_loads_the_compiled_problem_without_compiling(cache, monkeypatch):
     target = _target()
     graph = graph_for(ROBOT, Q[1], LOADS, "multi", "shooting")
-    assert ik_nlp(graph, False, False)[0].compile(wait=True)
+    solver, lbg, ubg = ik_nlp(graph, False, False)
+    assert solver.compile(wait=True)
     script = textwrap.dedent(f"""
         import json, numpy as np
         from ctr_casadi import Loads, load_robot
         from ctr_casadi.backend import compile_jobs
         from ctr_casadi.tasks.ik import ik_nlp, inverse_kinematics
         from ctr_casadi.solvers.solve import graph_for
+        from ctr_casadi.tasks import ik as ik_module
         def no_compiler(*a, **k):
             raise AssertionError("the compiler was called")
+        def not_built(*a, **k):
+            raise AssertionError("the IK problem was built: its library holds its bounds")
         compile_jobs.run_compiler = no_compiler
+        ik_module._ik_problem = not_built
         robot = load_robot("two_tube")
         loads = Loads(tip_force=(0.1, -0.05, 0.02))
         q = ({Q[0].tolist()}, {Q[1].tolist()})
         res = inverse_kinematics(robot, {target.tolist()}, loads=loads, q0=q)
         graph = graph_for(robot, np.array(q[1]), loads, "multi", "shooting")
-        print(json.dumps({{"backend": ik_nlp(graph, False, False)[0].backend,
+        solver, lbg, ubg = ik_nlp(graph, False, False)
+        print(json.dumps({{"backend": solver.backend, "lbg": lbg.tolist(), "ubg": ubg.tolist(),
                           "error": res.error, "converged": res.converged}}))
     """)
     env = {**os.environ, "CTR_CASADI_COMPILE": "auto"}
@@ -84,6 +90,8 @@ def test_another_process_loads_the_compiled_problem_without_compiling(cache, mon
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout)
     assert got["backend"] == "compiled" and got["converged"] and got["error"] <= 1e-6
+    np.testing.assert_array_equal(got["lbg"], lbg)  # the bounds its library's metadata kept
+    np.testing.assert_array_equal(got["ubg"], ubg)
 
 
 @pytest.mark.parametrize("mode", ["never", "auto"])
@@ -161,8 +169,8 @@ def test_stats_come_from_the_solver_that_ran_the_call(cache, monkeypatch):
     from ctr_casadi.model.lazy_casadi import ca
     x = ca.MX.sym("x", 2)
     nlp = {"x": x, "f": ca.sumsqr(x - 1), "g": x[0] + x[1]}
-    solver = NlpSolver("toy", nlp, {"ipopt.print_level": 0, "print_time": False,
-                                    "ipopt.sb": "yes"}, key="toy", source=__file__)
+    solver = NlpSolver("toy", lambda: (nlp, {}), {"ipopt.print_level": 0, "print_time": False,
+                                                  "ipopt.sb": "yes"}, key="toy", source=__file__)
     fresh = ca.nlpsol("toy", "ipopt", nlp, {"ipopt.print_level": 0, "print_time": False,
                                             "ipopt.sb": "yes"})
 

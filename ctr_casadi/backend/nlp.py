@@ -30,8 +30,8 @@ from pathlib import Path
 from ..description.errors import InputError
 from ..model.lazy_casadi import ca
 from .compile_jobs import Compilable, start_library_compile
-from .disk_cache import (cache_ok, casadi_identity, digest, library_hash, source_fingerprint,
-                         verified, write_atomic)
+from .disk_cache import (cache_ok, casadi_identity, digest, library_hash, read_verified,
+                         source_fingerprint, verified, write_atomic)
 from .settings import NLP_PREFIX, cache_dir, compiler, mode
 
 _SOLVERS: weakref.WeakSet = weakref.WeakSet()  # every NlpSolver of this process
@@ -93,12 +93,18 @@ DEFAULT_IPOPT = IpoptOptions()
 
 
 class NlpSolver(Compilable):
-    """``nlpsol(name, 'ipopt', nlp, opts)``, called the same way, compiled when hot."""
+    """``nlpsol(name, 'ipopt', nlp, opts)``, called the same way, compiled when hot.
 
-    def __init__(self, name: str, nlp: dict, opts: dict, *, key, source: str):
+    ``build() -> (nlp, extras)`` makes the problem (``extras``: JSON-able values its caller
+    needs with it, e.g. the constraint bounds; kept in the compiled library's metadata). A
+    process that finds the library compiled loads it with its extras and never builds the
+    problem: building it takes the families' VM functions (tens to hundreds of ms each)."""
+
+    def __init__(self, name: str, build, opts: dict, *, key, source: str):
         _SOLVERS.add(self)
-        self.name, self._opts = name, opts
-        self._vm = self._solver = self._ran = ca.nlpsol(name, "ipopt", nlp, opts)
+        self.name, self._opts, self._build = name, opts, build
+        self._vm = self._solver = self._ran = None
+        self.extras: dict | None = None
         text = json.dumps({"key": repr(key), "opts": repr(sorted(opts.items())),
                            "source": digest(b"".join(
                                Path(f).read_bytes() for f in _files(source))),
@@ -106,8 +112,20 @@ class NlpSolver(Compilable):
                            "models": source_fingerprint()}, sort_keys=True)
         self.lib_name = NLP_PREFIX + digest(text)[:20]
         self._what = f"the {name} problem of {key[0] if isinstance(key, tuple) else key}"
-        if mode() != "never" and not self._load() and mode() == "always":
+        if mode() != "never" and self._load():
+            return
+        self._on_vm()
+        if mode() == "always":
             self.compile(wait=True)
+
+    def _on_vm(self):
+        """The problem on the CasADi VM (built now if it is not yet)."""
+        if self._vm is None:
+            nlp, self.extras = self._build()
+            self._vm = ca.nlpsol(self.name, "ipopt", nlp, self._opts)
+            if self._solver is None:
+                self._solver = self._ran = self._vm
+        return self._vm
 
     def _library(self) -> Path | None:
         cc = compiler()
@@ -119,23 +137,32 @@ class NlpSolver(Compilable):
         so = self._library()
         if so is None or not verified(so):  # (a damaged library is removed: compiled anew)
             return False
+        used = so.with_name(f"{self.lib_name}.json")
         try:
-            self._solver = ca.nlpsol(self.name, "ipopt", str(so), self._opts)
+            record = json.loads(read_verified(used))
+        except (OSError, ValueError):
+            record = {}
+        extras = self.extras if self.extras is not None else record.get("extras")
+        if extras is None:  # (its metadata is not there yet: the problem is built)
+            return False
+        try:
+            solver = ca.nlpsol(self.name, "ipopt", str(so), self._opts)
         except RuntimeError:  # a damaged library: compile a new one
             return False
-        self.backend = "compiled"
-        used = so.with_name(f"{self.lib_name}.json")
+        self._solver, self.extras, self.backend = solver, extras, "compiled"
+        if self._ran is None:
+            self._ran = solver
         try:  # last use, for disk_cache.prune
-            if used.is_file():
+            if "extras" in record:
                 os.utime(used)
             else:
-                write_atomic(used, json.dumps({"what": self._what}))
+                write_atomic(used, json.dumps({"what": self._what, "extras": extras}))
         except OSError:
             pass
         return True
 
     def _start(self, wait: bool):
-        so, solver = self._library(), self._vm
+        so, solver = self._library(), self._on_vm()
         if so is None:
             return None
 
@@ -174,14 +201,25 @@ def compile_all() -> int:
     return sum(solver.compile(wait=True) for solver in list(_SOLVERS))
 
 
-def nlp_solver(name: str, nlp: dict, defaults: dict, *, key, looped: bool, source: str,
-               ipopt: IpoptOptions | None = None):
-    """IPOPT on ``nlp``: an `NlpSolver` (compiled when hot) for a problem on a family's
-    looped functions (``looped``), plain ``nlpsol`` otherwise (an unrolled graph is far too
-    large to compile). ``defaults``: the task's IPOPT options (names without ``ipopt.``),
-    which ``ipopt`` may override (`IpoptOptions.options`). ``source``: the file (or files)
-    of the modules that formulate the problem."""
+def nlp_problem(name: str, build, defaults: dict, *, key, looped: bool, source,
+                ipopt: IpoptOptions | None = None):
+    """IPOPT on the problem ``build() -> (nlp, extras)`` makes: ``(solver, extras)``, the
+    solver an `NlpSolver` (compiled when hot; a compiled problem is loaded without being
+    built) for a problem on a family's looped functions (``looped``), plain ``nlpsol``
+    otherwise (an unrolled graph is far too large to compile). ``defaults``: the task's
+    IPOPT options (names without ``ipopt.``), which ``ipopt`` may override
+    (`IpoptOptions.options`). ``source``: the file (or files) of the modules that
+    formulate the problem."""
     opts = (ipopt or DEFAULT_IPOPT).options(defaults)
     if looped:
-        return NlpSolver(name, nlp, opts, key=key, source=source)
-    return ca.nlpsol(name, "ipopt", nlp, opts)
+        solver = NlpSolver(name, build, opts, key=key, source=source)
+        return solver, solver.extras
+    nlp, extras = build()
+    return ca.nlpsol(name, "ipopt", nlp, opts), extras
+
+
+def nlp_solver(name: str, nlp: dict, defaults: dict, *, key, looped: bool, source: str,
+               ipopt: IpoptOptions | None = None):
+    """`nlp_problem` of a problem already built (``nlp``): the solver."""
+    return nlp_problem(name, lambda: (nlp, {}), defaults, key=key, looped=looped,
+                       source=source, ipopt=ipopt)[0]

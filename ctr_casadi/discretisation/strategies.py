@@ -73,6 +73,12 @@ class Shooting:
         h = self.max_step * self.substeps
         return tuple([_rounded_count(ell / h) for ell in lengths])
 
+    def symbolic_resolution(self, lengths):
+        """`resolution` of an expression of the segment lengths (a CasADi column): the
+        shooting intervals per segment, as an expression (a compiled path solve,
+        `tasks.path_executable`)."""
+        return _rounded_count_expression(lengths / (self.max_step * self.substeps))
+
     def transcribe(self, prob: Problem, z: ca.SX) -> Transcription:
         w, g, guess = [z], [], [z]
         x = sim = prob.x0(z)
@@ -216,6 +222,14 @@ def _rounded_count(x: float) -> int:
     """The smallest count in 1, 2, 3, 4, 6, 8, 12, ... that is >= x."""
     i = bisect_left(_COUNTS, x - 1e-9)
     return _COUNTS[i] if i < len(_COUNTS) else int(np.ceil(x))
+
+
+def _rounded_count_expression(x):
+    """`_rounded_count` of each entry of an expression ``x``."""
+    out = ca.ceil(x)
+    for c in reversed(_COUNTS):
+        out = ca.if_else(x - 1e-9 <= c, c, out)
+    return out
 
 
 def _poly_mul(a, b):

@@ -9,9 +9,9 @@ lengths ``L``, the innermost tube's length). Joint limits always hold: ``beta_i 
 ``beta_i > -L_i`` (no tube entirely behind the base), telescoping distal ends, optional
 user bounds; the NLP also keeps the event order of its graph. When a start fails, other
 starts are tried: the actuations among random samples (seeded, reproducible) whose tips are
-nearest the target. The nearest is tried before q0 where it lies in another event order
-than q0: an NLP from q0 cannot leave q0's order, and would end infeasible after tens of
-iterations. Then the closest point is searched (from q0 and the nearest sample),
+nearest the target. The nearest is tried before q0 where q0's tip is not near the target
+(`NEAR_START`), the sample's is nearer, and it lies in another event order than q0: an NLP
+from q0 cannot leave q0's order, and would end infeasible after tens of iterations. Then the closest point is searched (from q0 and the nearest sample),
 restarted across the border of its event order where it stops there: the target may lie
 in another order, which one NLP cannot reach; a closest point near the target restarts
 the exact NLP from it (`POLISH_DISTANCE`). A target out of reach ends with
@@ -37,7 +37,7 @@ from itertools import chain
 import numpy as np
 
 from ..backend.function_cache import FunctionCache, memoised
-from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
+from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
@@ -143,8 +143,19 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool, ipopt: IpoptOptions 
     constraint and minimises the tip distance instead (the closest reachable point)."""
     num = graph.numeric
     key = (ipopt or DEFAULT_IPOPT).key((num.nlp_key, with_direction, reach))
-    if key in _NLPS:
-        return _NLPS[key]
+    if key not in _NLPS:
+        solver, bounds = nlp_problem("ik", lambda: _ik_problem(graph, with_direction, reach), {
+            "max_iter": 200, "tol": 1e-10, "constr_viol_tol": 1e-11,
+            "hessian_approximation": "limited-memory"},  # cheap to build, fast here
+            key=key, looped=num.looped, source=__file__, ipopt=ipopt)
+        _NLPS[key] = (solver, np.array(bounds["lbg"], dtype=float),
+                      np.array(bounds["ubg"], dtype=float))
+    return _NLPS[key]
+
+
+def _ik_problem(graph: Graph, with_direction: bool, reach: bool):
+    """`ik_nlp`'s problem: ``(nlp, {"lbg", "ubg"})``."""
+    num = graph.numeric
     n, pl = graph.par.n, graph.par
     sym = ca.MX.sym if num.looped else ca.SX.sym
     w = sym("w", graph.nw)
@@ -193,12 +204,7 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool, ipopt: IpoptOptions 
     nlp = {"x": ca.vertcat(w, alpha, beta), "f": f, "g": ca.vertcat(*g),
            "p": ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0, length, lengths,
                            steps)}
-    solver = nlp_solver("ik", nlp, {
-        "max_iter": 200, "tol": 1e-10, "constr_viol_tol": 1e-11,
-        "hessian_approximation": "limited-memory"},  # cheap to build, fast here
-        key=key, looped=num.looped, source=__file__, ipopt=ipopt)
-    _NLPS[key] = (solver, np.array(lbg, dtype=float), np.array(ubg, dtype=float))
-    return _NLPS[key]
+    return nlp, {"lbg": [float(v) for v in lbg], "ubg": [float(v) for v in ubg]}
 
 
 def _to_base(robot: Robot, target, direction):
@@ -409,7 +415,7 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
 
 
 def _nearest_samples(robot, target, loads, model, method, lo, hi, seed: int, count: int
-                     ) -> list:
+                     ) -> tuple[list, np.ndarray]:
     """The ``count`` actuations among `SAMPLES` random ones (seeded) whose tips lie
     nearest ``target``, and their tips' distances from it: starts in the target's
     neighbourhood, and so mostly in its event order, which one NLP cannot leave."""

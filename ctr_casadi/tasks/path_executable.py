@@ -41,7 +41,7 @@ from ..backend.settings import cflags, compiler
 from ..description.errors import InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
-from ..discretisation.strategies import _COUNTS as COUNTS, Shooting, make_method  # TODO rename
+from ..discretisation.strategies import Shooting, make_method
 from ..model.lazy_casadi import ca
 from ..solvers.solve import TOLERANCE, graph_for
 
@@ -50,15 +50,6 @@ ROW_FUNCTION = "ctr_path_row"
 #: The executable runs the family of this many times the RK4 steps of the segments at the
 #: ``beta`` it is built for (`compiled.CAPACITIES`): the rows' segments may be longer.
 HEADROOM = 4
-
-
-def _rounded_counts(x):
-    """`strategies.Shooting.resolution`'s rounding of ``x`` (intervals per segment) up to
-    the next count of `COUNTS`, as an expression (the counts beyond the table: ceil)."""
-    out = ca.ceil(x - 1e-9)
-    for c in reversed(COUNTS):
-        out = ca.if_else(x - 1e-9 <= c, c, out)
-    return out
 
 
 def path_row_function(robot: Robot, beta, loads: Loads | None = None, method=None,
@@ -90,7 +81,7 @@ def path_row_function(robot: Robot, beta, loads: Loads | None = None, method=Non
     par = ca.vertcat(q, ca.DM(robot.params()), ca.DM(vec[:3]) + force, ca.DM(vec[3:]))
     margins = family.symbolic("order")(par)
     segments = margins[:num.steps.size]
-    steps = method.substeps * _rounded_counts(segments / (method.max_step * method.substeps))
+    steps = method.substeps * method.symbolic_resolution(segments)
     lengths = ca.DM(robot.tube_lengths)
     feasible = ca.mmin(margins) >= -1e-12  # (a tie, to rounding, is in either order)
     feasible = feasible * (ca.mmax(q[n:]) <= 0) * (ca.mmin(q[n:] + lengths) > 0) * \

@@ -26,7 +26,7 @@ import numpy as np
 from ..analysis.stability import stability
 from ..backend.function_cache import FunctionCache
 from ..backend.progress import progress as show_progress
-from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
+from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_problem
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
@@ -101,8 +101,22 @@ def _plan_nlp(graphs, ipopt: IpoptOptions | None = None):
     looped = all(num.looped for num in nums)
     key = (ipopt or DEFAULT_IPOPT).key((f"{len(graphs)} waypoints",
                                         tuple(num.nlp_key for num in nums)))
-    if key in _NLPS:
-        return _NLPS[key]
+    if key not in _NLPS:
+        solver, bounds = nlp_problem("plan", lambda: _plan_problem(graphs), {
+            "max_iter": 300, "tol": 1e-10, "constr_viol_tol": 1e-11,
+            # exact second derivatives (also through the looped functions): with a
+            # quasi-Newton Hessian the joint problem does not converge (the IK problem does)
+            "hessian_approximation": "exact"},
+            key=key, looped=looped, source=__file__, ipopt=ipopt)
+        _NLPS[key] = (solver, np.array(bounds["lbg"], dtype=float),
+                      np.array(bounds["ubg"], dtype=float))
+    return _NLPS[key]
+
+
+def _plan_problem(graphs):
+    """`_plan_nlp`'s problem: ``(nlp, {"lbg", "ubg"})``."""
+    nums = [g.numeric for g in graphs]
+    looped = all(num.looped for num in nums)
     pl = graphs[0].par
     n, K = pl.n, len(graphs)
     sym = ca.MX.sym if looped else ca.SX.sym
@@ -131,14 +145,7 @@ def _plan_nlp(graphs, ipopt: IpoptOptions | None = None):
         obj += 1e-6 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
     nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g),
            "p": ca.vertcat(robot_p, load_p, normal, lengths, length, *targets, *refs, *steps)}
-    solver = nlp_solver("plan", nlp, {
-        "max_iter": 300, "tol": 1e-10, "constr_viol_tol": 1e-11,
-        # exact second derivatives (also through the looped functions): with a quasi-Newton
-        # Hessian the joint problem does not converge (the IK problem does)
-        "hessian_approximation": "exact"},
-        key=key, looped=looped, source=__file__, ipopt=ipopt)
-    _NLPS[key] = (solver, np.array(lbg, dtype=float), np.array(ubg, dtype=float))
-    return _NLPS[key]
+    return nlp, {"lbg": [float(v) for v in lbg], "ubg": [float(v) for v in ubg]}
 
 
 def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
