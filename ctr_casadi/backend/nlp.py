@@ -12,9 +12,11 @@ compiles at once and waits), with ``CTR_CASADI_NLP_CFLAGS`` (default: -O3 for sm
 problems, -O1 for large ones, where -O3 takes many times longer, `compiled.cflags`). The
 compilation runs in the background (~20 s of gcc for an IK problem, about a minute for a
 plan of four waypoints or a design of two targets); solves switch to the library when it
-is there, and later processes load it from the cache. The library's name hashes the
-problem's key (family, variant), the source of the modules that formulate it, the IPOPT
-options, the CasADi installation, the model sources, the compiler and its flags.
+is there, and later processes load it from the cache without building the problem (its
+constraint bounds are in the library's metadata; `nlp_problem` takes a builder). The
+library's name hashes the problem's key (family, variant), the source of the modules that
+formulate it, the IPOPT options, the CasADi installation, the model sources, the compiler
+and its flags.
 """
 
 from __future__ import annotations

@@ -27,7 +27,8 @@ def register(sub):
     p.add_argument("--max-step", type=float, metavar="H",
                    help="longest RK4 step, m (default: the forward solve's, 0.005)")
     p.add_argument("--model", default="multi", choices=["multi", "single", "rigid"],
-                   help="mechanics (default multi)")
+                   help="mechanics: multi (the multi-tube model, default), single (single-tube "
+                        "approximation) or rigid (torsionally rigid tubes)")
     add_load_options(p)
     p.add_argument("--out", metavar="EXE", required=True, help="the program to write")
     p.set_defaults(run=run)
