@@ -56,10 +56,12 @@ IK_LOADS = ["--tip-force=0.05,-0.03,0"]
 
 
 def ik_actuations(count: int, seed: int = 3) -> str:
-    """Random telescoping actuations of ``three_tube`` near the middle of its range, as
-    batch CSV text (their forward-solved tips are the IK targets: reachable)."""
+    """Random telescoping actuations of ``three_tube``, as batch CSV text (their
+    forward-solved tips are the IK targets: reachable). The distal ends are drawn at 50-80 %
+    of fixed lengths (0.2, 0.3, 0.4) m, not the robot's own (0.15, 0.25, 0.35) m: the draw of
+    the committed results/bench/startup (every row is a valid actuation of three_tube)."""
     rng = np.random.default_rng(seed)
-    lengths = np.array([0.2, 0.3, 0.4])  # three_tube's tube lengths (m)
+    lengths = np.array([0.2, 0.3, 0.4])  # (the draw's scale, see above)
     lines = ["alpha_1,alpha_2,alpha_3,beta_1,beta_2,beta_3"]
     for _ in range(count):
         alpha = rng.uniform(-1.0, 1.0, 3)

@@ -54,8 +54,7 @@ HEADROOM = 4
 
 def path_row_function(robot: Robot, beta, loads: Loads | None = None, method=None,
                       model: str = "multi"):
-    """``(row function, family)``: the Function the driver calls per row (``model``: the
-    mechanics, as `solve`),
+    """The Function the driver calls per row (``model``: the mechanics, as `solve`),
     ``(w0, inv0, has_inv0, cold, q, force) -> (w, inv, has_inv, p, t, ok, iterations,
     residual)`` for the family of ``robot``'s event order at ``beta`` (module docstring);
     ``cold`` starts from the cold start instead of ``w, inv``."""
@@ -101,7 +100,7 @@ def path_row_function(robot: Robot, beta, loads: Loads | None = None, method=Non
                      [w_new, inv_new, has_new, p_out, t_out, ok, its, gmax],
                      ["w0", "inv0", "has_inv0", "cold", "q", "force"],
                      ["w", "inv", "has_inv", "p", "t", "ok", "iterations", "residual"])
-    return fn, family
+    return fn
 
 
 def build_path_executable(robot: Robot, beta, out, *, loads: Loads | None = None,
@@ -111,7 +110,7 @@ def build_path_executable(robot: Robot, beta, out, *, loads: Loads | None = None
     cc = compiler()
     if cc is None:
         raise InputError("compiler", "no C compiler found: install gcc or set CTR_CASADI_CC")
-    fn, _ = path_row_function(robot, beta, loads, method, model)
+    fn = path_row_function(robot, beta, loads, method, model)
     out = Path(out)
     with tempfile.TemporaryDirectory(prefix="ctr_path_exe_") as tmp:
         tmp = Path(tmp)
