@@ -32,6 +32,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ctr_casadi import load_robot  # noqa: E402
 from ctr_casadi.io.benchmark import (CTR, run_process, wait_for_background_compiles,  # noqa: E402
                                      write_results)
 
@@ -57,11 +58,10 @@ IK_LOADS = ["--tip-force=0.05,-0.03,0"]
 
 def ik_actuations(count: int, seed: int = 3) -> str:
     """Random telescoping actuations of ``three_tube``, as batch CSV text (their
-    forward-solved tips are the IK targets: reachable). The distal ends are drawn at 50-80 %
-    of fixed lengths (0.2, 0.3, 0.4) m, not the robot's own (0.15, 0.25, 0.35) m: the draw of
-    the committed results/bench/startup (every row is a valid actuation of three_tube)."""
+    forward-solved tips are the IK targets: reachable): the distal ends drawn at 50-80 % of
+    the tube lengths."""
     rng = np.random.default_rng(seed)
-    lengths = np.array([0.2, 0.3, 0.4])  # (the draw's scale, see above)
+    lengths = load_robot("three_tube").lengths
     lines = ["alpha_1,alpha_2,alpha_3,beta_1,beta_2,beta_3"]
     for _ in range(count):
         alpha = rng.uniform(-1.0, 1.0, 3)
@@ -106,7 +106,7 @@ def command_runs(ctr, workdir: Path, targets: Path) -> dict:
 def design_tips():
     """Tips the two_tube pair reaches with curvatures (2.5, 9.0) /m, the design targets of
     scripts/bench_ik.py (solved here, in this process's own cache)."""
-    from ctr_casadi import load_robot, solve
+    from ctr_casadi import solve
     from ctr_casadi.tasks.design import design_robot, design_variables
     robot = load_robot("two_tube")
     truth = design_robot(robot, design_variables(robot, ["curvature"]), (2.5, 9.0))

@@ -219,9 +219,3 @@ def nlp_problem(name: str, build, defaults: dict, *, key, looped: bool, source,
     nlp, extras = build()
     return ca.nlpsol(name, "ipopt", nlp, opts), extras
 
-
-def nlp_solver(name: str, nlp: dict, defaults: dict, *, key, looped: bool, source: str,
-               ipopt: IpoptOptions | None = None):
-    """`nlp_problem` of a problem already built (``nlp``): the solver."""
-    return nlp_problem(name, lambda: (nlp, {}), defaults, key=key, looped=looped,
-                       source=source, ipopt=ipopt)[0]

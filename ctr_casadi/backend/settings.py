@@ -124,11 +124,23 @@ def _number(env, name: str, default: float, strict: bool = False) -> float:
 
 
 _OVERRIDES: dict = {}
+#: The variables `BackendSettings.from_environment` reads (PATH and HOME: where the
+#: compiler and the default cache are).
+ENVIRONMENT = ("CTR_CASADI_CC", "CC", "PATH", "CTR_CASADI_CACHE", "XDG_CACHE_HOME", "HOME",
+               "CTR_CASADI_NLP_CFLAGS", "CTR_CASADI_COMPILE", "CTR_CASADI_COMPILE_AFTER",
+               "CTR_CASADI_CFLAGS", "CTR_CASADI_CACHE_MB")
+_READ: dict = {}  # the environment's settings, by the values of `ENVIRONMENT`
 
 
 def settings() -> BackendSettings:
-    """The settings in force: the environment's, with what `configure` set on top."""
-    base = BackendSettings.from_environment()
+    """The settings in force: the environment's (read again whenever one of its variables
+    changed: a solve asks for them often, and finding the compiler costs ~0.2 ms), with
+    what `configure` set on top."""
+    values = tuple(os.environ.get(name) for name in ENVIRONMENT)
+    base = _READ.get(values)
+    if base is None:
+        _READ.clear()
+        base = _READ[values] = BackendSettings.from_environment()
     return replace(base, **_OVERRIDES) if _OVERRIDES else base
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..backend.compiled import get_graph
 from ..backend.function_cache import FunctionCache
-from ..backend.nlp import nlp_solver
+from ..backend.nlp import nlp_problem
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
@@ -44,14 +44,15 @@ def _ipopt(graph: Graph):
     num = graph.numeric
     key = (num.nlp_key if num is not None else graph.key, "forward")
     if key not in _IPOPT:
-        w = ca.MX.sym("w", graph.nw)
-        par = ca.MX.sym("par", graph.par.size)
-        steps = ca.MX.sym("steps", 0 if num is None else num.steps.size)
-        g = graph.residual(w, par) if num is None else num.symbolic_tip(w, par, steps)[0]
-        nlp = {"x": w, "p": ca.vertcat(par, steps), "f": 0, "g": g}
-        _IPOPT[key] = nlp_solver(
-            "forward_ipopt", nlp, {"tol": 1e-12, "constr_viol_tol": TOLERANCE, "max_iter": 300},
-            key=key, looped=num is not None and num.looped, source=__file__)
+        def build():
+            w = ca.MX.sym("w", graph.nw)
+            par = ca.MX.sym("par", graph.par.size)
+            steps = ca.MX.sym("steps", 0 if num is None else num.steps.size)
+            g = graph.residual(w, par) if num is None else num.symbolic_tip(w, par, steps)[0]
+            return {"x": w, "p": ca.vertcat(par, steps), "f": 0, "g": g}, {}
+        _IPOPT[key] = nlp_problem(
+            "forward_ipopt", build, {"tol": 1e-12, "constr_viol_tol": TOLERANCE, "max_iter": 300},
+            key=key, looped=num is not None and num.looped, source=__file__)[0]
     return _IPOPT[key]
 
 

@@ -99,7 +99,7 @@ import numpy as np
 
 from ..analysis.stability import Stability, stability
 from ..backend.function_cache import FunctionCache
-from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_solver
+from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
@@ -387,8 +387,21 @@ def _design_nlp(configs, nd: int, ipopt: IpoptOptions | None = None):
     key = (ipopt or DEFAULT_IPOPT).key((
         f"{K} configuration{'s' * (K != 1)}, {nd} design value{'s' * (nd != 1)}",
         tuple((g.numeric.nlp_key, c.snap_tube) for g, c in zip(graphs, configs))))
-    if key in _NLPS:
-        return _NLPS[key]
+    if key not in _NLPS:
+        solver, extras = nlp_problem("design", lambda: _design_problem(configs, nd), {
+            "max_iter": 500, "tol": 1e-8, "constr_viol_tol": 1e-11, "acceptable_tol": 1e-5,
+            "acceptable_constr_viol_tol": 1e-10, "acceptable_iter": 4,
+            "hessian_approximation": "limited-memory", "honor_original_bounds": "yes"},
+            key=key, looped=all(gr.numeric.looped for gr in graphs),
+            source=(__file__, proxy.__file__), ipopt=ipopt)
+        _NLPS[key] = (solver, *(np.array(extras[k], dtype=float) for k in ("lbg", "ubg")),
+                      np.array(extras["proxy_rows"], dtype=int))
+    return _NLPS[key]
+
+
+def _design_problem(configs, nd: int):
+    """`_design_nlp`'s problem: ``(nlp, {"lbg", "ubg", "proxy_rows"})``."""
+    graphs = [c.graph for c in configs]
     pl = graphs[0].par
     n, nr = pl.n, len(SECTION_PARAMS) * pl.n_sections  # tubes, robot parameters
     nload = pl.size - 2 * n - nr
@@ -441,15 +454,8 @@ def _design_nlp(configs, nd: int, ipopt: IpoptOptions | None = None):
         x += [w, a, b]
         obj = obj + 1e-4 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
     nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g), "p": ca.vertcat(*params)}
-    solver = nlp_solver("design", nlp, {
-        "max_iter": 500, "tol": 1e-8, "constr_viol_tol": 1e-11, "acceptable_tol": 1e-5,
-        "acceptable_constr_viol_tol": 1e-10, "acceptable_iter": 4,
-        "hessian_approximation": "limited-memory", "honor_original_bounds": "yes"},
-        key=key, looped=all(gr.numeric.looped for gr in graphs),
-        source=(__file__, proxy.__file__), ipopt=ipopt)
-    proxy_rows = np.array([kk for kk, kind in enumerate(kinds) if kind == "proxy"])
-    _NLPS[key] = (solver, np.array(lbg, float), np.array(ubg, float), proxy_rows)
-    return _NLPS[key]
+    return nlp, {"lbg": [float(v) for v in lbg], "ubg": [float(v) for v in ubg],
+                 "proxy_rows": [kk for kk, kind in enumerate(kinds) if kind == "proxy"]}
 
 
 def _build(robot, variables, configs, targets_b, loads, objective, lo, hi, length, ipopt):

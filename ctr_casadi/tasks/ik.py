@@ -216,10 +216,11 @@ def _to_base(robot: Robot, target, direction):
 
 def _solve_from(robot, q, target_b, direction_b, loads, model, method, lo, hi, q_ref, reach,
                 ipopt):
-    """One IPOPT run of the IK NLP started at q (its FK solve gives w): ``(alpha, beta,
+    """One IPOPT run of the IK NLP started at q (its FK tip solve gives w): ``(alpha, beta,
     graph, distance of the answer's tip from the target)``."""
     alpha, beta = q
-    start = solve(robot, alpha, beta, loads, model=model, method=method, raise_on_failure=False)
+    start = solve_tip(robot, alpha, beta, loads, model=model, method=method,
+                      raise_on_failure=False)
     graph = graph_for(robot, beta, loads, model, method, previous=start.graph_key)
     solver, lbg, ubg = ik_nlp(graph, direction_b is not None, reach, ipopt)
     n = robot.n
