@@ -448,185 +448,38 @@ class Parametrisation:
         self.groups = tuple(groups)
         self.notes: list[str] = []
         self.params: list[FitParameter] = []
-        x0: list[float] = []
-        nominal = robot.params().reshape(-1, NP)
+        self._x0: list[float] = []
+        self._syms: list = []
         if "base" in self.groups:
             for c in "xyz":
-                self.params.append(FitParameter(f"base.rotation.{c}", "base", "rad",
-                                                ("deg", 180 / math.pi)))
-                x0.append(0.0)
+                self._add(f"base.rotation.{c}", "base", "rad", ("deg", 180 / math.pi), 0.0)
             for j, c in enumerate("xyz"):
-                self.params.append(FitParameter(f"base.position.{c}", "base", "m", ("mm", 1e3)))
-                x0.append(float(robot.base.position[j]))
-        self.n_base = len(x0)
-        syms: list[ca.SX] = []
-
-        def new(name, group, unit, display, value, lower=-math.inf, upper=math.inf):
-            self.params.append(FitParameter(name, group, unit, display, lower, upper))
-            x0.append(float(value))
-            s = ca.SX.sym(name.replace(".", "_").replace("'", ""))
-            syms.append(s)
-            return s
-
-        # Section parameters as expressions, starting from the nominal numbers.
-        secs = [[[ca.SX(float(v)) for v in nominal[k]] for k in self._section_indices(i)]
-                for i in range(robot.n)]
-        curved = [[j for j, sec in enumerate(t.sections) if sec.curvature != (0.0, 0.0)]
-                  for t in robot.tubes]
-        # Runs of curved sections fitted as one: with 'gradient', consecutive sections of
-        # equal nominal precurvature (one curved section cut into pieces) share one vector.
-        runs: list[list[list[int]]] = []
-        for i, tube in enumerate(robot.tubes):
-            runs.append([])
-            for j in curved[i]:
-                if "gradient" in self.groups and runs[i] and runs[i][-1][-1] == j - 1 and \
-                        tube.sections[j].curvature == tube.sections[j - 1].curvature:
-                    runs[i][-1].append(j)
-                else:
-                    runs[i].append([j])
-        if "curvature" in self.groups:
-            for i, tube in enumerate(robot.tubes):
-                for run in runs[i]:
-                    j = run[0]
-                    ux, uy = tube.sections[j].curvature
-                    label = f"curvature.{tube.name}.{j + 1}"
-                    if i == 0 and j == curved[0][0] and "base" in self.groups:
-                        mag = math.hypot(ux, uy)
-                        k = new(f"{label}.magnitude", "curvature", "1/m", ("1/m", 1.0), mag,
-                                (1 - BOUNDS["curvature"]) * mag, (1 + BOUNDS["curvature"]) * mag)
-                        vx, vy = k * (ux / mag), k * (uy / mag)
-                        self.notes.append(f"the direction of {tube.name}'s curvature (section "
-                                          f"{j + 1}) is held: with the base fitted, a common "
-                                          "rotation of all tubes about z is the base's")
-                    else:
-                        d = BOUNDS["curvature"] * math.hypot(ux, uy)
-                        vx = new(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux,
-                                 ux - d, ux + d)
-                        vy = new(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy,
-                                 uy - d, uy + d)
-                    for jj in run:
-                        secs[i][jj][1], secs[i][jj][2] = vx, vy
-        if "gradient" in self.groups:
-            for i, tube in enumerate(robot.tubes):
-                run = runs[i][-1] if runs[i] else []
-                if len(run) < 2 or run[-1] != len(tube.sections) - 1:
-                    self.notes.append(f"curvature gradient of {tube.name} not fitted: its "
-                                      "distal curved run is one section (cut it into pieces)")
-                    continue
-                g = new(f"curvature_gradient.{tube.name}", "gradient", "1", ("", 1.0), 0.0,
-                        *BOUNDS["gradient"])
-                lens = [tube.sections[jj].length for jj in run]
-                total = sum(lens)
-                ends = np.cumsum(lens)
-                for jj, mid in zip(run, ends - np.array(lens) / 2):
-                    factor = 1 + g * (mid / total - 0.5)
-                    secs[i][jj][1] = secs[i][jj][1] * factor
-                    secs[i][jj][2] = secs[i][jj][2] * factor
-        if "stiffness" in self.groups:  # (of the distal sections: a stiffened transmission
-            k1 = robot.tubes[0].sections[-1].bending_stiffness  # behind the base is apart)
-            for i in range(1, robot.n):
-                tube = robot.tubes[i]
-                ratio0 = tube.sections[-1].bending_stiffness / k1
-                lo, hi = BOUNDS["stiffness"]
-                r = new(f"stiffness_ratio.{tube.name}", "stiffness", "1", ("", 1.0), ratio0,
-                        lo * ratio0, hi * ratio0)
-                for sec in secs[i]:
-                    sec[3] = sec[3] * (r / ratio0)
-                    sec[4] = sec[4] * (r / ratio0)
-        if "poisson" in self.groups:
-            ratios = [s.bending_stiffness / s.torsional_stiffness - 1
-                      for t in robot.tubes for s in t.sections]
-            nu0 = float(np.clip(np.mean(ratios), *BOUNDS["poisson"]))
-            nu = new("poisson_ratio", "poisson", "1", ("", 1.0), nu0, *BOUNDS["poisson"])
-            for tube_secs in secs:
-                for sec in tube_secs:
-                    sec[4] = sec[3] / (1 + nu)
-        if "transmission" in self.groups:
-            for i, tube in enumerate(robot.tubes):
-                # The sections behind the base in every training row: the transmission.
-                behind = [j for j, end in enumerate(np.cumsum(robot.section_lengths[i]))
-                          if float(np.max(data.beta[:, i])) + end <= 1e-12]
-                if not behind:
-                    self.notes.append(f"transmission of {tube.name} not fitted: none of its "
-                                      "sections lies behind the base in every training row")
-                    continue
-                f = new(f"transmission_stiffening.{tube.name}", "transmission", "1",
-                        ("", 1.0), 1.0, *BOUNDS["transmission"])
-                for j in behind:
-                    secs[i][j][3] = secs[i][j][3] * f
-                    secs[i][j][4] = secs[i][j][4] * f
-                self.notes.append(
-                    f"transmission of {tube.name}: the stiffness of its first "
-                    f"{1e3 * sum(robot.section_lengths[i][:len(behind)]):.4g} mm (behind the "
-                    "base in every training row: carriage, collet, guides) times the fitted "
-                    "factor; torsion and bending together, their ratio kept")
-        if "offsets" in self.groups:
-            for i, tube in enumerate(robot.tubes):
-                if "curvature" in self.groups and curved[i]:
-                    self.notes.append(f"alpha offset of {tube.name} not fitted: it is the "
-                                      "direction of its fitted curvature vector(s)")
-                elif i == 0 and "base" in self.groups:
-                    self.notes.append(f"alpha offset of {tube.name} not fitted: with the base "
-                                      "fitted it is the base's rotation about z")
-                elif curved[i]:
-                    a = new(f"alpha_offset.{tube.name}", "offsets", "rad",
-                            ("deg", 180 / math.pi), 0.0)
-                    c, s = ca.cos(a), ca.sin(a)
-                    for j in curved[i]:
-                        ux, uy = secs[i][j][1], secs[i][j][2]
-                        secs[i][j][1] = c * ux - s * uy
-                        secs[i][j][2] = s * ux + c * uy
-            for i, tube in enumerate(robot.tubes):
-                column = data.beta[:, i]
-                if np.ptp(column) <= 1e-9:
-                    self.notes.append(f"beta offset of {tube.name} not fitted: its beta is "
-                                      f"constant ({column[0]:.6g} m) in the training data, so an "
-                                      "offset is a change of the tube's length")
-                    continue
-                b = new(f"beta_offset.{tube.name}", "offsets", "m", ("mm", 1e3), 0.0)
-                secs[i][0][0] = secs[i][0][0] + b
-        # Distal-end-moving curved lengths: (tube, index of the parameter in x).
-        self._distal_lengths: dict[int, int] = {}
+                self._add(f"base.position.{c}", "base", "m", ("mm", 1e3), robot.base.position[j])
+        self.n_base = len(self._x0)
+        # The mechanics: section parameters as expressions, from the nominal numbers; each
+        # group (in this order) changes them.
+        nominal = robot.params().reshape(-1, NP)
+        self._secs = [[[ca.SX(float(v)) for v in nominal[k]] for k in self._section_indices(i)]
+                      for i in range(robot.n)]
+        self._curved = [[j for j, sec in enumerate(t.sections) if sec.curvature != (0.0, 0.0)]
+                        for t in robot.tubes]
+        self._runs = self._curved_runs()
+        self._distal_lengths: dict[int, int] = {}  # tube -> index in x (`_fit_lengths`)
+        for group, fit in (("curvature", self._fit_curvature), ("gradient", self._fit_gradient),
+                           ("stiffness", self._fit_stiffness), ("poisson", self._fit_poisson),
+                           ("transmission", self._fit_transmission),
+                           ("offsets", self._fit_offsets)):
+            if group in self.groups:
+                fit(data)
         if {"lengths", "transitions"} & set(self.groups):
-            only_transitions = "lengths" not in self.groups
-            for i, tube in enumerate(robot.tubes):
-                j = len(tube.sections) - 1
-                if not curved[i] or curved[i][-1] != j:
-                    self.notes.append(f"curved length of {tube.name} not fitted: its distal "
-                                      "section is straight")
-                    continue
-                L0 = tube.sections[j].length
-                straight = j >= 1 and tube.sections[j - 1].curvature == (0.0, 0.0)
-                transition = float(np.max(data.beta[:, i])) + \
-                    sum(sec.length for sec in tube.sections[:j])
-                moves = straight and transition > 1e-12
-                if only_transitions and not moves:
-                    self.notes.append(f"curved length of {tube.name} not fitted (transitions):"
-                                      " its straight/curved transition is not in front of the "
-                                      "base in any training row")
-                    continue
-                lc = new(f"curved_length.{tube.name}", "lengths", "m", ("mm", 1e3), L0,
-                         (1 - BOUNDS["lengths"]) * L0, (1 + BOUNDS["lengths"]) * L0)
-                secs[i][j][0] = secs[i][j][0] + (lc - L0)
-                if moves:
-                    secs[i][j - 1][0] = secs[i][j - 1][0] - (lc - L0)
-                    self.notes.append(f"curved length of {tube.name}: its straight section "
-                                      "gives up what the curved one gains (the transition "
-                                      "moves, the tube's length is held)")
-                else:
-                    self._distal_lengths[i] = len(x0) - 1
-                    why = "it has no straight section before it" if not straight else \
-                        (f"its transition lies at or behind the base in every training row "
-                         f"(at most {1e3 * transition:.4g} mm)")
-                    self.notes.append(f"curved length of {tube.name}: {why}, so only the "
-                                      "curved length changes (the tube's distal end moves)")
+            self._fit_lengths(data)
         # Telescoping over the training rows: max over rows of d_i - d_{i+1} is
         # gap[i] + L_i - L_{i+1}.
         self._gap = [float(np.max(data.beta[:, i] - data.beta[:, i + 1]))
                      for i in range(robot.n - 1)]
-        self.n_map = len(syms)
-        theta = ca.vertcat(*syms) if syms else ca.SX(0, 1)
-        vec = ca.vertcat(*[v for tube_secs in secs for sec in tube_secs for v in sec])
+        self.n_map = len(self._syms)
+        theta = ca.vertcat(*self._syms) if self._syms else ca.SX(0, 1)
+        vec = ca.vertcat(*[v for tube_secs in self._secs for sec in tube_secs for v in sec])
         self._map = ca.Function("fit_params", [theta], [vec, ca.jacobian(vec, theta)])
         # The rest acts on the actuation, the measured point or the loads, not on
         # Robot.params(): play widths, sensor offset, distributed force come last, each
@@ -638,57 +491,224 @@ class Parametrisation:
         self.sensor0 = np.zeros(3) if sensor is None else np.array(sensor.offset)
         self.force0 = np.zeros(3) if loads is None else np.array(loads.distributed_force)
         self.extras: list[tuple[str, int]] = []
+        self._fit_extras(data)
+        self.x0 = np.array(self._x0, dtype=float)
+        if not self.params:
+            raise InputError("groups", "nothing to fit")
+        self.lower = np.array([q.lower for q in self.params])
+        self.upper = np.array([q.upper for q in self.params])
+
+    def _add(self, name, group, unit, display, value, lower=-math.inf, upper=math.inf,
+             extra=None):
+        """A fitted value: a symbol of the mechanics' map (returned), or with ``extra``
+        (``(kind, index)``) one of `extras`, or (the base) neither."""
+        self.params.append(FitParameter(name, group, unit, display, lower, upper))
+        self._x0.append(float(value))
+        if extra is not None:
+            self.extras.append(extra)
+        elif group != "base":
+            s = ca.SX.sym(name.replace(".", "_").replace("'", ""))
+            self._syms.append(s)
+            return s
+        return None
+
+    def _curved_runs(self) -> list[list[list[int]]]:
+        """Per tube, its runs of curved sections fitted as one: with 'gradient', consecutive
+        sections of equal nominal precurvature (one curved section cut into pieces) share one
+        vector."""
+        runs: list[list[list[int]]] = []
+        for i, tube in enumerate(self.robot0.tubes):
+            runs.append([])
+            for j in self._curved[i]:
+                if "gradient" in self.groups and runs[i] and runs[i][-1][-1] == j - 1 and \
+                        tube.sections[j].curvature == tube.sections[j - 1].curvature:
+                    runs[i][-1].append(j)
+                else:
+                    runs[i].append([j])
+        return runs
+
+    def _fit_curvature(self, data):
+        for i, tube in enumerate(self.robot0.tubes):
+            for run in self._runs[i]:
+                j = run[0]
+                ux, uy = tube.sections[j].curvature
+                label = f"curvature.{tube.name}.{j + 1}"
+                if i == 0 and j == self._curved[0][0] and "base" in self.groups:
+                    mag = math.hypot(ux, uy)
+                    k = self._add(f"{label}.magnitude", "curvature", "1/m", ("1/m", 1.0), mag,
+                                  (1 - BOUNDS["curvature"]) * mag, (1 + BOUNDS["curvature"]) * mag)
+                    vx, vy = k * (ux / mag), k * (uy / mag)
+                    self.notes.append(f"the direction of {tube.name}'s curvature (section "
+                                      f"{j + 1}) is held: with the base fitted, a common "
+                                      "rotation of all tubes about z is the base's")
+                else:
+                    d = BOUNDS["curvature"] * math.hypot(ux, uy)
+                    vx = self._add(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux,
+                                   ux - d, ux + d)
+                    vy = self._add(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy,
+                                   uy - d, uy + d)
+                for jj in run:
+                    self._secs[i][jj][1], self._secs[i][jj][2] = vx, vy
+
+    def _fit_gradient(self, data):
+        for i, tube in enumerate(self.robot0.tubes):
+            run = self._runs[i][-1] if self._runs[i] else []
+            if len(run) < 2 or run[-1] != len(tube.sections) - 1:
+                self.notes.append(f"curvature gradient of {tube.name} not fitted: its "
+                                  "distal curved run is one section (cut it into pieces)")
+                continue
+            g = self._add(f"curvature_gradient.{tube.name}", "gradient", "1", ("", 1.0), 0.0,
+                          *BOUNDS["gradient"])
+            lens = [tube.sections[jj].length for jj in run]
+            total = sum(lens)
+            for jj, mid in zip(run, np.cumsum(lens) - np.array(lens) / 2):
+                factor = 1 + g * (mid / total - 0.5)
+                self._secs[i][jj][1] = self._secs[i][jj][1] * factor
+                self._secs[i][jj][2] = self._secs[i][jj][2] * factor
+
+    def _fit_stiffness(self, data):
+        # (of the distal sections: a stiffened transmission behind the base is apart)
+        k1 = self.robot0.tubes[0].sections[-1].bending_stiffness
+        for i in range(1, self.robot0.n):
+            tube = self.robot0.tubes[i]
+            ratio0 = tube.sections[-1].bending_stiffness / k1
+            lo, hi = BOUNDS["stiffness"]
+            r = self._add(f"stiffness_ratio.{tube.name}", "stiffness", "1", ("", 1.0), ratio0,
+                          lo * ratio0, hi * ratio0)
+            for sec in self._secs[i]:
+                sec[3] = sec[3] * (r / ratio0)
+                sec[4] = sec[4] * (r / ratio0)
+
+    def _fit_poisson(self, data):
+        ratios = [s.bending_stiffness / s.torsional_stiffness - 1
+                  for t in self.robot0.tubes for s in t.sections]
+        nu0 = float(np.clip(np.mean(ratios), *BOUNDS["poisson"]))
+        nu = self._add("poisson_ratio", "poisson", "1", ("", 1.0), nu0, *BOUNDS["poisson"])
+        for tube_secs in self._secs:
+            for sec in tube_secs:
+                sec[4] = sec[3] / (1 + nu)
+
+    def _fit_transmission(self, data):
+        robot = self.robot0
+        for i, tube in enumerate(robot.tubes):
+            # The sections behind the base in every training row: the transmission.
+            behind = [j for j, end in enumerate(np.cumsum(robot.section_lengths[i]))
+                      if float(np.max(data.beta[:, i])) + end <= 1e-12]
+            if not behind:
+                self.notes.append(f"transmission of {tube.name} not fitted: none of its "
+                                  "sections lies behind the base in every training row")
+                continue
+            f = self._add(f"transmission_stiffening.{tube.name}", "transmission", "1",
+                          ("", 1.0), 1.0, *BOUNDS["transmission"])
+            for j in behind:
+                self._secs[i][j][3] = self._secs[i][j][3] * f
+                self._secs[i][j][4] = self._secs[i][j][4] * f
+            self.notes.append(
+                f"transmission of {tube.name}: the stiffness of its first "
+                f"{1e3 * sum(robot.section_lengths[i][:len(behind)]):.4g} mm (behind the "
+                "base in every training row: carriage, collet, guides) times the fitted "
+                "factor; torsion and bending together, their ratio kept")
+
+    def _fit_offsets(self, data):
+        for i, tube in enumerate(self.robot0.tubes):
+            if "curvature" in self.groups and self._curved[i]:
+                self.notes.append(f"alpha offset of {tube.name} not fitted: it is the "
+                                  "direction of its fitted curvature vector(s)")
+            elif i == 0 and "base" in self.groups:
+                self.notes.append(f"alpha offset of {tube.name} not fitted: with the base "
+                                  "fitted it is the base's rotation about z")
+            elif self._curved[i]:
+                a = self._add(f"alpha_offset.{tube.name}", "offsets", "rad",
+                              ("deg", 180 / math.pi), 0.0)
+                c, s = ca.cos(a), ca.sin(a)
+                for j in self._curved[i]:
+                    ux, uy = self._secs[i][j][1], self._secs[i][j][2]
+                    self._secs[i][j][1] = c * ux - s * uy
+                    self._secs[i][j][2] = s * ux + c * uy
+        for i, tube in enumerate(self.robot0.tubes):
+            column = data.beta[:, i]
+            if np.ptp(column) <= 1e-9:
+                self.notes.append(f"beta offset of {tube.name} not fitted: its beta is "
+                                  f"constant ({column[0]:.6g} m) in the training data, so an "
+                                  "offset is a change of the tube's length")
+                continue
+            b = self._add(f"beta_offset.{tube.name}", "offsets", "m", ("mm", 1e3), 0.0)
+            self._secs[i][0][0] = self._secs[i][0][0] + b
+
+    def _fit_lengths(self, data):
+        """Curved lengths ('lengths'; 'transitions': only where the transition moves); the
+        distal-end-moving ones go into ``_distal_lengths``."""
+        only_transitions = "lengths" not in self.groups
+        for i, tube in enumerate(self.robot0.tubes):
+            j = len(tube.sections) - 1
+            if not self._curved[i] or self._curved[i][-1] != j:
+                self.notes.append(f"curved length of {tube.name} not fitted: its distal "
+                                  "section is straight")
+                continue
+            L0 = tube.sections[j].length
+            straight = j >= 1 and tube.sections[j - 1].curvature == (0.0, 0.0)
+            transition = float(np.max(data.beta[:, i])) + \
+                sum(sec.length for sec in tube.sections[:j])
+            moves = straight and transition > 1e-12
+            if only_transitions and not moves:
+                self.notes.append(f"curved length of {tube.name} not fitted (transitions):"
+                                  " its straight/curved transition is not in front of the "
+                                  "base in any training row")
+                continue
+            lc = self._add(f"curved_length.{tube.name}", "lengths", "m", ("mm", 1e3), L0,
+                           (1 - BOUNDS["lengths"]) * L0, (1 + BOUNDS["lengths"]) * L0)
+            self._secs[i][j][0] = self._secs[i][j][0] + (lc - L0)
+            if moves:
+                self._secs[i][j - 1][0] = self._secs[i][j - 1][0] - (lc - L0)
+                self.notes.append(f"curved length of {tube.name}: its straight section "
+                                  "gives up what the curved one gains (the transition "
+                                  "moves, the tube's length is held)")
+            else:
+                self._distal_lengths[i] = len(self._x0) - 1
+                why = "it has no straight section before it" if not straight else \
+                    (f"its transition lies at or behind the base in every training row "
+                     f"(at most {1e3 * transition:.4g} mm)")
+                self.notes.append(f"curved length of {tube.name}: {why}, so only the "
+                                  "curved length changes (the tube's distal end moves)")
+
+    def _fit_extras(self, data):
+        """Play widths, delay, sensor offset, distributed force (`extras`)."""
+        robot = self.robot0
         if "backlash" in self.groups:
             for i, tube in enumerate(robot.tubes):
-                column = np.unwrap(data.alpha[:, i])
-                if np.ptp(column) <= 1e-9:
+                if np.ptp(np.unwrap(data.alpha[:, i])) <= 1e-9:
                     self.notes.append(f"backlash of {tube.name} not fitted: its alpha is "
                                       "constant in the training data")
                     continue
-                self.params.append(FitParameter(f"backlash.{tube.name}", "backlash", "rad",
-                                                ("deg", 180 / math.pi), *BOUNDS["backlash"]))
-                x0.append(float(self.backlash0[i]))
-                self.extras.append(("backlash", i))
+                self._add(f"backlash.{tube.name}", "backlash", "rad", ("deg", 180 / math.pi),
+                          self.backlash0[i], *BOUNDS["backlash"], extra=("backlash", i))
         if "play" in self.groups:
             for i, tube in enumerate(robot.tubes):
                 if np.ptp(data.beta[:, i]) <= 1e-9:
                     self.notes.append(f"translational play of {tube.name} not fitted: its beta "
                                       "is constant in the training data")
                     continue
-                self.params.append(FitParameter(f"play.{tube.name}", "play", "m", ("mm", 1e3),
-                                                *BOUNDS["play"]))
-                x0.append(float(self.play0[i]))
-                self.extras.append(("play", i))
+                self._add(f"play.{tube.name}", "play", "m", ("mm", 1e3), self.play0[i],
+                          *BOUNDS["play"], extra=("play", i))
         if "delay" in self.groups:
             if data.history_time is None:
                 raise InputError("groups", f"delay needs the data's time stamps, and "
                                           f"'{data.source}' has none (csv format: a 'time' "
                                           "column, s)")
-            self.params.append(FitParameter("delay", "delay", "s", ("ms", 1e3),
-                                            *BOUNDS["delay"]))
-            x0.append(float(self.delay0[0]))
-            self.extras.append(("delay", 0))
+            self._add("delay", "delay", "s", ("ms", 1e3), self.delay0[0], *BOUNDS["delay"],
+                      extra=("delay", 0))
         if "sensor" in self.groups and "sensor_axial" in self.groups:
             raise InputError("groups", "give sensor (all 3 offset components) or sensor_axial "
                                       "(the one along the tip tangent), not both")
         comps = (0, 1, 2) if "sensor" in self.groups else (2,) if "sensor_axial" in \
             self.groups else ()
         for c in comps:
-            self.params.append(FitParameter(f"sensor.offset.{'xyz'[c]}", "sensor", "m",
-                                            ("mm", 1e3)))
-            x0.append(float(self.sensor0[c]))
-            self.extras.append(("sensor", c))
+            self._add(f"sensor.offset.{'xyz'[c]}", "sensor", "m", ("mm", 1e3), self.sensor0[c],
+                      extra=("sensor", c))
         if "gravity" in self.groups:
             for c in range(3):
-                self.params.append(FitParameter(f"distributed_force.{'xyz'[c]}", "gravity",
-                                                "N/m", ("N/m", 1.0)))
-                x0.append(float(self.force0[c]))
-                self.extras.append(("gravity", c))
-        self.x0 = np.array(x0, dtype=float)
-        if not self.params:
-            raise InputError("groups", "nothing to fit")
-        self.lower = np.array([q.lower for q in self.params])
-        self.upper = np.array([q.upper for q in self.params])
+                self._add(f"distributed_force.{'xyz'[c]}", "gravity", "N/m", ("N/m", 1.0),
+                          self.force0[c], extra=("gravity", c))
 
     def _section_indices(self, i):
         start = sum(len(t.sections) for t in self.robot0.tubes[:i])
