@@ -11,9 +11,10 @@ the compile-time constant ``CTR_CONST::nIntPoints``), then, on the same robot
 warm-started from the previous one:
 
 1. the reference tips (ctr_casadi, RK4 at 2.5e-4 m, checked at 5e-4 m);
-2. in-process time per warm tip solve of both, their settings interleaved, ``--reps``
-   repetitions; the ratio peer / ours interpolated log-log at matched max tip error
-   (1 um, 0.1 um, 10 um);
+2. in-process time per warm tip solve of both (ours: a `solve_tip` loop, the folded
+   `solve_tips(path=True)` and the path library of ``ctr compile-path`` in one C call),
+   their settings interleaved, ``--reps`` repetitions; the ratio peer / ours interpolated
+   log-log at matched max tip error (1 um, 0.1 um, 10 um);
 3. the Jacobian: its cost over a solve, and the peer's finite-difference error against
    ctr_casadi's exact (IFT) Jacobian;
 4. whole processes: ``ctr solve --batch`` (warm cache; tips, tangents and the stability test
@@ -52,7 +53,7 @@ from ctr_casadi import (Loads, RobotWarning, Shooting, configure, load_robot,  #
 from ctr_casadi.analysis.sensitivity import jacobian_and_compliance  # noqa: E402
 from ctr_casadi.io.benchmark import (CTR, run_process, wait_for_background_compiles,  # noqa: E402
                                      write_results)
-from ctr_casadi.tasks.path_executable import build_path_executable  # noqa: E402
+from ctr_casadi.tasks.path_executable import PathSolver, build_path_executable  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER = Path(__file__).resolve().parent / "peers" / "timclab"
@@ -60,9 +61,11 @@ ROBOT, PARAMS, DRIVER = PEER / "robot.toml", PEER / "timclab_params.csv", PEER /
 #: ctr_casadi settings: (label, RK4 steps of at most max_step, substeps per interval)
 OURS = [("1 step/seg", Shooting(max_step=0.06, substeps=1)), ("h=0.03", Shooting(max_step=0.03)),
         ("h=0.0125", Shooting(max_step=0.0125)), ("h=0.005 (default)", Shooting())]
-#: How our rows are solved: a loop of warm-started `solve_tip` calls, or `solve_tips` with
-#: ``path=True`` (the same equilibria; the Newton kernel folded over the rows).
-MODES = ("loop", "fold")
+#: How our rows are solved: a loop of warm-started `solve_tip` calls, `solve_tips` with
+#: ``path=True`` (the same equilibria; the Newton kernel folded over the rows), or the path
+#: library of `ctr compile-path` in this process (`PathSolver`: every row in one C call).
+MODES = ("loop", "fold", "compiled")
+LIBRARIES: dict = {}  # Shooting -> its PathSolver (built once, on the path's event order)
 #: the peer's nIntPoints (RK4 steps per segment = nIntPoints - 1)
 PEER_POINTS = (2, 3, 4, 6, 11)
 REFERENCE, CHECK = Shooting(max_step=2.5e-4), Shooting(max_step=5e-4)
@@ -125,6 +128,16 @@ def write_path(rows, path: Path):
 def ours(robot, q, method, guess, mode="loop"):
     """One warm pass over the rows ``q = (alpha, beta, loads)`` (`MODES`): (seconds, tips,
     last solution)."""
+    if mode == "compiled":
+        if method not in LIBRARIES:
+            LIBRARIES[method] = PathSolver(build_path_executable(
+                robot, q[1][0], Path(tempfile.mkdtemp()) / "path.so", method=method))
+        forces = np.array([lo.tip_force for lo in q[2]])
+        t = time.perf_counter()
+        out = LIBRARIES[method].solve(q[0], q[1], forces)
+        dt = time.perf_counter() - t
+        assert out.converged.all()
+        return dt, out.tip_position, guess
     t = time.perf_counter()
     if mode == "fold":
         sols = solve_tips(robot, *q, method=method, path=True, guess=guess)
@@ -337,7 +350,8 @@ def write_markdown(res, path: Path):
              "|---|---:|---:|"]
     lines += [f"| {t['setting']} | {t['max_error_m']:.2e} | {t['ms_per_solve']:.4f} |" for t in res["in_process"]]
     lines += ["", "| matched max error | peer (ms) | ours, loop (ms) | peer / loop | ours, fold (ms) | "
-              "peer / fold | target |", "|---|---:|---:|---:|---:|---:|---|"]
+              "peer / fold | ours, compiled (ms) | peer / compiled | target |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
 
     def cell(v, digits):
         return "n/a" if v is None else f"{v:.{digits}f}"
@@ -345,9 +359,12 @@ def write_markdown(res, path: Path):
         goal = "peer / ours >= 5" if target == "1e-06" else ""
         lines.append(f"| {target} m | {cell(m['peer_ms'], 4)} | {cell(m['ours_loop_ms'], 4)} | "
                      f"{cell(m['ratio_loop'], 2)} | {cell(m['ours_fold_ms'], 4)} | {cell(m['ratio_fold'], 2)} "
-                     f"| {goal} |")
+                     f"| {cell(m['ours_compiled_ms'], 4)} | {cell(m['ratio_compiled'], 2)} | {goal} |")
     lines += ["", "loop: a `solve_tip` call per row, each from the last; fold: `solve_tips(..., path=True)`, "
-              "the same equilibria with the Newton kernel folded over the rows. At 1e-05 m both solvers "
+              "the same equilibria with the Newton kernel folded over the rows; compiled: the path "
+              "library of `ctr compile-path ... --out NAME.so` loaded in the process "
+              "(`PathSolver.solve`: the rows as arrays, every row in one C call, each from the last "
+              "converged one; one event order, no stability column). At 1e-05 m both solvers "
               "are at their coarsest setting (already ~5e-6 m).", "",
               "## Jacobian", "", "| solver | solve (ms) | solve + Jacobian (ms) | ratio | Jacobian error |",
               "|---|---:|---:|---:|---|"]
@@ -397,7 +414,9 @@ def write_markdown(res, path: Path):
 def write_figure(res, path: Path):
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     for prefix, color, name in (("ctr loop", "#4477aa", "ctr_casadi, solve_tip loop"),
-                                ("ctr fold", "#228833", "ctr_casadi, path fold"), ("TIM", "#cc6677", "TIMClab")):
+                                ("ctr fold", "#228833", "ctr_casadi, path fold"),
+                                ("ctr compiled", "#ccbb44", "ctr_casadi, path library (one C call)"),
+                                ("TIM", "#cc6677", "TIMClab")):
         pts = sorted((t["max_error_m"], t["ms_per_solve"]) for t in res["in_process"] if t["setting"].startswith(prefix))
         a.loglog(*zip(*pts), "o-", color=color, label=name)
     a.set_xlabel("max tip error over the path (m)")

@@ -1,6 +1,8 @@
 """The standalone path executable (`ctr compile-path`): its rows are the equilibria of
 `solve_tip` (to the solver's tolerance), rows it cannot solve are marked and the rest go
-on, and bad input is refused with a message naming the column or row (exit 2)."""
+on, and bad input is refused with a message naming the column or row (exit 2). The same
+code as a library in process (`PathSolver`): the same rows, marked the same way, bad arrays
+refused naming them."""
 
 import csv
 import subprocess
@@ -8,9 +10,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, load_robot, solve_tip
+from ctr_casadi import InputError, Loads, load_robot, solve_tip
 from ctr_casadi.backend.settings import compiler
 from ctr_casadi.cli.main import main
+from ctr_casadi.tasks.path_executable import PathSolver
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="needs a C compiler")
 
@@ -124,3 +127,63 @@ def test_compile_path_refuses_bad_options_naming_them(tmp_path, capsys, argv, me
     err = capsys.readouterr().err
     assert code == 2 and message in err and "Traceback" not in err
     assert not (tmp_path / "exe").exists()
+
+
+# ----------------------------------------------------------------- the path library, in process
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    path = tmp_path_factory.mktemp("lib") / "path.so"
+    code = main(["compile-path", "three_tube", f"--beta={','.join(map(str, BETA))}",
+                 "--tip-moment=0,0.002,0", "--out", str(path)])
+    assert code == 0 and path.is_file()
+    return PathSolver(path)
+
+
+def test_library_rows_are_the_equilibria_of_solve_tip_and_the_executables(library, exe,
+                                                                           tmp_path):
+    rows = _rows()
+    got = library.solve(rows[:, :3], rows[:, 3:6], rows[:, 6:9])
+    assert got.converged.all() and got.tip_position.shape == (len(rows), 3)
+    assert np.all(got.residual <= 1e-10) and np.all(got.iterations >= 0)
+    _, by_exe = _run(exe, tmp_path, HEADER + "".join(",".join(repr(float(v)) for v in r)
+                                                     + "\n" for r in rows))
+    for k, row in enumerate(rows):
+        ref = _expected(row)
+        assert np.linalg.norm(got.tip_position[k] - ref.tip_position) < 1e-9
+        assert np.linalg.norm(got.tip_tangent[k] - ref.tip_rotation[:, 2]) < 1e-8
+        assert got.tip_position[k] == pytest.approx([float(by_exe[k][c]) for c in "xyz"],
+                                                    abs=1e-11)
+
+
+def test_library_marks_the_rows_it_cannot_solve_and_goes_on(library):
+    rows = _rows(5)
+    rows[2, 3] = -0.02  # the outer tube further out: another event order
+    rows[3, 3] = 0.01  # beta > 0: not feasible
+    got = library.solve(rows[:, :3], rows[:, 3:6])  # (no tip force: the built-in loads)
+    assert got.converged.tolist() == [True, True, False, False, True]
+    assert np.isnan(got.tip_position[2:4]).all() and np.isnan(got.tip_tangent[2:4]).all()
+    ref = solve_tip(ROBOT, rows[4, :3], rows[4, 3:6], BASE_LOAD)
+    assert np.linalg.norm(got.tip_position[4] - ref.tip_position) < 1e-9
+
+
+@pytest.mark.parametrize("args, field", [
+    ((np.zeros((2, 3)), np.zeros((3, 3))), "beta"),
+    ((np.zeros((2, 2)), np.zeros((2, 3))), "alpha"),
+    ((np.zeros((2, 3)), np.full((2, 3), np.nan)), "beta"),
+    ((np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 2))), "tip_force"),
+])
+def test_library_refuses_bad_arrays_naming_them(library, args, field):
+    with pytest.raises(InputError) as err:
+        library.solve(*args)
+    assert err.value.field == field
+
+
+def test_a_missing_or_foreign_library_is_refused_naming_it(tmp_path):
+    with pytest.raises(InputError, match="no path library") as err:
+        PathSolver(tmp_path / "none.so")
+    assert err.value.field == "library"
+    foreign = tmp_path / "foreign.so"
+    foreign.write_text("not a library")
+    with pytest.raises(InputError, match="is not a path library"):
+        PathSolver(foreign)

@@ -30,19 +30,26 @@ def register(sub):
                    help="mechanics: multi (the multi-tube model, default), single (single-tube "
                         "approximation) or rigid (torsionally rigid tubes)")
     add_load_options(p)
-    p.add_argument("--out", metavar="EXE", required=True, help="the program to write")
+    p.add_argument("--out", metavar="EXE", required=True,
+                   help="the program to write; a name ending in .so writes the same code as a "
+                        "shared library, for ctr_casadi.tasks.path_executable.PathSolver (all "
+                        "rows in one C call from Python)")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
     check_outputs(args, "out")
     from ..discretisation.strategies import Shooting
-    from ..tasks.path_executable import build_path_executable
+    from ..tasks.path_executable import SHARED, build_path_executable
     robot = load_robot(args.robot)
     if args.max_step is not None and not args.max_step > 0:
         raise InputError("--max-step", f"must be a number > 0 (m), got {args.max_step}")
     method = Shooting() if args.max_step is None else Shooting(max_step=args.max_step)
     exe = build_path_executable(robot, floats(args.beta, "--beta", robot.n), args.out,
                                 loads=loads_from_args(args), method=method, model=args.model)
-    print(f"wrote {exe}: run '{exe} ROWS.csv OUT.csv'", file=sys.stderr)
+    if exe.suffix == SHARED:
+        print(f"wrote {exe}: load it with PathSolver('{exe}') "
+              "(ctr_casadi.tasks.path_executable)", file=sys.stderr)
+    else:
+        print(f"wrote {exe}: run '{exe} ROWS.csv OUT.csv'", file=sys.stderr)
     return EXIT_OK

@@ -24,13 +24,20 @@ or row).
 
 No Python, numpy or CasADi runs in the program: a 200-row path takes milliseconds as a
 whole process (`scripts/bench_peers.py`).
+
+In a Python process: ``build_path_executable(robot, beta, "path.so")`` writes the same code
+as a shared library, and ``PathSolver("path.so").solve(alpha, beta, tip_force)`` runs the
+program's loop over every row in one C call (the rows as arrays in and out, a `PathTips`):
+Python only hands over the arrays.
 """
 
 from __future__ import annotations
 
+import ctypes
 import shutil
 import subprocess
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +54,8 @@ from ..solvers.solve import TOLERANCE, graph_for
 
 #: The C name of the row function the driver calls.
 ROW_FUNCTION = "ctr_path_row"
+#: The name ending of a path library (a shared library of the same code, `PathSolver`).
+SHARED = ".so"
 #: The executable runs the family of this many times the RK4 steps of the segments at the
 #: ``beta`` it is built for (`compiled.CAPACITIES`): the rows' segments may be longer.
 HEADROOM = 4
@@ -106,12 +115,15 @@ def path_row_function(robot: Robot, beta, loads: Loads | None = None, method=Non
 def build_path_executable(robot: Robot, beta, out, *, loads: Loads | None = None,
                           method=None, model: str = "multi") -> Path:
     """Write the path executable of ``robot`` for the event order at ``beta`` to ``out``
-    (module docstring) and return its path. Needs a C compiler (``CTR_CASADI_CC``)."""
+    (module docstring) and return its path; an ``out`` ending in `SHARED` (``.so``) is
+    the same code as a shared library, for `PathSolver`. Needs a C compiler
+    (``CTR_CASADI_CC``)."""
     cc = compiler()
     if cc is None:
         raise InputError("compiler", "no C compiler found: install gcc or set CTR_CASADI_CC")
     fn = path_row_function(robot, beta, loads, method, model)
     out = Path(out)
+    shared = ["-shared", "-fPIC"] if out.suffix == SHARED else []
     with tempfile.TemporaryDirectory(prefix="ctr_path_exe_") as tmp:
         tmp = Path(tmp)
         cg = ca.CodeGenerator(f"{ROW_FUNCTION}.c", {"with_header": False})
@@ -119,14 +131,81 @@ def build_path_executable(robot: Robot, beta, out, *, loads: Loads | None = None
         cg.generate(str(tmp) + "/")
         (tmp / "driver.c").write_text(_driver(robot.n, fn.size1_in(0)))
         exe = tmp / "path_solver"
-        cmd = [cc, *cflags(), str(tmp / f"{ROW_FUNCTION}.c"), str(tmp / "driver.c"), "-o",
-               str(exe), "-lm"]
+        cmd = [cc, *cflags(), *shared, str(tmp / f"{ROW_FUNCTION}.c"), str(tmp / "driver.c"),
+               "-o", str(exe), "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
             raise RuntimeError(f"the C compiler failed ({' '.join(cmd)}): {res.stderr[-2000:]}")
         out.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(exe, out)
     return out
+
+
+@dataclass(frozen=True)
+class PathTips:
+    """The rows of a path solved by `PathSolver.solve`, one row each (output frame)."""
+
+    tip_position: np.ndarray
+    """(N, 3) tip positions (m); NaN where the row did not converge."""
+    tip_tangent: np.ndarray
+    """(N, 3) unit tip tangents; NaN where the row did not converge."""
+    converged: np.ndarray
+    """(N,) whether the row converged (False also for a row not in the library's event
+    order, not feasible or beyond its step capacity: `solve_tips` solves any row)."""
+    iterations: np.ndarray
+    """(N,) Newton iterations of the row's last attempt."""
+    residual: np.ndarray
+    """(N,) max |g| of the row's last attempt."""
+
+
+class PathSolver:
+    """A path library (`build_path_executable` with an ``.so`` name) loaded in this
+    process: `solve` runs the executable's loop over every row in one C call (numpy and
+    ctypes only; no CasADi), each row warm-started from the last converged one, the
+    first cold."""
+
+    def __init__(self, library):
+        path = Path(library)
+        if not path.is_file():
+            raise InputError("library", f"no path library at '{path}': build one with "
+                                        f"build_path_executable(..., out='NAME{SHARED}') or "
+                                        f"'ctr compile-path ... --out NAME{SHARED}'")
+        try:
+            lib = ctypes.CDLL(str(path.resolve()))
+            self._rows, self.n = lib.ctr_path_rows, int(lib.ctr_path_tubes())
+        except (OSError, AttributeError) as exc:
+            raise InputError("library", f"'{path}' is not a path library ({exc}): build it "
+                                        f"with an out name ending in {SHARED}") from None
+        self._rows.restype = ctypes.c_int
+        self._rows.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 7
+        self.path = path
+
+    def solve(self, alpha, beta, tip_force=None) -> PathTips:
+        """Tip poses of the rows ``alpha[k], beta[k]`` ((N, n) each, rad and m) in order;
+        ``tip_force``: (N, 3) tip forces (N, base frame) added to the built-in loads, or
+        None."""
+        alpha = np.atleast_2d(np.asarray(alpha, dtype=float))
+        beta = np.atleast_2d(np.asarray(beta, dtype=float))
+        rows = len(alpha)
+        for name, value, width in (("alpha", alpha, self.n), ("beta", beta, self.n)) + (
+                () if tip_force is None else (("tip_force", tip_force, 3),)):
+            value = np.asarray(value, dtype=float)
+            if value.shape != (rows, width):
+                raise InputError(name, f"needs {rows} rows of {width} values, got shape "
+                                       f"{value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise InputError(name, "must be finite numbers")
+        q = np.ascontiguousarray(np.hstack([alpha, beta]))
+        force = None if tip_force is None else \
+            np.ascontiguousarray(np.asarray(tip_force, dtype=float))
+        p, t = np.empty((rows, 3)), np.empty((rows, 3))
+        ok, its, resid = np.empty(rows), np.empty(rows), np.empty(rows)
+        if self._rows(rows, *(None if a is None else a.ctypes.data
+                              for a in (q, force, p, t, ok, its, resid))) < 0:
+            raise MemoryError("the path library could not allocate its work arrays")
+        done = ok > 0
+        p[~done] = t[~done] = np.nan
+        return PathTips(p, t, done, its.astype(int), resid)
 
 
 def _driver(n: int, nz: int) -> str:
@@ -151,6 +230,80 @@ int @FN@_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_
 int @FN@_checkout(void);
 void @FN@_release(int mem);
 void @FN@_incref(void);
+
+/* A path being solved: the last converged row's unknowns and inverse Newton matrix, and the
+   row function's work arrays. */
+typedef struct {
+  double w[NZ], inv[NZ * NZ], has;
+  int started, mem;
+  const double** arg;
+  double** res;
+  casadi_int* iw;
+  double* work;
+} path_state;
+
+static int path_open(path_state* s) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  @FN@_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  s->arg = malloc(sizeof(double*) * (sz_arg > 6 ? sz_arg : 6));
+  s->res = malloc(sizeof(double*) * (sz_res > 8 ? sz_res : 8));
+  s->iw = malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
+  s->work = malloc(sizeof(double) * (sz_w > 0 ? sz_w : 1));
+  if (!s->arg || !s->res || !s->iw || !s->work) return 0;
+  @FN@_incref();
+  s->mem = @FN@_checkout();
+  s->has = 0;
+  s->started = 0;
+  return 1;
+}
+
+static void path_close(path_state* s) {
+  @FN@_release(s->mem);
+  free(s->arg); free(s->res); free(s->iw); free(s->work);
+}
+
+/* One row (q: alpha, beta; force: the tip force added to the built-in loads), warm-started
+   from the last converged row, cold where that fails (or on the first): 1 if it converged,
+   with p, t (tip position and tangent, output frame), its (iterations) and resid. */
+static int path_row(path_state* s, const double* q, const double* force, double* p,
+                    double* t, double* its, double* resid) {
+  double w_out[NZ], inv_out[NZ * NZ], has_out, cold, ok = 0;
+  for (int attempt = s->started ? 0 : 1; attempt < 2; attempt++) {
+    cold = attempt;
+    s->arg[0] = s->w; s->arg[1] = s->inv; s->arg[2] = &s->has; s->arg[3] = &cold;
+    s->arg[4] = q; s->arg[5] = force;
+    s->res[0] = w_out; s->res[1] = inv_out; s->res[2] = &has_out; s->res[3] = p;
+    s->res[4] = t; s->res[5] = &ok; s->res[6] = its; s->res[7] = resid;
+    @FN@(s->arg, s->res, s->iw, s->work, s->mem);
+    if (ok > 0) break;
+  }
+  if (ok > 0) {
+    memcpy(s->w, w_out, sizeof s->w);
+    memcpy(s->inv, inv_out, sizeof s->inv);
+    s->has = has_out;
+    s->started = 1;
+  }
+  return ok > 0;
+}
+
+/* The library's entry (`PathSolver`): ``rows`` rows in order, q (rows x 2N) and force
+   (rows x 3, or NULL: none), row-major; returns how many did not converge (-1: no memory). */
+int ctr_path_rows(int rows, const double* q, const double* force, double* p, double* t,
+                  double* ok, double* its, double* resid) {
+  path_state s;
+  static const double none[3] = {0, 0, 0};
+  if (!path_open(&s)) return -1;
+  int failed = 0;
+  for (int k = 0; k < rows; k++) {
+    ok[k] = path_row(&s, q + 2 * N * k, force ? force + 3 * k : none, p + 3 * k, t + 3 * k,
+                     its + k, resid + k);
+    failed += ok[k] == 0;
+  }
+  path_close(&s);
+  return failed;
+}
+
+int ctr_path_tubes(void) { return N; }
 
 static char* trim(char* s) {
   while (isspace((unsigned char)*s)) s++;
@@ -180,7 +333,7 @@ int main(int argc, char** argv) {
   }
   FILE* in = fopen(argv[1], "r");
   if (!in) { fprintf(stderr, "error: cannot read %s\n", argv[1]); return 2; }
-  static char line[1 << 16], header[1 << 16], names_buf[1 << 16];
+  static char line[1 << 16], header[1 << 16], names_buf[1 << 16], copy[1 << 16];
   char* names[512];
   char* fields[512];
   if (!fgets(line, sizeof line, in)) {
@@ -208,20 +361,12 @@ int main(int argc, char** argv) {
   FILE* out = fopen(argv[2], "w");
   if (!out) { fprintf(stderr, "error: cannot write %s\n", argv[2]); return 2; }
   fprintf(out, "%s,x,y,z,tx,ty,tz,converged,iterations,residual\n", header);
-  casadi_int sz_arg, sz_res, sz_iw, sz_w;
-  @FN@_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  const double** arg = malloc(sizeof(double*) * (sz_arg > 6 ? sz_arg : 6));
-  double** res = malloc(sizeof(double*) * (sz_res > 8 ? sz_res : 8));
-  casadi_int* iw = malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
-  double* work = malloc(sizeof(double) * (sz_w > 0 ? sz_w : 1));
-  @FN@_incref();
-  int mem = @FN@_checkout();
-  static double w[NZ], inv[NZ * NZ], w_out[NZ], inv_out[NZ * NZ];
-  double has = 0, has_out, cold, q[2 * N], force[3], p[3], t[3], ok, its, resid;
-  int started = 0, failed = 0, row = 0;
+  path_state s;
+  if (!path_open(&s)) { fprintf(stderr, "error: out of memory\n"); return 2; }
+  double q[2 * N], force[3], p[3], t[3], its, resid;
+  int failed = 0, row = 0;
   while (fgets(line, sizeof line, in)) {
     line[strcspn(line, "\r\n")] = 0;
-    char copy[1 << 16];
     strcpy(copy, line);
     if (!*trim(copy)) continue;
     row++;
@@ -231,28 +376,16 @@ int main(int argc, char** argv) {
       *dst = 0;
       if (col[i] < 0) continue;
       char* end = NULL;
-      const char* s = col[i] < nf ? fields[col[i]] : "";
-      *dst = strtod(s, &end);
-      if (end == s || *end || !isfinite(*dst)) {
+      const char* f = col[i] < nf ? fields[col[i]] : "";
+      *dst = strtod(f, &end);
+      if (end == f || *end || !isfinite(*dst)) {
         fprintf(stderr, "error: row %d: column %s is not a number: '%s'\n", row,
-                names[col[i]], s);
+                names[col[i]], f);
         fclose(out);
         return 2;
       }
     }
-    for (int attempt = started ? 0 : 1; attempt < 2; attempt++) {
-      cold = attempt;
-      arg[0] = w; arg[1] = inv; arg[2] = &has; arg[3] = &cold; arg[4] = q; arg[5] = force;
-      res[0] = w_out; res[1] = inv_out; res[2] = &has_out; res[3] = p; res[4] = t;
-      res[5] = &ok; res[6] = &its; res[7] = &resid;
-      @FN@(arg, res, iw, work, mem);
-      if (ok > 0) break;
-    }
-    if (ok > 0) {
-      memcpy(w, w_out, sizeof w);
-      memcpy(inv, inv_out, sizeof inv);
-      has = has_out;
-      started = 1;
+    if (path_row(&s, q, force, p, t, &its, &resid)) {
       fprintf(out, "%s,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,True,%d,%.3g\n", line, p[0], p[1],
               p[2], t[0], t[1], t[2], (int)its, resid);
     } else {
@@ -260,7 +393,7 @@ int main(int argc, char** argv) {
       fprintf(out, "%s,,,,,,,False,%d,%.3g\n", line, (int)its, resid);
     }
   }
-  @FN@_release(mem);
+  path_close(&s);
   fclose(out);
   fprintf(stderr, "%d rows: %d converged, %d failed; wrote %s\n", row, row - failed, failed,
           argv[2]);
@@ -269,4 +402,4 @@ int main(int argc, char** argv) {
 """
 
 
-__all__ = ["build_path_executable", "path_row_function"]
+__all__ = ["PathSolver", "PathTips", "build_path_executable", "path_row_function"]
