@@ -63,7 +63,9 @@ pi once ``L sqrt(c) > pi / 2``, ``c = kappa_1 kappa_2 (1 + nu)``; the pitchfork 
 rotation starts to fold), so requiring its proxy ``sigma >= 0.25`` (`SNAP_PROXY`, well
 inside the stable region: near the boundary the twist follows the base steeply) keeps a
 pair snap-free at that ``beta``. It adds no variables, only a constraint on the design, and
-is re-checked by the Jacobi test like the targets. For more tubes it is a necessary
+is re-checked by the Jacobi test like the targets. It joins the NLP after a first round on
+the targets alone, from that round's answer (a homotopy: with it from the start, the NLP
+can end infeasible from the initial design's inverse-kinematics answers). For more tubes it is a necessary
 condition; `ctr sweep` checks the whole rotation range.
 
 The re-solve also catches a change of discretisation: graphs are rebuilt for the new
@@ -390,7 +392,7 @@ def _design_nlp(configs, nd: int, ipopt: IpoptOptions | None = None):
     if key not in _NLPS:
         solver, extras = nlp_problem("design", lambda: _design_problem(configs, nd), {
             "max_iter": 500, "tol": 1e-8, "constr_viol_tol": 1e-11, "acceptable_tol": 1e-5,
-            "acceptable_constr_viol_tol": 1e-10, "acceptable_iter": 4,
+            "acceptable_constr_viol_tol": 1e-8, "acceptable_iter": 4,
             "hessian_approximation": "limited-memory", "honor_original_bounds": "yes"},
             key=key, looped=all(gr.numeric.looped for gr in graphs),
             source=(__file__, proxy.__file__), ipopt=ipopt)
@@ -589,6 +591,12 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     deltas = np.array([PROXY_START if c.snap_tube is None else SNAP_PROXY for c in configs])
     if not require_stability:
         deltas[:] = -np.inf
+    # The snap checks join after a first round on the targets alone, from its answer (with
+    # them from the start the NLP can end infeasible from the initial design's IK answers).
+    snap_rows = [k for k, c in enumerate(configs) if c.snap_tube is not None]
+    staged = bool(snap_rows) and require_stability
+    if staged:
+        deltas[snap_rows] = -np.inf
     built, keys = None, None
     status, message, evaluated = "", "", []
     ok = False
@@ -648,7 +656,14 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
             configs[k] = _config(current, sol, a, b, loads, model, method, cfg.snap_tube)
         bar.update()
         complete = all(e is not None for e in evaluated)
-        if complete and not unstable and all(e.error <= tolerance for e in evaluated):
+        pending = []  # snap checks unstable after the round on the targets alone
+        if staged and ipopt_ok and complete:
+            staged = False
+            pending = [k for k in unstable if k in snap_rows]
+            deltas[snap_rows] = SNAP_PROXY
+            unstable = [k for k in unstable if k not in pending]
+        if complete and not unstable and not pending and \
+                all(e.error <= tolerance for e in evaluated):
             ok = True
             message = "" if ipopt_ok else (
                 f"IPOPT stopped ({status}) at a design that meets every constraint (re-solved "
@@ -665,7 +680,7 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
         for k in unstable:
             deltas[k] = min(2 * deltas[k] + 0.05, 0.9)
         names = [f"target {k + 1}" if k < K else f"snap check of tube {configs[k].snap_tube + 1}"
-                 for k in unstable]
+                 for k in unstable + pending]
         message = (f"{', '.join(names)} unstable by the Jacobi test after {rnd} round(s)"
                    if unstable else "tips off target after re-solving: rebuilt the "
                                     "discretisation")
