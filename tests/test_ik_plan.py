@@ -281,3 +281,19 @@ def test_a_closest_point_near_the_target_is_polished_by_the_exact_nlp(monkeypatc
     assert True in reach and reach[-1] is False  # polished after the closest-point search
     sol = solve_stable(ROBOT, res.alpha, res.beta, loads).solution
     assert np.linalg.norm(sol.tip_position - target) < 1e-8
+
+
+def test_a_joint_plan_the_robot_does_not_reach_stably_gives_the_sequential_ik_plan():
+    """Four waypoints of the press-and-slide line: the joint NLP (no stability constraint)
+    slides waypoints 2-4 onto an unstable branch, which the robot would leave (the forward
+    re-solve snaps 5 cm away); the plan returned is the sequential IK one, every waypoint
+    reached by a stable equilibrium at the mid force, and says so."""
+    xs = np.linspace(0.035, 0.055, 4)
+    waypoints = np.column_stack([xs, np.full(4, -0.03), np.full(4, 0.17)])
+    res = plan(ROBOT, waypoints, [0.0, 0.0, -1.0], 0.02, 0.15)
+    assert res.converged and "returned the sequential IK plan" in res.message
+    assert np.allclose(res.forces, 0.085) and all(st.stable for st in res.stability)
+    for a, b, f, wp in zip(res.alpha, res.beta, res.tip_forces, waypoints):
+        _check_limits(ROBOT, b)
+        ref = solve_reference(to_reference(ROBOT), a, b, model="multi", tip_force=tuple(f))
+        assert ref["converged"] and np.linalg.norm(ref["p_tip"] - wp) < 1e-5

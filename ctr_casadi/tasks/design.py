@@ -65,8 +65,8 @@ inside the stable region: near the boundary the twist follows the base steeply) 
 pair snap-free at that ``beta``. It adds no variables, only a constraint on the design, and
 is re-checked by the Jacobi test like the targets. It joins the NLP after a first round on
 the targets alone, from that round's answer (a homotopy: with it from the start, the NLP
-can end infeasible from the initial design's inverse-kinematics answers). For more tubes it is a necessary
-condition; `ctr sweep` checks the whole rotation range.
+can end infeasible from the initial design's inverse-kinematics answers). For more tubes it
+is a necessary condition; `ctr sweep` checks the whole rotation range.
 
 The re-solve also catches a change of discretisation: graphs are rebuilt for the new
 section lengths when their resolution no longer fits, and the NLP is re-solved on them.
@@ -682,7 +682,7 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
         names = [f"target {k + 1}" if k < K else f"snap check of tube {configs[k].snap_tube + 1}"
                  for k in unstable + pending]
         message = (f"{', '.join(names)} unstable by the Jacobi test after {rnd} round(s)"
-                   if unstable else "tips off target after re-solving: rebuilt the "
+                   if names else "tips off target after re-solving: rebuilt the "
                                     "discretisation")
     bar.close()
     if len(evaluated) != len(configs) or any(e is None for e in evaluated):

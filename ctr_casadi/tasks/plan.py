@@ -215,27 +215,40 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
         forces.append(sol_x[offset + nw + 2 * n])
         offset += nw + 2 * n + 1
     ipopt_ok = bool(solver.stats().get("success", False))
-    if not ipopt_ok:  # keep the sequential IK answers: feasible, only less smooth
-        alphas = [r.alpha for r in starts]
-        betas = [r.beta for r in starts]
+
+    def check(alphas, betas, forces):
+        """The equilibria the robot reaches at a plan's waypoints (from the sequential IK
+        answers' equilibria), their tips' distances from the waypoints and stability, and
+        whether every waypoint is reached by a stable equilibrium."""
+        sols = []
+        for a, b, f, res in zip(alphas, betas, forces, starts):
+            sols.append(solve(robot, a, b, with_force(float(f)), model=model, method=method,
+                              guess=res.solution, raise_on_failure=False))
+            bar.update()
+        errors = np.linalg.norm(np.array([s.tip_position for s in sols]) - waypoints, axis=1)
+        stab = tuple(stability(s) if s.converged else None for s in sols)
+        reached = all(s.converged for s in sols) and bool(np.all(errors <= 10 * PLAN_TOLERANCE))
+        return sols, errors, stab, reached and all(st.stable for st in stab)
+
+    message = ""
+    if ipopt_ok:
+        sols, errors, stab, good = check(alphas, betas, forces)
+        if not good:  # (the NLP has no stability constraint: it can slide onto another branch)
+            message = ("the joint NLP's plan is not one the robot reaches stably (its waypoints "
+                       "left the sequential IK answers' branch); returned the sequential IK plan")
+    else:
+        message = "joint NLP did not converge; returned the sequential IK plan"
+    if message:  # the sequential IK answers: each reached by a stable equilibrium, less smooth
+        alphas, betas = [r.alpha for r in starts], [r.beta for r in starts]
         forces = [f_mid] * len(starts)
-    sols, tips = [], []
-    for a, b, f, res in zip(alphas, betas, forces, starts):
-        s = solve(robot, a, b, with_force(float(f)), model=model, method=method,
-                  guess=res.solution, raise_on_failure=False)
-        sols.append(s)
-        tips.append(s.tip_position)
-        bar.update()
-    tips = np.array(tips)
-    errors = np.linalg.norm(tips - waypoints, axis=1)
+        sols, errors, stab, _ = check(alphas, betas, forces)
+    bar.close()
+    tips = np.array([s.tip_position for s in sols])
     forces = np.clip(np.array(forces, dtype=float), force_min, force_max)
     ok = bool(all(s.converged for s in sols) and np.all(errors <= 10 * PLAN_TOLERANCE))
-    message = "" if ipopt_ok else "joint NLP did not converge; returned the sequential IK plan"
     if not ok:
         message = (message + "; " if message else "") + \
             f"waypoints missed by up to {errors.max():.3g} m"
-    stab = tuple(stability(s) if s.converged else None for s in sols)
-    bar.close()
     unstable = [k + 1 for k, st in enumerate(stab) if st is not None and not st.stable]
     if unstable:
         message = (message + "; " if message else "") + \
