@@ -283,7 +283,8 @@ def test_a_closest_point_near_the_target_is_polished_by_the_exact_nlp(monkeypatc
     assert np.linalg.norm(sol.tip_position - target) < 1e-8
 
 
-def test_a_joint_plan_the_robot_does_not_reach_stably_gives_the_sequential_ik_plan():
+def test_a_joint_plan_the_robot_does_not_reach_stably_gives_the_sequential_ik_plan(tmp_path,
+                                                                                    capsys):
     """Four waypoints of the press-and-slide line: the joint NLP (no stability constraint)
     slides waypoints 2-4 onto an unstable branch, which the robot would leave (the forward
     re-solve snaps 5 cm away); the plan returned is the sequential IK one, every waypoint
@@ -297,3 +298,12 @@ def test_a_joint_plan_the_robot_does_not_reach_stably_gives_the_sequential_ik_pl
         _check_limits(ROBOT, b)
         ref = solve_reference(to_reference(ROBOT), a, b, model="multi", tip_force=tuple(f))
         assert ref["converged"] and np.linalg.norm(ref["p_tip"] - wp) < 1e-5
+    path = tmp_path / "waypoints.csv"
+    path.write_text("x,y,z\n" + "".join(",".join(map(repr, map(float, wp))) + "\n"
+                                         for wp in waypoints))
+    capsys.readouterr()
+    code = main(["plan", "three_tube", "--waypoints", str(path), "--normal=0,0,-1",
+                 "--force-min=0.02", "--force-max=0.15"])
+    shown = capsys.readouterr()
+    assert code == 0 and "returned the sequential IK plan" in shown.err  # (the CLI says so)
+    assert shown.out.count("waypoint ") == 4

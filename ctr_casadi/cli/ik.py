@@ -154,6 +154,8 @@ def run_plan(args) -> int:
             print(f"waypoint {k}: force {f:.4f} N, error {1e3 * e:.2e} mm, alpha "
                   + " ".join(f"{np.degrees(v):.3f}" for v in a) + " deg, beta "
                   + " ".join(f"{1e3 * v:.3f}" for v in b) + f" mm{state}")
+    if res.message:  # (e.g. the sequential IK plan returned instead of the joint one)
+        print(f"note: {res.message}", file=sys.stderr)
     return EXIT_OK
 
 

@@ -9,6 +9,11 @@ waypoint, joint limits and each graph's event order as constraints. The objectiv
 consecutive actuations close (smooth motion):
 ``sum_k |alpha_{k+1} - alpha_k|^2 + |(beta_{k+1} - beta_k) / L|^2``, plus ``1e-6`` times
 the distance to the sequential IK answers that start it (to pick one among equals).
+The joint problem has no stability constraint: where the robot does not reach its answer
+by a stable equilibrium (the forward re-solve, warm-started from the sequential IK answers'
+equilibria, lands elsewhere or on an unstable one), or where IPOPT fails, the sequential
+IK plan is returned (each waypoint reached stably at the mid force; less smooth), and the
+``message`` says so.
 
 The problem is built on the families' looped functions (`compiled.Numeric.symbolic_tip`,
 the RK4 step counts and everything but the variables as parameters): one problem per
