@@ -23,13 +23,18 @@ BASE_LOAD = Loads(tip_moment=(0.0, 0.002, 0.0))
 HEADER = "alpha_1,alpha_2,alpha_3,beta_1,beta_2,beta_3,tip_force_x,tip_force_y,tip_force_z\n"
 
 
-@pytest.fixture(scope="module")
-def exe(tmp_path_factory):
-    path = tmp_path_factory.mktemp("exe") / "path_solver"
+def _compile_path(tmp_path_factory, name):
+    """`ctr compile-path` of three_tube at `BETA` under `BASE_LOAD`, to a file ``name``."""
+    path = tmp_path_factory.mktemp("compiled") / name
     code = main(["compile-path", "three_tube", f"--beta={','.join(map(str, BETA))}",
                  "--tip-moment=0,0.002,0", "--out", str(path)])
     assert code == 0 and path.is_file()
     return path
+
+
+@pytest.fixture(scope="module")
+def exe(tmp_path_factory):
+    return _compile_path(tmp_path_factory, "path_solver")
 
 
 def _rows(count=12):
@@ -133,11 +138,7 @@ def test_compile_path_refuses_bad_options_naming_them(tmp_path, capsys, argv, me
 
 @pytest.fixture(scope="module")
 def library(tmp_path_factory):
-    path = tmp_path_factory.mktemp("lib") / "path.so"
-    code = main(["compile-path", "three_tube", f"--beta={','.join(map(str, BETA))}",
-                 "--tip-moment=0,0.002,0", "--out", str(path)])
-    assert code == 0 and path.is_file()
-    return PathSolver(path)
+    return PathSolver(_compile_path(tmp_path_factory, "path.so"))
 
 
 def test_library_rows_are_the_equilibria_of_solve_tip_and_the_executables(library, exe,

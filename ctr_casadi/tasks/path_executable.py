@@ -186,18 +186,17 @@ class PathSolver:
         None."""
         alpha = np.atleast_2d(np.asarray(alpha, dtype=float))
         beta = np.atleast_2d(np.asarray(beta, dtype=float))
+        force = None if tip_force is None else \
+            np.ascontiguousarray(np.asarray(tip_force, dtype=float))
         rows = len(alpha)
         for name, value, width in (("alpha", alpha, self.n), ("beta", beta, self.n)) + (
-                () if tip_force is None else (("tip_force", tip_force, 3),)):
-            value = np.asarray(value, dtype=float)
+                () if force is None else (("tip_force", force, 3),)):
             if value.shape != (rows, width):
                 raise InputError(name, f"needs {rows} rows of {width} values, got shape "
                                        f"{value.shape}")
             if not np.all(np.isfinite(value)):
                 raise InputError(name, "must be finite numbers")
         q = np.ascontiguousarray(np.hstack([alpha, beta]))
-        force = None if tip_force is None else \
-            np.ascontiguousarray(np.asarray(tip_force, dtype=float))
         p, t = np.empty((rows, 3)), np.empty((rows, 3))
         ok, its, resid = np.empty(rows), np.empty(rows), np.empty(rows)
         if self._rows(rows, *(None if a is None else a.ctypes.data
@@ -249,7 +248,10 @@ static int path_open(path_state* s) {
   s->res = malloc(sizeof(double*) * (sz_res > 8 ? sz_res : 8));
   s->iw = malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
   s->work = malloc(sizeof(double) * (sz_w > 0 ? sz_w : 1));
-  if (!s->arg || !s->res || !s->iw || !s->work) return 0;
+  if (!s->arg || !s->res || !s->iw || !s->work) {
+    free(s->arg); free(s->res); free(s->iw); free(s->work);
+    return 0;
+  }
   @FN@_incref();
   s->mem = @FN@_checkout();
   s->has = 0;
