@@ -194,9 +194,9 @@ def _choices(out) -> list[str]:
         par = c["parameters"]
         shown = []
         for name, p in par.items():
-            if name.startswith(("sensor.", "play.", "distributed_force.", "curved_length.",
-                                "curvature_gradient.", "backlash.")) or \
-                    name in ("beta_offset.inner", "delay"):
+            if name.startswith(("sensor.", "distributed_force.")) or name in (
+                    "inner.beta_offset", "delay") or name.split(".")[-1] in (
+                    "play", "curved_length", "curvature_gradient", "backlash"):
                 f, unit = {"N/m": (1.0, "N/m"), "1": (1.0, ""), "s": (1e3, "ms"),
                            "rad": (180 / math.pi, "deg")}.get(p["unit"], (1e3, "mm"))
                 shown.append(f"{name} {f * p['value']:.2f} +- {f * p['std_error']:.2f} {unit}")
@@ -239,9 +239,9 @@ def _choices(out) -> list[str]:
         f"{tan('mechanics+delay'):.1f} deg against {tan('mechanics+backlash'):.1f} (first "
         "split). Fitted together with the backlash, the delay is "
         f"{val('+delay', 'delay'):.0f} ms and the play half-widths shrink to "
-        f"{deg('+delay', 'backlash.middle'):.1f} and {deg('+delay', 'backlash.inner'):.1f} deg "
-        f"(from {deg('mechanics+backlash', 'backlash.middle'):.1f} and "
-        f"{deg('mechanics+backlash', 'backlash.inner'):.1f}): the fitted backlash was mostly "
+        f"{deg('+delay', 'middle.backlash'):.1f} and {deg('+delay', 'inner.backlash'):.1f} deg "
+        f"(from {deg('mechanics+backlash', 'middle.backlash'):.1f} and "
+        f"{deg('mechanics+backlash', 'inner.backlash'):.1f}): the fitted backlash was mostly "
         "standing in for the delay, and the two together change the validation error "
         f"against the delay alone by {delta('+delay', 'mechanics+delay')}: not a gain for two "
         "more parameters. The variants below add one group each to the mechanics and the "
@@ -253,8 +253,8 @@ def _choices(out) -> list[str]:
         "Read with the tangents, the sensor offset along the tube is not what its name says. "
         f"Fitted on positions alone it comes out {-val('+sensor_axial', 'sensor.offset.z'):.1f} "
         "mm *behind* the tip, with the inner tube moved "
-        f"{val('+sensor_axial', 'beta_offset.inner'):.1f} mm out (against "
-        f"{val('mechanics+backlash', 'beta_offset.inner'):.1f} mm without it) and curved more: "
+        f"{val('+sensor_axial', 'inner.beta_offset'):.1f} mm out (against "
+        f"{val('mechanics+backlash', 'inner.beta_offset'):.1f} mm without it) and curved more: "
         "the measured point then lands closer, but the tip tangent is off the measured "
         f"sensor axis by {tan('+sensor_axial'):.1f} deg on the validation rows (against "
         f"{tan('mechanics+backlash'):.1f} deg without it). Fitted with the tangents weighted "
@@ -266,7 +266,7 @@ def _choices(out) -> list[str]:
         "`ha_dupont_calibrated_sensor_axial.toml`, its held-out figures are in the table "
         "above). The 3D offset fits an unphysical lateral offset of several mm and "
         "generalises worse; the translational play fits to "
-        f"{val('+play', 'play.inner'):.2f} +- {sd('+play', 'play.inner'):.2f} mm and changes the "
+        f"{val('+play', 'inner.play'):.2f} +- {sd('+play', 'inner.play'):.2f} mm and changes the "
         f"validation error by {delta('+play', 'mechanics+backlash')}; the distributed force "
         "changes the error on the fitted rows by "
         f"{delta('+gravity', 'mechanics+backlash', 'fit_tip_error')} and on the validation "
@@ -277,13 +277,13 @@ def _choices(out) -> list[str]:
         "straight/curved transition lies in front of the base, here the inner tube's, the "
         "tube's length held) lower the position error on both splits ("
         f"{delta('+transitions', 'mechanics+backlash')} for the transition), the inner "
-        f"tube's curved section fitted {val('+transitions', 'curved_length.inner'):.1f} +- "
-        f"{sd('+transitions', 'curved_length.inner'):.1f} mm long (nominal "
+        f"tube's curved section fitted {val('+transitions', 'inner.curved_length'):.1f} +- "
+        f"{sd('+transitions', 'inner.curved_length'):.1f} mm long (nominal "
         f"{1e3 * nominal_curved:.1f} mm) and its beta offset down to "
-        f"{val('+transitions', 'beta_offset.inner'):.1f} mm; but the tangents get worse on the "
+        f"{val('+transitions', 'inner.beta_offset'):.1f} mm; but the tangents get worse on the "
         f"first split ({tan('+transitions'):.1f} against {tan('mechanics+backlash'):.1f} deg), "
         "and with the tangents weighted in the section comes out "
-        f"{val('+transitions tangents', 'curved_length.inner'):.1f} mm with the position gain "
+        f"{val('+transitions tangents', 'inner.curved_length'):.1f} mm with the position gain "
         f"gone ({delta('+transitions tangents', 'mechanics+backlash tangents')} against the "
         "shipped mechanics weighted the same way). Like the sensor offset, it trades geometry "
         "for position and is not shipped (its full calibration is kept as "

@@ -31,6 +31,7 @@ from ctr_casadi.calibration.calibrate import (Parametrisation, _jacobian, _resid
 from ctr_casadi.cli.main import main
 from ctr_casadi.calibration.datasets import Dataset, load_dataset, read_csv, read_ha_dupont, write_csv
 from ctr_casadi.description.loads import Loads
+from ctr_casadi.tasks.design import design_variables, param_map
 from ctr_casadi.description.robot_file import (MeasurementModel, parse_measurement_model,
                                                parse_robot, robot_to_toml)
 from conftest import CTR
@@ -90,8 +91,8 @@ def test_calibration_recovers_known_parameters():
                        progress=False, max_iter=40)
     fitted = {p["name"]: p for p in result.parameters}
     expected = {
-        "curvature.outer.2.magnitude": 9.0, "curvature.inner.2.ux": 1.5,
-        "curvature.inner.2.uy": 16.0, "stiffness_ratio.inner": 0.62, "backlash.inner": 0.06,
+        "outer.2.curvature": 9.0, "inner.2.ux": 1.5,
+        "inner.2.uy": 16.0, "inner.stiffness_ratio": 0.62, "inner.backlash": 0.06,
         "base.position.x": 0.003, "base.position.y": -0.002, "base.position.z": 0.004,
     }
     rv = rotation_vector(true_base.rotation)
@@ -131,13 +132,13 @@ def test_calibration_recovers_sensor_offset_and_translational_play():
                        max_iter=40)
     fitted = {p["name"]: p for p in result.parameters}
     expected = {"sensor.offset.x": 0.0008, "sensor.offset.y": -0.0005,
-                "sensor.offset.z": 0.004, "play.inner": 0.0015,
+                "sensor.offset.z": 0.004, "inner.play": 0.0015,
                 "base.position.x": 0.002, "base.position.y": -0.001, "base.position.z": 0.003}
     for name, value in expected.items():
         p = fitted[name]
         assert abs(p["value"] - value) < 5 * p["std_error"] + 1e-9, (name, p, value)
         assert p["std_error"] < 2e-4, (name, p)  # m: the data pin it down
-    assert "play.outer" not in fitted  # its beta never varies
+    assert "outer.play" not in fitted  # its beta never varies
     assert result.sensor.offset == pytest.approx(true_sensor.offset, abs=3e-4)
     assert result.backlash.beta == pytest.approx((0.0, 0.0015), abs=2e-4)
     assert result.train.summary()["tip_error"]["rms"] < 1.5e-4
@@ -186,7 +187,7 @@ def test_calibration_recovers_curved_section_lengths():
     data = synthetic(truth, alpha, beta, 5e-5, rng)
     result = calibrate(nominal, data, "base,lengths", method=FAST, progress=False, max_iter=40)
     fitted = {p["name"]: p for p in result.parameters}
-    for name, value in (("curved_length.outer", 0.074), ("curved_length.inner", 0.066)):
+    for name, value in (("outer.curved_length", 0.074), ("inner.curved_length", 0.066)):
         p = fitted[name]
         assert p["display_unit"] == "mm" and p["unit"] == "m"
         assert abs(p["value"] - value) < 5 * p["std_error"] + 1e-9, (name, p, value)
@@ -215,7 +216,7 @@ def test_curved_length_without_a_transition_in_front_moves_the_distal_end():
                    source="synthetic")
     par = Parametrisation(robot, ("lengths",), data)
     names = [p.name for p in par.params]
-    assert names == ["curved_length.outer", "curved_length.middle", "curved_length.inner"]
+    assert names == ["outer.curved_length", "middle.curved_length", "inner.curved_length"]
     x = par.x0.copy()
     x[:3] += [0.004, 0.001, 0.003]
     moved = par.robot(x, np.eye(3))
@@ -239,13 +240,33 @@ def test_curvature_gradient_ties_the_pieces_of_a_cut_section():
     data = synthetic(nominal, alpha, beta, 0.0, np.random.default_rng(15))
     par = Parametrisation(robot, ("curvature", "gradient"), data)
     names = [p.name for p in par.params]
-    assert names == ["curvature.outer.2.ux", "curvature.outer.2.uy", "curvature.inner.2.ux",
-                     "curvature.inner.2.uy", "curvature_gradient.inner"]
+    assert names == ["outer.2.ux", "outer.2.uy", "inner.2.ux",
+                     "inner.2.uy", "inner.curvature_gradient"]
     x = par.x0.copy()
     x[2:5] = [1.0, 16.0, 0.4]
     u = [sec.curvature for sec in par.robot(x, np.eye(3)).tubes[1].sections[1:]]
     ramp = 1 + 0.4 * (np.array([1, 3, 5, 7]) / 8 - 0.5)
     np.testing.assert_allclose(u, np.outer(ramp, [1.0, 16.0]), rtol=1e-12)
+
+
+def test_calibration_and_design_name_the_same_parameters():
+    """One naming (`description.parameters`): a fitted curvature's name, given to design,
+    moves the entries of Robot.params the fit moves, along the same column."""
+    robot = small_robot()
+    alpha, beta = trajectory(4)
+    data = Dataset(alpha=alpha, beta=beta, tip=np.zeros((4, 3)), tangent=None,
+                   rows=np.arange(4), lines=np.arange(2, 6), source="synthetic")
+    for groups, expected in ((("curvature",), ["outer.2.ux", "outer.2.uy", "inner.2.ux",
+                                                "inner.2.uy"]),
+                             (("base", "curvature"), ["outer.2.curvature", "inner.2.ux",
+                                                      "inner.2.uy"])):
+        par = Parametrisation(robot, groups, data)
+        _, J = par.robot_params(par.x0)
+        fitted = [p.name for p in par.params if p.group == "curvature"]
+        assert fitted == expected
+        for k, name in enumerate(fitted):
+            _, A = param_map(robot, design_variables(robot, [name], strain_limit=None))
+            np.testing.assert_allclose(J[:, k], A[:, 0], rtol=0, atol=1e-15)
 
 
 def test_alpha_offsets_are_written_as_curvature_rotations():
@@ -258,8 +279,8 @@ def test_alpha_offsets_are_written_as_curvature_rotations():
     data = replace(shifted, alpha=alpha, history_alpha=alpha)
     result = calibrate(truth, data, "offsets", method=FAST, progress=False)
     fitted = {p["name"]: p["value"] for p in result.parameters}
-    assert fitted["alpha_offset.inner"] == pytest.approx(0.2, abs=1e-6)
-    assert "alpha_offset.outer" in fitted and abs(fitted["alpha_offset.outer"]) < 1e-6
+    assert fitted["inner.alpha_offset"] == pytest.approx(0.2, abs=1e-6)
+    assert "outer.alpha_offset" in fitted and abs(fitted["outer.alpha_offset"]) < 1e-6
     assert result.train.summary()["tip_error"]["max"] < 1e-7
     u = result.robot.tubes[1].sections[1].curvature
     assert u == pytest.approx((-14.0 * math.sin(0.2), 14.0 * math.cos(0.2)), abs=1e-6)
@@ -333,7 +354,7 @@ def test_calibration_recovers_a_measurement_delay():
     result = calibrate(small_robot(), data, "curvature,delay", method=FAST, progress=False,
                        max_iter=40)
     fitted = {p["name"]: p for p in result.parameters}
-    for name, value in {"delay": 0.045, "curvature.inner.2.uy": 15.5}.items():
+    for name, value in {"delay": 0.045, "inner.2.uy": 15.5}.items():
         p = fitted[name]
         assert abs(p["value"] - value) < 5 * p["std_error"] + 1e-9, (name, p, value)
     assert fitted["delay"]["std_error"] < 2e-3  # s

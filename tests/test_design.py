@@ -80,7 +80,7 @@ def test_design_block_on_the_family_equals_the_one_on_the_unrolled_graph():
 
 def test_curved_length_variable_moves_the_boundary_and_keeps_the_tube_length():
     variables = design_variables(TWO, ["t2.curved_length", "curvature"])
-    assert [v.name for v in variables] == ["t1.curvature", "t2.curvature", "t2.curved_length"]
+    assert [v.name for v in variables] == ["outer.curvature", "inner.curvature", "inner.curved_length"]
     c, A = param_map(TWO, variables)
     new = TWO.with_params(c + A @ np.array([8.0, 20.0, 0.05]))
     assert new.tubes[1].curved_length == pytest.approx(0.05)
@@ -89,6 +89,19 @@ def test_curved_length_variable_moves_the_boundary_and_keeps_the_tube_length():
     assert new.tubes[0].sections[-1].curvature == pytest.approx((8.0, 0.0))
     # The strain limit bounds the curvature: kappa * OD / 2 <= EPS.
     assert variables[1].upper == pytest.approx(2 * NITI_STRAIN_LIMIT / 1.4e-3)
+
+
+def test_section_components_by_name_set_that_entry_alone():
+    (ux,) = design_variables(TWO, ["t2.2.ux"], strain_limit=None)
+    assert ux.name == "inner.2.ux" and ux.initial == TWO.tubes[1].sections[1].curvature[0]
+    new = design_robot(TWO, [ux], [3.0])
+    changed = np.flatnonzero(new.params() != TWO.params())
+    assert new.tubes[1].sections[1].curvature == (3.0, TWO.tubes[1].sections[1].curvature[1])
+    assert changed.tolist() == list(ux.indices)
+    # The same name with the tube's name or its place, with or without the (last) section.
+    names = ["inner.curvature", "t2.curvature", "inner.2.curvature", "t2.2.curvature"]
+    assert {design_variables(TWO, [n])[0].indices for n in names} == \
+        {design_variables(TWO, ["inner.curvature"])[0].indices}
 
 
 def test_designed_robot_reaches_every_target_by_an_independent_solver(tmp_path, terminal):
@@ -140,6 +153,10 @@ def test_unreachable_target_is_not_converged_exit_1_and_writes_no_robot(tmp_path
     ([], "--vary"),
     (["--vary", "stiffness"], "--vary"),
     (["--vary", "t9.curvature"], "--vary"),
+    (["--vary", "inner.3.curvature"], "--vary"),  # two_tube's inner has sections 1..2
+    (["--vary", "inner.1.curved_length"], "--vary"),  # a tube's quantity, not a section's
+    (["--vary", "outer.curvature,t1.2.ux", "--strain-limit=none"], "--vary"),  # one entry twice
+    (["--vary", "inner.2.ux"], "--strain-limit"),  # a component is not bounded by the strain
     (["--vary", "curvature", "--strain-limit=-0.1"], "--strain-limit"),
     (["--vary", "curvature", "--objective", "fastest"], None),  # argparse choices
 ])
@@ -182,7 +199,7 @@ def test_sweep_runs_on_a_local_dask_cluster_and_writes_rows(tmp_path):
     with open(tmp_path / "sweep.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["index"] for r in rows] == ["0", "1"]
-    assert [float(r["t1.curvature"]) for r in rows] == [6.0, 10.0]
+    assert [float(r["outer.curvature"]) for r in rows] == [6.0, 10.0]
     assert all(r["ok"] == "True" and r["error"] == "" for r in rows)
     for r in rows:
         assert 0 <= float(r["reachable_fraction"]) <= 1

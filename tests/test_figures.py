@@ -76,4 +76,4 @@ def test_the_sweep_figure_axes_carry_units(tmp_path, saved):
             for k, c in enumerate((4.0, 6.0))]
     plot_sweep(rows, [(kappa, np.array([4.0, 6.0]))], tmp_path / "sweep.png")
     (fig,) = saved
-    assert all(ax.get_xlabel() == "t1.curvature (outer, 1/m)" for ax in fig.axes)
+    assert all(ax.get_xlabel() == "outer.curvature (1/m)" for ax in fig.axes)

@@ -198,7 +198,7 @@ def test_bounds_hold_an_unphysical_poisson_ratio_and_the_transmission_carries_it
     both = calibrate(nominal, data, "poisson,transmission", method=FAST, progress=False)
     fitted = {p["name"]: p for p in both.parameters}
     for tube in ("outer", "inner"):
-        assert fitted[f"transmission_stiffening.{tube}"]["value"] == pytest.approx(10, rel=1e-4)
+        assert fitted[f"{tube}.transmission_stiffening"]["value"] == pytest.approx(10, rel=1e-4)
     assert fitted["poisson_ratio"]["value"] == pytest.approx(0.3, abs=1e-4)
     assert all(p["active_bound"] is None for p in both.parameters)
     assert both.train.summary()["tip_error"]["max"] < 1e-8

@@ -88,6 +88,9 @@ Fitted parameter groups (``groups``):
     robot file's stiffness scale, which unloaded data do not fix). Written to the robot
     file's ``[loads]`` table.
 
+Fitted parameters are named as in `parameters` (``outer.1.curvature``, ``middle.2.uy``,
+``inner.stiffness_ratio``, ``inner.beta_offset``; ``base.position.x``, ``delay``).
+
 The fit minimises the squared tip position errors ('l2') or, with ``loss='soft-l1'``, about
 the sum of the tip errors; ``tangent_weight`` adds the tip tangents. The standard errors
 are those of the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` with
@@ -112,6 +115,7 @@ from ..backend.progress import progress as show_progress
 from ..description.errors import InputError
 from ..description.loads import ENCODER_TOLERANCE, Loads, project_actuation
 from ..description.measurement import Backlash, Sensor
+from ..description.parameters import tube_sections
 from ..description.robot import SECTION_PARAMS, Base, Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
@@ -459,8 +463,8 @@ class Parametrisation:
         # The mechanics: section parameters as expressions, from the nominal numbers; each
         # group (in this order) changes them.
         nominal = robot.params().reshape(-1, NP)
-        self._secs = [[[ca.SX(float(v)) for v in nominal[k]] for k in self._section_indices(i)]
-                      for i in range(robot.n)]
+        self._secs = [[[ca.SX(float(v)) for v in nominal[k]]
+                       for k in tube_sections(self.robot0, i)] for i in range(robot.n)]
         self._curved = [[j for j, sec in enumerate(t.sections) if sec.curvature != (0.0, 0.0)]
                         for t in robot.tubes]
         self._runs = self._curved_runs()
@@ -532,10 +536,10 @@ class Parametrisation:
             for run in self._runs[i]:
                 j = run[0]
                 ux, uy = tube.sections[j].curvature
-                label = f"curvature.{tube.name}.{j + 1}"
+                label = f"{tube.name}.{j + 1}"
                 if i == 0 and j == self._curved[0][0] and "base" in self.groups:
                     mag = math.hypot(ux, uy)
-                    k = self._add(f"{label}.magnitude", "curvature", "1/m", ("1/m", 1.0), mag,
+                    k = self._add(f"{label}.curvature", "curvature", "1/m", ("1/m", 1.0), mag,
                                   (1 - BOUNDS["curvature"]) * mag, (1 + BOUNDS["curvature"]) * mag)
                     vx, vy = k * (ux / mag), k * (uy / mag)
                     self.notes.append(f"the direction of {tube.name}'s curvature (section "
@@ -557,7 +561,7 @@ class Parametrisation:
                 self.notes.append(f"curvature gradient of {tube.name} not fitted: its "
                                   "distal curved run is one section (cut it into pieces)")
                 continue
-            g = self._add(f"curvature_gradient.{tube.name}", "gradient", "1", ("", 1.0), 0.0,
+            g = self._add(f"{tube.name}.curvature_gradient", "gradient", "1", ("", 1.0), 0.0,
                           *BOUNDS["gradient"])
             lens = [tube.sections[jj].length for jj in run]
             total = sum(lens)
@@ -573,7 +577,7 @@ class Parametrisation:
             tube = self.robot0.tubes[i]
             ratio0 = tube.sections[-1].bending_stiffness / k1
             lo, hi = BOUNDS["stiffness"]
-            r = self._add(f"stiffness_ratio.{tube.name}", "stiffness", "1", ("", 1.0), ratio0,
+            r = self._add(f"{tube.name}.stiffness_ratio", "stiffness", "1", ("", 1.0), ratio0,
                           lo * ratio0, hi * ratio0)
             for sec in self._secs[i]:
                 sec[3] = sec[3] * (r / ratio0)
@@ -598,7 +602,7 @@ class Parametrisation:
                 self.notes.append(f"transmission of {tube.name} not fitted: none of its "
                                   "sections lies behind the base in every training row")
                 continue
-            f = self._add(f"transmission_stiffening.{tube.name}", "transmission", "1",
+            f = self._add(f"{tube.name}.transmission_stiffening", "transmission", "1",
                           ("", 1.0), 1.0, *BOUNDS["transmission"])
             for j in behind:
                 self._secs[i][j][3] = self._secs[i][j][3] * f
@@ -618,7 +622,7 @@ class Parametrisation:
                 self.notes.append(f"alpha offset of {tube.name} not fitted: with the base "
                                   "fitted it is the base's rotation about z")
             elif self._curved[i]:
-                a = self._add(f"alpha_offset.{tube.name}", "offsets", "rad",
+                a = self._add(f"{tube.name}.alpha_offset", "offsets", "rad",
                               ("deg", 180 / math.pi), 0.0)
                 c, s = ca.cos(a), ca.sin(a)
                 for j in self._curved[i]:
@@ -632,7 +636,7 @@ class Parametrisation:
                                   f"constant ({column[0]:.6g} m) in the training data, so an "
                                   "offset is a change of the tube's length")
                 continue
-            b = self._add(f"beta_offset.{tube.name}", "offsets", "m", ("mm", 1e3), 0.0)
+            b = self._add(f"{tube.name}.beta_offset", "offsets", "m", ("mm", 1e3), 0.0)
             self._secs[i][0][0] = self._secs[i][0][0] + b
 
     def _fit_lengths(self, data):
@@ -655,7 +659,7 @@ class Parametrisation:
                                   " its straight/curved transition is not in front of the "
                                   "base in any training row")
                 continue
-            lc = self._add(f"curved_length.{tube.name}", "lengths", "m", ("mm", 1e3), L0,
+            lc = self._add(f"{tube.name}.curved_length", "lengths", "m", ("mm", 1e3), L0,
                            (1 - BOUNDS["lengths"]) * L0, (1 + BOUNDS["lengths"]) * L0)
             self._secs[i][j][0] = self._secs[i][j][0] + (lc - L0)
             if moves:
@@ -680,7 +684,7 @@ class Parametrisation:
                     self.notes.append(f"backlash of {tube.name} not fitted: its alpha is "
                                       "constant in the training data")
                     continue
-                self._add(f"backlash.{tube.name}", "backlash", "rad", ("deg", 180 / math.pi),
+                self._add(f"{tube.name}.backlash", "backlash", "rad", ("deg", 180 / math.pi),
                           self.backlash0[i], *BOUNDS["backlash"], extra=("backlash", i))
         if "play" in self.groups:
             for i, tube in enumerate(robot.tubes):
@@ -688,7 +692,7 @@ class Parametrisation:
                     self.notes.append(f"translational play of {tube.name} not fitted: its beta "
                                       "is constant in the training data")
                     continue
-                self._add(f"play.{tube.name}", "play", "m", ("mm", 1e3), self.play0[i],
+                self._add(f"{tube.name}.play", "play", "m", ("mm", 1e3), self.play0[i],
                           *BOUNDS["play"], extra=("play", i))
         if "delay" in self.groups:
             if data.history_time is None:
@@ -709,10 +713,6 @@ class Parametrisation:
             for c in range(3):
                 self._add(f"distributed_force.{'xyz'[c]}", "gravity", "N/m", ("N/m", 1.0),
                           self.force0[c], extra=("gravity", c))
-
-    def _section_indices(self, i):
-        start = sum(len(t.sections) for t in self.robot0.tubes[:i])
-        return range(start, start + len(self.robot0.tubes[i].sections))
 
     @property
     def size(self) -> int:
@@ -745,7 +745,7 @@ class Parametrisation:
     def _tube_lengths(self, x) -> np.ndarray:
         vec, _ = self.robot_params(x)
         vec = vec.reshape(-1, NP)
-        return np.array([vec[list(self._section_indices(i)), 0].sum()
+        return np.array([vec[list(tube_sections(self.robot0, i)), 0].sum()
                          for i in range(self.robot0.n)])
 
     def _telescope(self, x) -> np.ndarray:

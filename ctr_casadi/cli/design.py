@@ -27,8 +27,9 @@ def register(sub):
     add_robot_argument(p)
     p.add_argument("--targets", metavar="T.csv", required=True, help="targets file: columns x,y,z (m, base frame)")
     p.add_argument("--vary", action="append", default=[], metavar="PARAM",
-                   help="curvature or curved_length (every tube), or TUBE.curvature / "
-                        "TUBE.curved_length (TUBE = t1.. or a tube name); repeatable")
+                   help="curvature or curved_length (every tube), or a name: TUBE.curvature, "
+                        "TUBE.curved_length, TUBE.SECTION.curvature, TUBE.SECTION.ux / uy (with "
+                        "--strain-limit=none) (TUBE = t1.. or a tube name); repeatable")
     p.add_argument("--strain-limit", metavar="EPS", default=None,
                    help=f"bending strain limit (default {NITI_STRAIN_LIMIT}, NiTi); 'none' to "
                         "design without it")
@@ -53,8 +54,8 @@ def register(sub):
                     "parallel (--workers) or on a Dask cluster (--scheduler).")
     add_robot_argument(p)
     p.add_argument("--vary", action="append", default=[], metavar="NAME=START:STOP:COUNT",
-                   help="e.g. t1.curvature=2:20:10 (1/m) or inner.curved_length=0.05,0.08 (m); "
-                        "repeatable")
+                   help="e.g. t1.curvature=2:20:10 (1/m), inner.curved_length=0.05,0.08 (m) "
+                        "or middle.2.uy=-5:5:3 (1/m); repeatable")
     p.add_argument("--beta", metavar="B1,..,Bn",
                    help="nominal beta, m, for the snap sweeps and stiffness (default: every distal "
                         "end at the outer tube's full extension)")

@@ -16,10 +16,13 @@ is kept) and, for ``curved_length``, at least `MIN_SECTION` of straight and of c
 tube (the tube length is kept: the boundary between the straight and the curved section
 moves).
 
-Design parameters, per tube: ``curvature`` is the magnitude of the precurvature of the
-tube's *curved section*, its last (distal) section; ``curved_length`` is that section's
-length, taken from (or given to) the straight section just proximal to it, which must
-exist (a fully curved tube has none: give it a straight part in the robot file).
+Design parameters, named as in `parameters` (``t1.curvature``, ``inner.curved_length``,
+``middle.2.uy``; written with the tube's name): ``curvature`` is the magnitude of the
+precurvature of a section, by default the tube's *curved section*, its last (distal) one;
+``curved_length`` is that section's length, taken from (or given to) the straight section
+just proximal to it, which must exist (a fully curved tube has none: give it a straight
+part in the robot file); ``ux`` and ``uy`` are the precurvature's components (the direction
+free, so no strain limit and no snap check).
 
 **Objective.** ``objective="closest"`` (default): the design closest to the initial one,
 ``sum_j ((d_j - d0_j) / scale_j)^2`` (curvature scaled by its initial value, curved
@@ -105,6 +108,7 @@ from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
+from ..description.parameters import param_index, parameter_name, parse_name
 from ..description.robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
 from ..discretisation.strategies import Shooting
 from ..model.graph import Graph
@@ -124,140 +128,132 @@ PROXY_START = 0.02
 #: Its bound for the counter-rotated snap checks: well inside the stability region, since
 #: near the boundary the twist follows the base rotation steeply (a near-snap).
 SNAP_PROXY = 0.25
-KINDS = ("curvature", "curved_length")
+KINDS = ("curvature", "curved_length", "ux", "uy")
 #: The unit of each kind's values.
-UNITS = {"curvature": "1/m", "curved_length": "m"}
+UNITS = {"curvature": "1/m", "curved_length": "m", "ux": "1/m", "uy": "1/m"}
 OBJECTIVES = ("closest", "strain")
 _NLPS = FunctionCache()
 
 
 @dataclass(frozen=True)
 class DesignVariable:
-    """One design parameter: ``kind`` of tube ``tube`` (0-based)."""
+    """One design parameter, named as in `parameters` (``outer.curvature``,
+    ``middle.2.uy``): it sets the entries ``indices`` of `Robot.params` to
+    ``offset + column * value``."""
 
-    tube: int
+    name: str
     kind: str
-    section: int
-    """Index (within the tube) of the curved section, its last one."""
-    straight: int | None
-    """Index of the straight section proximal to it (``curved_length`` only)."""
-    direction: tuple[float, float]
-    """Unit direction (ux, uy) of the curved section's precurvature."""
+    """One of `KINDS`."""
+    tube: int
+    """0-based."""
+    indices: tuple[int, ...]
+    offset: tuple[float, ...]
+    column: tuple[float, ...]
     lower: float
     upper: float
     initial: float
-    tube_name: str = ""
-
-    @property
-    def name(self) -> str:
-        return f"t{self.tube + 1}.{self.kind}"
 
     @property
     def label(self) -> str:
-        """The name with its tube's name and unit, for axes: 't1.curvature (outer, 1/m)'."""
-        tube = f"{self.tube_name}, " if self.tube_name else ""
-        return f"{self.name} ({tube}{UNITS[self.kind]})"
+        """The name with its unit, for axes: 'outer.curvature (1/m)'."""
+        return f"{self.name} ({UNITS[self.kind]})"
 
     @property
     def scale(self) -> float:
         if self.kind == "curved_length":
             return max(self.upper + MIN_SECTION, 1e-3)
-        if self.initial > 0:
-            return self.initial
+        if self.initial != 0:
+            return abs(self.initial)
         return self.upper if math.isfinite(self.upper) else 10.0
-
-
-def _tube_index(robot: Robot, token: str, option: str) -> int:
-    names = [t.name for t in robot.tubes]
-    if token in names:
-        return names.index(token)
-    if token[:1] in "tT" and token[1:].isdigit() and 1 <= int(token[1:]) <= robot.n:
-        return int(token[1:]) - 1
-    raise InputError(option, f"unknown tube '{token}': use t1..t{robot.n} or a tube name "
-                             f"({', '.join(names)})")
 
 
 def design_variables(robot: Robot, specs, *, strain_limit: float | None = NITI_STRAIN_LIMIT,
                      option: str = "--vary") -> list[DesignVariable]:
-    """Design variables from ``specs``: ``curvature`` / ``curved_length`` (every tube) or
-    ``TUBE.curvature`` / ``TUBE.curved_length`` (``TUBE`` = ``t1``.. or a tube name)."""
+    """Design variables from ``specs``: a quantity of `KINDS` for every tube (``curvature``)
+    or a name of `parameters` (``t1.curvature``, ``inner.curved_length``, ``middle.2.uy``;
+    without a section, the tube's last one). ``curvature`` is a precurvature's magnitude
+    (its direction held), bounded by ``strain_limit``; ``ux``/``uy`` need
+    ``strain_limit=None`` (a bound on one component is not the strain limit)."""
     if isinstance(specs, str):
         specs = [specs]
-    specs = list(specs or [])
+    specs = [str(spec).strip() for spec in (specs or [])]
     if not specs:
         raise InputError(option, f"give at least one of {', '.join(KINDS)} "
-                                 "(or TUBE.curvature, e.g. t1.curvature)")
+                                 "(or a tube's, e.g. t1.curvature)")
     if strain_limit is not None and not (math.isfinite(strain_limit) and strain_limit > 0):
         raise InputError("strain_limit", f"must be a number > 0 (or 'none'), got {strain_limit}")
-    wanted = []
+    wanted: dict[tuple, str] = {}
     for spec in specs:
-        spec = str(spec).strip()
-        tube_part, _, kind = spec.rpartition(".")
-        if kind not in KINDS:
-            raise InputError(option, f"unknown design parameter '{spec}'; allowed: "
-                                     f"{', '.join(KINDS)}, optionally prefixed by a tube "
-                                     "(t1.curvature, inner.curved_length)")
-        tubes = range(robot.n) if not tube_part else [_tube_index(robot, tube_part, option)]
-        for i in tubes:
-            if (i, kind) not in wanted:
-                wanted.append((i, kind))
-    out = []
-    for i, kind in sorted(wanted, key=lambda v: (KINDS.index(v[1]), v[0])):
-        tube = robot.tubes[i]
-        where = f"tube[{i + 1}] ('{tube.name}')"
-        last = len(tube.sections) - 1
-        sec = tube.sections[last]
-        u = np.asarray(sec.curvature, dtype=float)
-        if kind == "curvature":
-            if not np.any(u) and last > 0:
-                raise InputError(option, f"{where}: its last section is straight, so it has no "
-                                         "curved section whose curvature could vary")
-            mag = float(np.hypot(*u))
-            direction = tuple(u / mag) if mag > 0 else (1.0, 0.0)
-            upper = math.inf
-            if strain_limit is not None:
-                if tube.outer_diameter is None:
-                    raise InputError("strain_limit", f"{where} has no outer_diameter: the strain "
-                                                       "limit curvature * outer_diameter / 2 <= "
-                                                       f"{strain_limit:g} needs it; add "
-                                                       "outer_diameter to the robot file or pass "
-                                                       "--strain-limit=none")
-                upper = 2 * strain_limit / tube.outer_diameter
-            out.append(DesignVariable(i, kind, last, None, direction, 0.0, upper, mag, tube.name))
-        else:
-            if last == 0 or np.any(tube.sections[last - 1].curvature):
-                raise InputError(option, f"{where}: curved_length needs a straight section just "
-                                         "proximal to the curved (last) one; this tube has none "
-                                         "(give it curved_length < length in the robot file)")
-            total = tube.sections[last - 1].length + sec.length
-            if total < 2 * MIN_SECTION:
-                raise InputError(option, f"{where}: its straight + curved sections are shorter "
-                                         f"than {2 * MIN_SECTION} m")
-            out.append(DesignVariable(i, kind, last, last - 1, (1.0, 0.0), MIN_SECTION,
-                                      total - MIN_SECTION, sec.length, tube.name))
+        names = [parse_name(robot, f"t{i + 1}.{spec}", KINDS, option) for i in range(robot.n)] \
+            if spec in KINDS else [parse_name(robot, spec, KINDS, option)]
+        for p in names:
+            last = len(robot.tubes[p.tube].sections) - 1
+            key = (KINDS.index(p.quantity), p.tube, last if p.section is None else p.section)
+            wanted.setdefault(key, parameter_name(robot, p.tube, p.quantity, p.section))
+    out = [_variable(robot, name, kind, i, j, strain_limit, option)
+           for (kind, i, j), name in sorted(wanted.items())]
+    setter: dict[int, str] = {}
+    for v in out:
+        for k in v.indices:
+            if setter.setdefault(k, v.name) != v.name:
+                raise InputError(option, f"{setter[k]} and {v.name} set the same parameter; "
+                                         "give one of them")
     return out
 
 
-def _section_offsets(robot: Robot) -> list[int]:
-    return list(np.cumsum([0] + list(robot.structure))[:-1])
+def _variable(robot, name, kind, i, j, strain_limit, option) -> DesignVariable:
+    kind = KINDS[kind]
+    tube = robot.tubes[i]
+    where = f"{name} (tube[{i + 1}] '{tube.name}')"
+    sec = tube.sections[j]
+    u = np.asarray(sec.curvature, dtype=float)
+    if kind == "curved_length":
+        if j == 0 or np.any(tube.sections[j - 1].curvature):
+            raise InputError(option, f"{where}: curved_length needs a straight section just "
+                                     "proximal to the curved (last) one; this tube has none "
+                                     "(give it curved_length < length in the robot file)")
+        total = tube.sections[j - 1].length + sec.length
+        if total < 2 * MIN_SECTION:
+            raise InputError(option, f"{where}: its straight + curved sections are shorter "
+                                     f"than {2 * MIN_SECTION} m")
+        return DesignVariable(name, kind, i, (param_index(robot, i, j, "length"),
+                                              param_index(robot, i, j - 1, "length")),
+                              (0.0, total), (1.0, -1.0), MIN_SECTION, total - MIN_SECTION,
+                              sec.length)
+    kmax = math.inf
+    if strain_limit is not None:
+        if kind != "curvature":
+            raise InputError("strain_limit", f"{where}: a bound on one component of a "
+                                               "precurvature is not the strain limit on its "
+                                               f"magnitude; vary {tube.name}.{j + 1}.curvature "
+                                               "or pass strain_limit=None (--strain-limit=none)")
+        if tube.outer_diameter is None:
+            raise InputError("strain_limit", f"{where}: the tube has no outer_diameter: the "
+                                               "strain limit curvature * outer_diameter / 2 <= "
+                                               f"{strain_limit:g} needs it; add outer_diameter "
+                                               "to the robot file or pass --strain-limit=none")
+        kmax = 2 * strain_limit / tube.outer_diameter
+    if kind != "curvature":
+        c = ("ux", "uy").index(kind)
+        return DesignVariable(name, kind, i, (param_index(robot, i, j, kind),), (0.0,), (1.0,),
+                              -kmax, kmax, float(u[c]))
+    if not np.any(u) and len(tube.sections) > 1:
+        raise InputError(option, f"{where}: the section is straight, so it has no curvature "
+                                 "direction to hold; vary its ux and uy")
+    mag = float(np.hypot(*u))
+    direction = tuple(float(x) for x in u / mag) if mag > 0 else (1.0, 0.0)
+    return DesignVariable(name, kind, i, (param_index(robot, i, j, "ux"),
+                                          param_index(robot, i, j, "uy")),
+                          (0.0, 0.0), direction, 0.0, kmax, mag)
 
 
 def param_map(robot: Robot, variables) -> tuple[np.ndarray, np.ndarray]:
     """``(c, A)`` with ``robot params = c + A d`` for design values ``d``."""
     c = robot.params().copy()
     A = np.zeros((c.size, len(variables)))
-    offsets = _section_offsets(robot)
-    k = len(SECTION_PARAMS)
     for j, v in enumerate(variables):
-        base = k * (offsets[v.tube] + v.section)
-        if v.kind == "curvature":
-            c[base + 1] = c[base + 2] = 0.0
-            A[base + 1, j], A[base + 2, j] = v.direction
-        else:
-            sbase = k * (offsets[v.tube] + v.straight)
-            total = c[sbase] + c[base]
-            c[base], c[sbase] = 0.0, total
-            A[base, j], A[sbase, j] = 1.0, -1.0
+        c[list(v.indices)] = v.offset
+        A[list(v.indices), j] = v.column
     return c, A
 
 
@@ -554,6 +550,9 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
             raise InputError("snap_free_beta", "the snap check is for the unloaded robot (its "
                                                "counter-rotated equilibrium is then exact); "
                                                "drop the loads or check snapping with ctr sweep")
+        if any(v.kind in ("ux", "uy") for v in variables):
+            raise InputError("snap_free_beta", "the snap check needs the curvature directions "
+                                               "held; vary curvature, not ux or uy")
         snap_free_beta = check_actuation(robot, np.zeros(n), snap_free_beta)[1]
 
     # Starts: the initial design (clipped into its bounds) and per-target IK answers.
