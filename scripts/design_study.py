@@ -176,8 +176,8 @@ def _figures(out, grid_rows, rows, designs, robot, targets, curves, g):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    k1 = np.array([float(r["t1.curvature"]) for r in grid_rows])
-    k2 = np.array([float(r["t2.curvature"]) for r in grid_rows])
+    k1 = np.array([float(r["outer.curvature"]) for r in grid_rows])
+    k2 = np.array([float(r["inner.curvature"]) for r in grid_rows])
     g1, g2 = np.unique(k1), np.unique(k2)
     fig, axs = plt.subplots(1, 2, figsize=(12, 5))
     for ax, key, label, scale in ((axs[0], "workspace_volume_m3", "workspace volume (cm$^3$)",
