@@ -14,8 +14,8 @@ import pytest
 from ctr_casadi import Loads, load_robot
 from ctr_casadi import solve
 from ctr_casadi.backend import compile_jobs, compiled, settings
-from ctr_casadi.tasks import ik
 from ctr_casadi.tasks.ik import ik_nlp, inverse_kinematics
+from ctr_casadi.backend import nlp
 from ctr_casadi.backend.nlp import NlpSolver
 from ctr_casadi.solvers.solve import graph_for
 
@@ -26,9 +26,7 @@ Q = (np.array([0.4, 1.9]), np.array([-0.07, -0.04]))
 
 @pytest.fixture(autouse=True)
 def cache(private_cache):
-    ik._NLPS.clear()  # IPOPT problems made with another cache
-    yield private_cache
-    ik._NLPS.clear()
+    yield private_cache  # (it empties the in-process caches, IPOPT problems included)
 
 
 def _target():
@@ -120,10 +118,9 @@ def test_plan_problem_compiles_and_agrees_with_the_vm(cache):
     waypoints = np.array([solve(ROBOT, [0.4 + 0.15 * k, 1.9], [-0.07, -0.04],
                                 Loads(tip_force=tuple(0.05 * normal))).tip_position
                           for k in range(2)])
-    plan_module._NLPS.clear()
     on_vm = plan_module.plan(ROBOT, waypoints, normal, 0.02, 0.1)
     assert on_vm.converged and not on_vm.message  # the joint NLP converged
-    (solver, _, _), = plan_module._NLPS._items.values()
+    (solver,) = [problem.solver for problem in nlp.problems("plan")]
     assert isinstance(solver, NlpSolver) and solver.backend == "vm"
     assert solver.compile(wait=True) and solver.backend == "compiled"
     assert compile_jobs.BUILD_LOG[-1]["what"] == "the plan problem of 2 waypoints"
@@ -135,21 +132,18 @@ def test_plan_problem_compiles_and_agrees_with_the_vm(cache):
     for a, b, f, wp in zip(fast.alpha, fast.beta, fast.tip_forces, waypoints):
         assert np.linalg.norm(solve(ROBOT, a, b, Loads(tip_force=tuple(f))).tip_position
                               - wp) <= 1e-6
-    plan_module._NLPS.clear()
 
 
 def test_design_problem_compiles_and_agrees_with_the_vm(cache):
     """Design's joint problem (curvatures, one actuation per target, stability proxies on
     the family's node states): VM, then compiled, the same design; the designed robot
     reaches the target and is stable there (re-solved and checked by `design`)."""
-    from ctr_casadi.tasks import design as design_module
     from ctr_casadi.tasks.design import design, design_robot, design_variables
     truth = design_robot(ROBOT, design_variables(ROBOT, ["curvature"]), (2.5, 9.0))
     target = solve(truth, [0.0, 1.2], [-0.05, -0.12]).tip_position
-    design_module._NLPS.clear()
     on_vm = design(ROBOT, [target], ["curvature"])
     assert on_vm.converged and on_vm.configurations[0].stability.stable
-    (solver, *_), = design_module._NLPS._items.values()
+    (solver,) = [problem.solver for problem in nlp.problems("design")]
     assert isinstance(solver, NlpSolver) and solver.backend == "vm"
     assert solver.compile(wait=True) and solver.backend == "compiled"
     assert compile_jobs.BUILD_LOG[-1]["what"].startswith("the design problem of 1 configuration,")
@@ -159,7 +153,6 @@ def test_design_problem_compiles_and_agrees_with_the_vm(cache):
     for a, b in zip(fast.configurations, on_vm.configurations):
         assert np.allclose(a.alpha, b.alpha, atol=1e-7) and np.allclose(a.beta, b.beta, atol=1e-9)
         assert a.error <= 1e-6
-    design_module._NLPS.clear()
 
 
 def test_stats_come_from_the_solver_that_ran_the_call(cache, monkeypatch):

@@ -35,6 +35,9 @@ class FunctionCache:
         if len(self._items) > self.size:
             self._items.popitem(last=False)
 
+    def items(self) -> list:
+        return list(self._items.items())
+
     def clear(self):
         self._items.clear()
 

@@ -28,12 +28,16 @@ import time
 import weakref
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
 
 from ..description.errors import InputError
 from ..model.lazy_casadi import ca
 from .compile_jobs import Compilable, start_library_compile
 from .disk_cache import (cache_ok, casadi_identity, digest, library_hash, read_verified,
                          source_fingerprint, verified, write_atomic)
+from .function_cache import FunctionCache
 from .settings import NLP_PREFIX, cache_dir, compiler, mode
 
 _SOLVERS: weakref.WeakSet = weakref.WeakSet()  # every NlpSolver of this process
@@ -203,19 +207,45 @@ def compile_all() -> int:
     return sum(solver.compile(wait=True) for solver in list(_SOLVERS))
 
 
+class Problem(NamedTuple):
+    """An IPOPT problem as `nlp_problem` returns it."""
+
+    solver: object
+    """`NlpSolver` or a plain ``nlpsol``: ``solver(x0=, p=, lbx=, ubx=, lbg=, ubg=)``."""
+    lbg: np.ndarray
+    ubg: np.ndarray
+    """The constraint bounds (``extras["lbg"]``, ``["ubg"]``; empty where there are none)."""
+    extras: dict
+
+
+_PROBLEMS = FunctionCache()
+
+
 def nlp_problem(name: str, build, defaults: dict, *, key, looped: bool, source,
-                ipopt: IpoptOptions | None = None):
-    """IPOPT on the problem ``build() -> (nlp, extras)`` makes: ``(solver, extras)``, the
-    solver an `NlpSolver` (compiled when hot; a compiled problem is loaded without being
-    built) for a problem on a family's looped functions (``looped``), plain ``nlpsol``
-    otherwise (an unrolled graph is far too large to compile). ``defaults``: the task's
-    IPOPT options (names without ``ipopt.``), which ``ipopt`` may override
+                ipopt: IpoptOptions | None = None) -> Problem:
+    """IPOPT on the problem ``build() -> (nlp, extras)`` makes, memoised per ``(name,
+    key, ipopt)``: an `NlpSolver` (compiled when hot; a compiled problem is loaded without
+    being built) for a problem on a family's looped functions (``looped``), plain
+    ``nlpsol`` otherwise (an unrolled graph is far too large to compile). ``defaults``: the
+    task's IPOPT options (names without ``ipopt.``), which ``ipopt`` may override
     (`IpoptOptions.options`). ``source``: the file (or files) of the modules that
     formulate the problem."""
-    opts = (ipopt or DEFAULT_IPOPT).options(defaults)
-    if looped:
-        solver = NlpSolver(name, build, opts, key=key, source=source)
-        return solver, solver.extras
-    nlp, extras = build()
-    return ca.nlpsol(name, "ipopt", nlp, opts), extras
+    ipopt = ipopt or DEFAULT_IPOPT
+    key = ipopt.key(key)
+    if (name, key) not in _PROBLEMS:
+        opts = ipopt.options(defaults)
+        if looped:
+            solver = NlpSolver(name, build, opts, key=key, source=source)
+            extras = solver.extras
+        else:
+            nlp, extras = build()
+            solver = ca.nlpsol(name, "ipopt", nlp, opts)
+        _PROBLEMS[name, key] = Problem(solver, *(np.array(extras.get(k, ()), dtype=float)
+                                                 for k in ("lbg", "ubg")), extras)
+    return _PROBLEMS[name, key]
 
+
+def problems(name: str) -> list[Problem]:
+    """The problems named ``name`` (``"ik"``, ``"plan"``, ``"design"``,
+    ``"forward_ipopt"``) this process holds, least recently used first."""
+    return [problem for (n, _), problem in _PROBLEMS.items() if n == name]

@@ -19,7 +19,6 @@ from functools import lru_cache
 import numpy as np
 
 from ..backend.compiled import get_graph
-from ..backend.function_cache import FunctionCache
 from ..backend.nlp import nlp_problem
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
@@ -34,7 +33,6 @@ from .result import Solution, SolverStats, Status, TipSolution
 #: Max-norm of the residual accepted as converged (N, N m and state units).
 TOLERANCE = 1e-10
 
-_IPOPT = FunctionCache()
 
 
 def _ipopt(graph: Graph):
@@ -42,18 +40,17 @@ def _ipopt(graph: Graph):
     RK4 steps)``: on the family's looped residual when there is one (small, exact AD; one
     problem per family, compiled when hot, `nlp`), else on the graph's own."""
     num = graph.numeric
-    key = (num.nlp_key if num is not None else graph.key, "forward")
-    if key not in _IPOPT:
-        def build():
-            w = ca.MX.sym("w", graph.nw)
-            par = ca.MX.sym("par", graph.par.size)
-            steps = ca.MX.sym("steps", 0 if num is None else num.steps.size)
-            g = graph.residual(w, par) if num is None else num.symbolic_tip(w, par, steps)[0]
-            return {"x": w, "p": ca.vertcat(par, steps), "f": 0, "g": g}, {}
-        _IPOPT[key] = nlp_problem(
-            "forward_ipopt", build, {"tol": 1e-12, "constr_viol_tol": TOLERANCE, "max_iter": 300},
-            key=key, looped=num is not None and num.looped, source=__file__)[0]
-    return _IPOPT[key]
+
+    def build():
+        w = ca.MX.sym("w", graph.nw)
+        par = ca.MX.sym("par", graph.par.size)
+        steps = ca.MX.sym("steps", 0 if num is None else num.steps.size)
+        g = graph.residual(w, par) if num is None else num.symbolic_tip(w, par, steps)[0]
+        return {"x": w, "p": ca.vertcat(par, steps), "f": 0, "g": g}, {}
+    return nlp_problem(
+        "forward_ipopt", build, {"tol": 1e-12, "constr_viol_tol": TOLERANCE, "max_iter": 300},
+        key=(num.nlp_key if num is not None else graph.key, "forward"),
+        looped=num is not None and num.looped, source=__file__).solver
 
 
 def graph_for(robot: Robot, beta, loads: Loads, model: str, method, previous=None) -> Graph:

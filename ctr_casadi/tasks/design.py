@@ -103,8 +103,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..analysis.stability import Stability, stability
-from ..backend.function_cache import FunctionCache
-from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_problem
+from ..backend.nlp import IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
@@ -132,7 +131,6 @@ KINDS = ("curvature", "curved_length", "ux", "uy")
 #: The unit of each kind's values.
 UNITS = {"curvature": "1/m", "curved_length": "m", "ux": "1/m", "uy": "1/m"}
 OBJECTIVES = ("closest", "strain")
-_NLPS = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -382,19 +380,15 @@ def _design_nlp(configs, nd: int, ipopt: IpoptOptions | None = None):
     the robot's parameters being ``c + A d`` (`param_map`)."""
     graphs = [c.graph for c in configs]
     K = len(configs)
-    key = (ipopt or DEFAULT_IPOPT).key((
-        f"{K} configuration{'s' * (K != 1)}, {nd} design value{'s' * (nd != 1)}",
-        tuple((g.numeric.nlp_key, c.snap_tube) for g, c in zip(graphs, configs))))
-    if key not in _NLPS:
-        solver, extras = nlp_problem("design", lambda: _design_problem(configs, nd), {
-            "max_iter": 500, "tol": 1e-8, "constr_viol_tol": 1e-11, "acceptable_tol": 1e-5,
-            "acceptable_constr_viol_tol": 1e-8, "acceptable_iter": 4,
-            "hessian_approximation": "limited-memory", "honor_original_bounds": "yes"},
-            key=key, looped=all(gr.numeric.looped for gr in graphs),
-            source=(__file__, proxy.__file__), ipopt=ipopt)
-        _NLPS[key] = (solver, *(np.array(extras[k], dtype=float) for k in ("lbg", "ubg")),
-                      np.array(extras["proxy_rows"], dtype=int))
-    return _NLPS[key]
+    solver, lbg, ubg, extras = nlp_problem("design", lambda: _design_problem(configs, nd), {
+        "max_iter": 500, "tol": 1e-8, "constr_viol_tol": 1e-11, "acceptable_tol": 1e-5,
+        "acceptable_constr_viol_tol": 1e-8, "acceptable_iter": 4,
+        "hessian_approximation": "limited-memory", "honor_original_bounds": "yes"},
+        key=(f"{K} configuration{'s' * (K != 1)}, {nd} design value{'s' * (nd != 1)}",
+             tuple((g.numeric.nlp_key, c.snap_tube) for g, c in zip(graphs, configs))),
+        looped=all(gr.numeric.looped for gr in graphs), source=(__file__, proxy.__file__),
+        ipopt=ipopt)
+    return solver, lbg, ubg, np.array(extras["proxy_rows"], dtype=int)
 
 
 def _design_problem(configs, nd: int):

@@ -36,8 +36,8 @@ from itertools import chain
 
 import numpy as np
 
-from ..backend.function_cache import FunctionCache, memoised
-from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_problem
+from ..backend.function_cache import memoised
+from ..backend.nlp import IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
@@ -61,7 +61,6 @@ POLISH_DISTANCE = 1e-3
 #: A q0 whose tip is this near the target (m) is always the first start (as in a plan, from
 #: the last waypoint's answer).
 NEAR_START = 0.01
-_NLPS = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -142,15 +141,11 @@ def ik_nlp(graph: Graph, with_direction: bool, reach: bool, ipopt: IpoptOptions 
     one problem serves every resolution of a family, `nlp`). ``reach=True`` drops the tip
     constraint and minimises the tip distance instead (the closest reachable point)."""
     num = graph.numeric
-    key = (ipopt or DEFAULT_IPOPT).key((num.nlp_key, with_direction, reach))
-    if key not in _NLPS:
-        solver, bounds = nlp_problem("ik", lambda: _ik_problem(graph, with_direction, reach), {
-            "max_iter": 200, "tol": 1e-10, "constr_viol_tol": 1e-11,
-            "hessian_approximation": "limited-memory"},  # cheap to build, fast here
-            key=key, looped=num.looped, source=__file__, ipopt=ipopt)
-        _NLPS[key] = (solver, np.array(bounds["lbg"], dtype=float),
-                      np.array(bounds["ubg"], dtype=float))
-    return _NLPS[key]
+    return nlp_problem("ik", lambda: _ik_problem(graph, with_direction, reach), {
+        "max_iter": 200, "tol": 1e-10, "constr_viol_tol": 1e-11,
+        "hessian_approximation": "limited-memory"},  # cheap to build, fast here
+        key=(num.nlp_key, with_direction, reach), looped=num.looped, source=__file__,
+        ipopt=ipopt)[:3]
 
 
 def _ik_problem(graph: Graph, with_direction: bool, reach: bool):
@@ -215,12 +210,14 @@ def _to_base(robot: Robot, target, direction):
 
 
 def _solve_from(robot, q, target_b, direction_b, loads, model, method, lo, hi, q_ref, reach,
-                ipopt):
-    """One IPOPT run of the IK NLP started at q (its FK tip solve gives w): ``(alpha, beta,
-    graph, distance of the answer's tip from the target)``."""
+                ipopt, start=None):
+    """One IPOPT run of the IK NLP started at q (its FK tip solve ``start`` gives w; solved
+    here if not given): ``(alpha, beta, graph, distance of the answer's tip from the
+    target)``."""
     alpha, beta = q
-    start = solve_tip(robot, alpha, beta, loads, model=model, method=method,
-                      raise_on_failure=False)
+    if start is None:
+        start = solve_tip(robot, alpha, beta, loads, model=model, method=method,
+                          raise_on_failure=False)
     graph = graph_for(robot, beta, loads, model, method, previous=start.graph_key)
     solver, lbg, ubg = ik_nlp(graph, direction_b is not None, reach, ipopt)
     n = robot.n
@@ -309,6 +306,13 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         q_ref = check_actuation(robot, *q0)
     target_b, direction_b = _to_base(robot, target, direction)
     samples, distances = [], []  # the nearest random samples, their tips' distances
+    at_ref = []  # the tip solve at q_ref (solved once, when first needed)
+
+    def tip_at_ref():
+        if not at_ref:
+            at_ref.append(solve_tip(robot, *q_ref, loads, model=model, method=method,
+                                    raise_on_failure=False))
+        return at_ref[0]
 
     def draw():
         """The nearest random samples (drawn once, when first needed)."""
@@ -324,9 +328,8 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         near the target, the sample's is nearer, and it lies in another event order (the
         target's neighbourhood is there, which an NLP from q_ref cannot leave: it would end
         infeasible after tens of iterations)."""
-        at_ref = solve_tip(robot, *q_ref, loads, model=model, method=method,
-                           raise_on_failure=False)
-        miss = np.linalg.norm(at_ref.tip_position - target) if at_ref.converged else np.inf
+        ref = tip_at_ref()
+        miss = np.linalg.norm(ref.tip_position - target) if ref.converged else np.inf
         if miss <= NEAR_START or not draw():
             return False
         return distances[0] < miss and \
@@ -350,8 +353,9 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         event order's border where the answer stops on it (one NLP keeps its order)."""
         for _ in range(1 + (BORDER_CROSSINGS if reach else 0)):
             try:
-                alpha, beta, graph, miss = _solve_from(robot, q, target_b, direction_b, loads,
-                                                       model, method, lo, hi, q_ref, reach, ipopt)
+                alpha, beta, graph, miss = _solve_from(
+                    robot, q, target_b, direction_b, loads, model, method, lo, hi, q_ref,
+                    reach, ipopt, tip_at_ref() if q is q_ref else None)
             except (InputError, ConvergenceError):
                 return
             alpha = q_ref[0] + np.remainder(alpha - q_ref[0] + np.pi, 2 * np.pi) - np.pi

@@ -29,9 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..analysis.stability import stability
-from ..backend.function_cache import FunctionCache
 from ..backend.progress import progress as show_progress
-from ..backend.nlp import DEFAULT_IPOPT, IpoptOptions, nlp_problem
+from ..backend.nlp import IpoptOptions, nlp_problem
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
@@ -40,7 +39,6 @@ from ..solvers.solve import graph_for, solve
 from .ik import IKResult, inverse_kinematics, joint_bounds, limit_constraints, parameter_symbols
 
 PLAN_TOLERANCE = 1e-6
-_NLPS = FunctionCache()
 
 
 @dataclass(frozen=True)
@@ -104,18 +102,13 @@ def _plan_nlp(graphs, ipopt: IpoptOptions | None = None):
     model exactly), the tip at the waypoint, the event order of its graph, telescoping."""
     nums = [g.numeric for g in graphs]
     looped = all(num.looped for num in nums)
-    key = (ipopt or DEFAULT_IPOPT).key((f"{len(graphs)} waypoints",
-                                        tuple(num.nlp_key for num in nums)))
-    if key not in _NLPS:
-        solver, bounds = nlp_problem("plan", lambda: _plan_problem(graphs), {
-            "max_iter": 300, "tol": 1e-10, "constr_viol_tol": 1e-11,
-            # exact second derivatives (also through the looped functions): with a
-            # quasi-Newton Hessian the joint problem does not converge (the IK problem does)
-            "hessian_approximation": "exact"},
-            key=key, looped=looped, source=__file__, ipopt=ipopt)
-        _NLPS[key] = (solver, np.array(bounds["lbg"], dtype=float),
-                      np.array(bounds["ubg"], dtype=float))
-    return _NLPS[key]
+    return nlp_problem("plan", lambda: _plan_problem(graphs), {
+        "max_iter": 300, "tol": 1e-10, "constr_viol_tol": 1e-11,
+        # exact second derivatives (also through the looped functions): with a
+        # quasi-Newton Hessian the joint problem does not converge (the IK problem does)
+        "hessian_approximation": "exact"},
+        key=(f"{len(graphs)} waypoints", tuple(num.nlp_key for num in nums)), looped=looped,
+        source=__file__, ipopt=ipopt)[:3]
 
 
 def _plan_problem(graphs):
