@@ -226,6 +226,12 @@ def _choices(out) -> list[str]:
         return ", ".join(f"{1e3 * (s_[tag][which]['mean'] - s_[ref][which]['mean']):+.2f}"
                          for s_ in splits if tag in s_ and ref in s_) + " mm"
 
+    def dtan(tag, ref="mechanics+backlash"):
+        """The change of the mean tangent error from ``ref`` to ``tag`` on each split."""
+        which = "inner_heldout_tangent_error_deg"
+        return ", ".join(f"{s_[tag][which]['mean'] - s_[ref][which]['mean']:+.1f}"
+                         for s_ in splits if tag in s_ and ref in s_) + " deg"
+
     def deg(tag, name):
         p = first.get(tag, {}).get("parameters", {}).get(name)
         return math.nan if p is None else math.degrees(p["value"])
@@ -288,8 +294,12 @@ def _choices(out) -> list[str]:
         "shipped mechanics weighted the same way). Like the sensor offset, it trades geometry "
         "for position and is not shipped (its full calibration is kept as "
         "`ha_dupont_calibrated_transitions.toml`, its held-out figures in the table above). "
-        "A precurvature that varies along the inner tube's curved section (2 free pieces, or "
-        "a linear ramp over 4) makes the tangents worse on both splits.",
+        "A precurvature that varies along the inner tube's curved section changes the "
+        "tangent error against the mechanics with the backlash by "
+        f"{dtan('+inner curvature in 2 pieces')} (2 free pieces) and "
+        f"{dtan('+inner curvature gradient')} (a linear ramp over 4) on the two splits, the "
+        f"position error by {delta('+inner curvature in 2 pieces', 'mechanics+backlash')} and "
+        f"{delta('+inner curvature gradient', 'mechanics+backlash')}: not shipped.",
         "",
         "Shipped: the joint least-squares fit of the mechanics, the delay and the "
         "transmission stiffening, within the physical bounds; the unbounded fit of the "

@@ -188,8 +188,8 @@ def design_variables(robot: Robot, specs, *, strain_limit: float | None = NITI_S
             last = len(robot.tubes[p.tube].sections) - 1
             key = (KINDS.index(p.quantity), p.tube, last if p.section is None else p.section)
             wanted.setdefault(key, parameter_name(robot, p.tube, p.quantity, p.section))
-    out = [_variable(robot, name, kind, i, j, strain_limit, option)
-           for (kind, i, j), name in sorted(wanted.items())]
+    out = [_variable(robot, name, KINDS[k], i, j, strain_limit, option)
+           for (k, i, j), name in sorted(wanted.items())]
     setter: dict[int, str] = {}
     for v in out:
         for k in v.indices:
@@ -200,7 +200,7 @@ def design_variables(robot: Robot, specs, *, strain_limit: float | None = NITI_S
 
 
 def _variable(robot, name, kind, i, j, strain_limit, option) -> DesignVariable:
-    kind = KINDS[kind]
+    """The variable ``name``: ``kind`` of section ``j`` of tube ``i``."""
     tube = robot.tubes[i]
     where = f"{name} (tube[{i + 1}] '{tube.name}')"
     sec = tube.sections[j]
@@ -218,23 +218,22 @@ def _variable(robot, name, kind, i, j, strain_limit, option) -> DesignVariable:
                                               param_index(robot, i, j - 1, "length")),
                               (0.0, total), (1.0, -1.0), MIN_SECTION, total - MIN_SECTION,
                               sec.length)
-    kmax = math.inf
-    if strain_limit is not None:
-        if kind != "curvature":
+    if kind in ("ux", "uy"):
+        if strain_limit is not None:
             raise InputError("strain_limit", f"{where}: a bound on one component of a "
                                                "precurvature is not the strain limit on its "
                                                f"magnitude; vary {tube.name}.{j + 1}.curvature "
                                                "or pass strain_limit=None (--strain-limit=none)")
+        return DesignVariable(name, kind, i, (param_index(robot, i, j, kind),), (0.0,), (1.0,),
+                              -math.inf, math.inf, float(u[("ux", "uy").index(kind)]))
+    kmax = math.inf
+    if strain_limit is not None:
         if tube.outer_diameter is None:
             raise InputError("strain_limit", f"{where}: the tube has no outer_diameter: the "
                                                "strain limit curvature * outer_diameter / 2 <= "
                                                f"{strain_limit:g} needs it; add outer_diameter "
                                                "to the robot file or pass --strain-limit=none")
         kmax = 2 * strain_limit / tube.outer_diameter
-    if kind != "curvature":
-        c = ("ux", "uy").index(kind)
-        return DesignVariable(name, kind, i, (param_index(robot, i, j, kind),), (0.0,), (1.0,),
-                              -kmax, kmax, float(u[c]))
     if not np.any(u) and len(tube.sections) > 1:
         raise InputError(option, f"{where}: the section is straight, so it has no curvature "
                                  "direction to hold; vary its ux and uy")
