@@ -18,7 +18,7 @@ import numpy as np
 from ..backend.progress import progress as show_progress
 from ..description.loads import Loads
 from ..solvers.result import Solution
-from ..solvers.solve import SNAP_TURNS, solve
+from ..solvers.solve import snap_starts, solve
 from .stability import Stability, stability
 
 
@@ -39,23 +39,17 @@ class PathStep:
 def snap_target(robot, alpha, beta, loads, model, method, previous):
     """A stable equilibrium at q from starts other than the lost branch:
     ``(solution, stability)``, or None. The starts are those of the forward solve's snapping
-    path (`solve._snap_starts`): a cold start, and the equilibria with the inner tubes
-    turned by each of `SNAP_TURNS` (approaching q from both sides in rotation), here full
-    solves (with their fallbacks) and the first stable one taken."""
-    guesses = [None]
-    for da in SNAP_TURNS:
-        bent = alpha + da * (np.arange(len(alpha)) > 0)
-        g = solve(robot, bent, beta, loads, model=model, method=method, guess=previous,
-                  raise_on_failure=False)
-        if g.converged:
-            guesses.append(g)
-    for g in guesses:
-        cand = solve(robot, alpha, beta, loads, model=model, method=method, guess=g,
-                     raise_on_failure=False)
-        if cand.converged:
-            st = stability(cand)
-            if st.stable:
-                return cand, st
+    path (`solve.snap_starts`: a cold start, and the equilibria with the inner tubes turned
+    by each of `SNAP_TURNS`), here full solves (with their fallbacks) and the first stable
+    one taken."""
+    def solve_at(a, start):
+        sol = solve(robot, a, beta, loads, model=model, method=method, guess=start,
+                    raise_on_failure=False)
+        return sol if sol.converged else None
+    for cand in snap_starts(alpha, previous, solve_at):
+        st = stability(cand)
+        if st.stable:
+            return cand, st
     return None
 
 

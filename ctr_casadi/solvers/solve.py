@@ -273,7 +273,7 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8, snap=False, min_ste
 
     Without ``snap`` the path ends where a step fails. With ``snap`` a failed step is
     halved (down to ``min_step``); where even that fails the branch has folded: the robot
-    snaps, to an equilibrium off the lost branch (`_snap_starts`), and the path goes on
+    snaps, to an equilibrium off the lost branch (`snap_starts`), and the path goes on
     from it (``snaps``: the fractions of the path where it did). An unloaded robot always
     has an equilibrium; this path finds one."""
     min_step = min_step if snap else 1.0 / steps
@@ -304,11 +304,18 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8, snap=False, min_ste
                 continue
             if not res <= TOLERANCE and snap:  # a fold: where the robot snaps to, there or
                 for t_try in np.unique(np.minimum(1.0, t_next + np.arange(steps + 1) / steps)):
-                    found = next(_snap_starts(graph, at(t_try), aligned + t_try * turn, w,
-                                              lambda a: at_alpha(a, t_try)), None)  # further on
+                    counted = []  # (further on)
+
+                    def newton_at(a, start, t_try=t_try):
+                        par_a = at_alpha(a, t_try)
+                        w0 = _initial_guess(graph, par_a, None) if start is None else start
+                        w_a, it_a, res_a, *_ = _newton(graph, w0, par_a)
+                        counted.append(it_a)
+                        return w_a if res_a <= TOLERANCE else None
+                    found = next(snap_starts(aligned + t_try * turn, w, newton_at), None)
+                    iters += sum(counted)
                     if found is not None:
-                        (w_next, it), res, t_next = found, 0.0, float(t_try)
-                        iters += it
+                        w_next, res, t_next = found, 0.0, float(t_try)
                         snaps.append(t_next)
                         break
             w, t, h = w_next, t_next, min(2 * h, 1.0 / steps)
@@ -320,28 +327,28 @@ def _continuation(robot, alpha, beta, loads, graph, steps=8, snap=False, min_ste
     return None, iters, np.inf, ()
 
 
-#: Turns (rad) of the inner tubes from which `_snap_starts` looks for another branch.
+#: Turns (rad) of the inner tubes from which `snap_starts` looks for another branch.
 SNAP_TURNS = (0.5, -0.5, 1.0, -1.0, 2.0, -2.0)
 
 
-def _snap_starts(graph: Graph, par, alpha, w_lost, par_at):
-    """Equilibria at ``par`` (rotations ``alpha``) off the branch that ended at ``w_lost``:
-    Newton from the cold start, then from the equilibria with the inner tubes turned by
-    each of `SNAP_TURNS` (each from ``w_lost``; ``par_at(alpha)`` packs those): yields
-    ``(w, iterations)`` of each that converges, the way `path.snap_target` looks."""
-    w, iters, res, *_ = _newton(graph, _initial_guess(graph, par, None), par)
-    if res <= TOLERANCE:
-        yield w, iters
+def snap_starts(alpha, lost, solve_at):
+    """Where a robot that lost its branch (``lost``, a start) at rotations ``alpha`` may snap
+    to: ``solve_at(alpha, None)`` (a cold start), then, for each of `SNAP_TURNS`, the
+    equilibrium with the inner tubes turned by it (``solve_at(alpha + turn, lost)``: the
+    robot approaching ``alpha`` from either side in rotation) taken back to ``alpha``.
+    Yields each equilibrium ``solve_at`` returns (None: it did not converge), in that order.
+    The forward solve's snapping path calls it with Newton solves, `path.snap_target` with
+    full solves."""
+    found = solve_at(alpha, None)
+    if found is not None:
+        yield found
     inner = np.arange(len(alpha)) > 0
     for turn in SNAP_TURNS:
-        w_b, it_b, res_b, *_ = _newton(graph, w_lost, par_at(alpha + turn * inner))
-        iters += it_b
-        if res_b <= TOLERANCE:
-            w, it, res, *_ = _newton(graph, w_b, par)
-            iters += it
-            if res <= TOLERANCE:
-                yield w, iters
-                iters = 0
+        bent = solve_at(alpha + turn * inner, lost)
+        if bent is not None:
+            found = solve_at(alpha, bent)
+            if found is not None:
+                yield found
 
 
 def _solution(robot, loads, graph: Graph, w, par, alpha, beta, stats, matrix=None) -> Solution:
