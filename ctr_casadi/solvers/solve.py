@@ -34,7 +34,6 @@ from .result import Solution, SolverStats, Status, TipSolution
 TOLERANCE = 1e-10
 
 
-
 def _ipopt(graph: Graph):
     """The feasibility problem ``min 0 s.t. g(w) = 0`` of ``graph``, parametric in ``(par,
     RK4 steps)``: on the family's looped residual when there is one (small, exact AD; one
