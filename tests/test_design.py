@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ctr_casadi import Loads, Robot, Section, Tube, load_robot
+from ctr_casadi import InputError, Loads, Robot, Section, Tube, load_robot
 from ctr_casadi import solve
 from ctr_casadi.cli.main import main
 from ctr_casadi.backend.compiled import GraphNumeric
@@ -20,7 +20,7 @@ from ctr_casadi.tasks.design_block import block_function, selection
 from ctr_casadi.description.robot import NITI_STRAIN_LIMIT
 from ctr_casadi.solvers.solve import graph_for
 from ctr_casadi.analysis.stability import stability
-from ctr_casadi.tasks.sweep import nominal_beta, sweep
+from ctr_casadi.tasks.sweep import nominal_beta, parse_axis, sweep
 from reference import solve_reference, to_reference
 
 TWO = load_robot("two_tube")  # curvatures 8 and 12 1/m
@@ -102,6 +102,16 @@ def test_section_components_by_name_set_that_entry_alone():
     names = ["inner.curvature", "t2.curvature", "inner.2.curvature", "t2.2.curvature"]
     assert {design_variables(TWO, [n])[0].indices for n in names} == \
         {design_variables(TWO, ["inner.curvature"])[0].indices}
+
+
+def test_a_sweep_axis_takes_any_name_a_design_takes():
+    var, grid = parse_axis(TWO, "inner.2.ux=-2:2:3")
+    assert var.name == "inner.2.ux" and grid.tolist() == [-2.0, 0.0, 2.0]
+    assert design_robot(TWO, [var], [2.0]).tubes[1].sections[1].curvature[0] == 2.0
+    var, grid = parse_axis(TWO, "t1.curvature=4,8")  # the tube's place: written by its name
+    assert var.name == "outer.curvature" and grid.tolist() == [4.0, 8.0]
+    with pytest.raises(InputError, match="sections 1..2"):
+        parse_axis(TWO, "inner.5.ux=1,2")
 
 
 def test_designed_robot_reaches_every_target_by_an_independent_solver(tmp_path, terminal):
