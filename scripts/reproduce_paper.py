@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 
 import ctr_casadi  # noqa: E402
 from ctr_casadi import Loads, load_robot, solve  # noqa: E402
+from ctr_casadi.analysis.path import follow_path  # noqa: E402
 from ctr_casadi.backend.progress import progress  # noqa: E402
 
 G = 9.81  # m/s^2
@@ -59,39 +60,22 @@ class Point:
     converged: bool
     tip: np.ndarray  # (3,) m
     twist: float  # alpha(L), rad
-    solver_s: float
-    wall_s: float
     how: str
 
 
-def solve_point(robot, am, beta, loads, model, cfg, guess):
-    """One solve, warm-started from ``guess``; falls back to a cold start. Never raises
-    on non-convergence: the point is recorded with converged=False."""
-    alpha = motor_angles(am, cfg.rotate)
-    t0 = time.perf_counter()
-    sol = solve(robot, alpha, beta, loads, model=model, method=cfg.method, guess=guess,
-                raise_on_failure=False)
-    if not sol.converged and guess is not None:
-        cold = solve(robot, alpha, beta, loads, model=model, method=cfg.method,
-                     raise_on_failure=False)
-        if cold.converged or cold.solver.residual < sol.solver.residual:
-            sol = cold
-    wall = time.perf_counter() - t0
-    twist = sol.twist_tip[1] - sol.twist_tip[0]
-    point = Point(am, sol.converged, sol.tip_position.copy(), float(twist), sol.solver.seconds,
-                  wall, sol.solver.method)
-    return point, sol
-
-
 def sweep(robot, angles, beta, loads, model, cfg, guess=None, bar=None):
-    """Continuation along ``angles`` (rad), each solve warm-started from the previous
-    converged one. Returns (points, last converged solution)."""
+    """The equilibria along the motor twists ``angles`` (rad), each solve warm-started from
+    the last converged one (`follow_path`; a point that does not converge is recorded so).
+    Returns (points, last converged solution)."""
     points = []
-    for am in angles:
-        point, sol = solve_point(robot, am, beta, loads, model, cfg, guess)
-        if point.converged:
+    path = follow_path(robot, [motor_angles(am, cfg.rotate) for am in angles], beta, loads,
+                       model=model, method=cfg.method, guess=guess, check_stability=False)
+    for am, step in zip(angles, path):
+        sol = step.solution
+        points.append(Point(am, sol.converged, sol.tip_position.copy(),
+                            float(sol.twist_tip[1] - sol.twist_tip[0]), sol.solver.method))
+        if sol.converged:
             guess = sol
-        points.append(point)
         if bar is not None:
             bar.update(1)
     return points, guess
