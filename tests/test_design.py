@@ -165,7 +165,8 @@ def test_unreachable_target_is_not_converged_exit_1_and_writes_no_robot(tmp_path
     (["--vary", "t9.curvature"], "--vary"),
     (["--vary", "inner.3.curvature"], "--vary"),  # two_tube's inner has sections 1..2
     (["--vary", "inner.1.curved_length"], "--vary"),  # a tube's quantity, not a section's
-    (["--vary", "outer.curvature,t1.2.ux", "--strain-limit=none"], "--vary"),  # one entry twice
+    (["--vary", "outer.curvature", "--vary", "t1.2.ux", "--strain-limit=none"],
+     "--vary: outer.curvature and outer.2.ux set the same parameter"),
     (["--vary", "inner.2.ux"], "--strain-limit"),  # a component is not bounded by the strain
     (["--vary", "curvature", "--strain-limit=-0.1"], "--strain-limit"),
     (["--vary", "curvature", "--objective", "fastest"], None),  # argparse choices
