@@ -166,7 +166,7 @@ class DesignVariable:
 
 
 def design_variables(robot: Robot, specs, *, strain_limit: float | None = NITI_STRAIN_LIMIT,
-                     option: str = "--vary") -> list[DesignVariable]:
+                     option: str = "vary") -> list[DesignVariable]:
     """Design variables from ``specs``: a quantity of `KINDS` for every tube (``curvature``)
     or a name of `parameters` (``t1.curvature``, ``inner.curved_length``, ``middle.2.uy``;
     without a section, the tube's last one). ``curvature`` is a precurvature's magnitude
