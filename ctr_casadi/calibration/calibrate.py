@@ -115,7 +115,7 @@ from ..backend.progress import progress as show_progress
 from ..description.errors import InputError
 from ..description.loads import ENCODER_TOLERANCE, Loads, project_actuation
 from ..description.measurement import Backlash, Sensor
-from ..description.parameters import tube_sections
+from ..description.parameters import parameter_name, tube_sections
 from ..description.robot import SECTION_PARAMS, Base, Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
@@ -536,10 +536,10 @@ class Parametrisation:
             for run in self._runs[i]:
                 j = run[0]
                 ux, uy = tube.sections[j].curvature
-                label = f"{tube.name}.{j + 1}"
                 if i == 0 and j == self._curved[0][0] and "base" in self.groups:
                     mag = math.hypot(ux, uy)
-                    k = self._add(f"{label}.curvature", "curvature", "1/m", ("1/m", 1.0), mag,
+                    name = parameter_name(self.robot0, i, "curvature", j)
+                    k = self._add(name, "curvature", "1/m", ("1/m", 1.0), mag,
                                   (1 - BOUNDS["curvature"]) * mag, (1 + BOUNDS["curvature"]) * mag)
                     vx, vy = k * (ux / mag), k * (uy / mag)
                     self.notes.append(f"the direction of {tube.name}'s curvature (section "
@@ -547,9 +547,11 @@ class Parametrisation:
                                       "rotation of all tubes about z is the base's")
                 else:
                     d = BOUNDS["curvature"] * math.hypot(ux, uy)
-                    vx = self._add(f"{label}.ux", "curvature", "1/m", ("1/m", 1.0), ux,
+                    name = parameter_name(self.robot0, i, "ux", j)
+                    vx = self._add(name, "curvature", "1/m", ("1/m", 1.0), ux,
                                    ux - d, ux + d)
-                    vy = self._add(f"{label}.uy", "curvature", "1/m", ("1/m", 1.0), uy,
+                    name = parameter_name(self.robot0, i, "uy", j)
+                    vy = self._add(name, "curvature", "1/m", ("1/m", 1.0), uy,
                                    uy - d, uy + d)
                 for jj in run:
                     self._secs[i][jj][1], self._secs[i][jj][2] = vx, vy
@@ -561,7 +563,8 @@ class Parametrisation:
                 self.notes.append(f"curvature gradient of {tube.name} not fitted: its "
                                   "distal curved run is one section (cut it into pieces)")
                 continue
-            g = self._add(f"{tube.name}.curvature_gradient", "gradient", "1", ("", 1.0), 0.0,
+            name = parameter_name(self.robot0, i, "curvature_gradient")
+            g = self._add(name, "gradient", "1", ("", 1.0), 0.0,
                           *BOUNDS["gradient"])
             lens = [tube.sections[jj].length for jj in run]
             total = sum(lens)
@@ -577,7 +580,8 @@ class Parametrisation:
             tube = self.robot0.tubes[i]
             ratio0 = tube.sections[-1].bending_stiffness / k1
             lo, hi = BOUNDS["stiffness"]
-            r = self._add(f"{tube.name}.stiffness_ratio", "stiffness", "1", ("", 1.0), ratio0,
+            name = parameter_name(self.robot0, i, "stiffness_ratio")
+            r = self._add(name, "stiffness", "1", ("", 1.0), ratio0,
                           lo * ratio0, hi * ratio0)
             for sec in self._secs[i]:
                 sec[3] = sec[3] * (r / ratio0)
@@ -602,7 +606,8 @@ class Parametrisation:
                 self.notes.append(f"transmission of {tube.name} not fitted: none of its "
                                   "sections lies behind the base in every training row")
                 continue
-            f = self._add(f"{tube.name}.transmission_stiffening", "transmission", "1",
+            name = parameter_name(self.robot0, i, "transmission_stiffening")
+            f = self._add(name, "transmission", "1",
                           ("", 1.0), 1.0, *BOUNDS["transmission"])
             for j in behind:
                 self._secs[i][j][3] = self._secs[i][j][3] * f
@@ -622,7 +627,7 @@ class Parametrisation:
                 self.notes.append(f"alpha offset of {tube.name} not fitted: with the base "
                                   "fitted it is the base's rotation about z")
             elif self._curved[i]:
-                a = self._add(f"{tube.name}.alpha_offset", "offsets", "rad",
+                a = self._add(parameter_name(self.robot0, i, "alpha_offset"), "offsets", "rad",
                               ("deg", 180 / math.pi), 0.0)
                 c, s = ca.cos(a), ca.sin(a)
                 for j in self._curved[i]:
@@ -636,7 +641,8 @@ class Parametrisation:
                                   f"constant ({column[0]:.6g} m) in the training data, so an "
                                   "offset is a change of the tube's length")
                 continue
-            b = self._add(f"{tube.name}.beta_offset", "offsets", "m", ("mm", 1e3), 0.0)
+            name = parameter_name(self.robot0, i, "beta_offset")
+            b = self._add(name, "offsets", "m", ("mm", 1e3), 0.0)
             self._secs[i][0][0] = self._secs[i][0][0] + b
 
     def _fit_lengths(self, data):
@@ -659,7 +665,8 @@ class Parametrisation:
                                   " its straight/curved transition is not in front of the "
                                   "base in any training row")
                 continue
-            lc = self._add(f"{tube.name}.curved_length", "lengths", "m", ("mm", 1e3), L0,
+            name = parameter_name(self.robot0, i, "curved_length")
+            lc = self._add(name, "lengths", "m", ("mm", 1e3), L0,
                            (1 - BOUNDS["lengths"]) * L0, (1 + BOUNDS["lengths"]) * L0)
             self._secs[i][j][0] = self._secs[i][j][0] + (lc - L0)
             if moves:
@@ -684,7 +691,8 @@ class Parametrisation:
                     self.notes.append(f"backlash of {tube.name} not fitted: its alpha is "
                                       "constant in the training data")
                     continue
-                self._add(f"{tube.name}.backlash", "backlash", "rad", ("deg", 180 / math.pi),
+                name = parameter_name(self.robot0, i, "backlash")
+                self._add(name, "backlash", "rad", ("deg", 180 / math.pi),
                           self.backlash0[i], *BOUNDS["backlash"], extra=("backlash", i))
         if "play" in self.groups:
             for i, tube in enumerate(robot.tubes):
@@ -692,7 +700,8 @@ class Parametrisation:
                     self.notes.append(f"translational play of {tube.name} not fitted: its beta "
                                       "is constant in the training data")
                     continue
-                self._add(f"{tube.name}.play", "play", "m", ("mm", 1e3), self.play0[i],
+                name = parameter_name(self.robot0, i, "play")
+                self._add(name, "play", "m", ("mm", 1e3), self.play0[i],
                           *BOUNDS["play"], extra=("play", i))
         if "delay" in self.groups:
             if data.history_time is None:
