@@ -217,7 +217,7 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
     def check(alphas, betas, forces):
         """The equilibria the robot reaches at a plan's waypoints (from the sequential IK
         answers' equilibria), their tips' distances from the waypoints and stability, and
-        whether every waypoint is reached by a stable equilibrium."""
+        whether every waypoint is reached (converged, within 10 `PLAN_TOLERANCE`)."""
         sols = []
         for a, b, f, res in zip(alphas, betas, forces, starts):
             sols.append(solve(robot, a, b, with_force(float(f)), model=model, method=method,
@@ -226,12 +226,13 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
         errors = np.linalg.norm(np.array([s.tip_position for s in sols]) - waypoints, axis=1)
         stab = tuple(stability(s) if s.converged else None for s in sols)
         reached = all(s.converged for s in sols) and bool(np.all(errors <= 10 * PLAN_TOLERANCE))
-        return sols, errors, stab, reached and all(st.stable for st in stab)
+        return sols, errors, stab, reached
 
     message = ""
     if ipopt_ok:
-        sols, errors, stab, good = check(alphas, betas, forces)
-        if not good:  # (the NLP has no stability constraint: it can slide onto another branch)
+        sols, errors, stab, ok = check(alphas, betas, forces)
+        # (the NLP has no stability constraint: it can slide onto another branch)
+        if not (ok and all(st.stable for st in stab)):
             message = ("the joint NLP's plan is not one the robot reaches stably (its waypoints "
                        "left the sequential IK answers' branch); returned the sequential IK plan")
     else:
@@ -239,11 +240,10 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
     if message:  # the sequential IK answers: each reached by a stable equilibrium, less smooth
         alphas, betas = [r.alpha for r in starts], [r.beta for r in starts]
         forces = [f_mid] * len(starts)
-        sols, errors, stab, _ = check(alphas, betas, forces)
+        sols, errors, stab, ok = check(alphas, betas, forces)
     bar.close()
     tips = np.array([s.tip_position for s in sols])
     forces = np.clip(np.array(forces, dtype=float), force_min, force_max)
-    ok = bool(all(s.converged for s in sols) and np.all(errors <= 10 * PLAN_TOLERANCE))
     if not ok:
         message = (message + "; " if message else "") + \
             f"waypoints missed by up to {errors.max():.3g} m"
