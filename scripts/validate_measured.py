@@ -222,15 +222,13 @@ def _choices(out) -> list[str]:
         return val(tag, name, "std_error")
 
     def delta(tag, ref, which="inner_heldout_tip_error"):
-        """The change of the mean error from ``ref`` to ``tag`` on each split (mm)."""
-        return ", ".join(f"{1e3 * (s_[tag][which]['mean'] - s_[ref][which]['mean']):+.2f}"
-                         for s_ in splits if tag in s_ and ref in s_) + " mm"
+        """The change of the mean error from ``ref`` to ``tag`` on each split: mm, or deg
+        for the tangent errors (a ``which`` ending in ``_deg``)."""
+        scale, digits, unit = (1, 1, "deg") if which.endswith("_deg") else (1e3, 2, "mm")
+        return ", ".join(f"{scale * (s_[tag][which]['mean'] - s_[ref][which]['mean']):+.{digits}f}"
+                         for s_ in splits if tag in s_ and ref in s_) + f" {unit}"
 
-    def dtan(tag, ref="mechanics+backlash"):
-        """The change of the mean tangent error from ``ref`` to ``tag`` on each split."""
-        which = "inner_heldout_tangent_error_deg"
-        return ", ".join(f"{s_[tag][which]['mean'] - s_[ref][which]['mean']:+.1f}"
-                         for s_ in splits if tag in s_ and ref in s_) + " deg"
+    tangent = "inner_heldout_tangent_error_deg"
 
     def deg(tag, name):
         p = first.get(tag, {}).get("parameters", {}).get(name)
@@ -296,8 +294,10 @@ def _choices(out) -> list[str]:
         "`ha_dupont_calibrated_transitions.toml`, its held-out figures in the table above). "
         "A precurvature that varies along the inner tube's curved section changes the "
         "tangent error against the mechanics with the backlash by "
-        f"{dtan('+inner curvature in 2 pieces')} (2 free pieces) and "
-        f"{dtan('+inner curvature gradient')} (a linear ramp over 4) on the two splits, the "
+        f"{delta('+inner curvature in 2 pieces', 'mechanics+backlash', tangent)} (2 free "
+        "pieces) and "
+        f"{delta('+inner curvature gradient', 'mechanics+backlash', tangent)} (a linear ramp "
+        "over 4) on the two splits, the "
         f"position error by {delta('+inner curvature in 2 pieces', 'mechanics+backlash')} and "
         f"{delta('+inner curvature gradient', 'mechanics+backlash')}: not shipped.",
         "",
