@@ -9,7 +9,7 @@ fit without looking at the held-out rows, every variant here is fitted on traini
 0..FIT_END-1 (every 4th row, for speed) and validated on rows FIT_END-639, solved after the
 fitted rows (continuing the physical history); FIT_END 448 (the default) and 320 are the two
 inner splits the README reports (results/validation/choices_fit_end_<FIT_END>.json). Each variant adds one physically motivated group to the mechanics
-and rotational backlash of the shipped calibration (`ctr_casadi.calibration.calibrate`): the sensor's
+and rotational backlash of the shipped calibration (`ctr_casadi.calibration`): the sensor's
 offset along the tip tangent, its full 3D offset, the inner tube's translational play, a
 distributed force (weight), the lengths of the curved sections (``lengths``: every tube;
 ``transitions``: only where the straight/curved transition lies in front of the base, the
@@ -32,7 +32,7 @@ from pathlib import Path
 
 from ctr_casadi import load_robot
 from ctr_casadi.backend.progress import progress
-from ctr_casadi.calibration.calibrate import calibrate
+from ctr_casadi.calibration.fit import calibrate
 from ctr_casadi.calibration.datasets import load_dataset
 
 REPO = Path(__file__).resolve().parents[1]

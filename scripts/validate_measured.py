@@ -32,7 +32,8 @@ import numpy as np
 
 from ctr_casadi import load_robot
 from ctr_casadi.description.measurement import Backlash
-from ctr_casadi.calibration.calibrate import calibrate, error_stats, validate
+from ctr_casadi.calibration.fit import calibrate
+from ctr_casadi.calibration.validation import error_stats, validate
 from ctr_casadi.calibration.datasets import load_dataset
 from ctr_casadi.description.robot_file import load_measurement_model
 from ctr_casadi.io.validation_figures import (plot_error_distributions, plot_tips_3d,
@@ -349,7 +350,7 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         te_free = 1e3 * rows[unconstrained][1].summary()["tip_error"]["mean"]
         lines += [
             "", "**Physical parameters.** The shipped robot is fitted within the physical range "
-            "of every parameter (`calibrate.BOUNDS`: the Poisson ratio in [0, 0.5], stiffness "
+            "of every parameter (`parametrisation.BOUNDS`: the Poisson ratio in [0, 0.5], stiffness "
             "ratios within a factor 4 of nominal, ...). The Poisson ratio ends at its lower "
             "bound 0 (torsion as stiff as bending, no stiffer), and the `transmission` group "
             "carries what the earlier unbounded fit put into a Poisson ratio of -0.159: the "
@@ -380,7 +381,7 @@ def _readme(out, data, train, test, rows, registered, calibrated, backlash, diff
         "The fit (`scipy.optimize.least_squares`, trust-region reflective, inside the "
         "parameters' physical bounds) is on the measured points of the training rows; the "
         "Jacobian comes from the IFT/AD sensitivities of every forward solution (tip "
-        "position, tip frame and the inner tube's tip twist, `calibrate.point_sensitivity`) "
+        "position, tip frame and the inner tube's tip twist, `fit.point_sensitivity`) "
         "chained onto the fitted parameters (the map from fitted parameters to the robot's "
         "parameter vector is a CasADi expression, differentiated by AD; the delay's "
         "derivative is minus the slope of the interpolated actuation, the backlash's is "

@@ -25,9 +25,10 @@ import pytest
 
 from ctr_casadi import Base, InputError, Robot, Section, Shooting, Tube
 from ctr_casadi.description.measurement import Backlash, Sensor, play
-from ctr_casadi.calibration.calibrate import (Parametrisation, _jacobian, _residuals,
-                                             calibrate, rotation_from_vector, rotation_vector,
-                                             solve_rows, tips_of, validate)
+from ctr_casadi.calibration.fit import _jacobian, _residuals, calibrate
+from ctr_casadi.calibration.parametrisation import (Parametrisation, rotation_from_vector,
+                                                   rotation_vector)
+from ctr_casadi.calibration.validation import solve_rows, tips_of, validate
 from ctr_casadi.cli.main import main
 from ctr_casadi.calibration.datasets import Dataset, load_dataset, read_csv, read_ha_dupont, write_csv
 from ctr_casadi.description.loads import Loads

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from ctr_casadi import Robot, Section, Status, Tube, load_robot, robot_to_toml, solve
-from ctr_casadi.calibration.calibrate import validate
+from ctr_casadi.calibration.validation import validate
 from ctr_casadi.calibration.datasets import Dataset, write_csv
 from ctr_casadi.cli.main import main
 from ctr_casadi.description.loads import ENCODER_TOLERANCE, project_actuation
@@ -178,7 +178,8 @@ def test_bounds_hold_an_unphysical_poisson_ratio_and_the_transmission_carries_it
     the stiffening and the true Poisson ratio, and every stiffness of the calibrated robot
     stays physical."""
     from test_calibration import FAST, synthetic, trajectory
-    from ctr_casadi.calibration.calibrate import calibrate, split_at_base
+    from ctr_casadi.calibration.fit import calibrate
+    from ctr_casadi.calibration.parametrisation import split_at_base
     alpha, beta = trajectory(18)
     beta[:, 0] = -0.03
     beta[:, 1] = np.linspace(-0.10, -0.07, 18)

@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 from .. import __version__
-from ..calibration.calibrate import (FIT_GROUPS, LOSSES, calibrate, error_stats, format_parameters,
-                                     parse_fit, validate)
+from ..calibration.fit import LOSSES, calibrate, format_parameters
+from ..calibration.parametrisation import FIT_GROUPS, parse_fit
+from ..calibration.validation import validate
 from ..calibration.datasets import FORMATS, Dataset, load_dataset
 from ..description.errors import InputError
 from ..description.loads import ENCODER_TOLERANCE
@@ -376,4 +377,4 @@ def _header(args, robot, result) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["register", "error_stats"]
+__all__ = ["register"]
