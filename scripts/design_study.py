@@ -17,9 +17,7 @@ sweep.png) and the designed robot files. About 3-4 minutes on two cores.
 """
 
 import argparse
-import csv
 import importlib.util
-import json
 import sys
 import time
 from pathlib import Path
@@ -29,6 +27,8 @@ import numpy as np
 from ctr_casadi import load_robot, robot_to_toml, solve
 from ctr_casadi.analysis.stability import stability
 from ctr_casadi.backend.progress import progress
+from ctr_casadi.io.batch_files import write_table
+from ctr_casadi.io.reports import json_text, markdown_table
 from ctr_casadi.tasks.design import design, design_robot, design_variables
 from ctr_casadi.tasks.ik import inverse_kinematics
 from ctr_casadi.tasks.sweep import (SweepOptions, nominal_beta, rotation_sweep, snap_sweeps,
@@ -80,8 +80,7 @@ def main():
     beta_snap = nominal_beta(robot)
     truth = design_robot(robot, variables, TRUTH)
     targets = np.array([solve(truth, a, b).tip_position for a, b in QS])
-    with open(out / "targets.csv", "w", newline="") as fh:
-        csv.writer(fh).writerows([["x", "y", "z"]] + [[f"{v:.9g}" for v in t] for t in targets])
+    write_table(out / "targets.csv", dict(zip("xyz", targets.T)))
 
     # The shipped pair: which targets it reaches, and whether it snaps.
     t0 = time.perf_counter()
@@ -155,20 +154,12 @@ def main():
     _write_tables(out, rows)
     timing["total"] = time.perf_counter() - t_start
     _readme(out, rows, designs, targets, beta_snap, timing, g, shipped_ik)
-    (out / "summary.json").write_text(json.dumps(
+    (out / "summary.json").write_text(json_text(
         {"designs": {k: r.to_dict() for k, r in designs.items()}, "table": rows,
-         "timing_s": timing}, indent=1, default=_json))
+         "timing_s": timing}, indent=1))
     print(f"wrote {out} in {timing['total']:.0f} s")
     ok = all(r.converged for r in designs.values()) and rows[2]["snap_free"]
     return 0 if ok else 1
-
-
-def _json(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    raise TypeError(type(o).__name__)
 
 
 def _figures(out, grid_rows, rows, designs, robot, targets, curves, g):
@@ -252,31 +243,20 @@ def _figures(out, grid_rows, rows, designs, robot, targets, curves, g):
     plt.close(fig)
 
 
-COLUMNS = [("design", "design", "{}"), ("kappa_1", "kappa_1 (1/m)", "{:.3f}"),
-           ("kappa_2", "kappa_2 (1/m)", "{:.3f}"), ("strain_max_pct", "max strain (%)", "{:.2f}"),
-           ("targets_reached", "targets reached", "{}"),
-           ("max_tip_error_m", "tip error (m)", "{:.1e}"),
-           ("max_reference_error_m", "scipy FK error (m)", "{:.1e}"),
-           ("min_target_margin", "min margin at targets", "{:.3f}"),
-           ("counter_rotated_margin", "margin, counter-rotated", "{:.3f}"),
-           ("snap_free", "snap-free", "{}"), ("snap_up_deg", "snap up (deg)", "{:.0f}"),
-           ("snap_down_deg", "snap down (deg)", "{:.0f}")]
+COLUMNS = [("design", "design", ""), ("kappa_1", "kappa_1 (1/m)", ".3f"),
+           ("kappa_2", "kappa_2 (1/m)", ".3f"), ("strain_max_pct", "max strain (%)", ".2f"),
+           ("targets_reached", "targets reached", ""),
+           ("max_tip_error_m", "tip error (m)", ".1e"),
+           ("max_reference_error_m", "scipy FK error (m)", ".1e"),
+           ("min_target_margin", "min margin at targets", ".3f"),
+           ("counter_rotated_margin", "margin, counter-rotated", ".3f"),
+           ("snap_free", "snap-free", ""), ("snap_up_deg", "snap up (deg)", ".0f"),
+           ("snap_down_deg", "snap down (deg)", ".0f")]
 
 
 def _write_tables(out, rows):
-    with open(out / "designs.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    lines = ["| " + " | ".join(h for _, h, _ in COLUMNS) + " |",
-             "|" + "---|" * len(COLUMNS)]
-    for r in rows:
-        cells = []
-        for key, _, fmt in COLUMNS:
-            v = r[key]
-            cells.append("-" if isinstance(v, float) and not np.isfinite(v) else fmt.format(v))
-        lines.append("| " + " | ".join(cells) + " |")
-    (out / "designs.md").write_text("\n".join(lines) + "\n")
+    write_table(out / "designs.csv", rows)
+    (out / "designs.md").write_text(markdown_table(rows, COLUMNS) + "\n")
 
 
 def _story(rows):

@@ -16,9 +16,7 @@ read against a disk on the outer tube's last 2 mm).
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
-import json
 import platform
 import time
 from pathlib import Path
@@ -33,6 +31,8 @@ import ctr_casadi  # noqa: E402
 from ctr_casadi import Loads, load_robot, solve  # noqa: E402
 from ctr_casadi.analysis.path import follow_path  # noqa: E402
 from ctr_casadi.backend.progress import progress  # noqa: E402
+from ctr_casadi.io.batch_files import write_table  # noqa: E402
+from ctr_casadi.io.reports import json_text, markdown_table  # noqa: E402
 
 G = 9.81  # m/s^2
 NITI_DENSITY = 6450.0  # kg/m^3 (self-weight check only)
@@ -224,27 +224,6 @@ def sensitivity(robot, beta, cfg, bar):
 
 
 # ---------------------------------------------------------------------------- output
-
-def write_csv(path: Path, rows: list[dict]):
-    with path.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-
-
-def md_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
-    """Markdown table: columns are (key, header, format)."""
-    lines = ["| " + " | ".join(h for _, h, _ in columns) + " |",
-             "|" + "|".join("---" for _ in columns) + "|"]
-    for row in rows:
-        cells = []
-        for key, _, fmt in columns:
-            v = row[key]
-            cells.append(format(v, fmt) if fmt and v is not None else str(v))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
 
 def deg(points, attr="twist"):
     return np.array([np.degrees(getattr(p, attr)) if p.converged else np.nan for p in points])
@@ -440,16 +419,16 @@ def main(argv=None) -> int:
                                   "tip_twist_deg": np.degrees(p.twist),
                                   **{f"tip_{k}_mm": 1e3 * v for k, v in zip("xyz", p.tip)},
                                   "solver": p.how})
-    write_csv(out / "fig7_fig8_twist.csv", fine_rows)
+    write_table(out / "fig7_fig8_twist.csv", fine_rows)
     fig9_rows = [{"series": k, "alpha_m_deg": np.degrees(p.alpha_m), "converged": p.converged,
                   **{f"tip_{c}_mm": 1e3 * v for c, v in zip("xyz", p.tip)}}
                  for k, pts in tips.items() for p in pts]
-    write_csv(out / "fig9_tips.csv", fig9_rows)
-    write_csv(out / "table3_multi_vs_single.csv", t3)
-    write_csv(out / "table3_points.csv", t3_raw)
-    write_csv(out / "timing.csv", times)
+    write_table(out / "fig9_tips.csv", fig9_rows)
+    write_table(out / "table3_multi_vs_single.csv", t3)
+    write_table(out / "table3_points.csv", t3_raw)
+    write_table(out / "timing.csv", times)
     if sens:
-        write_csv(out / "sensitivity_curved_length.csv", sens)
+        write_table(out / "sensitivity_curved_length.csv", sens)
 
     am = deg(twist[("unloaded", "multi")][0], "alpha_m")
     unl = deg(twist[("unloaded", "multi")][0])
@@ -504,7 +483,7 @@ def main(argv=None) -> int:
     # ---- tables (markdown)
     unknowns = {r["model"]: r["base_unknowns"] for r in times if r["base_unknowns"] is not None}
     unknowns = {m: unknowns.get(m, "?") for m in MODELS}
-    t1 = md_table(table1_rows(robot.n, unknowns),
+    t1 = markdown_table(table1_rows(robot.n, unknowns),
                   [("model", "model", ""), ("paper", "paper's states (excl. frame)", ""),
                    ("bc", "paper's boundary conditions", ""),
                    ("ours", "ctr_casadi states (excl. frame)", ""),
@@ -515,19 +494,19 @@ def main(argv=None) -> int:
                ("mean_mm", "mean (mm)", ".3f"), ("std_mm", "std (mm)", ".3f"),
                ("max_mm", "max (mm)", ".3f"),
                ("mean_deflection_mm", "mean deflection by the load (mm)", ".2f")]
-    t3_md = md_table(t3_main, t3_cols)
-    t3_all_md = md_table(t3, t3_cols)
+    t3_md = markdown_table(t3_main, t3_cols)
+    t3_all_md = markdown_table(t3, t3_cols)
     (out / "table3_multi_vs_single.md").write_text(
         "# Table 3 analogue: tip-position difference |p_multi - p_single|\n\n"
         f"Directions of the paper's analogue ({', '.join(TABLE3_DIRECTIONS)}):\n\n{t3_md}\n\n"
         f"All six signed directions:\n\n{t3_all_md}\n")
-    tim_md = md_table(times, [("model", "model", ""), ("loads", "loads", ""),
+    tim_md = markdown_table(times, [("model", "model", ""), ("loads", "loads", ""),
                               ("start", "start", ""), ("solves", "solves", "d"),
                               ("median_wall_ms", "median wall (ms)", ".2f"),
                               ("median_solver_ms", "median solver (ms)", ".2f"),
                               ("mean_iterations", "mean iterations", ".1f"),
                               ("first_call_ms", "first call incl. graph build (ms)", ".0f")])
-    sens_md = md_table(sens, [("curved_length_mm", "curved length (mm)", ".0f"),
+    sens_md = markdown_table(sens, [("curved_length_mm", "curved length (mm)", ".0f"),
                               ("robot_length_mm", "robot length (mm)", ".0f"),
                               ("twist_diff_at_180_deg", "Fig. 8 - Fig. 7 at 180 deg (deg)", ".1f"),
                               ("max_abs_twist_diff_deg", "max abs difference (deg)", ".1f"),
@@ -536,7 +515,7 @@ def main(argv=None) -> int:
                               ("mean_multi_vs_single_mm", "mean multi vs single, -y (mm)", ".2f"),
                               ("failed", "failed", "d")]) if sens else "(skipped)"
     summary["seconds_total"] = time.perf_counter() - t_start
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    (out / "summary.json").write_text(json_text(summary) + "\n")
     readme = render_readme(robot, beta, cfg, summary, t1, t3_md, t3_all_md, tim_md, sens_md,
                            t3, times, sens, failures)
     (out / "README.md").write_text(readme)

@@ -668,6 +668,19 @@ def test_json_has_no_infinity(capsys):
                                                    "n": 3}
 
 
+def test_tables_of_rows_mark_what_is_missing(tmp_path):
+    """The studies' tables: a markdown cell is '-' where a value is None or not finite; the
+    CSV of the same rows leaves it empty and keeps the numbers to 12 digits."""
+    from ctr_casadi.io.batch_files import write_table
+    from ctr_casadi.io.reports import markdown_table
+    rows = [{"name": "a", "x": 1 / 3, "ok": True}, {"name": "b", "x": float("nan"), "ok": None}]
+    text = markdown_table(rows, [("name", "name", ""), ("x", "x (m)", ".3f"), ("ok", "ok", "")])
+    assert text.split("\n") == ["| name | x (m) | ok |", "|---|---|---|",
+                                "| a | 0.333 | True |", "| b | - | - |"]
+    write_table(tmp_path / "t.csv", rows)
+    assert (tmp_path / "t.csv").read_text() == "name,x,ok\na,0.333333333333,True\nb,,\n"
+
+
 def test_version(capsys):
     import ctr_casadi
     code, out, _ = run_cli(["--version"], capsys)

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
-import math
 import os
 import sys
 import warnings
@@ -26,6 +24,7 @@ from ..description.robot_file import robot_to_toml, shipped_robots
 from ..discretisation.strategies import METHODS
 from ..model.mechanics import MODELS
 from ..io.paths import check_output_path
+from ..io.reports import json_text
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 EXIT_BROKEN_PIPE = 128 + 13  # (SIGPIPE: what the shell reports for `yes | head`'s yes)
@@ -147,28 +146,9 @@ def batch_binding(command: str, robot, loads: Loads, **options) -> dict:
 
 
 def print_json(obj):
-    """``obj`` as JSON: numpy values as numbers, a value that is not finite (a residual of a
-    failed solve, say) as null: JSON has no Infinity or NaN."""
-    plain = json.loads(json.dumps(obj, default=_json_default))
-    print(json.dumps(_finite(plain), indent=2, allow_nan=False))
-
-
-def _finite(o):
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_finite(v) for v in o]
-    return o
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    raise TypeError(type(o).__name__)
+    """``obj`` as JSON on stdout (`reports.json_text`: numpy values as numbers, a value that is
+    not finite as null)."""
+    print(json_text(obj))
 
 
 #: Each command's module (its `register` adds the subparser).

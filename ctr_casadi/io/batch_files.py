@@ -140,9 +140,12 @@ def _finished_rows(out: Path, fields: list[str], inputs: list[str], rows: list[d
     return finished, "".join(keep), len(keep) != len(lines)
 
 
-def write_table(path: str | Path, columns: dict):
-    """Equal-length columns as a CSV file, written atomically: numbers to 12 significant
-    digits (NaN empty), booleans and text as they are."""
+def write_table(path: str | Path, columns: dict | list[dict]):
+    """Equal-length columns (or rows: dicts with the same keys) as a CSV file, written
+    atomically: numbers to 12 significant digits (NaN and None empty), booleans and text as
+    they are."""
+    if isinstance(columns, list):
+        columns = {k: [row[k] for row in columns] for k in columns[0]}
     names = list(columns)
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
@@ -154,6 +157,8 @@ def write_table(path: str | Path, columns: dict):
 def _cell(v) -> str:
     if isinstance(v, str):
         return v
+    if v is None:
+        return ""
     if isinstance(v, bool) or type(v).__name__ in ("bool", "bool_"):  # (numpy's too)
         return str(bool(v))
     return "" if v != v else f"{v:.12g}"
