@@ -17,7 +17,6 @@ sweep.png) and the designed robot files. About 3-4 minutes on two cores.
 """
 
 import argparse
-import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from ctr_casadi import load_robot, robot_to_toml, solve
 from ctr_casadi.analysis.stability import stability
 from ctr_casadi.backend.progress import progress
 from ctr_casadi.io.batch_files import write_table
+from ctr_casadi.io.benchmark import load_test_oracle
 from ctr_casadi.io.reports import json_text, markdown_table
 from ctr_casadi.tasks.design import design, design_robot, design_variables
 from ctr_casadi.tasks.ik import inverse_kinematics
@@ -35,18 +35,7 @@ from ctr_casadi.tasks.sweep import (SweepOptions, nominal_beta, rotation_sweep, 
                                     sweep)
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _test_oracle():
-    """The test suite's independent scipy solver (tests/reference.py: it imports nothing
-    from ctr_casadi), loaded from its file."""
-    spec = importlib.util.spec_from_file_location("reference", ROOT / "tests" / "reference.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_ORACLE = _test_oracle()
+_ORACLE = load_test_oracle(ROOT)  # the test suite's scipy solver: the designs' FK check
 solve_reference, to_reference = _ORACLE.solve_reference, _ORACLE.to_reference
 
 TRUTH = (2.5, 9.0)

@@ -1,7 +1,8 @@
 """Independent numpy/scipy reference for the concentric tube robot model of
 /work/shared/MODEL.md (Lock et al., quasistatic CTR model with external loads).
 
-Used by the test suite and scripts/design_study.py to check the CasADi implementation:
+Used by the test suite and scripts/design_study.py to check the CasADi implementation, and
+by scripts/bench_fk.py as the scipy baseline it times (at rtol 1e-8, without the shape):
 it imports nothing from the rest of ``ctr_casadi`` (`to_reference` and `reference_kwargs`
 read a `Robot` and `Loads` by their attributes).  Conventions (MODEL.md, "Units and frames" and "Equations"):
   * base frame = world frame, p(0) = 0, R(0) = I, p' = R e3, R' = R [u]x;
@@ -103,7 +104,7 @@ def _inv_kz_behind_base(tube, beta):
 
 def solve_reference(tubes, alpha, beta, *, model="multi", tip_force=(0, 0, 0), tip_moment=(0, 0, 0),
                     dist_force=(0, 0, 0), dist_moment=(0, 0, 0), point_forces=(), guess=None,
-                    rtol=1e-11, atol=1e-13):
+                    rtol=1e-11, atol=1e-13, tol=1e-9, root_options=None, shape=True):
     """Shooting solution of the CTR boundary value problem (MODEL.md).
 
     model: "multi" (torsionally compliant), "rigid" (theta_i = alpha_i) or "single"
@@ -113,7 +114,13 @@ def solve_reference(tubes, alpha, beta, *, model="multi", tip_force=(0, 0, 0), t
     n(0)], rigid/single [n(0), m(0)]), s, p (dense centreline), residual (scaled) and,
     for "multi", _u0_pieces (piecewise dense u0xy(s), used by "single").
     converged is False e.g. past a snap, where the straight-robot guess (or `guess`)
-    does not lead to a solution branch."""
+    does not lead to a solution branch.
+
+    rtol, atol: DOP853's tolerances; tol: the largest scaled residual of a converged
+    solution (above it after `root`'s hybr, Levenberg-Marquardt is tried); root_options:
+    hybr's options (default xtol 1e-13 and a finite-difference step of 1e-12, for rtol
+    1e-11); shape=False: no dense centreline (s, p hold the base only; no _u0_pieces), the
+    cheaper solve a benchmark's baseline wants."""
     nt = len(tubes)
     alpha, beta = np.asarray(alpha, float), np.asarray(beta, float)
     F, M = np.asarray(tip_force, float), np.asarray(tip_moment, float)
@@ -201,18 +208,21 @@ def solve_reference(tubes, alpha, beta, *, model="multi", tip_force=(0, 0, 0), t
         z0 = np.concatenate([n0g, m0g])
 
     fun = lambda z: residual(z)[0]
-    sol = root(fun, z0, method="hybr", options=dict(xtol=1e-13, eps=1e-12))
-    if np.max(np.abs(sol.fun)) >= 1e-9:
+    sol = root(fun, z0, method="hybr",
+               options=dict(xtol=1e-13, eps=1e-12) if root_options is None else root_options)
+    if np.max(np.abs(sol.fun)) >= tol:
         sol2 = root(fun, sol.x if np.all(np.isfinite(sol.x)) else z0, method="lm",
                     options=dict(xtol=1e-15, ftol=1e-15, eps=1e-12))
         if np.max(np.abs(sol2.fun)) < np.max(np.abs(sol.fun)):
             sol = sol2
-    r, (yL, s, Y, sols) = residual(sol.x, dense=True)
+    r, (yL, s, Y, sols) = residual(sol.x, dense=shape)
     out = dict(p_tip=yL[off:off + 3].copy(), R_tip=yL[off + 3:off + 12].reshape(3, 3).copy(),
-               converged=bool(np.max(np.abs(r)) < 1e-9), z=sol.x.copy(), residual=r,
+               converged=bool(np.max(np.abs(r)) < tol), z=sol.x.copy(), residual=r,
                s=s, p=Y[:, off:off + 3].copy())
     if model == "multi":
         out["theta_base"], out["theta_tip"] = Y[0, :nt].copy(), yL[:nt].copy()
+        if not shape:
+            return out
 
         def u0_piece(k, dsol):  # u0xy(s) from the dense solution of segment k
             def u0(s):

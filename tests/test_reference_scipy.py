@@ -1,4 +1,4 @@
-"""Checks of the numpy/scipy reference (ctr_casadi/reference.py) against closed forms,
+"""Checks of the numpy/scipy reference (tests/reference.py) against closed forms,
 so that it can be trusted as an oracle for the CasADi implementation (MODEL.md,
 "Checks any implementation must pass")."""
 import numpy as np
@@ -101,6 +101,29 @@ def test_two_tube_pendulum():
         assert r["converged"]
         got = r["theta_tip"][1] - r["theta_tip"][0]
         assert np.degrees(got) == pytest.approx(np.degrees(psi_L), abs=2e-3), psi0_deg
+
+
+def test_lean_solve_of_the_benchmark_baseline_meets_the_closed_form():
+    """The options bench_fk times the reference with (rtol 1e-8, no shape) still give the
+    closed-form twist of the two-tube pendulum, and a loaded tip within 1e-6 m of the
+    accurate solve; without the shape only the base is sampled."""
+    lean = dict(rtol=1e-8, atol=1e-10, tol=1e-7, root_options={"xtol": 1e-12}, shape=False)
+    kappa, kxy = 10.0, EI
+    kz = kxy / 1.3
+    c = kappa * kappa * kxy * kxy * (2 / kz) / (2 * kxy)
+    Ls = 1.2 / np.sqrt(c)
+    tube = [dict(length=Ls, ux=kappa, uy=0.0, kxy=kxy, kz=kz)]
+    psi0 = np.radians(150.0)
+    psi_L = brentq(lambda x: pendulum_psi0(x, Ls, c) - psi0, np.pi / 2, np.pi, xtol=1e-14)
+    r = solve_reference([tube, tube], [0.0, psi0], [0.0, 0.0], **lean)
+    assert r["converged"] and len(r["s"]) == 1
+    assert np.degrees(r["theta_tip"][1] - r["theta_tip"][0]) == pytest.approx(
+        np.degrees(psi_L), abs=2e-3)
+    load = dict(tip_force=(0.3, -0.2, 0.1), dist_force=(0, 0, -0.5))
+    accurate = solve_reference([tube, tube], [0.0, 1.0], [0.0, 0.0], **load)
+    r = solve_reference([tube, tube], [0.0, 1.0], [0.0, 0.0], **load, **lean)
+    assert accurate["converged"] and r["converged"]
+    assert np.linalg.norm(r["p_tip"] - accurate["p_tip"]) < 1e-6
 
 
 def test_pendulum_with_transmission_beta_sign():

@@ -1,9 +1,10 @@
-"""What the benchmark scripts share: timing a call at its best of several runs, one child
-process's wall time, exit code, stderr and peak memory, and writing a result's JSON, table
-and figure."""
+"""What the benchmark and study scripts share: timing a call at its best of several runs,
+one child process's wall time, exit code, stderr and peak memory, writing a result's JSON,
+table and figure, and the test suite's independent scipy solver."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -55,3 +56,13 @@ def write_results(out: Path, stem: str, results: dict, markdown, figure,
 
 #: The `ctr` command as a child process, isolated from the current directory.
 CTR = ("-I", "-c", "from ctr_casadi.cli.main import entry; entry()")
+
+
+def load_test_oracle(repository: Path):
+    """The test suite's independent numpy/scipy solver of the model (``tests/reference.py``
+    of the checkout at ``repository``: it imports nothing from ctr_casadi), loaded from its
+    file: the scripts' scipy baseline and reference."""
+    spec = importlib.util.spec_from_file_location("reference", repository / "tests" / "reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
