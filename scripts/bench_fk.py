@@ -8,7 +8,8 @@ Measures (all on this machine, in this run):
 - forward solves per second, warm (from the previous row's solution along a smooth path)
   and cold (no guess), for 2, 3, 4 and 6 tubes, unloaded and loaded, compiled and on the
   CasADi VM, versus the scipy baseline (``solve_ivp`` DOP853, rtol 1e-8, atol 1e-10, per
-  segment, + ``scipy.optimize.root``; implemented below, independent of ctr_casadi) on the
+  segment, + ``scipy.optimize.root``: the test suite's independent solver, tests/reference.py,
+  which imports nothing from ctr_casadi) on the
   same rows, with every tip's error against a high-accuracy solution (equal accuracy);
 - cost growth with the number of tubes and with the number of discretisation nodes;
 - accuracy per cost: tip error and solve time of ``Shooting(max_step)`` (RK4) and
@@ -40,8 +41,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.optimize import root
 
 ROOT = Path(__file__).resolve().parents[1]
 #: --quick: the user's compile cache (what a second run reuses); else a fresh one, so that
@@ -54,7 +53,7 @@ if not QUICK:
 from ctr_casadi import (Collocation, Loads, RobotWarning, Shooting, load_robot,  # noqa: E402
                         parse_robot, solve, solve_tip, solve_tips)
 from ctr_casadi.backend import compiled, nlp, settings  # noqa: E402
-from ctr_casadi.io.benchmark import (CTR, best_of, run_process,  # noqa: E402
+from ctr_casadi.io.benchmark import (CTR, best_of, load_test_oracle, run_process,  # noqa: E402
                                      wait_for_background_compiles, write_results)
 from ctr_casadi.solvers.rows import cores  # noqa: E402
 from ctr_casadi.solvers.solve import graph_for  # noqa: E402
@@ -118,104 +117,20 @@ def _beta_at(robot, fraction: float):
 
 # ----------------------------------------------------------------------------- baseline
 
-class ScipyShooting:
-    """The user's alternative: single shooting with solve_ivp (DOP853) per smooth segment and
-    scipy.optimize.root on the base unknowns [tau(0) (n), mb_x(0), mb_y(0), n(0)], for the
-    multi-tube model of /work/shared/MODEL.md (base-frame n, m; Bishop frame)."""
+#: The scipy baseline: the test suite's independent solver (`tests/reference.py`: single
+#: shooting with solve_ivp DOP853 per smooth segment and scipy.optimize.root on the base
+#: unknowns [tau(0) (n), mb_x(0), mb_y(0), n(0)]), as a user would run it for tips: rtol
+#: 1e-8, no shape. ACCURATE: its defaults (rtol 1e-11), the accuracy section's reference.
+ORACLE = load_test_oracle(ROOT)
+LEAN = dict(rtol=1e-8, atol=1e-10, tol=1e-7, root_options={"xtol": 1e-12}, shape=False)
+ACCURATE = dict(shape=False)
 
-    def __init__(self, robot, loads: Loads, rtol=1e-8, atol=1e-10):
-        self.rtol, self.atol = rtol, atol
-        self.tubes = [[(s.length, s.curvature[0], s.curvature[1], s.bending_stiffness,
-                        s.torsional_stiffness) for s in t.sections] for t in robot.tubes]
-        self.n = robot.n
-        self.F = np.asarray(loads.tip_force, float)
-        self.M = np.asarray(loads.tip_moment, float)
-        self.f = np.asarray(loads.distributed_force, float)
-        self.l = np.asarray(loads.distributed_moment, float)
-        self.nfev = 0
 
-    def _setup(self, alpha, beta):
-        n = self.n
-        ends = [b + np.concatenate([[0.0], np.cumsum([s[0] for s in t])])
-                for t, b in zip(self.tubes, beta)]
-        L = ends[-1][-1]
-        pts = sorted({0.0, L} | {float(e) for es in ends for e in es if 0.0 < e < L})
-        segs = []
-        for a, b in zip(pts[:-1], pts[1:]):
-            mid = 0.5 * (a + b)
-            idx, props = [], []
-            for i in range(n):
-                es = ends[i]
-                if es[0] <= mid < es[-1]:
-                    j = min(int(np.searchsorted(es, mid, side="right")) - 1, len(es) - 2)
-                    idx.append(i)
-                    props.append(self.tubes[i][j])
-            P = np.array(props)
-            segs.append((a, b, np.array(idx), P[:, 3], P[:, 4], P[:, 1], P[:, 2]))
-        comp = np.array([sum(max(0.0, min(e1, 0.0) - e0) / s[4]
-                             for e0, e1, s in zip(es[:-1], es[1:], t))
-                         for es, t in zip(ends, self.tubes)])
-        self.alpha, self.segs, self.comp, self.L = np.asarray(alpha, float), segs, comp, L
-
-    def _rhs(self, seg):
-        _, _, idx, kxy, kz, ux, uy = seg
-        n, f, l = self.n, self.f, self.l
-        K = kxy.sum()
-        outer = idx.min()
-
-        def rhs(s, y):
-            th, tau = y[:n], y[n:2 * n]
-            R = y[2 * n + 3:2 * n + 12].reshape(3, 3)
-            nf, m = y[2 * n + 12:2 * n + 15], y[2 * n + 15:2 * n + 18]
-            mb = R.T @ m
-            c, sn = np.cos(th[idx]), np.sin(th[idx])
-            u0x = (mb[0] + np.sum(kxy * (c * ux - sn * uy))) / K
-            u0y = (mb[1] + np.sum(kxy * (sn * ux + c * uy))) / K
-            uix, uiy = c * u0x + sn * u0y, -sn * u0x + c * u0y
-            dth, dtau = np.zeros(n), np.zeros(n)
-            dth[idx] = tau[idx] / kz
-            dtau[idx] = kxy * (uix * uy - uiy * ux)
-            dtau[outer] -= (R.T @ l)[2]
-            pz = R[:, 2]
-            dR = np.column_stack([R[:, 1] * 0.0 - R[:, 2] * u0y, R[:, 2] * u0x, R[:, 0] * u0y
-                                  - R[:, 1] * u0x])  # R hat(u), u = (u0x, u0y, 0)
-            dm = -np.array([pz[1] * nf[2] - pz[2] * nf[1], pz[2] * nf[0] - pz[0] * nf[2],
-                            pz[0] * nf[1] - pz[1] * nf[0]]) - l
-            return np.concatenate([dth, dtau, pz, dR.ravel(), -f, dm])
-        return rhs
-
-    def _shoot(self, z):
-        n = self.n
-        tau0 = z[:n]
-        y = np.concatenate([self.alpha + tau0 * self.comp, tau0, np.zeros(3), np.eye(3).ravel(),
-                            z[n + 2:n + 5], [z[n], z[n + 1], tau0.sum()]])
-        for seg in self.segs:
-            sol = solve_ivp(self._rhs(seg), (seg[0], seg[1]), y, method="DOP853",
-                            rtol=self.rtol, atol=self.atol)
-            y = sol.y[:, -1]
-        self.nfev += 1
-        return y
-
-    def _residual(self, z):
-        n = self.n
-        y = self._shoot(z)
-        mc = max(1e-3, float(np.linalg.norm(self.M)))
-        return np.concatenate([y[n:2 * n - 1] / mc, (y[2 * n + 12:2 * n + 15] - self.F),
-                               (y[2 * n + 15:2 * n + 18] - self.M) / mc])
-
-    def solve(self, alpha, beta, z0=None):
-        """(tip position, z, converged)."""
-        self._setup(alpha, beta)
-        n = self.n
-        if z0 is None:  # the straight robot's base wrench
-            L = self.L
-            n0 = self.F + self.f * L
-            m0 = self.M + np.cross([0, 0, 1.0], self.F * L + self.f * L ** 2 / 2) + self.l * L
-            z0 = np.concatenate([np.zeros(n - 1), [m0[2]], m0[:2], n0])
-        sol = root(self._residual, z0, method="hybr", options={"xtol": 1e-12})
-        y = self._shoot(sol.x)
-        ok = bool(np.max(np.abs(self._residual(sol.x))) < 1e-8)
-        return y[2 * n:2 * n + 3].copy(), sol.x, ok
+def scipy_solve(robot, loads, a, b, z=None, options=LEAN):
+    """(tip position, base unknowns z, converged) by the scipy baseline, from ``z``."""
+    r = ORACLE.solve_reference(ORACLE.to_reference(robot), a, b, guess=z, **options,
+                               **ORACLE.reference_kwargs(loads))
+    return r["p_tip"], r["z"], r["converged"]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -321,16 +236,14 @@ def bench_throughput(tubes, n_rows, n_scipy, repeats):
             ref = fine_tips(robot, rows, loads)
             tips = np.array([s.tip_position for s in sols])
             rec["casadi_tip_error_max"] = float(np.max(np.linalg.norm(tips - ref, axis=1)))
-            base = ScipyShooting(robot, loads)
             sub = rows[:n_scipy]
             rec["scipy_rows"] = len(sub)
             t0 = time.perf_counter()
-            cold = [base.solve(a, b) for a, b in sub]
+            cold = [scipy_solve(robot, loads, a, b) for a, b in sub]
             rec["scipy_cold_s"] = (time.perf_counter() - t0) / len(sub)
-            t0, z, warm = time.perf_counter(), None, []
+            t0, z = time.perf_counter(), None
             for a, b in sub:
-                p, z_new, ok = base.solve(a, b, z)
-                warm.append((p, z_new, ok))
+                _, z_new, ok = scipy_solve(robot, loads, a, b, z)
                 z = z_new if ok else z
             rec["scipy_warm_s"] = (time.perf_counter() - t0) / len(sub)
             rec["scipy_converged"] = int(sum(c[2] for c in cold))
@@ -450,9 +363,8 @@ def bench_accuracy(n_q, with_collocation):
     cases = []
     for robot in accuracy_robots():
         for label, loads in ACCURACY_LOADS.items():
-            ref_solver = ScipyShooting(robot, loads, rtol=1e-11, atol=1e-13)
             for a, b in random_rows(robot, n_q, seed=7)[:n_q]:
-                p, _, ok = ref_solver.solve(a, b)
+                p, _, ok = scipy_solve(robot, loads, a, b, options=ACCURATE)
                 if ok:
                     cases.append((robot, label, loads, a, b, p))
     print(f"  {len(cases)} reference solutions", flush=True)
@@ -597,14 +509,13 @@ def bench_headline(rows_kind: str, n_rows: int, n_scipy: int, workdir: Path):
     ref = np.array([r.tip_position if r.converged else np.full(3, np.nan) for r in refined])
     err = np.linalg.norm(tips - ref, axis=1)
     # The scipy baseline on the same rows, in this process.
-    base = ScipyShooting(robot, loads)
     sub = rows[:n_scipy]
     t0 = time.perf_counter()
-    res = [base.solve(a, b) for a, b in sub]
+    res = [scipy_solve(robot, loads, a, b) for a, b in sub]
     scipy_cold = (time.perf_counter() - t0) / len(sub)
     t0, z = time.perf_counter(), None
     for a, b in sub[:max(10, n_scipy // 4)]:
-        p, z_new, ok = base.solve(a, b, z)
+        _, z_new, ok = scipy_solve(robot, loads, a, b, z)
         z = z_new if ok else z
     scipy_warm = (time.perf_counter() - t0) / max(10, n_scipy // 4)
     scipy_err = np.linalg.norm(np.array([r[0] for r in res]) - ref[:len(sub)], axis=1)
@@ -650,7 +561,9 @@ def write_markdown(res, path: Path):
          f"Machine: {m['cpu']}, {m['cores']} cores, load average {m['load_average_start'][0]:.1f}"
          f" at the start, {res['load_average_end'][0]:.1f} at the end; Python {m['python']}, "
          f"CasADi {m['casadi']}, scipy {m['scipy']}, {m['cc']} {' '.join(m['cflags'])}. "
-         f"Run took {res['seconds']:.0f} s.\n"]
+         f"Run took {res['seconds']:.0f} s. The scipy baseline is the test suite's "
+         "independent solver (`tests/reference.py`: DOP853 per smooth segment and "
+         "`scipy.optimize.root`) at rtol 1e-8, tips only.\n"]
     if "headline" in res:
         L.append("## Headline: 200-row `ctr solve --batch`, loaded 3-tube robot, whole process\n")
         L.append("*ratio*: scipy per solve (cold, no initial guess; the baseline's own figure) "
