@@ -33,9 +33,10 @@ import numpy as np
 from ctr_casadi import load_robot
 from ctr_casadi.description.measurement import Backlash
 from ctr_casadi.calibration.fit import calibrate
-from ctr_casadi.calibration.validation import error_stats, validate
+from ctr_casadi.calibration.validation import error_stats, validate_split
 from ctr_casadi.calibration.datasets import load_dataset
 from ctr_casadi.description.robot_file import load_measurement_model
+from ctr_casadi.io.reports import json_text
 from ctr_casadi.io.validation_figures import (plot_error_distributions, plot_tips_3d,
                                          plot_validation)
 
@@ -45,10 +46,7 @@ DATA = REPO / "data" / "ha_dupont" / "measured_train.txt"
 
 def evaluate(robot, train, test, **extra):
     t0 = time.perf_counter()
-    tr = validate(robot, train, **extra, desc="train")
-    last = next(s for s in reversed(tr.solutions) if s.converged)
-    te = validate(robot, test, **extra, first_guess=last, desc="held-out")
-    return tr, te, time.perf_counter() - t0
+    return *validate_split(robot, train, test, **extra), time.perf_counter() - t0
 
 
 def revisits(data, tol=0.02, min_gap=20, delay=0.0):
@@ -151,7 +149,7 @@ def main():
         summary["revisits_delayed"] = {"delay_s": delay, "pairs": len(delayed),
                                        "tip_difference_m": error_stats(delayed)}
     summary["timing_s"] = timing
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    (out / "summary.json").write_text(json_text(summary) + "\n")
     _readme(out, data, train, test, rows, registered, calibrated, backlash, diff, pairs,
             delayed, timing, shipped)
     print(f"wrote {out}")

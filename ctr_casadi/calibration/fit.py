@@ -35,7 +35,7 @@ from .datasets import Dataset
 from .parametrisation import (Actuated, Parametrisation, hat, left_jacobian, parse_fit,
                               rotation_vector, split_at_base)
 from .validation import (ValidationResult, measurement_fields, sensor_points, solve_rows, tips_of,
-                         validate)
+                         validate, validate_split)
 
 
 @dataclass(frozen=True, eq=False)
@@ -357,18 +357,12 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     final_loads = par.loads(x) if "gravity" in groups or loads is not None else None
     extra = dict(backlash=final_backlash, sensor=final_sensor, loads=final_loads,
                  tolerance=tolerance)
-    train_val = validate(final, train, **extra, model=model, method=method,
-                         progress=progress, desc="train")
+    train_val, test_val = validate_split(final, train, test, **extra, model=model,
+                                         method=method, progress=progress)
     listed = {u["line"] for u in unused}
     unused += [{"line": int(line), "why": why or "no equilibrium found (calibrated robot)"}
                for line, why, o in zip(train.lines, train_val.invalid, train_val.converged)
                if not o and int(line) not in listed]
-    test_val = None
-    if test is not None and len(test):
-        last = next((s for s in reversed(train_val.solutions) if s.converged), None)
-        test_val = validate(final, test, **extra, model=model, method=method,
-                            first_guess=last,
-                            progress=progress, desc="held-out")
     return CalibrationResult(final, parameters, groups, notes, train_val, test_val, history,
                              math.sqrt(sigma2), time.perf_counter() - t_start, N, split,
                              loss, final_backlash, final_sensor, final_loads, unused)

@@ -244,3 +244,15 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     return ValidationResult(robot, data, pred, tang, ok, err, terr, time.perf_counter() - t0,
                             rows.moved[kept], tuple(rows.invalid[k] for k in kept), sols,
                             backlash, sensor, loads)
+
+
+def validate_split(robot: Robot, train: Dataset, test: Dataset | None, **options
+                   ) -> tuple[ValidationResult, ValidationResult | None]:
+    """`validate` on ``train``, then on ``test`` (None when it is None or empty) continuing
+    the physical history from the last converged training row: held-out rows are the ones
+    measured after the training rows. ``options``: those of `validate`."""
+    train_val = validate(robot, train, **options, desc="train")
+    if test is None or not len(test):
+        return train_val, None
+    last = next((s for s in reversed(train_val.solutions) if s.converged), None)
+    return train_val, validate(robot, test, **options, first_guess=last, desc="held-out")

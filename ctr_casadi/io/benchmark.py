@@ -5,11 +5,12 @@ table and figure, and the test suite's independent scipy solver."""
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
 import subprocess
 import time
 from pathlib import Path
+
+from .reports import json_text
 
 
 def best_of(fn, repeats: int = 3):
@@ -47,7 +48,7 @@ def write_results(out: Path, stem: str, results: dict, markdown, figure,
     """``stem.json`` (``results``), ``stem.md`` (``markdown(results, path)``) and ``stem.png``
     (``figure(results, path)``) in the folder ``out``, and a line saying so."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{stem}.json").write_text(json.dumps(results, indent=1, default=float) + "\n")
+    (out / f"{stem}.json").write_text(json_text(results, indent=1) + "\n")
     markdown(results, out / f"{stem}.md")
     figure(results, out / f"{stem}.png")
     print(f"wrote {out / stem}.json, {stem}.md, {stem}.png"
