@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
 import resource
 import shutil
 import subprocess
@@ -52,8 +51,9 @@ if not QUICK:
 
 from ctr_casadi import (Collocation, Loads, RobotWarning, Shooting, load_robot,  # noqa: E402
                         parse_robot, solve, solve_tip, solve_tips)
-from ctr_casadi.backend import compiled, nlp, settings  # noqa: E402
-from ctr_casadi.io.benchmark import (CTR, best_of, load_test_oracle, run_process,  # noqa: E402
+from ctr_casadi.backend import compiled, nlp  # noqa: E402
+from ctr_casadi.io.benchmark import (CTR, best_of, load_test_oracle, machine,  # noqa: E402
+                                     machine_text, run_process,
                                      wait_for_background_compiles, write_results)
 from ctr_casadi.solvers.rows import cores  # noqa: E402
 from ctr_casadi.solvers.solve import graph_for  # noqa: E402
@@ -174,25 +174,6 @@ def fine_tips(robot, rows, loads):
     fine = Shooting(max_step=1e-3)
     compile_for(robot, rows, loads, fine)
     return np.array([s.tip_position for s in run_path(robot, rows, loads, fine)])
-
-
-def machine():
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    cc = settings.compiler()
-    ccv = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0] \
-        if cc else None
-    import casadi
-    import scipy
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "casadi": casadi.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
-            "cc": ccv, "cflags": settings.cflags(), "load_average_start": os.getloadavg()}
 
 
 # ----------------------------------------------------------------------------- sections
@@ -556,12 +537,9 @@ def bench_memory():
 # ----------------------------------------------------------------------------- reports
 
 def write_markdown(res, path: Path):
-    m = res["machine"]
     L = ["# Forward-solve benchmarks (`scripts/bench_fk.py`)\n",
-         f"Machine: {m['cpu']}, {m['cores']} cores, load average {m['load_average_start'][0]:.1f}"
-         f" at the start, {res['load_average_end'][0]:.1f} at the end; Python {m['python']}, "
-         f"CasADi {m['casadi']}, scipy {m['scipy']}, {m['cc']} {' '.join(m['cflags'])}. "
-         f"Run took {res['seconds']:.0f} s. The scipy baseline is the test suite's "
+         machine_text(res["machine"], res["load_average_end"])
+         + f" Run took {res['seconds']:.0f} s. The scipy baseline is the test suite's "
          "independent solver (`tests/reference.py`: DOP853 per smooth segment and "
          "`scipy.optimize.root`) at rtol 1e-8, tips only.\n"]
     if "headline" in res:

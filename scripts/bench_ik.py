@@ -37,7 +37,7 @@ from ctr_casadi import Loads, RobotWarning, load_robot, solve  # noqa: E402
 from ctr_casadi.backend import compile_jobs, nlp  # noqa: E402
 from ctr_casadi.backend import compiled  # noqa: E402
 from ctr_casadi.backend.progress import progress  # noqa: E402
-from ctr_casadi.io.benchmark import write_results  # noqa: E402
+from ctr_casadi.io.benchmark import machine, machine_text, write_results  # noqa: E402
 from ctr_casadi.tasks.design import design, design_robot, design_variables  # noqa: E402
 from ctr_casadi.tasks.ik import inverse_kinematics  # noqa: E402
 from ctr_casadi.tasks.plan import plan  # noqa: E402
@@ -154,8 +154,8 @@ def bench_design(counts):
 def write_markdown(res, path: Path):
     ik, pl = res["ik"], res["plan"]
     L = ["# IK and planning benchmarks (`scripts/bench_ik.py`)\n",
-         f"Load average {res['load_average_start'][0]:.1f} at the start; run took "
-         f"{res['seconds']:.0f} s; max RSS {res['max_rss_kb'] / 1024:.0f} MB.\n",
+         machine_text(res["machine"]) + f" Run took {res['seconds']:.0f} s; max RSS "
+         f"{res['max_rss_kb'] / 1024:.0f} MB.\n",
          "| task | count | first (s) | then, median (s) | mean (s) | converged |",
          "|---|---:|---:|---:|---:|---:|"]
     for label, run in (("on the VM, empty cache", ik["vm"]), ("compiled", ik["compiled"])):
@@ -232,7 +232,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    res = {"load_average_start": os.getloadavg()}
+    res = {"machine": machine()}
     try:
         print("IK", flush=True)
         res["ik"] = bench_ik(3 if args.quick else args.targets)

@@ -51,8 +51,8 @@ import numpy as np  # noqa: E402
 from ctr_casadi import (Loads, RobotWarning, Shooting, configure, load_robot,  # noqa: E402
                         solve_tip, solve_tips)
 from ctr_casadi.analysis.sensitivity import jacobian_and_compliance  # noqa: E402
-from ctr_casadi.io.benchmark import (CTR, run_process, wait_for_background_compiles,  # noqa: E402
-                                     write_results)
+from ctr_casadi.io.benchmark import (CTR, machine, machine_text, run_process,  # noqa: E402
+                                     wait_for_background_compiles, write_results)
 from ctr_casadi.tasks.path_executable import PathSolver, build_path_executable  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -208,7 +208,7 @@ def main(argv=None):
     write_path(rows, path)
     q = (np.array([r[:3] for r in rows]), np.array([r[3:6] for r in rows]),
          [Loads(tip_force=tuple(r[6:])) for r in rows])
-    res = {"load_start": os.getloadavg()}
+    res = {"machine": machine()}
 
     _, ref, last = ours(robot, q, REFERENCE, None)
     _, ref, last = ours(robot, q, REFERENCE, last)
@@ -346,6 +346,7 @@ def write_markdown(res, path: Path):
              "this machine). Same robot, same 200-row loaded path, each row warm-started from the "
              "last; the peer on 1 thread (its best on 2 shared cores). Error: max tip distance from "
              f"the reference (RK4 at 2.5e-4 m, {res['reference_vs_5e-4']:.1e} m from 5e-4 m).", "",
+             machine_text(res["machine"], res["load_end"]), "",
              "## In-process, per warm tip solve", "", "| setting | max error (m) | ms per solve |",
              "|---|---:|---:|"]
     lines += [f"| {t['setting']} | {t['max_error_m']:.2e} | {t['ms_per_solve']:.4f} |" for t in res["in_process"]]

@@ -33,8 +33,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ctr_casadi import load_robot  # noqa: E402
-from ctr_casadi.io.benchmark import (CTR, run_process, wait_for_background_compiles,  # noqa: E402
-                                     write_results)
+from ctr_casadi.io.benchmark import (CTR, machine, machine_text, run_process,  # noqa: E402
+                                     wait_for_background_compiles, write_results)
 
 ROOT = Path(__file__).resolve().parents[1]
 SOLVE = ["solve", "three_tube", "--alpha=0,1,2", "--beta=-0.05,-0.1,-0.15",
@@ -162,6 +162,7 @@ def main(argv=None):
     env["CTR_CASADI_COMPILE"] = "auto"
     results = {}
     print("measuring (best of %d processes each):" % args.repeats, flush=True)
+    where = machine()
     floor = timed("python -c 'import numpy'", [sys.executable, "-c", "import numpy"], env,
                   workdir, args.repeats, results)
     for label, cmd in runs.items():
@@ -176,7 +177,7 @@ def main(argv=None):
     shutil.rmtree(workdir, ignore_errors=True)
     solve_ratio = results["solve"]["seconds"] / floor
     jac = results["batch_jacobian"]["seconds"]
-    summary = {"import_numpy_s": floor, "solve_s": results["solve"]["seconds"],
+    summary = {"machine": where, "import_numpy_s": floor, "solve_s": results["solve"]["seconds"],
                "solve_over_import_numpy": solve_ratio,
                "solve_jacobian_s": results["solve_jacobian"]["seconds"],
                "batch_s": results["batch"]["seconds"], "batch_rows": args.rows,
@@ -195,7 +196,7 @@ def write_markdown(s, path: Path):
     lines = [
         "# Start-up: whole `ctr` processes against the interpreter", "",
         "Written by `python scripts/bench_startup.py` (best of several processes each, warm "
-        "private disk cache: every family compiled).", "",
+        "private disk cache: every family compiled).", "", machine_text(s["machine"]), "",
         "| process | time | target |", "|---|---|---|",
         f"| `python -c \"import numpy\"` | {ms(s['import_numpy_s'])} | |",
         f"| `ctr {' '.join(SOLVE)}` (tip pose and stability) | {ms(s['solve_s'])} "

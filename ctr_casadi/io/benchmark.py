@@ -1,16 +1,50 @@
-"""What the benchmark and study scripts share: timing a call at its best of several runs,
-one child process's wall time, exit code, stderr and peak memory, writing a result's JSON,
-table and figure, and the test suite's independent scipy solver."""
+"""What the benchmark and study scripts share: the machine a timing was taken on, timing a
+call at its best of several runs, one child process's wall time, exit code, stderr and peak
+memory, writing a result's JSON, table and figure, and the test suite's independent scipy
+solver."""
 
 from __future__ import annotations
 
 import importlib.util
 import os
+import platform
 import subprocess
 import time
 from pathlib import Path
 
+from ..backend import settings
 from .reports import json_text
+
+
+def machine() -> dict:
+    """What this run's timings depend on: the CPU and its cores, the load average now, the
+    versions of Python, CasADi, numpy and scipy, the C compiler and its flags."""
+    cpu = platform.processor()
+    try:
+        cpu = next(line.split(":", 1)[1].strip()
+                   for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    cc = settings.compiler()
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True
+                             ).stdout.splitlines()[0] if cc else None
+    import casadi
+    import numpy
+    import scipy
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "casadi": casadi.__version__, "numpy": numpy.__version__,
+            "scipy": scipy.__version__, "cc": version, "cflags": settings.cflags(),
+            "load_average_start": os.getloadavg()}
+
+
+def machine_text(m: dict, load_end=None) -> str:
+    """The sentence a report names its machine (`machine`) with; ``load_end``: the load
+    average at the end of the run."""
+    end = "" if load_end is None else f", {load_end[0]:.1f} at the end"
+    return (f"Machine: {m['cpu']}, {m['cores']} cores, load average "
+            f"{m['load_average_start'][0]:.1f} at the start{end}; Python {m['python']}, "
+            f"CasADi {m['casadi']}, scipy {m['scipy']}, {m['cc']} {' '.join(m['cflags'])}.")
 
 
 def best_of(fn, repeats: int = 3):
