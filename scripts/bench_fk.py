@@ -8,9 +8,9 @@ Measures (all on this machine, in this run):
 - forward solves per second, warm (from the previous row's solution along a smooth path)
   and cold (no guess), for 2, 3, 4 and 6 tubes, unloaded and loaded, compiled and on the
   CasADi VM, versus the scipy baseline (``solve_ivp`` DOP853, rtol 1e-8, atol 1e-10, per
-  segment, + ``scipy.optimize.root``: the test suite's independent solver, tests/reference.py,
-  which imports nothing from ctr_casadi) on the
-  same rows, with every tip's error against a high-accuracy solution (equal accuracy);
+  segment, + ``scipy.optimize.root``: the test suite's independent solver,
+  tests/reference.py, which imports nothing from ctr_casadi) on the same rows, with every
+  tip's error against a high-accuracy solution (equal accuracy);
 - cost growth with the number of tubes and with the number of discretisation nodes;
 - accuracy per cost: tip error and solve time of ``Shooting(max_step)`` (RK4) and
   ``Collocation(max_interval, degree)``, the measured convergence orders, on 2- and 3-tube
