@@ -719,6 +719,25 @@ def test_every_option_says_what_it_takes(name, action):
         assert any(u in text for u in units), f"ctr {name} {action.option_strings}: unit?"
 
 
+@pytest.mark.parametrize("option, value, expected", [
+    ("--every", "0", "an integer >= 1"), ("--every", "x", "an integer >= 1"),
+    ("--fit-every", "2.5", "an integer >= 1"), ("--max-iter", "0", "an integer >= 1"),
+    ("--encoder-tolerance", "-1e-3", "a finite number >= 0"),
+    ("--tangent-weight", "inf", "a finite number >= 0"),
+    ("--loss-scale", "nan", "a finite number > 0"), ("--loss-scale", "0", "a finite number > 0"),
+    ("--train-fraction", "1.5", "a number in (0, 1]"),
+    ("--train-fraction", "0", "a number in (0, 1]")])
+def test_calibration_numbers_out_of_range_name_the_option(option, value, expected, tmp_path,
+                                                          capsys):
+    """Refused before any work (the data file is not even read): exit 2, the option, the
+    range and the value."""
+    code, out, err = run_cli(["calibrate", "two_tube", "--data", tmp_path / "none.csv", "--fit",
+                              "base", "--out", tmp_path / "out.toml", f"{option}={value}"],
+                           capsys)
+    assert_input_error(code, out, err, option, f"must be {expected}, got '{value}'")
+    assert not (tmp_path / "out.toml").exists()
+
+
 def test_a_tracker_file_read_as_csv_suggests_its_format(monkeypatch, capsys):
     """The message keeps the file's path as given (not read as option names) and says
     which --format reads it."""

@@ -28,7 +28,7 @@ def _data_options(p):
                         "header alpha_1..n, beta_1..n, x, y, z [, tx, ty, tz] [, time] in SI "
                         "(default)")
     p.add_argument("--rows", metavar="A:B", help="only data rows A..B-1 (0-based, time order)")
-    p.add_argument("--every", metavar="K", type=_positive_int("--every"), default=1,
+    p.add_argument("--every", metavar="K", type=_positive_int, default=1,
                    help="only every K-th row (after --rows), for speed; the solves follow the "
                         "recorded actuations between them (the branch of the dense rows)")
     p.add_argument("--encoder-tolerance", metavar="M", type=_nonnegative,
@@ -74,7 +74,7 @@ def register(sub):
     p.add_argument("--train-fraction", type=_fraction, default=0.7,
                    help="first fraction of the rows used for training (default 0.7; 1: all "
                         "rows, nothing held out)")
-    p.add_argument("--fit-every", metavar="K", type=_positive_int("--fit-every"), default=1,
+    p.add_argument("--fit-every", metavar="K", type=_positive_int, default=1,
                    help="fit on every K-th training row only (errors use every training row)")
     p.add_argument("--tangent-weight", metavar="M_PER_RAD", type=_nonnegative, default=0.0,
                    help="weight (m per rad) of the tip tangents in the fit (default 0: "
@@ -82,56 +82,32 @@ def register(sub):
     p.add_argument("--loss", default="l2", choices=LOSSES,
                    help="l2 (least squares, default) or soft-l1 (about the sum of the tip "
                         "errors: robust to rows no quasistatic model reproduces)")
-    p.add_argument("--loss-scale", metavar="M", type=_positive("--loss-scale"), default=1e-3,
+    p.add_argument("--loss-scale", metavar="M", type=_positive, default=1e-3,
                    help="soft-l1: error (m) where the loss turns linear (default 0.001)")
-    p.add_argument("--max-iter", type=_positive_int("--max-iter"), default=30, metavar="N",
+    p.add_argument("--max-iter", type=_positive_int, default=30, metavar="N",
                    help="most iterations of the fit (default 30)")
     p.add_argument("--plot", metavar="FILE.png", help="figure of the held-out validation")
     p.set_defaults(run=run_calibrate)
 
 
-def _positive_int(option):  # noqa: ARG001 (the option is named by argparse)
+def _checked(convert, ok, what: str):
+    """An argparse type: ``convert(text)`` where ``ok`` accepts it; else the error
+    'must be WHAT' (argparse names the option)."""
     def parse(text):
         try:
-            value = int(text)
+            value = convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got '{text}'") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+            value = None
+        if value is None or not ok(value):
+            raise argparse.ArgumentTypeError(f"must be {what}, got '{text}'")
         return value
     return parse
 
 
-def _positive(option):  # noqa: ARG001
-    def parse(text):
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number > 0, got '{text}'") from None
-        if not value > 0 or value == float("inf"):
-            raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-        return value
-    return parse
-
-
-def _fraction(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got '{text}'") from None
-    if not 0 < value <= 1:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
-    return value
-
-
-def _nonnegative(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got '{text}'") from None
-    if not 0 <= value < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
+_positive_int = _checked(int, lambda v: v >= 1, "an integer >= 1")
+_positive = _checked(float, lambda v: 0 < v < math.inf, "a finite number > 0")
+_fraction = _checked(float, lambda v: 0 < v <= 1, "a number in (0, 1]")
+_nonnegative = _checked(float, lambda v: 0 <= v < math.inf, "a finite number >= 0")
 
 
 def _rows(text: str | None) -> slice:
