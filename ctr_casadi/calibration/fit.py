@@ -41,7 +41,7 @@ from .validation import (ValidationResult, measurement_fields, sensor_points, so
 @dataclass(frozen=True, eq=False)
 class CalibrationResult:
     robot: Robot
-    """The calibrated robot (offsets folded in, see the module docstring)."""
+    """The calibrated robot (offsets folded in: `parametrisation`, group offsets)."""
     parameters: list
     """Per fitted parameter: dict(name, group, unit, value, initial, std_error, display)."""
     groups: tuple[str, ...]
