@@ -145,7 +145,7 @@ def write_table(path: str | Path, columns: dict | list[dict]):
     atomically: numbers to 12 significant digits (NaN and None empty), booleans and text as
     they are."""
     if isinstance(columns, list):
-        columns = {k: [row[k] for row in columns] for k in columns[0]}
+        columns = {k: [row[k] for row in columns] for k in (columns[0] if columns else ())}
     names = list(columns)
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
