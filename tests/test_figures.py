@@ -1,6 +1,6 @@
 """Issue 19: the figures say what they show: the solve figure's legend lists every load, the
 plan figure shows the surface, its normal and the force at each waypoint in a close-up, the
-sweep figure's axes carry units."""
+sweep figure's axes carry units, the snap map dashes its unstable branch."""
 
 from __future__ import annotations
 
@@ -77,3 +77,24 @@ def test_the_sweep_figure_axes_carry_units(tmp_path, saved):
     plot_sweep(rows, [(kappa, np.array([4.0, 6.0]))], tmp_path / "sweep.png")
     (fig,) = saved
     assert all(ax.get_xlabel() == "outer.curvature (1/m)" for ax in fig.axes)
+
+
+def test_the_snap_map_figure_dashes_the_unstable_branch_and_marks_the_snaps(tmp_path, saved):
+    from ctr_casadi.analysis.snap import SnapMap
+    from ctr_casadi.io.robot_figures import plot_snap_map
+    a = np.radians(np.linspace(0, 360, 7))
+    stable = np.array([True, True, False, False, True, True, True])
+    snap = SnapMap(1, a, a, stable, (a, a), (a[::-1], a[::-1]), (float(a[3]),),
+                   (float(a[2]),), (float(a[2]), float(a[3])))
+    plot_snap_map(snap, tmp_path / "snap.png")
+    (fig,) = saved
+    (ax,) = fig.axes
+    assert {"equilibria, stable", "equilibria, unstable", "sweep up (warm-started)",
+            "sweep down"} <= set(legend(ax))
+    dashed = next(line for line in ax.get_lines() if line.get_label() == "equilibria, unstable")
+    assert dashed.get_linestyle() == "--"
+    # the unstable branch is drawn only where the curve is unstable
+    assert np.isnan(dashed.get_ydata()[stable]).all() and \
+        np.isfinite(dashed.get_ydata()[~stable]).all()
+    assert ax.get_title() == "snaps at 180, 120 deg"
+    assert "tube 2" in ax.get_xlabel()

@@ -150,33 +150,3 @@ def _jumps(angles, twists, step):
     d = np.abs(np.diff(t))
     typical = np.median(d) if d.size else 0.0
     return tuple(float(a[i + 1]) for i in np.nonzero(d > max(10 * typical, 0.5))[0])
-
-
-def plot_snap_map(snap: SnapMap, path, title: str = ""):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.5, 5))
-    deg = np.degrees
-    a, tw, st = snap.base_twist, snap.tip_twist, snap.stable
-    for mask, style, label in ((st, "-", "equilibria, stable"), (~st, "--", "equilibria, unstable")):
-        y = np.where(mask, tw, np.nan)
-        ax.plot(deg(a), deg(y), style, color="tab:blue" if style == "-" else "tab:red", lw=2,
-                label=label)
-    ax.plot(deg(snap.sweep_up[0]), deg(snap.sweep_up[1]), "^", ms=3, color="k",
-            label="sweep up (warm-started)")
-    ax.plot(deg(snap.sweep_down[0]), deg(snap.sweep_down[1]), "v", ms=3, color="tab:green",
-            label="sweep down")
-    for x in snap.snaps_up + snap.snaps_down:
-        ax.axvline(deg(x), color="gray", lw=0.8, ls=":")
-    ax.plot([0, 360], [0, 360], color="gray", lw=0.8, label="torsionally rigid")
-    ax.set_xlabel(f"base rotation of tube {snap.tube + 1} (deg)")
-    ax.set_ylabel(f"tip relative twist, tube {snap.tube + 1} vs tube 1 (deg)")
-    ax.set_title(title or ("snap-free" if not snap.hysteresis else
-                           "snaps at " + ", ".join(f"{deg(x):.0f}" for x in
-                                                   snap.snaps_up + snap.snaps_down) + " deg"))
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path

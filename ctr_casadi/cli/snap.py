@@ -27,7 +27,7 @@ def register(sub):
 
 def run(args) -> int:
     check_outputs(args, "plot")
-    from ..analysis.snap import plot_snap_map, snap_map
+    from ..analysis.snap import snap_map
     robot = load_robot(args.robot)
     tube = None
     if args.tube is not None:
@@ -38,6 +38,7 @@ def run(args) -> int:
                     alpha=floats(args.alpha, "--alpha", robot.n), tube=tube,
                     loads=loads_from_args(args), model=args.model)
     if args.plot:
+        from ..io.robot_figures import plot_snap_map
         plot_snap_map(snap, args.plot)
     if args.json:
         print_json(snap.to_dict())

@@ -1,4 +1,4 @@
-"""Figures: the robot in 3D (each tube its own colour, loads as arrows)."""
+"""Figures: the robot in 3D (each tube its own colour, loads as arrows), a plan, a snap map."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..analysis.snap import SnapMap  # noqa: E402
 from ..description.loads import Loads  # noqa: E402
 from ..solvers.result import Solution  # noqa: E402
 
@@ -157,3 +158,32 @@ def _surface(ax, centre, normal, half: float):
     patch = centre[:, None, None] + e1[:, None, None] * u + e2[:, None, None] * v
     ax.plot_surface(*patch, color="tab:pink", alpha=0.25, linewidth=0)
     ax.plot([], [], color="tab:pink", alpha=0.5, lw=6, label="surface")  # (its legend entry)
+
+
+def plot_snap_map(snap: SnapMap, path: str | Path, title: str = ""):
+    """A `SnapMap` drawn: tip twist against base twist (paper Fig. 7 style), unstable
+    branches dashed, the warm-started sweeps and their snaps."""
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    deg = np.degrees
+    a, tw, st = snap.base_twist, snap.tip_twist, snap.stable
+    for mask, style, label in ((st, "-", "equilibria, stable"), (~st, "--", "equilibria, unstable")):
+        y = np.where(mask, tw, np.nan)
+        ax.plot(deg(a), deg(y), style, color="tab:blue" if style == "-" else "tab:red", lw=2,
+                label=label)
+    ax.plot(deg(snap.sweep_up[0]), deg(snap.sweep_up[1]), "^", ms=3, color="k",
+            label="sweep up (warm-started)")
+    ax.plot(deg(snap.sweep_down[0]), deg(snap.sweep_down[1]), "v", ms=3, color="tab:green",
+            label="sweep down")
+    for x in snap.snaps_up + snap.snaps_down:
+        ax.axvline(deg(x), color="gray", lw=0.8, ls=":")
+    ax.plot([0, 360], [0, 360], color="gray", lw=0.8, label="torsionally rigid")
+    ax.set_xlabel(f"base rotation of tube {snap.tube + 1} (deg)")
+    ax.set_ylabel(f"tip relative twist, tube {snap.tube + 1} vs tube 1 (deg)")
+    ax.set_title(title or ("snap-free" if not snap.hysteresis else
+                           "snaps at " + ", ".join(f"{deg(x):.0f}" for x in
+                                                   snap.snaps_up + snap.snaps_down) + " deg"))
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
