@@ -484,10 +484,10 @@ def main(argv=None) -> int:
     unknowns = {r["model"]: r["base_unknowns"] for r in times if r["base_unknowns"] is not None}
     unknowns = {m: unknowns.get(m, "?") for m in MODELS}
     t1 = markdown_table(table1_rows(robot.n, unknowns),
-                  [("model", "model", ""), ("paper", "paper's states (excl. frame)", ""),
-                   ("bc", "paper's boundary conditions", ""),
-                   ("ours", "ctr_casadi states (excl. frame)", ""),
-                   ("unknowns", "ctr_casadi base unknowns (shooting), checked", "")])
+                        [("model", "model", ""), ("paper", "paper's states (excl. frame)", ""),
+                         ("bc", "paper's boundary conditions", ""),
+                         ("ours", "ctr_casadi states (excl. frame)", ""),
+                         ("unknowns", "ctr_casadi base unknowns (shooting), checked", "")])
     (out / "table1_states.md").write_text(f"# Table 1: state variables (n = {robot.n})\n\n{t1}\n")
     t3_cols = [("direction", "load direction", ""), ("mass_g", "tip mass (g)", "d"),
                ("points", "points", "d"), ("failed", "failed", "d"),
@@ -501,19 +501,19 @@ def main(argv=None) -> int:
         f"Directions of the paper's analogue ({', '.join(TABLE3_DIRECTIONS)}):\n\n{t3_md}\n\n"
         f"All six signed directions:\n\n{t3_all_md}\n")
     tim_md = markdown_table(times, [("model", "model", ""), ("loads", "loads", ""),
-                              ("start", "start", ""), ("solves", "solves", "d"),
-                              ("median_wall_ms", "median wall (ms)", ".2f"),
-                              ("median_solver_ms", "median solver (ms)", ".2f"),
-                              ("mean_iterations", "mean iterations", ".1f"),
-                              ("first_call_ms", "first call incl. graph build (ms)", ".0f")])
+                                    ("start", "start", ""), ("solves", "solves", "d"),
+                                    ("median_wall_ms", "median wall (ms)", ".2f"),
+                                    ("median_solver_ms", "median solver (ms)", ".2f"),
+                                    ("mean_iterations", "mean iterations", ".1f"),
+                                    ("first_call_ms", "first call incl. graph build (ms)", ".0f")])
     sens_md = markdown_table(sens, [("curved_length_mm", "curved length (mm)", ".0f"),
-                              ("robot_length_mm", "robot length (mm)", ".0f"),
-                              ("twist_diff_at_180_deg", "Fig. 8 - Fig. 7 at 180 deg (deg)", ".1f"),
-                              ("max_abs_twist_diff_deg", "max abs difference (deg)", ".1f"),
-                              ("alpha_m_at_max_deg", "at alpha_m (deg)", ".0f"),
-                              ("aligned_tip_deflection_mm", "tip deflection, aligned (mm)", ".1f"),
-                              ("mean_multi_vs_single_mm", "mean multi vs single, -y (mm)", ".2f"),
-                              ("failed", "failed", "d")]) if sens else "(skipped)"
+                                    ("robot_length_mm", "robot length (mm)", ".0f"),
+                                    ("twist_diff_at_180_deg", "Fig. 8 - Fig. 7 at 180 deg (deg)", ".1f"),
+                                    ("max_abs_twist_diff_deg", "max abs difference (deg)", ".1f"),
+                                    ("alpha_m_at_max_deg", "at alpha_m (deg)", ".0f"),
+                                    ("aligned_tip_deflection_mm", "tip deflection, aligned (mm)", ".1f"),
+                                    ("mean_multi_vs_single_mm", "mean multi vs single, -y (mm)", ".2f"),
+                                    ("failed", "failed", "d")]) if sens else "(skipped)"
     summary["seconds_total"] = time.perf_counter() - t_start
     (out / "summary.json").write_text(json_text(summary) + "\n")
     readme = render_readme(robot, beta, cfg, summary, t1, t3_md, t3_all_md, tim_md, sens_md,

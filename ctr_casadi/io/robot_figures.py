@@ -184,6 +184,4 @@ def plot_snap_map(snap: SnapMap, path: str | Path, title: str = ""):
                                                    snap.snaps_up + snap.snaps_down) + " deg"))
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return _save(fig, path)
