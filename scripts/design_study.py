@@ -31,8 +31,8 @@ from ctr_casadi.io.benchmark import load_test_oracle
 from ctr_casadi.io.reports import json_text, markdown_table
 from ctr_casadi.tasks.design import design, design_robot, design_variables
 from ctr_casadi.tasks.ik import inverse_kinematics
-from ctr_casadi.tasks.sweep import (SweepOptions, nominal_beta, rotation_sweep, snap_sweeps,
-                                    sweep)
+from ctr_casadi.io.sweep_files import sweep
+from ctr_casadi.tasks.sweep import SweepOptions, nominal_beta, rotation_sweep, snap_sweeps
 
 ROOT = Path(__file__).resolve().parents[1]
 _ORACLE = load_test_oracle(ROOT)  # the test suite's scipy solver: the designs' FK check

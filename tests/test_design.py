@@ -20,7 +20,8 @@ from ctr_casadi.tasks.design_block import block_function, selection
 from ctr_casadi.description.robot import NITI_STRAIN_LIMIT
 from ctr_casadi.solvers.solve import graph_for
 from ctr_casadi.analysis.stability import stability
-from ctr_casadi.tasks.sweep import nominal_beta, parse_axis, sweep
+from ctr_casadi.io.sweep_files import sweep
+from ctr_casadi.tasks.sweep import nominal_beta, parse_axis
 from reference import solve_reference, to_reference
 
 TWO = load_robot("two_tube")  # curvatures 8 and 12 1/m
@@ -199,6 +200,9 @@ def test_design_input_errors_targets_and_missing_diameter(tmp_path, capsys):
 
 
 SMALL = dict(samples_alpha=2, samples_beta=2, snap_steps=8, max_turns=1)
+ONE_TUBE = ('[[tube]]\nname = "t"\nlength = 0.2\ncurved_length = 0.1\ncurvature = 5.0\n'
+            'outer_diameter = 2.0e-3\ninner_diameter = 1.6e-3\nyoungs_modulus = 50e9\n'
+            'poisson_ratio = 0.3\n')
 
 
 def test_sweep_runs_on_a_local_dask_cluster_and_writes_rows(tmp_path):
@@ -224,9 +228,7 @@ def test_sweep_runs_on_a_local_dask_cluster_and_writes_rows(tmp_path):
 
 def test_sweep_cli_on_local_worker_processes(tmp_path, capsys):
     robot = tmp_path / "one.toml"  # one tube: cheap points, but real worker processes
-    robot.write_text('[[tube]]\nname = "t"\nlength = 0.2\ncurved_length = 0.1\ncurvature = 5.0\n'
-                     'outer_diameter = 2.0e-3\ninner_diameter = 1.6e-3\nyoungs_modulus = 50e9\n'
-                     'poisson_ratio = 0.3\n')
+    robot.write_text(ONE_TUBE)
     code = main(["sweep", str(robot), "--vary", "t1.curvature=2:6:2", "--samples", "2",
                  "--samples-beta", "2", "--workers", "2", "--out", str(tmp_path / "out")])
     assert code == 0, capsys.readouterr().err
@@ -237,6 +239,46 @@ def test_sweep_cli_on_local_worker_processes(tmp_path, capsys):
     assert float(rows[1]["reach_radius_m"]) > float(rows[0]["reach_radius_m"])
     assert main(["sweep", str(robot), "--vary", "t1.curvature=2:6"]) == 2
     assert "error: --vary" in capsys.readouterr().err
+
+
+def test_a_sweep_resumed_after_a_crash_evaluates_the_torn_row_again(tmp_path):
+    """A crash can tear the last row of sweep.csv: resuming keeps the whole rows, evaluates
+    the torn point again and leaves a whole file in grid order."""
+    one = tmp_path / "one.toml"
+    one.write_text(ONE_TUBE)
+    robot = load_robot(one)
+    first = sweep(robot, ["t1.curvature=2:6:3"], tmp_path, workers=1, figures=False, **SMALL)
+    path = tmp_path / "sweep.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    assert len(lines) == 4 and first.failed == 0
+    path.write_text("".join(lines[:3]) + lines[3][:len(lines[3]) // 2])  # torn
+    again = sweep(robot, ["t1.curvature=2:6:3"], tmp_path, resume=True, workers=1,
+                  figures=False, **SMALL)
+    assert again.skipped == 2 and again.failed == 0
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["index"] for r in rows] == ["0", "1", "2"]
+    assert [float(r["t.curvature"]) for r in rows] == [2.0, 4.0, 6.0]
+    # the evaluation is deterministic: the re-evaluated point is the one torn
+    assert float(rows[2]["reach_radius_m"]) == pytest.approx(
+        float(first.rows[2]["reach_radius_m"]), rel=1e-9)
+    # a resume of another grid is refused, naming the option
+    with pytest.raises(InputError, match="another sweep") as err:
+        sweep(robot, ["t1.curvature=2:8:3"], tmp_path, resume=True, workers=1, **SMALL)
+    assert err.value.field == "resume"
+
+
+@pytest.mark.parametrize("option, value", [("--samples", "0"), ("--samples-beta", "0"),
+                                           ("--snap-steps", "0"), ("--max-turns", "0"),
+                                           ("--workers", "0")])
+def test_sweep_option_errors_name_the_option(tmp_path, capsys, option, value):
+    one = tmp_path / "one.toml"
+    one.write_text(ONE_TUBE)
+    out = tmp_path / "out"
+    assert main(["sweep", str(one), "--vary", "t1.curvature=2:6:2", option, value,
+                 "--out", str(out)]) == 2
+    assert f"error: {option}:" in capsys.readouterr().err
+    assert not (out / "sweep.csv").exists()
 
 
 def test_snap_free_design_makes_the_counter_rotated_pair_stable():

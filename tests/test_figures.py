@@ -9,10 +9,9 @@ import pytest
 from matplotlib.figure import Figure
 
 from ctr_casadi import Loads, PointForce, load_robot, solve
-from ctr_casadi.io.robot_figures import plot_plan, plot_robot
+from ctr_casadi.io.robot_figures import plot_plan, plot_robot, plot_sweep
 from ctr_casadi.tasks.design import design_variables
 from ctr_casadi.tasks.plan import PlanResult
-from ctr_casadi.tasks.sweep import plot_sweep
 
 ROBOT = load_robot("two_tube")
 

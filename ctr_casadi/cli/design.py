@@ -154,7 +154,7 @@ def run_design(args) -> int:
 
 
 def run_sweep(args) -> int:
-    from ..tasks.sweep import sweep
+    from ..io.sweep_files import sweep
     robot = load_robot(args.robot)
     loads = loads_from_args(args)
     if not args.vary:

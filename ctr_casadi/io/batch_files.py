@@ -140,18 +140,22 @@ def _finished_rows(out: Path, fields: list[str], inputs: list[str], rows: list[d
     return finished, "".join(keep), len(keep) != len(lines)
 
 
-def write_table(path: str | Path, columns: dict | list[dict]):
-    """Equal-length columns (or rows: dicts with the same keys) as a CSV file, written
-    atomically: numbers to 12 significant digits (NaN and None empty), booleans and text as
-    they are."""
-    if isinstance(columns, list):
-        columns = {k: [row[k] for row in columns] for k in (columns[0] if columns else ())}
-    names = list(columns)
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(names)
-    writer.writerows(zip(*((_cell(v) for v in columns[k]) for k in names)))
-    _write_atomically(Path(path), buf.getvalue())
+def write_table(path: str | Path, columns: dict | list[dict], *, fields: list[str] | None = None):
+    """Equal-length columns (or rows: dicts, with the columns ``fields``, by default the
+    first row's keys) as a CSV file, written atomically: cells as `table_line` writes them."""
+    if isinstance(columns, dict):
+        fields = list(columns)
+        columns = [dict(zip(fields, values)) for values in zip(*columns.values())]
+    elif fields is None:
+        fields = list(columns[0] if columns else ())
+    _write_atomically(Path(path), _line(fields, dict(zip(fields, fields)))
+                      + "".join(table_line(fields, row) for row in columns))
+
+
+def table_line(fields: list[str], row: dict) -> str:
+    """One CSV line of ``row``'s ``fields``: numbers to 12 significant digits (NaN, None and
+    missing cells empty), booleans and text as they are (line breaks folded)."""
+    return _line(fields, {k: _cell(row.get(k)) for k in fields})
 
 
 def _cell(v) -> str:

@@ -1,4 +1,5 @@
-"""Figures: the robot in 3D (each tube its own colour, loads as arrows), a plan, a snap map."""
+"""Figures: the robot in 3D (each tube its own colour, loads as arrows), a plan, a snap map,
+a design sweep."""
 
 from __future__ import annotations
 
@@ -185,3 +186,82 @@ def plot_snap_map(snap: SnapMap, path: str | Path, title: str = ""):
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
+
+
+def _num(row, key):
+    try:
+        v = row.get(key)
+        if isinstance(v, str):
+            if v in ("True", "False"):
+                return float(v == "True")
+            return float(v) if v.strip() else np.nan
+        return float(v) if v is not None else np.nan
+    except (TypeError, ValueError):
+        return np.nan
+
+
+SWEEP_PANELS = (("workspace_volume_m3", "workspace volume (cm$^3$)", 1e6),
+          ("min_margin", "smallest stability margin on the sweeps", 1.0),
+          ("stiffness_min_N_per_m", "tip stiffness, smallest (N/m)", 1.0),
+          ("reachable_fraction", "stable fraction of sampled actuations", 1.0))
+
+
+def plot_sweep(rows, axes, path):
+    """Heat maps (two varied parameters) or curves (one) of the sweep's metrics; for more
+    parameters, heat maps over the first two with the others at their first value.
+    Points that snap are marked with a cross."""
+    if not rows:
+        return None
+    names = [v.name for v, _ in axes]
+    fig, axs = plt.subplots(2, 2, figsize=(10, 8))
+    note = ""
+    if len(axes) == 1:
+        x = np.array([_num(r, names[0]) for r in rows])
+        order = np.argsort(x)
+        snapped = np.array([_num(r, "snap_free") == 0 for r in rows])
+        for ax, (key, label, scale) in zip(axs.flat, SWEEP_PANELS):
+            y = np.array([_num(r, key) for r in rows]) * scale
+            ax.plot(x[order], y[order], "o-")
+            ax.plot(x[snapped], y[snapped], "rx", ms=10, label="snaps")
+            ax.set_xlabel(axes[0][0].label)
+            ax.set_title(label, fontsize=10)
+            ax.grid(alpha=0.3)
+        axs.flat[1].axhline(0, color="k", lw=0.8)
+    else:
+        (v1, g1), (v2, g2) = axes[0], axes[1]
+        fixed = {v.name: vals[0] for v, vals in axes[2:]}
+        if fixed:
+            note = " (" + ", ".join(f"{k} = {x:g}" for k, x in fixed.items()) + ")"
+        keep = [r for r in rows if all(np.isclose(_num(r, k), x) for k, x in fixed.items())]
+        for ax, (key, label, scale) in zip(axs.flat, SWEEP_PANELS):
+            Z = np.full((len(g2), len(g1)), np.nan)
+            S = np.zeros_like(Z, dtype=bool)
+            for r in keep:
+                i = int(np.argmin(np.abs(g1 - _num(r, v1.name))))
+                j = int(np.argmin(np.abs(g2 - _num(r, v2.name))))
+                Z[j, i] = _num(r, key) * scale
+                S[j, i] = _num(r, "snap_free") == 0
+            ext = [*_edges(g1), *_edges(g2)]
+            cmap = "RdBu" if key == "min_margin" else "viridis"
+            kw = {}
+            if key == "min_margin" and np.isfinite(Z).any():
+                lim = np.nanmax(np.abs(Z)) or 1.0
+                kw = {"vmin": -lim, "vmax": lim}
+            im = ax.imshow(Z, origin="lower", aspect="auto", extent=ext, cmap=cmap, **kw)
+            fig.colorbar(im, ax=ax)
+            jj, ii = np.nonzero(S)
+            ax.plot(g1[ii], g2[jj], "kx", ms=8)
+            ax.set_xlabel(v1.label)
+            ax.set_ylabel(v2.label)
+            ax.set_title(label, fontsize=10)
+    fig.suptitle(f"design sweep{note}; x = snaps over the actuation sweep", fontsize=11)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _edges(g):
+    g = np.asarray(g, dtype=float)
+    if g.size == 1:
+        return [g[0] - 0.5, g[0] + 0.5]
+    h = np.diff(g)
+    return [g[0] - h[0] / 2, g[-1] + h[-1] / 2]

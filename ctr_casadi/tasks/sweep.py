@@ -30,32 +30,27 @@ The nominal ``beta`` defaults to every tube's distal end at the outermost tube's
 extension (plus 1 mm per tube to keep the ends apart): the largest overlap of the curved
 sections, where a pair snaps first.
 
-Points run in parallel: locally on a `concurrent.futures.ProcessPoolExecutor` (2 workers
-by default, ``workers=1`` runs in this process) or, with ``scheduler=ADDRESS``, on an
-existing Dask distributed cluster (``pip install ctr_casadi[sweep]``). Rows are appended
-to ``sweep.csv`` as points finish (each write flushed and fsync'ed; ``resume=True`` keeps
-the finished points), the file is rewritten in grid order at the end, and heat maps
-(one or two varied parameters) are drawn to ``sweep.png``.
+Points run in parallel (`evaluate_grid`): locally on a
+`concurrent.futures.ProcessPoolExecutor` (2 workers by default, ``workers=1`` runs in this
+process) or, with ``scheduler=ADDRESS``, on an existing Dask distributed cluster (``pip
+install ctr_casadi[sweep]``). The sweep's files (``sweep.csv`` written as points finish,
+resumable, and ``sweep.png``): `io.sweep_files.sweep`.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from itertools import product
-from pathlib import Path
 
 import numpy as np
 
 from ..analysis.path import follow_path, smooth
 from ..analysis.sensitivity import jacobian_and_compliance
 from ..analysis.stability import stability
-from ..backend.progress import progress as show_progress
 from ..description.errors import CTRError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot, RobotWarning
@@ -275,54 +270,66 @@ def evaluate_point(task) -> dict:
 
 
 @dataclass(frozen=True)
-class SweepResult:
-    rows: list
-    csv_path: Path
-    figure: Path | None
-    seconds: float
-    skipped: int
+class Grid:
+    """A checked grid: the varied parameters with their values, every point (in grid
+    order: the last parameter fastest) and the options each point is evaluated with."""
+
+    axes: tuple
+    """(`DesignVariable`, values) per varied parameter."""
+    points: tuple
+    """The grid points, one array of values (one per varied parameter) each."""
+    options: SweepOptions
 
     @property
-    def failed(self) -> int:
-        return sum(1 for r in self.rows if str(r.get("ok")) != "True")
+    def variables(self) -> list[DesignVariable]:
+        return [v for v, _ in self.axes]
+
+    @property
+    def columns(self) -> list[str]:
+        """The columns of a row of `evaluate_point`, in the order a table shows them."""
+        return (["index"] + [v.name for v in self.variables] + ["ok"] + list(METRICS)
+                + ["seconds", "error"])
 
 
-def _fields(variables):
-    return ["index"] + [v.name for v in variables] + ["ok"] + list(METRICS) + ["seconds", "error"]
+def sweep_grid(robot: Robot, axes, *, beta=None, loads: Loads | None = None,
+               samples_alpha: int = 12, samples_beta: int = 4, seed: int = 0,
+               snap_steps: int = 36, max_turns: float = 3.0, model: str = "multi") -> Grid:
+    """The grid of ``axes`` (`parse_axis` answers or ``"NAME=..."`` strings), checked, with
+    the options of `SweepOptions` (``beta`` defaults to `nominal_beta`)."""
+    loads = Loads() if loads is None else loads
+    axes = [parse_axis(robot, a) if isinstance(a, str) else a for a in axes]
+    if not axes:
+        raise InputError("vary", "give at least one NAME=START:STOP:COUNT, e.g. "
+                                   "t1.curvature=2:20:10")
+    names = [v.name for v, _ in axes]
+    if len(set(names)) != len(names):
+        raise InputError("vary", f"a parameter is given twice: {', '.join(names)}")
+    for name, value in (("samples_alpha", samples_alpha), ("samples_beta", samples_beta),
+                        ("snap_steps", snap_steps)):
+        if int(value) != value or value < 1:
+            raise InputError(name, f"must be an integer >= 1, got {value}")
+    if not (np.isfinite(max_turns) and max_turns > 0):
+        raise InputError("max_turns", f"must be a number > 0, got {max_turns}")
+    beta = nominal_beta(robot) if beta is None else np.asarray(beta, dtype=float).ravel()
+    check_actuation(robot, np.zeros(robot.n), beta)
+    points = tuple(np.array(p, dtype=float) for p in product(*[vals for _, vals in axes]))
+    opts = SweepOptions(tuple(float(b) for b in beta), loads, int(samples_alpha),
+                        int(samples_beta), int(seed), int(snap_steps), float(max_turns), model)
+    return Grid(tuple(axes), points, opts)
 
 
-def _line(fields, row):
-    buf = io.StringIO()
-    csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n").writerow(
-        {k: (" ".join(str(v).splitlines()) if isinstance(v, str) else
-             (f"{v:.9g}" if isinstance(v, float) else v)) for k, v in row.items()})
-    return buf.getvalue()
-
-
-def _finished(path: Path, fields, grid, variables):
-    """Rows of an earlier run of the same sweep (resume)."""
-    if not path.is_file():
-        return {}
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        if reader.fieldnames != fields:
-            raise InputError("resume", f"'{path}' was written by another sweep (its columns "
-                                         "differ); remove it or give another --out")
-        rows = list(reader)
-    done = {}
-    for r in rows:
-        try:
-            k = int(r["index"])
-            same = k < len(grid) and all(np.isclose(float(r[v.name]), grid[k][j], rtol=1e-9,
-                                                    atol=1e-12)
-                                         for j, v in enumerate(variables))
-        except (TypeError, ValueError, KeyError):
-            same = False
-        if not same:
-            raise InputError("resume", f"'{path}' row {r.get('index')} does not match this "
-                                         "grid: it was written for another sweep")
-        done[k] = r
-    return done
+def evaluate_grid(robot: Robot, grid: Grid, *, skip=(), workers: int = 2, scheduler=None):
+    """The rows (`evaluate_point`) of the grid's points but those in ``skip`` (indices), in
+    the order they finish: on ``workers`` local processes (1: in this process) or, with
+    ``scheduler`` (an address or a ``distributed.Client``), on a Dask cluster."""
+    if not isinstance(scheduler, (str, type(None))) and not hasattr(scheduler, "map"):
+        raise InputError("scheduler", "must be an address such as tcp://127.0.0.1:8786")
+    if int(workers) != workers or workers < 1:
+        raise InputError("workers", f"must be an integer >= 1, got {workers}")
+    skip = set(skip)
+    tasks = [(k, robot, grid.variables, p, grid.options) for k, p in enumerate(grid.points)
+             if k not in skip]
+    return _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
 
 
 def _run_local(tasks, workers):
@@ -359,149 +366,5 @@ def _run_dask(tasks, scheduler):
             client.close()
 
 
-def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
-          workers: int = 2, scheduler=None, resume: bool = False, samples_alpha: int = 12,
-          samples_beta: int = 4, seed: int = 0, snap_steps: int = 36, max_turns: float = 3.0,
-          model: str = "multi", figures: bool = True, progress: bool | None = None) -> SweepResult:
-    """Evaluate the grid ``axes`` (a list of ``parse_axis`` answers or of ``"NAME=..."``
-    strings) and write ``out_dir/sweep.csv`` and ``out_dir/sweep.png``; module docstring."""
-    t0 = time.perf_counter()
-    loads = Loads() if loads is None else loads
-    axes = [parse_axis(robot, a) if isinstance(a, str) else a for a in axes]
-    if not axes:
-        raise InputError("vary", "give at least one NAME=START:STOP:COUNT, e.g. "
-                                   "t1.curvature=2:20:10")
-    names = [v.name for v, _ in axes]
-    if len(set(names)) != len(names):
-        raise InputError("vary", f"a parameter is given twice: {', '.join(names)}")
-    for name, value in (("--samples", samples_alpha), ("--samples-beta", samples_beta),
-                        ("--snap-steps", snap_steps)):
-        if int(value) != value or value < 1:
-            raise InputError(name, f"must be an integer >= 1, got {value}")
-    if not isinstance(scheduler, (str, type(None))) and not hasattr(scheduler, "map"):
-        raise InputError("scheduler", "must be an address such as tcp://127.0.0.1:8786")
-    if not (np.isfinite(max_turns) and max_turns > 0):
-        raise InputError("max_turns", f"must be a number > 0, got {max_turns}")
-    if int(workers) != workers or workers < 1:
-        raise InputError("workers", f"must be an integer >= 1, got {workers}")
-    beta = nominal_beta(robot) if beta is None else np.asarray(beta, dtype=float).ravel()
-    check_actuation(robot, np.zeros(robot.n), beta)
-    variables = [v for v, _ in axes]
-    grid = [np.array(p, dtype=float) for p in product(*[vals for _, vals in axes])]
-    opts = SweepOptions(tuple(float(b) for b in beta), loads, int(samples_alpha),
-                        int(samples_beta), int(seed), int(snap_steps), float(max_turns), model)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "sweep.csv"
-    fields = _fields(variables)
-    done = _finished(path, fields, grid, variables) if resume else {}
-    if not done:
-        tmp = path.with_suffix(".csv.tmp")
-        tmp.write_text(_line(fields, dict(zip(fields, fields))))
-        os.replace(tmp, path)
-    tasks = [(k, robot, variables, p, opts) for k, p in enumerate(grid) if k not in done]
-    rows = dict(done)
-    runner = _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
-    with path.open("a", newline="") as fh, \
-            show_progress(total=len(grid), initial=len(done), desc="sweep", unit="point",
-                          show=progress) as bar:
-        for row in runner:
-            fh.write(_line(fields, row))
-            fh.flush()
-            os.fsync(fh.fileno())
-            rows[row["index"]] = row
-            bar.update(1)
-    ordered = [rows[k] for k in sorted(rows, key=int)]
-    tmp = path.with_suffix(".csv.tmp")
-    tmp.write_text("".join(_line(fields, r) for r in [dict(zip(fields, fields))] + ordered))
-    os.replace(tmp, path)
-    figure = plot_sweep(ordered, axes, out / "sweep.png") if figures else None
-    return SweepResult(ordered, path, figure, time.perf_counter() - t0, len(done))
-
-
-def _num(row, key):
-    try:
-        v = row.get(key)
-        if isinstance(v, str):
-            if v in ("True", "False"):
-                return float(v == "True")
-            return float(v) if v.strip() else np.nan
-        return float(v) if v is not None else np.nan
-    except (TypeError, ValueError):
-        return np.nan
-
-
-PANELS = (("workspace_volume_m3", "workspace volume (cm$^3$)", 1e6),
-          ("min_margin", "smallest stability margin on the sweeps", 1.0),
-          ("stiffness_min_N_per_m", "tip stiffness, smallest (N/m)", 1.0),
-          ("reachable_fraction", "stable fraction of sampled actuations", 1.0))
-
-
-def plot_sweep(rows, axes, path):
-    """Heat maps (two varied parameters) or curves (one) of the sweep's metrics; for more
-    parameters, heat maps over the first two with the others at their first value.
-    Points that snap are marked with a cross."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    if not rows:
-        return None
-    names = [v.name for v, _ in axes]
-    fig, axs = plt.subplots(2, 2, figsize=(10, 8))
-    note = ""
-    if len(axes) == 1:
-        x = np.array([_num(r, names[0]) for r in rows])
-        order = np.argsort(x)
-        snapped = np.array([_num(r, "snap_free") == 0 for r in rows])
-        for ax, (key, label, scale) in zip(axs.flat, PANELS):
-            y = np.array([_num(r, key) for r in rows]) * scale
-            ax.plot(x[order], y[order], "o-")
-            ax.plot(x[snapped], y[snapped], "rx", ms=10, label="snaps")
-            ax.set_xlabel(axes[0][0].label)
-            ax.set_title(label, fontsize=10)
-            ax.grid(alpha=0.3)
-        axs.flat[1].axhline(0, color="k", lw=0.8)
-    else:
-        (v1, g1), (v2, g2) = axes[0], axes[1]
-        fixed = {v.name: vals[0] for v, vals in axes[2:]}
-        if fixed:
-            note = " (" + ", ".join(f"{k} = {x:g}" for k, x in fixed.items()) + ")"
-        keep = [r for r in rows if all(np.isclose(_num(r, k), x) for k, x in fixed.items())]
-        for ax, (key, label, scale) in zip(axs.flat, PANELS):
-            Z = np.full((len(g2), len(g1)), np.nan)
-            S = np.zeros_like(Z, dtype=bool)
-            for r in keep:
-                i = int(np.argmin(np.abs(g1 - _num(r, v1.name))))
-                j = int(np.argmin(np.abs(g2 - _num(r, v2.name))))
-                Z[j, i] = _num(r, key) * scale
-                S[j, i] = _num(r, "snap_free") == 0
-            ext = [*_edges(g1), *_edges(g2)]
-            cmap = "RdBu" if key == "min_margin" else "viridis"
-            kw = {}
-            if key == "min_margin" and np.isfinite(Z).any():
-                lim = np.nanmax(np.abs(Z)) or 1.0
-                kw = {"vmin": -lim, "vmax": lim}
-            im = ax.imshow(Z, origin="lower", aspect="auto", extent=ext, cmap=cmap, **kw)
-            fig.colorbar(im, ax=ax)
-            jj, ii = np.nonzero(S)
-            ax.plot(g1[ii], g2[jj], "kx", ms=8)
-            ax.set_xlabel(v1.label)
-            ax.set_ylabel(v2.label)
-            ax.set_title(label, fontsize=10)
-    fig.suptitle(f"design sweep{note}; x = snaps over the actuation sweep", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
-
-
-def _edges(g):
-    g = np.asarray(g, dtype=float)
-    if g.size == 1:
-        return [g[0] - 0.5, g[0] + 0.5]
-    h = np.diff(g)
-    return [g[0] - h[0] / 2, g[-1] + h[-1] / 2]
-
-
-__all__ = ["METRICS", "SweepOptions", "SweepResult", "evaluate_point", "nominal_beta",
-           "parse_axis", "plot_sweep", "rotation_sweep", "snap_sweeps", "sweep"]
+__all__ = ["METRICS", "Grid", "SweepOptions", "evaluate_grid", "evaluate_point", "nominal_beta",
+           "parse_axis", "rotation_sweep", "snap_sweeps", "sweep_grid"]

@@ -1,0 +1,102 @@
+"""A design sweep's files (`ctr sweep`): ``sweep.csv``, a row appended as each grid point
+finishes (flushed and fsync'ed: a crash loses no finished point; ``resume=True`` keeps
+them), rewritten in grid order at the end, and the heat maps ``sweep.png``. What a point
+computes, and where the points run: `tasks.sweep`."""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..backend.progress import progress as show_progress
+from ..description.errors import InputError
+from ..description.loads import Loads
+from ..description.robot import Robot
+from ..tasks.sweep import Grid, evaluate_grid, sweep_grid
+from .batch_files import table_line, write_table
+from .robot_figures import plot_sweep
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    rows: list
+    """One dict per grid point, in grid order (those kept from an earlier run as read)."""
+    csv_path: Path
+    figure: Path | None
+    seconds: float
+    skipped: int
+    """How many points were kept from an earlier run (``resume``)."""
+
+    @property
+    def failed(self) -> int:
+        return sum(1 for r in self.rows if str(r.get("ok")) != "True")
+
+
+def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
+          workers: int = 2, scheduler=None, resume: bool = False, samples_alpha: int = 12,
+          samples_beta: int = 4, seed: int = 0, snap_steps: int = 36, max_turns: float = 3.0,
+          model: str = "multi", figures: bool = True, progress: bool | None = None) -> SweepResult:
+    """Evaluate the grid ``axes`` (`tasks.sweep.sweep_grid`, which takes the options but
+    ``out_dir``, ``workers``, ``scheduler``, ``resume``, ``figures`` and ``progress``) and
+    write ``out_dir/sweep.csv`` and ``out_dir/sweep.png``."""
+    t0 = time.perf_counter()
+    grid = sweep_grid(robot, axes, beta=beta, loads=loads, samples_alpha=samples_alpha,
+                      samples_beta=samples_beta, seed=seed, snap_steps=snap_steps,
+                      max_turns=max_turns, model=model)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "sweep.csv"
+    done = _finished(path, grid) if resume else {}
+    rows = evaluate_grid(robot, grid, skip=done, workers=workers, scheduler=scheduler)
+    write_table(path, [done[k] for k in sorted(done)], fields=grid.columns)
+    found = dict(done)
+    with path.open("a", newline="") as fh, \
+            show_progress(total=len(grid.points), initial=len(done), desc="sweep", unit="point",
+                          show=progress) as bar:
+        for row in rows:
+            fh.write(table_line(grid.columns, row))
+            fh.flush()
+            os.fsync(fh.fileno())
+            found[row["index"]] = row
+            bar.update(1)
+    ordered = [found[k] for k in sorted(found)]
+    write_table(path, ordered, fields=grid.columns)
+    figure = plot_sweep(ordered, grid.axes, out / "sweep.png") if figures else None
+    return SweepResult(ordered, path, figure, time.perf_counter() - t0, len(done))
+
+
+def _finished(path: Path, grid: Grid) -> dict[int, dict]:
+    """The rows of an earlier run of the same sweep, by index (a last row torn by a crash
+    left out: it is evaluated again)."""
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames != grid.columns:
+            raise InputError("resume", f"'{path}' was written by another sweep (its columns "
+                                       "differ); remove it or give another --out")
+        rows = list(reader)
+    if rows and None in rows[-1].values():
+        rows.pop()
+    done = {}
+    for r in rows:
+        try:
+            k = int(r["index"])
+            same = k < len(grid.points) and all(
+                np.isclose(float(r[v.name]), grid.points[k][j], rtol=1e-9, atol=1e-12)
+                for j, v in enumerate(grid.variables))
+        except (TypeError, ValueError, KeyError):
+            same = False
+        if not same:
+            raise InputError("resume", f"'{path}' row {r.get('index')} does not match this "
+                                       "grid: it was written for another sweep")
+        done[k] = r
+    return done
+
+
+__all__ = ["SweepResult", "sweep"]
