@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import platform
 import time
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from ctr_casadi import Loads, load_robot, solve  # noqa: E402
 from ctr_casadi.analysis.path import follow_path  # noqa: E402
 from ctr_casadi.backend.progress import progress  # noqa: E402
 from ctr_casadi.io.batch_files import write_table  # noqa: E402
+from ctr_casadi.io.benchmark import machine, machine_text  # noqa: E402
 from ctr_casadi.io.reports import json_text, markdown_table  # noqa: E402
 
 G = 9.81  # m/s^2
@@ -476,8 +476,7 @@ def main(argv=None) -> int:
         "self_weight_tip_deflection_mm": self_weight_mm,
         "failures": len(failures),
         "seconds_total": None,
-        "python": platform.python_version(), "ctr_casadi": ctr_casadi.__version__,
-        "machine": platform.machine(), "processor": platform.processor() or "",
+        "ctr_casadi": ctr_casadi.__version__, "machine": machine(),
     }
 
     # ---- tables (markdown)
@@ -555,8 +554,8 @@ def render_readme(robot, beta, cfg, S, t1, t3_md, t3_all_md, tim_md, sens_md, t3
                 f"left out of the statistics (listed in the CSVs with converged = False).")
     return f"""# Reproducing Lock et al.'s model comparison
 
-Written by `python scripts/reproduce_paper.py` (ctr_casadi {S['ctr_casadi']}, Python
-{S['python']}, {S['machine']}); this run took **{S['seconds_total']:.0f} s** in total.
+Written by `python scripts/reproduce_paper.py` (ctr_casadi {S['ctr_casadi']}); this run
+took **{S['seconds_total']:.0f} s** in total. {machine_text(S['machine'])}
 Everything here is a model-to-model comparison: the paper's measurements are not available,
 so its Table 3 (model vs experiment) has only an analogue (multi-tube vs single-tube model).
 

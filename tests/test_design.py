@@ -268,16 +268,20 @@ def test_a_sweep_resumed_after_a_crash_evaluates_the_torn_row_again(tmp_path):
     assert err.value.field == "resume"
 
 
-@pytest.mark.parametrize("option, value", [("--samples", "0"), ("--samples-beta", "0"),
-                                           ("--snap-steps", "0"), ("--max-turns", "0"),
-                                           ("--workers", "0")])
-def test_sweep_option_errors_name_the_option(tmp_path, capsys, option, value):
-    one = tmp_path / "one.toml"
-    one.write_text(ONE_TUBE)
+@pytest.mark.parametrize("option, value, message", [
+    ("--samples", "0", "integer >= 1"), ("--samples-beta", "0", "integer >= 1"),
+    ("--snap-steps", "0", "integer >= 1"), ("--max-turns", "0", "> 0"),
+    ("--workers", "0", "integer >= 1"), ("--seed", "-1", "integer >= 0"),
+    ("--scheduler", "no-port", "cannot connect"),
+    # a grid too large to run is refused before it is made (not an out-of-memory kill)
+    ("--vary", "t1.curvature=2:6:1000000000", "at most 100000 values"),
+    ("--vary", "t1.curvature=2:6:1000", "the grid has 1e+06 points")])
+def test_sweep_option_errors_name_the_option(tmp_path, capsys, option, value, message):
     out = tmp_path / "out"
-    assert main(["sweep", str(one), "--vary", "t1.curvature=2:6:2", option, value,
+    assert main(["sweep", "two_tube", "--vary", "t2.curvature=6:10:1000", option, value,
                  "--out", str(out)]) == 2
-    assert f"error: {option}:" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"error: {option}:" in err and message in err, err
     assert not (out / "sweep.csv").exists()
 
 

@@ -12,6 +12,7 @@ import json
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 from unittest import mock
 
 import numpy as np
@@ -660,6 +661,31 @@ def test_output_paths_are_checked_before_solving(argv, message, tmp_path, capsys
     assert code == 2 and f"--out: '{tmp_path}' is a directory" in err, err
 
 
+@pytest.mark.parametrize("option, path, message", [
+    ("--shape", "/dev/null", "'/dev/null' is not a regular file"),  # never renamed over
+    ("--shape", "/proc/ctr_shape.csv", "cannot write in the directory '/proc'"),
+    ("--plot", "/proc/ctr_tip.png", "cannot write in the directory '/proc'"),
+])
+def test_outputs_a_file_cannot_replace_are_refused_before_solving(option, path, message,
+                                                                   capsys):
+    """Outputs are written beside the file and renamed over it: a device or a pseudo file
+    system is refused up front (exit 2), and /dev/null stays a device."""
+    if not Path("/proc").is_dir():
+        pytest.skip("no /proc here")
+    code, out, err = run_cli(["solve", "two_tube", "--alpha=0,1", "--beta=-0.05,-0.1",
+                              option, path], capsys)
+    assert code == 2 and f"error: {option}: " in err and message in err, err
+    assert out == "" and Path("/dev/null").is_char_device()
+
+
+def test_a_sweep_folder_that_is_a_file_is_refused(tmp_path, capsys):
+    (tmp_path / "taken").write_text("x")
+    code, _, err = run_cli(["sweep", "two_tube", "--vary", "t1.curvature=2:4:2", "--out",
+                            tmp_path / "taken"], capsys)
+    assert code == 2 and "error: --out: " in err and "is a file, not a directory" in err, err
+    assert (tmp_path / "taken").read_text() == "x"
+
+
 def test_json_has_no_infinity(capsys):
     """JSON has no Infinity or NaN: a value that is not finite is written as null."""
     from ctr_casadi.cli.main import print_json
@@ -741,7 +767,6 @@ def test_calibration_numbers_out_of_range_name_the_option(option, value, expecte
 def test_a_tracker_file_read_as_csv_suggests_its_format(monkeypatch, capsys):
     """The message keeps the file's path as given (not read as option names) and says
     which --format reads it."""
-    from pathlib import Path
     monkeypatch.chdir(Path(__file__).resolve().parents[1])
     code, _, err = run_cli(["validate", "ha_dupont", "--data",
                             "data/ha_dupont/measured_train.txt", "--rows", "0:3"], capsys)

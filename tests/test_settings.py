@@ -29,11 +29,29 @@ def test_environment_supplies_the_defaults(tmp_path):
     assert BackendSettings.from_environment({"CTR_CASADI_CC": "/nonexistent/cc"}).cc is None
 
 
-@pytest.mark.parametrize("value", ["inf", "-1", "lots"])
-def test_a_bad_cache_size_names_the_variable(value):
+@pytest.mark.parametrize("name, value", [
+    ("CTR_CASADI_CACHE_MB", "inf"), ("CTR_CASADI_CACHE_MB", "-1"), ("CTR_CASADI_CACHE_MB", "lots"),
+    ("CTR_CASADI_COMPILE_AFTER", "abc"), ("CTR_CASADI_COMPILE", "nevr"),
+    ("CTR_CASADI_CFLAGS", '"-O3'), ("CTR_CASADI_NLP_CFLAGS", "-O0 'x")])
+def test_a_bad_environment_variable_is_an_error_naming_it(name, value):
     with pytest.raises(InputError) as err:
-        BackendSettings.from_environment({"CTR_CASADI_CACHE_MB": value})
-    assert err.value.field == "CTR_CASADI_CACHE_MB"
+        BackendSettings.from_environment({name: value})
+    assert err.value.field == name
+
+
+def test_the_ctr_command_reports_a_bad_variable_once_without_a_traceback(tmp_path):
+    """The installed command reads the settings again after the command ran (the background
+    compilation): a bad variable is one error line, exit 2."""
+    import os
+    import subprocess
+    import sys
+    env = {**os.environ, "CTR_CASADI_CACHE_MB": "abc", "CTR_CASADI_CACHE": str(tmp_path)}
+    proc = subprocess.run([sys.executable, "-c", "from ctr_casadi.cli.main import entry; entry()",
+                           "solve", "two_tube", "--alpha=0,1", "--beta=-0.05,-0.1"],
+                          env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.splitlines() == [
+        "error: CTR_CASADI_CACHE_MB: must be a finite number >= 0, got 'abc' (or unset it)"]
 
 
 def test_configure_overrides_the_environment_until_reset(monkeypatch):

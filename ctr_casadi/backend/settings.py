@@ -88,10 +88,9 @@ class BackendSettings:
         nlp = env.get("CTR_CASADI_NLP_CFLAGS")
         return cls(compile=_mode(env.get("CTR_CASADI_COMPILE", "auto")),
                    compile_after=_number(env, "CTR_CASADI_COMPILE_AFTER", 0.3),
-                   cc=cc, cflags=tuple(shlex.split(env.get("CTR_CASADI_CFLAGS", "-O3"))),
-                   nlp_cflags=None if nlp is None else tuple(shlex.split(nlp)),
-                   cache=cache, cache_mb=_number(env, "CTR_CASADI_CACHE_MB", 1000.0,
-                                                 strict=True))
+                   cc=cc, cflags=_flags(env, "CTR_CASADI_CFLAGS", "-O3"),
+                   nlp_cflags=None if nlp is None else _flags(env, "CTR_CASADI_NLP_CFLAGS"),
+                   cache=cache, cache_mb=_number(env, "CTR_CASADI_CACHE_MB", 1000.0))
 
 
 def _default_cache(env) -> Path:
@@ -100,15 +99,18 @@ def _default_cache(env) -> Path:
 
 
 def _mode(text: str) -> str:
-    """A ``CTR_CASADI_COMPILE`` value as a mode (an unknown one: 'auto')."""
+    """A ``CTR_CASADI_COMPILE`` value as a mode; an unknown one is an error naming it."""
     mode = text.strip().lower()
     mode = _ALIASES.get(mode, mode)
-    return mode if mode in COMPILE_MODES else "auto"
+    if mode not in COMPILE_MODES:
+        raise InputError("CTR_CASADI_COMPILE", f"unknown mode {text!r}; allowed: "
+                                               f"{', '.join(COMPILE_MODES)} (or unset it)")
+    return mode
 
 
-def _number(env, name: str, default: float, strict: bool = False) -> float:
-    """``env[name]`` as a number >= 0 (``default`` when unset; when not a number: the
-    default, or with ``strict`` an error naming the variable)."""
+def _number(env, name: str, default: float) -> float:
+    """``env[name]`` as a number >= 0 (``default`` when unset); an error naming the
+    variable otherwise."""
     text = env.get(name)
     if text is None:
         return default
@@ -118,9 +120,16 @@ def _number(env, name: str, default: float, strict: bool = False) -> float:
         value = math.nan
     if math.isfinite(value) and value >= 0:
         return value
-    if strict:
-        raise InputError(name, f"must be a finite number >= 0, got {text!r}")
-    return default
+    raise InputError(name, f"must be a finite number >= 0, got {text!r} (or unset it)")
+
+
+def _flags(env, name: str, default: str = "") -> tuple[str, ...]:
+    """``env[name]`` split as a shell would; an error naming the variable otherwise."""
+    try:
+        return tuple(shlex.split(env.get(name, default)))
+    except ValueError as exc:
+        raise InputError(name, f"cannot split {env.get(name)!r} into compiler flags: "
+                               f"{exc} (or unset it)") from None
 
 
 _OVERRIDES: dict = {}

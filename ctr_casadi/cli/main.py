@@ -37,7 +37,7 @@ class Parser(argparse.ArgumentParser):
     #: Library parameters whose option has another name.
     ALIASES = {"groups": "--fit", "train": "--data", "fmt": "--format",
                "snap_free_beta": "--snap-free-at", "loads.tip_frame": "--tip-frame",
-               "samples_alpha": "--samples"}
+               "samples_alpha": "--samples", "out_dir": "--out"}
 
     def __init__(self, *args, **kwargs):
         self.options: dict[str, str] = {}  # argument (dest) -> its long option
@@ -218,7 +218,12 @@ def entry():
     are built in the background for the next run (`compiled.compile_in_background`)."""
     code = main()
     from ..backend import compiled
-    compiled.compile_in_background()
+    try:
+        compiled.compile_in_background()
+    except InputError as exc:  # (bad settings: the command has said so, unless it never read them)
+        if code == EXIT_OK:
+            print(f"error: {exc.field}: {exc.message}", file=sys.stderr)
+            code = EXIT_INPUT
     # Everything is written and closed: skip the interpreter's teardown (~30 ms of
     # freeing CasADi and numpy objects, a tenth of a short batch's run).
     try:  # (stdout to a pipe is buffered: a reader that has gone shows here, `| head`)

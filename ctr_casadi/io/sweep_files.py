@@ -19,6 +19,7 @@ from ..description.loads import Loads
 from ..description.robot import Robot
 from ..tasks.sweep import Grid, evaluate_grid, sweep_grid
 from .batch_files import table_line, write_table
+from .paths import check_output_dir
 from .robot_figures import plot_sweep
 
 
@@ -48,8 +49,7 @@ def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
     grid = sweep_grid(robot, axes, beta=beta, loads=loads, samples_alpha=samples_alpha,
                       samples_beta=samples_beta, seed=seed, snap_steps=snap_steps,
                       max_turns=max_turns, model=model)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(out_dir, "out_dir")
     path = out / "sweep.csv"
     done = _finished(path, grid) if resume else {}
     rows = evaluate_grid(robot, grid, skip=done, workers=workers, scheduler=scheduler)

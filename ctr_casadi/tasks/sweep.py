@@ -64,6 +64,10 @@ METRICS = ("reachable_fraction", "workspace_volume_m3", "reach_radius_m", "z_min
            "stiffness_max_N_per_m", "max_strain")
 
 
+#: The most points a sweep's grid may have (each takes seconds: 10,000 take hours).
+MAX_POINTS = 100_000
+
+
 @dataclass(frozen=True)
 class SweepOptions:
     beta: tuple[float, ...]
@@ -90,15 +94,19 @@ def parse_axis(robot: Robot, text: str) -> tuple[DesignVariable, np.ndarray]:
     try:
         if ":" in values:
             start, stop, count = values.split(":")
-            count_i = int(count)
+            start, stop, count_i = float(start), float(stop), int(count)
             if count_i < 1 or str(count_i) != count.strip():
                 raise ValueError
-            grid = np.linspace(float(start), float(stop), count_i)
         else:
             grid = np.array([float(v) for v in values.split(",")])
     except ValueError:
         raise InputError("vary", f"'{text}': values must be START:STOP:COUNT (COUNT an "
                                    "integer >= 1) or comma-separated numbers") from None
+    if ":" in values:
+        if count_i > MAX_POINTS:
+            raise InputError("vary", f"'{text}': at most {MAX_POINTS} values (each point "
+                                       "takes seconds)")
+        grid = np.linspace(start, stop, count_i)
     if not np.all(np.isfinite(grid)):
         raise InputError("vary", f"'{text}': values must be finite")
     if np.any(grid < var.lower - 1e-12) or np.any(grid > var.upper + 1e-12):
@@ -308,8 +316,14 @@ def sweep_grid(robot: Robot, axes, *, beta=None, loads: Loads | None = None,
                         ("snap_steps", snap_steps)):
         if int(value) != value or value < 1:
             raise InputError(name, f"must be an integer >= 1, got {value}")
+    if int(seed) != seed or seed < 0:
+        raise InputError("seed", f"must be an integer >= 0, got {seed}")
     if not (np.isfinite(max_turns) and max_turns > 0):
         raise InputError("max_turns", f"must be a number > 0, got {max_turns}")
+    size = int(np.prod([len(vals) for _, vals in axes], dtype=float))
+    if size > MAX_POINTS:
+        raise InputError("vary", f"the grid has {size:g} points; at most {MAX_POINTS} (each "
+                                   "takes seconds): use fewer values")
     beta = nominal_beta(robot) if beta is None else np.asarray(beta, dtype=float).ravel()
     check_actuation(robot, np.zeros(robot.n), beta)
     points = tuple(np.array(p, dtype=float) for p in product(*[vals for _, vals in axes]))
@@ -329,7 +343,9 @@ def evaluate_grid(robot: Robot, grid: Grid, *, skip=(), workers: int = 2, schedu
     skip = set(skip)
     tasks = [(k, robot, grid.variables, p, grid.options) for k, p in enumerate(grid.points)
              if k not in skip]
-    return _run_dask(tasks, scheduler) if scheduler is not None else _run_local(tasks, workers)
+    if scheduler is None:
+        return _run_local(tasks, workers)
+    return _run_dask(tasks, _client(scheduler), close=isinstance(scheduler, str))
 
 
 def _run_local(tasks, workers):
@@ -345,26 +361,32 @@ def _run_local(tasks, workers):
             yield f.result()
 
 
-def _run_dask(tasks, scheduler):
+def _client(scheduler):
+    """A Dask client of ``scheduler`` (an address, or a client as it is)."""
+    if not isinstance(scheduler, str):
+        return scheduler
     try:
         from distributed import Client
-        from distributed import as_completed as dask_completed
     except ImportError:
         raise InputError("scheduler", "needs dask distributed: pip install "
                                         "'ctr_casadi[sweep]' (or dask[distributed])") from None
     try:
-        client = Client(scheduler, timeout="20s") if isinstance(scheduler, str) else scheduler
-    except (OSError, TimeoutError) as exc:
+        return Client(scheduler, timeout="20s")
+    except (OSError, TimeoutError, ValueError) as exc:
         raise InputError("scheduler", f"cannot connect to the Dask scheduler at "
                                         f"'{scheduler}': {exc}") from None
+
+
+def _run_dask(tasks, client, close: bool):
+    from distributed import as_completed as dask_completed
     try:
         futures = client.map(evaluate_point, tasks, pure=False)
         for f in dask_completed(futures):
             yield f.result()
     finally:
-        if isinstance(scheduler, str):
+        if close:
             client.close()
 
 
-__all__ = ["METRICS", "Grid", "SweepOptions", "evaluate_grid", "evaluate_point", "nominal_beta",
+__all__ = ["MAX_POINTS", "METRICS", "Grid", "SweepOptions", "evaluate_grid", "evaluate_point", "nominal_beta",
            "parse_axis", "rotation_sweep", "snap_sweeps", "sweep_grid"]
