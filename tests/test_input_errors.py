@@ -178,8 +178,11 @@ BAD_ARGS = {
     "2 force components": (["--tip-force=1,0"], ["--tip-force", "3"]),
     "nan point force": (["--point-force=0.1,nan,0,0"], ["--point-force"]),
     "nan point position": (["--point-force=nan,1,0,0"], ["--point-force"]),
-    "point force beyond tip": (["--point-force=0.5,1,0,0"], ["point_force", "0.5"]),
-    "point force behind base": (["--point-force=-0.05,1,0,0"], ["point_force"]),
+    "point force beyond tip": (["--point-force=0.5,1,0,0"], ["--point-force", "S = 0.5 m is outside every actuation"]),
+    "point force behind base": (["--point-force=-0.05,1,0,0"], ["--point-force", "0 < S < 0.3 m"]),
+    # inside the longest tube but beyond this actuation's tip (L = 0.2 m at Q)
+    "point force beyond this tip": (["--point-force=0.25,1,0,0"],
+                                    ["point_force[1].s", "0 < s < L = 0.2 m"]),
 }
 
 
@@ -773,3 +776,61 @@ def test_a_tracker_file_read_as_csv_suggests_its_format(monkeypatch, capsys):
     assert code == 2
     assert err.startswith("error: data/ha_dupont/measured_train.txt line 1:")
     assert "--format ha-dupont" in err
+
+
+ROWS = "alpha_1,alpha_2,beta_1,beta_2\n0,1,-0.05,-0.1\n"
+
+
+@pytest.mark.parametrize("header, cells, extra, message", [
+    # a misspelt load column would be ignored: the rows solved unloaded
+    ("tip_forc_x", "0.1", [], "column 'tip_forc_x' that this command does not read"),
+    ("distributed_moment_x", "0.1", [], "column 'distributed_moment_x'"),
+    # a third tube's columns for a two-tube robot
+    ("alpha_3,beta_3", "0,-0.1", [], "column 'alpha_3'"),
+    # the same load as an option and as columns: which one is meant?
+    ("tip_force_x", "0.1", ["--tip-force=0.2,0,0"], "--tip-force: "),
+    ("", "", ["--plot", "tip.png"], "--plot: does nothing with --batch"),
+    ("", "", ["--alpha=0,1"], "--alpha: does nothing with --batch"),
+])
+def test_batch_columns_and_options_that_would_be_ignored_are_refused(tmp_path, capsys, header,
+                                                                     cells, extra, message):
+    rows = tmp_path / "rows.csv"
+    first, second = ROWS.splitlines()
+    rows.write_text(f"{first},{header}\n{second},{cells}\n" if header else ROWS)
+    out = tmp_path / "out.csv"
+    code, _, err = run_cli(["solve", "two_tube", "--batch", rows, "--out", out, *extra], capsys)
+    assert code == 2 and message in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--out", "o.csv"], "--out: does nothing without --batch"),
+    (["--independent"], "--independent: does nothing without --batch"),
+    (["--with-shape"], "--with-shape: does nothing without --json"),
+])
+def test_single_solve_refuses_batch_options(argv, message, capsys):
+    code, out, err = run_cli(["solve", "two_tube", *Q, *argv], capsys)
+    assert code == 2 and message in err and out == "", err
+
+
+def test_an_output_never_overwrites_its_input(tmp_path, capsys):
+    rows = tmp_path / "rows.csv"
+    rows.write_text(ROWS)
+    code, _, err = run_cli(["solve", "two_tube", "--batch", rows, "--out", rows], capsys)
+    assert code == 2 and f"--out: '{rows}' is the input file of --batch" in err, err
+    assert rows.read_text() == ROWS
+
+
+@pytest.mark.parametrize("columns, cells, extra, message", [
+    ("x,y,z", "0.01,0,0.2", ["--q0=0,0,0.05,0"], "--q0: beta[1]: must be <= 0"),
+    ("x,y,z,dx", "0.01,0,0.2,1", [], "has dx but not all of dx, dy, dz"),
+    ("x,y,z", "0.01,0,0.2", ["--target=0,0,0.2"], "--target: does nothing with --batch"),
+])
+def test_ik_batch_options_are_checked_before_any_row(tmp_path, capsys, columns, cells, extra,
+                                                     message):
+    targets = tmp_path / "targets.csv"
+    targets.write_text(f"{columns}\n{cells}\n")
+    out = tmp_path / "out.csv"
+    code, _, err = run_cli(["ik", "two_tube", "--batch", targets, "--out", out, *extra], capsys)
+    assert code == 2 and message in err, err
+    assert not out.exists()

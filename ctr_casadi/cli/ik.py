@@ -7,11 +7,12 @@ import sys
 import numpy as np
 
 from ..description.errors import InputError
+from ..description.loads import check_actuation
 from ..description.robot_file import load_robot
 from ..io.batch_files import number, read_rows, run_batch
 from ..tasks.ik import inverse_kinematics
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_outputs,
-                   floats, loads_from_args, print_json)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_columns, check_outputs,
+                   floats, loads_from_args, print_json, refuse_options)
 
 
 def register(sub):
@@ -55,6 +56,11 @@ def _common(p):
 
 def _options(robot, args):
     q0 = floats(args.q0, "--q0", 2 * robot.n)
+    if q0 is not None:
+        try:
+            check_actuation(robot, q0[:robot.n], q0[robot.n:])
+        except InputError as exc:
+            raise InputError("--q0", f"{exc.field}: {exc.message}") from None
     return dict(q0=None if q0 is None else (q0[:robot.n], q0[robot.n:]),
                 beta_min=floats(args.beta_min, "--beta-min", robot.n),
                 beta_max=floats(args.beta_max, "--beta-max", robot.n),
@@ -64,12 +70,15 @@ def _options(robot, args):
 def run_ik(args) -> int:
     check_outputs(args, "out")
     robot = load_robot(args.robot)
-    loads = loads_from_args(args)
+    loads = loads_from_args(args, robot)
     options = _options(robot, args)
     if args.batch:
         if not args.out:
             raise InputError("--out", "a batch needs --out OUT.csv")
+        refuse_options(args, ("target", "direction"), "with --batch (its rows give the "
+                                                      "targets, columns x,y,z and dx,dy,dz)")
         return _ik_batch(robot, loads, options, args)
+    refuse_options(args, ("out", "resume"), "without --batch")
     if args.target is None:
         raise InputError("--target", "give --target=X,Y,Z or --batch TARGETS.csv --out OUT.csv")
     res = inverse_kinematics(robot, floats(args.target, "--target", 3),
@@ -102,12 +111,21 @@ def _ik_batch(robot, loads, options, args) -> int:
     q_cols = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
     outputs = q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "stable", "margin", "converged",
                         "starts", "seconds", "error"]
+    directions = ("dx", "dy", "dz")
+    check_columns(header, ["x", "y", "z", *directions, *outputs], "--batch", args.batch)
+    given = [c for c in directions if c in header]
+    if given and len(given) < 3:
+        raise InputError("--batch", f"'{args.batch}' has {', '.join(given)} but not all of "
+                                    "dx, dy, dz (the tip direction): give all three or none")
 
     def evaluate(row, previous):
         target = [number(row, c) for c in ("x", "y", "z")]
         direction = None
-        if all(c in row and str(row[c]).strip() for c in ("dx", "dy", "dz")):
-            direction = [number(row, c) for c in ("dx", "dy", "dz")]
+        cells = [str(row.get(c) or "").strip() for c in directions]
+        if any(cells) and not all(cells):
+            raise InputError("dx/dy/dz", "give all three cells of the tip direction, or none")
+        if all(cells):
+            direction = [number(row, c) for c in directions]
         res = inverse_kinematics(robot, target, direction=direction, loads=loads,
                                  warm=previous, **options)  # previous: the last row's answer
         out = {**dict(zip(q_cols, (f"{v:.12g}" for v in np.r_[res.alpha, res.beta]))),

@@ -11,9 +11,11 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import re
 import sys
 import warnings
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 
@@ -110,12 +112,18 @@ def add_load_options(p: argparse.ArgumentParser):
                    help="force at arc length S: S in m, FX,FY,FZ in N (base frame); repeatable")
 
 
-def loads_from_args(args) -> Loads:
+def loads_from_args(args, robot=None) -> Loads:
+    """The loads of the load options; with ``robot``, a point force no actuation of it can
+    reach (``s`` beyond its longest tube) is refused here, not row by row."""
     vec = lambda name, opt: floats(getattr(args, name), opt, 3)  # noqa: E731
     zero = (0.0, 0.0, 0.0)
     points = []
     for text in args.point_force:
         v = floats(text, "--point-force", 4)
+        if robot is not None and not 0 < v[0] < max(robot.lengths):
+            raise InputError("--point-force", f"S = {v[0]:g} m is outside every actuation of "
+                                              f"the robot (0 < S < {max(robot.lengths):g} m, its "
+                                              "longest tube); the format is S,FX,FY,FZ")
         points.append(PointForce(float(v[0]), tuple(v[1:])))
     return Loads(
         tip_force=_or(vec("tip_force", "--tip-force"), zero),
@@ -129,12 +137,40 @@ def _or(value, default):
     return default if value is None else tuple(value)
 
 
+#: The options that name input files (an output must not overwrite one).
+INPUT_FILES = ("batch", "targets", "waypoints", "data")
+
+
 def check_outputs(args, *dests: str):
-    """The output files among ``dests`` (``plot``: a figure) checked before any work."""
+    """The output files among ``dests`` (``plot``: a figure) checked before any work: each
+    writable, and none of them an input file."""
+    inputs = {Path(v).resolve(): d for d in INPUT_FILES if (v := getattr(args, d, None))}
     for dest in dests:
         value = getattr(args, dest, None)
         if value:
-            check_output_path(value, f"--{dest}", figure=dest == "plot")
+            path = check_output_path(value, f"--{dest}", figure=dest == "plot")
+            if path.resolve() in inputs:
+                raise InputError(f"--{dest}", f"'{value}' is the input file of "
+                                              f"--{inputs[path.resolve()]}: name another file")
+
+
+def refuse_options(args, dests, when: str):
+    """An error naming the first option among ``dests`` that was given though it does
+    nothing ``when`` (a silently ignored option hides a mistake)."""
+    for dest in dests:
+        if getattr(args, dest, None) not in (None, False):
+            raise InputError(dest, f"does nothing {when}; drop it")
+
+
+def check_columns(header, known, option: str, path):
+    """Refuse a column that looks like one the command reads but is not (a misspelt load, a
+    tube the robot does not have): it would be ignored and the rows solved without it."""
+    known = set(known)
+    for name in header:
+        if name not in known and re.match(r"(alpha|beta)_\d+$|(tip|distributed|point)_", name):
+            raise InputError(option, f"'{path}' has a column '{name}' that this command does "
+                                     f"not read (it reads {', '.join(sorted(known))}): rename or "
+                                     "remove it")
 
 
 def batch_binding(command: str, robot, loads: Loads, **options) -> dict:

@@ -17,8 +17,8 @@ from ..io.batch_files import WarmStart, iter_columns, number, read_rows, run_bat
 from ..solvers.rows import solve_tips
 from ..solvers.solve import solve, solve_tip
 from ..solvers.warm_state import tip_from_state, tip_state
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_outputs,
-                   floats, loads_from_args, print_json)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_columns, check_outputs,
+                   floats, loads_from_args, print_json, refuse_options)
 
 LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
                 "distributed_force": "distributed_force"}
@@ -75,14 +75,19 @@ def run(args) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("always", RobotWarning)  # every run, not once per process
         robot = load_robot(args.robot)
-    loads = loads_from_args(args)
+    loads = loads_from_args(args, robot)
+    if not args.json:
+        refuse_options(args, ("with_shape",), "without --json")
     if args.batch:
         if not args.out:
             raise InputError("--out", "a batch needs --out OUT.csv")
+        refuse_options(args, ("alpha", "beta", "plot", "shape", "stable"),
+                       "with --batch (its rows give alpha and beta; it writes OUT.csv)")
         return _batch(robot, loads, args)
     if args.no_stability:
         raise InputError("--no-stability", "only with --batch: a single solve always reports "
                                            "its stability (it costs about a millisecond)")
+    refuse_options(args, ("out", "resume", "independent", "rotation"), "without --batch")
     if args.alpha is None or args.beta is None:
         raise InputError("--alpha/--beta", f"give --alpha and --beta ({robot.n} values each), "
                                            "or --batch IN.csv --out OUT.csv")
@@ -267,7 +272,13 @@ def _batch(robot, loads, args) -> int:
                "iterations", "error", *jac_columns]
 
     alpha_columns, beta_columns = needed[:robot.n], needed[robot.n:]
-    row_loads = any(key.startswith(tuple(LOAD_COLUMNS)) for key in header)
+    load_columns = [f"{name}_{c}" for name in LOAD_COLUMNS for c in "xyz"]
+    check_columns(header, needed + load_columns, "--batch", args.batch)
+    for name in LOAD_COLUMNS:
+        if any(f"{name}_{c}" in header for c in "xyz") and any(getattr(loads, name)):
+            raise InputError(f"--{name.replace('_', '-')}", f"'{args.batch}' has {name} "
+                                                            "columns too: give the load one way")
+    row_loads = any(key in load_columns for key in header)
 
     def parse(row):
         if row.get(None):
