@@ -502,9 +502,9 @@ def test_ha_dupont_mapping():
     np.testing.assert_allclose(data.alpha[1], [0.0, 0.1, 0.2])
 
 
-@pytest.mark.parametrize("bad, where", [
-    (HA_ROW.replace("\t50\t", "\tfifty\t"), "f.txt line 2 column 7 (x (mm))"),
-    (HA_ROW.replace("\t0.2\t", "\tnan\t"), "f.txt line 2 column 3 (alpha_3 (rad))"),
+@pytest.mark.parametrize("bad, where", [  # columns counted from 1, as lines are
+    (HA_ROW.replace("\t50\t", "\tfifty\t"), "f.txt line 2 column 8 (x (mm))"),
+    (HA_ROW.replace("\t0.2\t", "\tnan\t"), "f.txt line 2 column 4 (alpha_3 (rad))"),
     ("\t".join(HA_ROW.split("\t")[:12]), "f.txt line 2"),
 ])
 def test_malformed_ha_dupont_row_names_line_and_column(bad, where):
@@ -549,7 +549,7 @@ def test_cli_reports_malformed_row(tmp_path, capsys):
                   "--fit", "base", "--out", str(tmp_path / "c.toml")]):
         assert main(argv) == 2
         err = capsys.readouterr().err
-        assert "line 2 column 9 (z (mm))" in err and "Traceback" not in err
+        assert "line 2 column 10 (z (mm))" in err and "Traceback" not in err
     good = tmp_path / "good.txt"
     good.write_text(HA_ROW + "\n" + HA_ROW + "\n")
     assert main(["calibrate", "ha_dupont", "--data", str(good), "--format", "ha-dupont",

@@ -79,6 +79,11 @@ BAD_FILES = {
     "stiffness and modulus": ({"1.bending_stiffness": 0.01},
                               ["tube[1]", "bending_stiffness and youngs_modulus", "one of"]),
     "duplicate tube names": ({"2.name": "outer"}, ["tube[2].name", "'outer'", "unique"]),
+    # a name must address the tube in design, sweep and calibration parameters (t1.curvature)
+    "another tube's place as a name": ({"2.name": "t1"}, ["tube[2].name", "'t1'", "rename"]),
+    "a dot in a name": ({"2.name": "a.b"}, ["tube[2].name", "without '.'"]),
+    "an empty name": ({"2.name": ""}, ["tube[2].name", "non-empty"]),
+    "a number as name": ({"2.name": 5}, ["tube[2].name", "text in quotes"]),
     "a length in mm": ({"2.length": 300.0, "2.curved_length": 120.0},
                        ["tube[2]", "length", "at most 10 m"]),
     "a diameter beyond floats": ({"2.outer_diameter": 1.2e77},  # (its 4th power overflows)
@@ -91,6 +96,11 @@ def test_bad_robot_file(case, tmp_path, capsys):
     changes, fields = BAD_FILES[case]
     path = write(tmp_path, robot_toml(two_tube(**changes)))
     assert_input_error(*run_cli(["solve", path, *Q], capsys), *fields)
+
+
+def test_the_robot_name_is_text(tmp_path, capsys):
+    path = write(tmp_path, robot_toml(TWO_TUBE, top={"name": 7}))
+    assert_input_error(*run_cli(["solve", path, *Q], capsys), "name", "text in quotes")
 
 
 def test_unknown_top_level_key(tmp_path, capsys):
@@ -834,3 +844,50 @@ def test_ik_batch_options_are_checked_before_any_row(tmp_path, capsys, columns, 
     code, _, err = run_cli(["ik", "two_tube", "--batch", targets, "--out", out, *extra], capsys)
     assert code == 2 and message in err, err
     assert not out.exists()
+
+
+def test_a_spreadsheets_byte_order_mark_is_read(tmp_path, capsys):
+    """Excel writes UTF-8 CSV with a byte-order mark: the first column is still alpha_1."""
+    rows = tmp_path / "rows.csv"
+    rows.write_bytes(b"\xef\xbb\xbf" + ROWS.encode())
+    code, _, err = run_cli(["solve", "two_tube", "--batch", rows, "--out", tmp_path / "o.csv"],
+                           capsys)
+    assert code == 0, err
+    with open(tmp_path / "o.csv", newline="") as fh:
+        (row,) = csv.DictReader(fh)
+    assert row["alpha_1"] == "0" and row["converged"] == "True"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["solve", "two_tube", "--batch", "DIR", "--out", "DIR/o.csv"], "--batch: 'DIR' is a directory"),
+    (["validate", "two_tube", "--data", "DIR"], "--data: 'DIR' is a directory"),
+    (["solve", "two_tube", "--batch", "HEADER", "--out", "DIR/o.csv"], "has a header but no rows"),
+    (["validate", "two_tube", "--data", "DATA", "--rows=-2:-1"], "--rows: must be A:B"),
+    (["snap", "ONE", "--beta=-0.05"], "has one tube: a snap map rotates one tube"),
+    (["snap", "ONE", "--beta=-0.05", "--tube", "1"], "has one tube"),
+])
+def test_input_files_and_ranges_that_cannot_be_meant(argv, message, tmp_path, capsys):
+    (tmp_path / "header.csv").write_text(ROWS.splitlines()[0] + "\n")
+    (tmp_path / "data.csv").write_text("alpha_1,alpha_2,beta_1,beta_2,x,y,z\n"
+                                       "0,0,-0.05,-0.1,0,0,0.2\n0,1,-0.05,-0.1,0,0,0.2\n")
+    (tmp_path / "one.toml").write_text(robot_toml(TWO_TUBE[:1]))
+    names = {"DIR": tmp_path, "HEADER": tmp_path / "header.csv", "DATA": tmp_path / "data.csv",
+             "ONE": tmp_path / "one.toml"}
+    argv = [str(names.get(a, a)) if a in names else a.replace("DIR", str(tmp_path))
+            for a in argv]
+    code, out, err = run_cli(argv, capsys)
+    assert code == 2 and message.replace("DIR", str(tmp_path)) in err, err
+    assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.parametrize("command, option, extra", [
+    ("plan", "--waypoints", ["--normal=0,0,1", "--force-min", "0", "--force-max", "0.1"]),
+    ("design", "--targets", ["--vary", "curvature"]),
+])
+def test_a_bad_point_in_a_points_file_names_the_file_row_and_column(tmp_path, capsys, command,
+                                                                    option, extra):
+    points = tmp_path / "p.csv"
+    points.write_text("x,y,z\n0.01,0,0.2\n0.01,0,nan\n")
+    code, _, err = run_cli([command, "two_tube", option, points, *extra], capsys)
+    assert code == 2, err
+    assert f"error: {option}: '{points}' row 2, column z: must be finite" in err, err

@@ -221,7 +221,7 @@ def test_projection_lands_on_a_feasible_actuation_within_the_tolerance(seed):
     for _ in range(200):
         n = int(rng.integers(2, 4))
         lengths = np.sort(rng.uniform(0.1, 0.3, n))
-        robot = Robot(tubes=tuple(Tube(f"t{i}", (Section(float(L), (0.0, 0.0), KXY, KXY / 1.3),))
+        robot = Robot(tubes=tuple(Tube(f"t{i + 1}", (Section(float(L), (0.0, 0.0), KXY, KXY / 1.3),))
                                   for i, L in enumerate(lengths)))
         ends = np.sort(rng.uniform(0.02, lengths.min(), n))
         ties = rng.random(n) < 0.5  # distal ends together, or a tube at beta = 0

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..backend.newton_kernels import CORRECTOR_PASSES
 from ..backend.progress import progress as show_progress
+from ..description.errors import InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
 from ..solvers.solve import TOLERANCE, graph_for, solve
@@ -68,7 +69,13 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
              sweep_steps: int = 72, max_points: int = 600) -> SnapMap:
     """The snap map of rotating tube ``tube`` (0-based; default the innermost) a full turn."""
     loads = Loads() if loads is None else loads
+    if robot.n < 2:
+        raise InputError("robot", f"'{robot.name}' has one tube: a snap map rotates one tube "
+                                  "against the others")
     k = robot.n - 1 if tube is None else int(tube)
+    if not 1 <= k < robot.n:
+        raise InputError("tube", f"must be 1..{robot.n - 1} (0-based; tube 0, the outermost, "
+                                 f"is the reference), got {tube}")
     alpha0, beta = check_actuation(robot, np.zeros(robot.n) if alpha is None else alpha, beta)
     e_k = np.eye(robot.n)[k]
 

@@ -161,9 +161,14 @@ def load_dataset(path: str | Path, fmt: str = "csv", *, option: str = "path") ->
     path = Path(path)
     if fmt not in FORMATS:
         raise InputError("fmt", f"unknown format '{fmt}'; allowed: {', '.join(FORMATS)}")
+    if path.is_dir():
+        raise InputError(option, f"'{path}' is a directory: name a file")
     if not path.is_file():
         raise InputError(option, f"no such file '{path}'")
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8-sig")  # (a spreadsheet's byte-order mark)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(option, f"cannot read '{path}': {exc}") from None
     data = read_ha_dupont(text, str(path)) if fmt == "ha-dupont" else read_csv(text, str(path))
     if len(data) == 0:
         raise InputError(option, f"'{path}' holds no data rows")
@@ -193,7 +198,7 @@ def read_ha_dupont(text: str, source: str = "<text>") -> Dataset:
             raise InputError(f"{source} line {number}",
                              f"expected {ncol} whitespace-separated columns (time, alpha_1..3, "
                              f"t_1..3, x, y, z, sensor X, Y, Z axes), got {len(cells)}")
-        values.append([_cell(c, f"{source} line {number} column {j} ({HA_DUPONT_COLUMNS[j]})")
+        values.append([_cell(c, f"{source} line {number} column {j + 1} ({HA_DUPONT_COLUMNS[j]})")
                        for j, c in enumerate(cells)])
         lines.append(number)
     arr = np.array(values, dtype=float).reshape(-1, ncol)

@@ -11,7 +11,7 @@ import numpy as np
 from ..description.errors import InputError
 from ..description.robot import NITI_STRAIN_LIMIT
 from ..description.robot_file import load_robot, robot_to_toml
-from ..io.batch_files import number, read_rows
+from ..io.batch_files import read_points
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_robot_argument, check_outputs, floats,
                    loads_from_args, print_json)
 
@@ -93,28 +93,12 @@ def _strain_limit(text):
     return value
 
 
-def read_targets(path) -> np.ndarray:
-    header, rows = read_rows(path, "--targets")
-    missing = [c for c in ("x", "y", "z") if c not in header]
-    if missing:
-        raise InputError("--targets", f"'{path}' lacks columns {', '.join(missing)} (x,y,z in m)")
-    if not rows:
-        raise InputError("--targets", f"'{path}' has no target rows")
-    out = []
-    for k, row in enumerate(rows, start=1):
-        try:
-            out.append([number(row, c) for c in ("x", "y", "z")])
-        except InputError as exc:
-            raise InputError("--targets", f"row {k}, column {exc.field}: {exc.message}") from None
-    return np.array(out)
-
-
 def run_design(args) -> int:
     check_outputs(args, "out")
     from ..tasks.design import design
     robot = load_robot(args.robot)
     loads = loads_from_args(args)
-    targets = read_targets(args.targets)
+    targets = np.array(read_points(args.targets, "--targets"))
     if not args.vary:
         raise InputError("--vary", "give at least one: --vary curvature [--vary curved_length]")
     if args.out and Path(args.out).suffix != ".toml":

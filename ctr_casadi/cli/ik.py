@@ -9,7 +9,7 @@ import numpy as np
 from ..description.errors import InputError
 from ..description.loads import check_actuation
 from ..description.robot_file import load_robot
-from ..io.batch_files import number, read_rows, run_batch
+from ..io.batch_files import number, read_points, read_rows, run_batch
 from ..tasks.ik import inverse_kinematics
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_columns, check_outputs,
                    floats, loads_from_args, print_json, refuse_options)
@@ -150,10 +150,7 @@ def run_plan(args) -> int:
     from ..tasks.plan import plan
     robot = load_robot(args.robot)
     loads = loads_from_args(args)
-    header, rows = read_rows(args.waypoints, "--waypoints")
-    if any(c not in header for c in ("x", "y", "z")):
-        raise InputError("--waypoints", f"'{args.waypoints}' needs columns x,y,z")
-    waypoints = np.array([[number(r, c) for c in ("x", "y", "z")] for r in rows])
+    waypoints = np.array(read_points(args.waypoints, "--waypoints"))
     opts = _options(robot, args)
     # (a waypoint the sequential IK does not reach: ConvergenceError, reported by main)
     res = plan(robot, waypoints, floats(args.normal, "--normal", 3), args.force_min,

@@ -30,7 +30,7 @@ def run(args) -> int:
     from ..analysis.snap import snap_map
     robot = load_robot(args.robot)
     tube = None
-    if args.tube is not None:
+    if args.tube is not None and robot.n >= 2:  # (a one-tube robot: the library says why not)
         if not 2 <= args.tube <= robot.n:
             raise InputError("--tube", f"must be 2..{robot.n} (tube 1 is the reference)")
         tube = args.tube - 1

@@ -114,11 +114,13 @@ def _rows(text: str | None) -> slice:
     if text is None:
         return slice(None)
     try:
-        a, b = text.split(":")
-        return slice(int(a) if a.strip() else None, int(b) if b.strip() else None)
+        a, b = (int(v) if v.strip() else None for v in text.split(":"))
+        if (a is not None and a < 0) or (b is not None and b < 0):
+            raise ValueError
+        return slice(a, b)
     except ValueError:
-        raise InputError("--rows", f"must be A:B (0-based data rows, B excluded), got '{text}'") \
-            from None
+        raise InputError("--rows", f"must be A:B (0-based data rows, B excluded, both >= 0), "
+                                   f"got '{text}'") from None
 
 
 def _load(args) -> Dataset:

@@ -229,8 +229,19 @@ def _check_robot(robot: Robot) -> None:
                     f"({100 * NITI_STRAIN_LIMIT:.0f} %): such a tube sets permanently when "
                     f"straightened; allowed: curvature <= {2 * NITI_STRAIN_LIMIT / od:.4g} /m "
                     f"(solving anyway)", RobotWarning, stacklevel=3)
+    if not isinstance(robot.name, str):
+        raise InputError("name", f"the robot's name must be text, got {robot.name!r}")
     seen: dict = {}
     for i, tube in enumerate(robot.tubes, start=1):
+        if not isinstance(tube.name, str) or not tube.name.strip() or "." in tube.name:
+            raise InputError(f"tube[{i}].name", f"must be non-empty text without '.' (design, "
+                                                "sweep and calibration parameters are named "
+                                                f"TUBE.QUANTITY), got {tube.name!r}")
+        if tube.name[:1] in "tT" and tube.name[1:].isdigit() and \
+                1 <= int(tube.name[1:]) <= len(robot.tubes) and int(tube.name[1:]) != i:
+            raise InputError(f"tube[{i}].name", f"'{tube.name}' is the name of tube {tube.name[1:]}'s "
+                                                f"place (t1..tn: the tubes outermost first): "
+                                                f"rename it, e.g. t{i}")
         if tube.name in seen:
             raise InputError(f"tube[{i}].name", f"'{tube.name}' names tube[{seen[tube.name]}] "
                                                 "already: tube names must be unique (design and "

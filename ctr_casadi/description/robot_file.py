@@ -117,7 +117,9 @@ def parse_robot(text: str, *, name: str = "robot") -> Robot:
     _warn_unphysical_torsion(tubes)
     base = _parse_base(data["base"]) if "base" in data else Base()
     _parse_measurement(data, len(tubes))  # validated here too: a bad table fails on load
-    return Robot(tubes=tubes, name=str(data.get("name", name)), base=base)
+    if not isinstance(data.get("name", name), str):
+        raise InputError("name", f"the robot's name must be text in quotes, got {data['name']!r}")
+    return Robot(tubes=tubes, name=data.get("name", name), base=base)
 
 
 def parse_measurement_model(text: str, *, name: str = "robot") -> MeasurementModel:
@@ -288,7 +290,9 @@ def _warn_unphysical_torsion(tubes) -> None:
 def _parse_tube(data: dict, i: int) -> Tube:
     where = f"tube[{i}]"
     _check_keys(data, TUBE_KEYS, where)
-    name = str(data.get("name", f"tube{i}"))
+    name = data.get("name", f"tube{i}")
+    if not isinstance(name, str):
+        raise InputError(f"tube[{i}].name", f"must be text in quotes, got {name!r}")
     where = f"tube[{i}] ('{name}')"
     od = _number(data, "outer_diameter", where, required=False, positive=True)
     idia = _number(data, "inner_diameter", where, required=False, nonnegative=True)

@@ -43,12 +43,15 @@ SYNC_SECONDS = 1.0
 
 
 def read_rows(path: str | Path, option: str = "--batch") -> tuple[list[str], list[dict]]:
-    """Header and rows of a CSV file (values left as strings); errors name ``option``."""
+    """Header and rows (at least one) of a CSV file (values left as strings); errors
+    name ``option``."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(option, f"'{path}' is a directory: name a file")
     if not path.is_file():
         raise InputError(option, f"no such file '{path}'")
     try:
-        with path.open(newline="") as fh:
+        with path.open(newline="", encoding="utf-8-sig") as fh:  # (a spreadsheet's BOM)
             reader = csv.DictReader(fh)
             if not reader.fieldnames:
                 raise InputError(option, f"'{path}' has no header row")
@@ -57,7 +60,26 @@ def read_rows(path: str | Path, option: str = "--batch") -> tuple[list[str], lis
             rows = [{k.strip() if k else k: v for k, v in r.items()} for r in reader]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise InputError(option, f"cannot read '{path}': {exc}") from None
+    if not rows:
+        raise InputError(option, f"'{path}' has a header but no rows")
     return header, rows
+
+
+def read_points(path: str | Path, option: str) -> list[list[float]]:
+    """The x, y, z cells (m) of every row of a CSV file (targets, waypoints); errors name
+    ``option``, the file, the row and the column."""
+    header, rows = read_rows(path, option)
+    missing = [c for c in ("x", "y", "z") if c not in header]
+    if missing:
+        raise InputError(option, f"'{path}' lacks columns {', '.join(missing)} (x,y,z in m)")
+    points = []
+    for k, row in enumerate(rows, start=1):
+        try:
+            points.append([number(row, c) for c in ("x", "y", "z")])
+        except InputError as exc:
+            raise InputError(option, f"'{path}' row {k}, column {exc.field}: "
+                                     f"{exc.message}") from None
+    return points
 
 
 def _unique(header: list[str], path: Path, option: str, line: int):
