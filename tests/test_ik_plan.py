@@ -307,3 +307,16 @@ def test_a_joint_plan_the_robot_does_not_reach_stably_gives_the_sequential_ik_pl
     shown = capsys.readouterr()
     assert code == 0 and "returned the sequential IK plan" in shown.err  # (the CLI says so)
     assert shown.out.count("waypoint ") == 4
+
+
+def test_a_direction_a_two_tube_robot_cannot_have_is_explained_without_casadi_noise(capsys):
+    """Position and direction are 5 conditions, two tubes 4 actuators: the target's position
+    is reachable (a forward tip) but not with a tangent across the robot's own. The result
+    says why; CasADi's per-call 'NLP is overconstrained' warnings are not passed on."""
+    two = load_robot("two_tube")
+    sol = solve(two, [0.3, 1.0], [-0.05, -0.1])
+    across = np.cross(sol.tip_rotation[:, 2], [1.0, 0.0, 0.0])
+    res = inverse_kinematics(two, sol.tip_position, direction=across, starts=1)
+    assert not res.converged and res.direction_error_deg > 1.0
+    assert "5 conditions and this robot has 4 actuators" in res.message
+    assert "overconstrained" not in capsys.readouterr().err

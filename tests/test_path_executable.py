@@ -106,6 +106,12 @@ def test_without_force_columns_the_built_in_loads_apply(exe, tmp_path):
     (HEADER + "0,1,2,-0.055,-0.113,-0.171,0,0,0\n0,1,x,-0.055,-0.113,-0.171,0,0,0\n",
      "row 2: column alpha_3 is not a number: 'x'"),
     ("", "is empty"),
+    (HEADER, "has a header but no rows"),
+    ("alpha_1,alpha_1,alpha_2,alpha_3,beta_1,beta_2,beta_3\n", "names the column alpha_1 twice"),
+    (HEADER.rstrip("\n") + ",tip_forc_x\n0,1,2,-0.055,-0.113,-0.171,0,0,0,1\n",
+     "has a column tip_forc_x that this executable does not read"),
+    (HEADER.rstrip("\n") + ",alpha_4\n0,1,2,-0.055,-0.113,-0.171,0,0,0,1\n", "column alpha_4"),
+    (HEADER + "0,1,2,-0.055,-0.113,-0.171,0,0,0,7\n", "row 1 has 10 cells but the header 9"),
 ])
 def test_bad_input_exits_2_naming_the_column_or_row(exe, tmp_path, text, message):
     res, got = _run(exe, tmp_path, text)
@@ -113,6 +119,17 @@ def test_bad_input_exits_2_naming_the_column_or_row(exe, tmp_path, text, message
     assert message in res.stderr
     if "row 2" in message:  # the rows before it are written
         assert len(got) == 1 and got[0]["converged"] == "True"
+
+
+def test_a_directory_or_the_input_as_output_exits_2(exe, tmp_path):
+    res = subprocess.run([str(exe), str(tmp_path), str(tmp_path / "out.csv")],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "is a directory" in res.stderr
+    rows = tmp_path / "rows.csv"
+    rows.write_text(HEADER + "0,1,2,-0.055,-0.113,-0.171,0,0,0\n")
+    res = subprocess.run([str(exe), str(rows), str(rows)], capture_output=True, text=True)
+    assert res.returncode == 2 and "is the input file" in res.stderr
+    assert rows.read_text() == HEADER + "0,1,2,-0.055,-0.113,-0.171,0,0,0\n"
 
 
 def test_usage_without_two_files_exits_2(exe):

@@ -21,9 +21,12 @@ and its flags.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import os
+import sys
 import time
 import weakref
 from dataclasses import dataclass, fields
@@ -186,7 +189,13 @@ class NlpSolver(Compilable):
     def __call__(self, **kwargs) -> dict:
         t = time.perf_counter()
         self._ran = solver = self._solver  # (a compiled one may replace it in _ran_on_vm)
-        out = solver(**kwargs)
+        # CasADi warns on stderr at every call of a problem with more equality constraints
+        # than variables (IK with a tip direction for a robot of fewer than 5 actuators: the
+        # task's result says what that means); what else it writes there is passed on.
+        with contextlib.redirect_stderr(io.StringIO()) as err:
+            out = solver(**kwargs)
+        sys.stderr.write("".join(line for line in err.getvalue().splitlines(keepends=True)
+                                 if "NLP is overconstrained" not in line))
         if solver is self._vm:
             self._ran_on_vm(time.perf_counter() - t)
         return out

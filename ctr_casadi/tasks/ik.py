@@ -408,6 +408,10 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     message = "" if ok else (f"target not reached: closest tip is {err:.3g} m away"
                              + ("" if derr is None else f", tangent off by {derr:.3g} deg")
                              + "; the target may be out of reach under these loads and limits")
+    if not ok and direction is not None and 2 * robot.n < 5:
+        message += (f"; a position and a tip direction are 5 conditions and this robot has "
+                    f"{2 * robot.n} actuators: it reaches only targets whose direction is the "
+                    "one its tip has there")
     if not robot_goes:
         message += (f"; {unreached} answer(s) of the NLP, this one too, are equilibria the robot "
                     "does not reach (UNSTABLE, or another branch than the path from the "

@@ -7,6 +7,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #if !defined(N) || !defined(NZ)
 #error "compile with -DN=<tubes> -DNZ=<unknowns of the row function>"
@@ -121,6 +122,16 @@ int main(int argc, char** argv) {
     fprintf(stderr, "usage: %s ROWS.csv OUT.csv\n", argv[0]);
     return 2;
   }
+  struct stat st_in, st_out;
+  if (stat(argv[1], &st_in) == 0 && S_ISDIR(st_in.st_mode)) {
+    fprintf(stderr, "error: %s is a directory: name the rows' CSV file\n", argv[1]);
+    return 2;
+  }
+  if (stat(argv[2], &st_out) == 0 && st_out.st_dev == st_in.st_dev &&
+      st_out.st_ino == st_in.st_ino) {
+    fprintf(stderr, "error: %s is the input file: name another output\n", argv[2]);
+    return 2;
+  }
   FILE* in = fopen(argv[1], "r");
   if (!in) { fprintf(stderr, "error: cannot read %s\n", argv[1]); return 2; }
   static char line[1 << 16], header[1 << 16], names_buf[1 << 16], copy[1 << 16];
@@ -137,6 +148,14 @@ int main(int argc, char** argv) {
   int ncol = split(names_buf, names, 512);
   int col[2 * N + 3];
   char want[32];
+  for (int k = 0; k < ncol; k++) {
+    for (int j = 0; j < k; j++)
+      if (!strcmp(names[j], names[k])) {
+        fprintf(stderr, "error: %s names the column %s twice (columns %d and %d)\n", argv[1],
+                names[k], j + 1, k + 1);
+        return 2;
+      }
+  }
   for (int i = 0; i < 2 * N + 3; i++) {
     if (i < N) snprintf(want, sizeof want, "alpha_%d", i + 1);
     else if (i < 2 * N) snprintf(want, sizeof want, "beta_%d", i - N + 1);
@@ -145,6 +164,20 @@ int main(int argc, char** argv) {
     for (int k = 0; k < ncol; k++) if (!strcmp(names[k], want)) col[i] = k;
     if (col[i] < 0 && i < 2 * N) {
       fprintf(stderr, "error: %s lacks the column %s\n", argv[1], want);
+      return 2;
+    }
+  }
+  /* A column that looks like one it reads but is not (a misspelt load, a tube this robot
+     lacks) would be ignored: refused. */
+  for (int k = 0; k < ncol; k++) {
+    int known = 0;
+    for (int i = 0; i < 2 * N + 3; i++) known |= col[i] == k;
+    if (!known && (!strncmp(names[k], "alpha_", 6) || !strncmp(names[k], "beta_", 5) ||
+                   !strncmp(names[k], "tip_", 4) || !strncmp(names[k], "distributed_", 12) ||
+                   !strncmp(names[k], "point_", 6))) {
+      fprintf(stderr, "error: %s has a column %s that this executable does not read (it reads "
+              "alpha_1..%d, beta_1..%d, tip_force_x..z): rename or remove it\n", argv[1],
+              names[k], N, N);
       return 2;
     }
   }
@@ -161,6 +194,12 @@ int main(int argc, char** argv) {
     if (!*trim(copy)) continue;
     row++;
     int nf = split(copy, fields, 512);
+    if (nf > ncol) {
+      fprintf(stderr, "error: row %d has %d cells but the header %d (a decimal comma?)\n", row,
+              nf, ncol);
+      fclose(out);
+      return 2;
+    }
     for (int i = 0; i < 2 * N + 3; i++) {
       double* dst = i < 2 * N ? &q[i] : &force[i - 2 * N];
       *dst = 0;
@@ -185,6 +224,10 @@ int main(int argc, char** argv) {
   }
   path_close(&s);
   fclose(out);
+  if (!row) {
+    fprintf(stderr, "error: %s has a header but no rows\n", argv[1]);
+    return 2;
+  }
   fprintf(stderr, "%d rows: %d converged, %d failed; wrote %s\n", row, row - failed, failed,
           argv[2]);
   return failed ? 1 : 0;
