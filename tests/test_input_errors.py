@@ -891,3 +891,10 @@ def test_a_bad_point_in_a_points_file_names_the_file_row_and_column(tmp_path, ca
     code, _, err = run_cli([command, "two_tube", option, points, *extra], capsys)
     assert code == 2, err
     assert f"error: {option}: '{points}' row 2, column z: must be finite" in err, err
+
+
+def test_a_loss_scale_without_the_loss_it_scales_is_refused(tmp_path, capsys):
+    code, _, err = run_cli(["calibrate", "two_tube", "--data", tmp_path / "none.csv", "--fit",
+                            "base", "--out", tmp_path / "out.toml", "--loss-scale=0.002"], capsys)
+    assert code == 2 and "error: --loss-scale: acts only with --loss soft-l1" in err, err
+    assert not (tmp_path / "out.toml").exists()

@@ -82,7 +82,7 @@ def register(sub):
     p.add_argument("--loss", default="l2", choices=LOSSES,
                    help="l2 (least squares, default) or soft-l1 (about the sum of the tip "
                         "errors: robust to rows no quasistatic model reproduces)")
-    p.add_argument("--loss-scale", metavar="M", type=_positive, default=1e-3,
+    p.add_argument("--loss-scale", metavar="M", type=_positive,
                    help="soft-l1: error (m) where the loss turns linear (default 0.001)")
     p.add_argument("--max-iter", type=_positive_int, default=30, metavar="N",
                    help="most iterations of the fit (default 30)")
@@ -226,6 +226,10 @@ def run_validate(args) -> int:
 def run_calibrate(args) -> int:
     check_outputs(args, "plot", "out")
     parse_fit(args.fit)  # a bad --fit fails before any work
+    if args.loss_scale is not None and args.loss == "l2":
+        raise InputError("--loss-scale", "acts only with --loss soft-l1 (l2 has no scale): "
+                                         "drop it, or add --loss soft-l1")
+    args.loss_scale = 1e-3 if args.loss_scale is None else args.loss_scale
     robot = load_robot(args.robot)
     meas, _ = _measurement(args)
     out = Path(args.out)
