@@ -2,19 +2,20 @@
 
 The tissue is the plane z = Z0 in front of the robot; it pushes on the tip along
 n = (0, 0, -1) with a force between FMIN and FMAX while the tip slides along a line on
-it. Writes results/plan/: plan.png (robot at each waypoint with its force), plan.md and
-plan.csv (actuation and force per waypoint, FK check of each).
+it. Writes results/plan/: plan.png (robot at each waypoint with its force), README.md
+and plan.csv (actuation and force per waypoint, FK check and stability of each).
 """
 
 import argparse
-import csv
 from pathlib import Path
 
 import numpy as np
 
 from ctr_casadi import load_robot
-from ctr_casadi.tasks.plan import plan
+from ctr_casadi.io.batch_files import write_table
+from ctr_casadi.io.reports import markdown_table
 from ctr_casadi.io.robot_figures import plot_plan
+from ctr_casadi.tasks.plan import plan
 
 
 def main():
@@ -35,25 +36,29 @@ def main():
     res = plan(robot, waypoints, normal, args.fmin, args.fmax)
     plot_plan(res, out / "plan.png")
     n = robot.n
-    header = (["k", "x", "y", "z"] + [f"alpha_{i}" for i in range(1, n + 1)]
-              + [f"beta_{i}" for i in range(1, n + 1)] + ["force_N", "fk_error_m"])
-    rows = [[k + 1, *wp, *a, *b, f, e] for k, (wp, a, b, f, e) in
-            enumerate(zip(res.waypoints, res.alpha, res.beta, res.forces, res.errors))]
-    with open(out / "plan.csv", "w", newline="") as fh:
-        csv.writer(fh).writerows([header] + rows)
-    lines = [f"# Press-and-slide plan ({args.robot}, tissue plane z = {args.z0} m, normal (0, 0, -1))",
-             "", f"Converged: {res.converged}. Force bounds [{args.fmin}, {args.fmax}] N. "
-             f"Solve time {res.seconds:.1f} s. Each row's `fk_error_m` is the distance from the "
-             "waypoint of the tip re-solved by the forward model with that actuation and force.",
-             "", "![plan](plan.png)", "",
-             "| k | x, y, z (mm) | alpha (rad) | beta (mm) | force (N) | FK error (m) |",
-             "|---|---|---|---|---|---|"]
-    for k, (wp, a, b, f, e) in enumerate(zip(res.waypoints, res.alpha, res.beta, res.forces,
-                                              res.errors), 1):
-        lines.append(f"| {k} | {', '.join(f'{1e3 * v:.1f}' for v in wp)} | "
-                     f"{', '.join(f'{v:.3f}' for v in a)} | {', '.join(f'{1e3 * v:.2f}' for v in b)} "
-                     f"| {f:.4f} | {e:.1e} |")
-    (out / "README.md").write_text("\n".join(lines) + "\n")
+    rows = [{"k": k + 1, **dict(zip("xyz", wp)),
+             **{f"alpha_{i + 1}": v for i, v in enumerate(a)},
+             **{f"beta_{i + 1}": v for i, v in enumerate(b)}, "force_N": f, "fk_error_m": e,
+             "stable": st is not None and st.stable}
+            for k, (wp, a, b, f, e, st) in enumerate(zip(res.waypoints, res.alpha, res.beta,
+                                                         res.forces, res.errors, res.stability))]
+    write_table(out / "plan.csv", rows)
+    shown = [{"k": r["k"], "xyz": ", ".join(f"{1e3 * r[c]:.1f}" for c in "xyz"),
+              "alpha": ", ".join(f"{r[f'alpha_{i}']:.3f}" for i in range(1, n + 1)),
+              "beta": ", ".join(f"{1e3 * r[f'beta_{i}']:.2f}" for i in range(1, n + 1)),
+              "force": r["force_N"], "error": r["fk_error_m"], "stable": r["stable"]}
+             for r in rows]
+    table = markdown_table(shown, [("k", "k", "d"), ("xyz", "x, y, z (mm)", ""),
+                                   ("alpha", "alpha (rad)", ""), ("beta", "beta (mm)", ""),
+                                   ("force", "force (N)", ".4f"), ("error", "FK error (m)", ".1e"),
+                                   ("stable", "stable", "")])
+    (out / "README.md").write_text(
+        f"# Press-and-slide plan ({args.robot}, tissue plane z = {args.z0} m, normal (0, 0, -1))"
+        f"\n\nConverged: {res.converged}{'; ' + res.message if res.message else ''}. Force "
+        f"bounds [{args.fmin}, {args.fmax}] N. Solve time {res.seconds:.1f} s. Each row's FK "
+        "error is the distance from the waypoint of the tip re-solved by the forward model "
+        "with that actuation and force; `stable`, its Jacobi test.\n\n![plan](plan.png)\n\n"
+        f"{table}\n")
     print(f"converged={res.converged}; wrote {out}/README.md, plan.csv, plan.png")
     return 0 if res.converged else 1
 
