@@ -616,7 +616,7 @@ def test_a_closed_stdout_pipe_ends_the_console_script_quietly(argv):
 def test_library_errors_name_python_parameters(call, field):
     """The library names its own parameters; the CLI translates them into options."""
     with pytest.raises(InputError) as info:
-        call(two_tube())
+        call(load_robot("two_tube"))
     assert info.value.field == field
 
 
@@ -898,3 +898,65 @@ def test_a_loss_scale_without_the_loss_it_scales_is_refused(tmp_path, capsys):
                             "base", "--out", tmp_path / "out.toml", "--loss-scale=0.002"], capsys)
     assert code == 2 and "error: --loss-scale: acts only with --loss soft-l1" in err, err
     assert not (tmp_path / "out.toml").exists()
+
+
+def _api_cases():
+    """Bad arguments of the Python API, each refused before any work (found by fuzzing):
+    (call, the field its InputError names)."""
+    from dataclasses import replace
+
+    from ctr_casadi import Base, Collocation, IpoptOptions, Shooting, configure
+    from ctr_casadi.analysis.path import solve_stable
+    from ctr_casadi.analysis.sensitivity import jacobian_and_compliance
+    from ctr_casadi.analysis.snap import snap_map
+    from ctr_casadi.analysis.stability import stability
+    from ctr_casadi.tasks.sweep import sweep_grid
+    r = load_robot("two_tube")
+    a, b, t = [0.0, 1.0], [-0.05, -0.1], [0.02, 0.0, 0.2]
+    failed = replace(solve(r, a, b), converged=False)
+    return [
+        (lambda: Base(position="abc"), "base.position"),
+        (lambda: Base(position=(np.nan, 0, 0)), "base.position"),  # was a NaN tip, converged
+        (lambda: Base(rotation=2 * np.eye(3)), "base.rotation"),  # was a scaled tip
+        (lambda: replace(r, base="x"), "base"),
+        (lambda: r.with_params(np.ones(r.params().size + 5)), "values"),  # was truncated
+        (lambda: Loads(tip_frame="False"), "tip_frame"),  # was read as True
+        (lambda: Loads(tip_force="123"), "tip_force"),  # was (1, 2, 3)
+        (lambda: solve(r, [1 + 1j, 0], b), "alpha"),  # the imaginary part was dropped
+        (lambda: solve(r, [True, False], b), "alpha"),
+        (lambda: solve("two_tube", a, b), "robot"),
+        (lambda: solve(r, a, b, method=["shooting"]), "method"),
+        (lambda: solve(r, a, b, model=["multi"]), "model"),
+        (lambda: Shooting(max_step=1e-5), "shooting.max_step"),  # hung
+        (lambda: Shooting(condensed="no"), "shooting.condensed"),
+        (lambda: Collocation(degree=500), "collocation.degree"),
+        (lambda: stability(failed), "sol"),  # was a margin of a non-equilibrium
+        (lambda: jacobian_and_compliance(failed), "sol"),
+        (lambda: jacobian_and_compliance("x"), "sol"),
+        (lambda: solve_stable(r, a, b, steps=0), "steps"),  # was an answer at alpha = 0
+        (lambda: inverse_kinematics(r, t, loads="x"), "loads"),  # was 'no valid actuation'
+        (lambda: inverse_kinematics(r, t, model="mult"), "model"),
+        (lambda: inverse_kinematics(r, t, tolerance=1e9), "tolerance"),  # was converged
+        (lambda: inverse_kinematics(r, t, starts=0), "starts"),
+        (lambda: inverse_kinematics(r, t, q0=([0, 0, 0], b)), "q0"),
+        (lambda: inverse_kinematics(r, t, ipopt={"max_iter": 5}), "ipopt"),
+        (lambda: IpoptOptions(print_level=True), "ipopt.print_level"),
+        (lambda: snap_map(r, b, sweep_steps=0), "sweep_steps"),  # was a ZeroDivisionError
+        (lambda: design(r, [t], rounds=0), "rounds"),  # was an UnboundLocalError
+        (lambda: plan(r, [t], [0, 0, 1], "a", 1.0), "force_min/force_max"),
+        (lambda: configure(cache=5), "cache"),  # was used as a file descriptor
+        (lambda: configure(cflags="-O3"), "cflags"),
+        (lambda: sweep_grid(r, "t1.curvature=2:8:2"), "vary"),  # was read letter by letter
+        (lambda: sweep_grid(r, ["t1.curvature=2:8:2"], model="mult"), "model"),
+    ]
+
+
+def test_bad_python_arguments_are_input_errors_naming_the_parameter():
+    from ctr_casadi import configure
+    try:
+        for call, field in _api_cases():
+            with pytest.raises(InputError) as info:
+                call()
+            assert info.value.field == field, (field, info.value)
+    finally:
+        configure()

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..backend.progress import progress as show_progress
-from ..description.loads import Loads
+from ..description.errors import InputError
+from ..description.loads import Loads, check_actuation
 from ..solvers.result import Solution
 from ..solvers.solve import snap_starts, solve
 from .stability import Stability, stability
@@ -74,7 +75,14 @@ def follow_path(robot, alphas, beta, loads: Loads | list, *, model: str = "multi
     ``check_stability``, stable) step is smooth; ``judge_first=False`` takes the first row
     as it is solved (the start of a sweep); ``on_attempt(solution, stability)`` sees every
     solve, sub-steps included (its stability None where it did not converge)."""
-    alphas = np.atleast_2d(np.asarray(alphas, dtype=float))
+    try:
+        alphas = np.atleast_2d(np.asarray(alphas, dtype=float))
+    except (TypeError, ValueError):
+        alphas = None
+    if alphas is None or alphas.ndim != 2 or alphas.shape[1] != robot.n or not len(alphas):
+        raise InputError("alphas", f"must be rows of {robot.n} rotations (rad), one per step")
+    if isinstance(loads, list) and len(loads) != len(alphas):
+        raise InputError("loads", f"one Loads per row: {len(alphas)} rows, {len(loads)} loads")
     sol, prev_a = guess, None
 
     def attempt(a, lo, start):
@@ -145,7 +153,11 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
     or jumps, the robot snaps: the stable equilibrium found from other starts is followed
     on."""
     loads = Loads() if loads is None else loads
-    alpha = np.asarray(alpha, dtype=float)
+    if not isinstance(loads, Loads):
+        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise InputError("steps", f"must be an integer >= 1, got {steps!r}")
+    alpha, beta = check_actuation(robot, alpha, beta)
     aligned = np.full_like(alpha, alpha[0])
     ts = np.linspace(0, 1, steps + 1)
     path = [aligned + t * (alpha - aligned) for t in ts]

@@ -17,7 +17,7 @@ import numpy as np
 from ..backend.compiled import get_graph
 from ..backend.newton_kernels import superlu_solve
 from ..model.graph import Graph
-from ..solvers.result import Solution, TipSolution
+from ..solvers.result import Solution, TipSolution, equilibrium_problem
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ def tip_sensitivity(sol: Solution | TipSolution, parameters=None) -> TipSensitiv
     """IFT sensitivities of the tip pose of ``sol`` (a `solve` or `solve_tip` result; of the
     robot and loads it carries) with respect to ``parameters`` (sorted indices into the
     graph's parameter vector; default: all)."""
-    robot, loads = sol.problem()
+    robot, loads = equilibrium_problem(sol, "tip_sensitivity()")
     graph = get_graph(*sol.graph_key)  # differentiate the graph that solved it
     par = graph.par.pack(sol.alpha, sol.beta, robot.params(), loads.vector())
     parameters = np.arange(len(par)) if parameters is None else np.asarray(parameters)
@@ -79,7 +79,7 @@ def jacobian_and_compliance(sol: Solution | TipSolution) -> dict:
     d tip wrench (6 x 6: columns base-frame tip force then tip moment), both in the output
     frame. The rotation is work-conjugate to the moment: at an equilibrium under dead
     forces the compliance is symmetric (Maxwell-Betti)."""
-    robot = sol.robot
+    robot, _ = equilibrium_problem(sol, "jacobian_and_compliance()")
     n = robot.n
     k = 2 * n + len(robot.params())  # the tip force and moment come first among the loads
     sens = tip_sensitivity(sol, np.r_[np.arange(2 * n), np.arange(k, k + 6)])

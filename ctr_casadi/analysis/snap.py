@@ -72,6 +72,14 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     if robot.n < 2:
         raise InputError("robot", f"'{robot.name}' has one tube: a snap map rotates one tube "
                                   "against the others")
+    for name, value, least in (("sweep_steps", sweep_steps, 1), ("max_points", max_points, 10)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise InputError(name, f"must be an integer >= {least}, got {value!r}")
+    if isinstance(step, bool) or not isinstance(step, (int, float, np.floating)) or \
+            not 0 < step <= 1.0:
+        raise InputError("step", f"must be a number in (0, 1] (rad of arclength), got {step!r}")
+    if tube is not None and (isinstance(tube, bool) or not isinstance(tube, (int, np.integer))):
+        raise InputError("tube", f"must be a tube index (int), got {tube!r}")
     k = robot.n - 1 if tube is None else int(tube)
     if not 1 <= k < robot.n:
         raise InputError("tube", f"must be 1..{robot.n - 1} (0-based; tube 0, the outermost, "

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..description.errors import ConvergenceError
 from ..discretisation.strategies import Shooting, make_method
-from ..solvers.result import Solution
+from ..solvers.result import Solution, equilibrium_problem
 from ..solvers.solve import graph_for
 
 
@@ -57,7 +57,7 @@ class Stability:
 def stability(sol: Solution) -> Stability:
     """Jacobi conjugate-point test of the equilibrium ``sol`` (any model and method; of the
     robot and loads it carries)."""
-    robot, loads = sol.problem()
+    robot, loads = equilibrium_problem(sol, "stability()")
     method = make_method(sol.graph_key[2])
     # The test shoots from the base: use single shooting on the same layout.
     shooting = method if isinstance(method, Shooting) else Shooting()

@@ -68,20 +68,25 @@ class IpoptOptions:
     """IPOPT's output, 0 (none, the default) to 12."""
 
     def __post_init__(self):
-        if self.max_iter is not None and (isinstance(self.max_iter, bool) or
-                                          not isinstance(self.max_iter, int) or self.max_iter < 1):
-            raise InputError("ipopt.max_iter", f"must be an integer >= 1, got {self.max_iter!r}")
+        for name, least in (("max_iter", 1), ("print_level", 0)):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or \
+                    v < least or (name == "print_level" and v > 12):
+                raise InputError(f"ipopt.{name}", f"must be an integer >= {least}"
+                                                  + (" and <= 12" if name == "print_level" else "")
+                                                  + f", got {v!r}")
+            object.__setattr__(self, name, int(v))
         for name in ("tol", "constr_viol_tol"):
             v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                      and math.isfinite(v) and v > 0):
+            if v is not None and not (isinstance(v, (int, float, np.floating))
+                                      and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise InputError(f"ipopt.{name}", f"must be a number > 0, got {v!r}")
         if self.hessian_approximation not in (None, *HESSIANS):
             raise InputError("ipopt.hessian_approximation",
                              f"unknown value {self.hessian_approximation!r}; allowed: "
                              f"{', '.join(HESSIANS)}")
-        if self.print_level is not None and self.print_level not in range(13):
-            raise InputError("ipopt.print_level", f"must be 0..12, got {self.print_level!r}")
 
     def options(self, defaults: dict) -> dict:
         """The nlpsol options: `QUIET`, a task's ``defaults`` (IPOPT names without the
@@ -230,6 +235,16 @@ class Problem(NamedTuple):
 _PROBLEMS = FunctionCache()
 
 
+def check_ipopt(ipopt) -> IpoptOptions:
+    """``ipopt`` (None: the defaults) if it is an `IpoptOptions`; else an `InputError`."""
+    if ipopt is None:
+        return DEFAULT_IPOPT
+    if not isinstance(ipopt, IpoptOptions):
+        raise InputError("ipopt", f"must be a ctr_casadi.IpoptOptions(max_iter=..., tol=...), "
+                                  f"got {ipopt!r}")
+    return ipopt
+
+
 def nlp_problem(name: str, build, defaults: dict, *, key, looped: bool, source,
                 ipopt: IpoptOptions | None = None) -> Problem:
     """IPOPT on the problem ``build() -> (nlp, extras)`` makes, memoised per ``(name,
@@ -239,7 +254,7 @@ def nlp_problem(name: str, build, defaults: dict, *, key, looped: bool, source,
     task's IPOPT options (names without ``ipopt.``), which ``ipopt`` may override
     (`IpoptOptions.options`). ``source``: the file (or files) of the modules that
     formulate the problem."""
-    ipopt = ipopt or DEFAULT_IPOPT
+    ipopt = check_ipopt(ipopt)
     key = ipopt.key(key)
     if (name, key) not in _PROBLEMS:
         opts = ipopt.options(defaults)

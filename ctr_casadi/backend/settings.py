@@ -63,6 +63,19 @@ class BackendSettings:
     """Megabytes the disk cache may hold; beyond it the least recently used go first."""
 
     def __post_init__(self):
+        if self.cc is not None and not isinstance(self.cc, str):
+            raise InputError("cc", f"must be the compiler's path (text) or None, got {self.cc!r}")
+        for name in ("cflags", "nlp_cflags"):
+            value = getattr(self, name)
+            if value is None and name == "nlp_cflags":
+                continue
+            if not isinstance(value, tuple) or not all(isinstance(f, str) for f in value):
+                raise InputError(name, f"must be a tuple of flags, e.g. ('-O3',), got {value!r}")
+        if self.cache is not None and not isinstance(self.cache, Path):
+            if not isinstance(self.cache, str):
+                raise InputError("cache", f"must be a directory (a path) or None, got "
+                                          f"{self.cache!r}")
+            object.__setattr__(self, "cache", Path(self.cache).expanduser())
         if self.compile not in COMPILE_MODES:
             raise InputError("compile", f"unknown mode {self.compile!r}; allowed: "
                                         f"{', '.join(COMPILE_MODES)}")

@@ -13,6 +13,9 @@ from .robot import Robot
 
 def _vec3(value, name: str) -> tuple[float, float, float]:
     try:
+        if isinstance(value, (str, bytes, dict)) or any(
+                isinstance(v, (bool, np.bool_, str, bytes)) for v in value):
+            raise TypeError
         out = tuple(float(v) for v in value)
     except (TypeError, ValueError):
         raise InputError(name, f"must be three numbers FX,FY,FZ, got {value!r}") from None
@@ -62,6 +65,8 @@ class Loads:
     """Read ``tip_force`` and ``tip_moment`` in the tip frame instead of the base frame."""
 
     def __post_init__(self):
+        if not isinstance(self.tip_frame, (bool, np.bool_)):
+            raise InputError("tip_frame", f"must be True or False, got {self.tip_frame!r}")
         for name in ("tip_force", "tip_moment", "distributed_force", "distributed_moment"):
             object.__setattr__(self, name, _vec3(getattr(self, name), name))
         try:
@@ -101,6 +106,38 @@ class Loads:
                      self.tip_frame)
 
 
+def point3(value, name: str) -> np.ndarray:
+    """``value`` as three finite real numbers (a target, a direction, a normal); else an
+    `InputError` naming ``name``."""
+    arr = _reals(value)
+    if arr is None or arr.shape not in ((3,), (3, 1), (1, 3)):
+        raise InputError(name, f"must be three finite numbers X,Y,Z, got {value!r}")
+    return arr.ravel()
+
+
+def points3(value, name: str) -> np.ndarray:
+    """``value`` as rows of three finite real numbers (targets, waypoints; one point may be
+    given as a row of its own), at least one; else an `InputError` naming ``name``."""
+    arr = _reals(value)
+    if arr is not None and arr.shape == (3,):
+        arr = arr[None, :]
+    if arr is None or arr.ndim != 2 or arr.shape[1] != 3 or not len(arr):
+        raise InputError(name, "needs rows of x,y,z (m), finite numbers, at least one")
+    return arr
+
+
+def _reals(value) -> np.ndarray | None:
+    """``value`` as a float array if it holds finite real numbers only (no text, booleans
+    or complex numbers, not ragged), else None."""
+    try:
+        arr = np.array(value)
+    except (TypeError, ValueError):
+        return None
+    if arr.dtype.kind not in "iuf" or not np.all(np.isfinite(arr)):
+        return None
+    return arr.astype(float)
+
+
 def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
     """Validate q = (alpha, beta) against MODEL.md "Actuation"; returns numpy arrays.
     (Checked on Python floats: a batch row calls this once, numpy reductions on 3 values
@@ -109,9 +146,12 @@ def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
     arrays, values = [], []
     for name, value in (("alpha", alpha), ("beta", beta)):
         try:
-            arr = np.array(value, dtype=float).ravel()
-        except (TypeError, ValueError):
-            raise InputError(name, f"must be {n} numbers, got {value!r}") from None
+            arr = np.array(value)
+            if arr.dtype.kind not in "iuf":  # (text, booleans and complex numbers)
+                raise TypeError
+            arr = arr.astype(float).ravel()
+        except (TypeError, ValueError, OverflowError):
+            raise InputError(name, f"must be {n} real numbers, got {value!r}") from None
         if arr.size != n:
             raise InputError(name, f"needs {n} values (one per tube, outermost first), "
                                    f"got {arr.size}")

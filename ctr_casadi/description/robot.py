@@ -83,7 +83,14 @@ class Base:
     rotation: tuple[tuple[float, ...], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
     def __post_init__(self):  # numpy forms, once (every solve's tip is mapped with them)
-        rot, pos = np.array(self.rotation, dtype=float), np.array(self.position, dtype=float)
+        rot, pos = _numbers(self.rotation, (3, 3)), _numbers(self.position, (3,))
+        if pos is None:
+            raise InputError("base.position", f"must be three finite numbers (m), got "
+                                              f"{self.position!r}")
+        if rot is None or not (np.allclose(rot @ rot.T, np.eye(3), atol=1e-6)
+                               and np.linalg.det(rot) > 0):
+            raise InputError("base.rotation", "must be a proper rotation matrix (3 rows of 3 "
+                                              f"numbers, orthonormal, det +1), got {self.rotation!r}")
         object.__setattr__(self, "_arrays", (rot, pos))
         object.__setattr__(self, "_identity", rot.shape == (3, 3) and pos.shape == (3,)
                            and not pos.any() and bool((rot == np.eye(3)).all()))
@@ -156,7 +163,11 @@ class Robot:
 
     def with_params(self, values) -> "Robot":
         """A copy of this robot with its section parameters replaced by ``values``."""
-        values = np.asarray(values, dtype=float).ravel()
+        size = self._params.size
+        values = _numbers(np.ravel(values) if np.size(values) == size else values, (size,))
+        if values is None:
+            raise InputError("values", f"must be {size} finite numbers (`params()`: per tube, "
+                                       f"per section, {', '.join(SECTION_PARAMS)})")
         it = iter(values.reshape(-1, len(SECTION_PARAMS)))
         tubes = []
         for tube in self.tubes:
@@ -166,6 +177,18 @@ class Robot:
                 secs.append(Section(length, (ux, uy), kxy, kz))
             tubes.append(replace(tube, sections=tuple(secs)))
         return replace(self, tubes=tuple(tubes))
+
+
+def _numbers(value, shape: tuple) -> np.ndarray | None:
+    """``value`` as a finite float array of ``shape``, or None (text, booleans and complex
+    numbers are not real numbers)."""
+    try:
+        arr = np.array(value)
+    except (TypeError, ValueError):  # (ragged)
+        return None
+    if arr.shape != shape or arr.dtype.kind not in "iuf" or not np.all(np.isfinite(arr)):
+        return None
+    return arr.astype(float)
 
 
 def _real(value) -> float | None:
@@ -184,6 +207,8 @@ MAX_TUBE_LENGTH = 10.0
 
 
 def _check_robot(robot: Robot) -> None:
+    if not isinstance(robot.base, Base):
+        raise InputError("base", f"must be a ctr_casadi.Base, got {robot.base!r}")
     if not isinstance(robot.tubes, tuple) or not robot.tubes:
         raise InputError("tube", "a robot needs a tuple of at least one Tube (outermost first)")
     for i, tube in enumerate(robot.tubes, start=1):

@@ -17,6 +17,7 @@ a jump and never across it.
 
 from __future__ import annotations
 
+import math
 from bisect import bisect_left
 from dataclasses import dataclass
 from functools import lru_cache
@@ -66,7 +67,8 @@ class Shooting:
 
     def __post_init__(self):
         _positive_int(self, "substeps")
-        _positive_float(self, "max_step")
+        _positive_float(self, "max_step", 1e-4)
+        _flag(self, "condensed")
 
     def resolution(self, lengths) -> tuple[int, ...]:
         """Shooting intervals per segment for these numeric segment lengths."""
@@ -127,8 +129,8 @@ class Collocation:
     resolution_field = "max_interval"
 
     def __post_init__(self):
-        _positive_int(self, "degree")
-        _positive_float(self, "max_interval")
+        _positive_int(self, "degree", 9)  # (CasADi's collocation points go to degree 9)
+        _positive_float(self, "max_interval", 1e-3)
         if self.scheme not in ("legendre", "radau"):
             raise InputError("collocation.scheme", f"unknown scheme '{self.scheme}'; allowed: "
                                                    "legendre, radau")
@@ -190,7 +192,7 @@ def make_method(method) -> Shooting | Collocation:
     """A strategy from a name ('shooting', 'collocation') or a strategy object."""
     if isinstance(method, (Shooting, Collocation)):
         return method
-    if method not in METHODS:
+    if not isinstance(method, str) or method not in METHODS:
         raise InputError("method", f"unknown method '{method}'; allowed: {', '.join(METHODS)}")
     return _default_method(method)
 
@@ -201,18 +203,29 @@ def _default_method(name: str) -> Shooting | Collocation:
     return METHODS[name]()
 
 
-def _positive_int(obj, *names):
-    for name in names:
-        value = getattr(obj, name)
-        if not isinstance(value, int) or value < 1:
-            raise InputError(f"{obj.name}.{name}", f"must be an integer >= 1, got {value!r}")
+def _positive_int(obj, name: str, most: int | None = None):
+    value = getattr(obj, name)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or \
+            value < 1 or (most is not None and value > most):
+        raise InputError(f"{obj.name}.{name}", f"must be an integer >= 1"
+                                               + (f" and <= {most}" if most else "")
+                                               + f", got {value!r}")
+    object.__setattr__(obj, name, int(value))  # (a numpy integer: the same key as an int)
 
 
-def _positive_float(obj, *names):
-    for name in names:
-        value = getattr(obj, name)
-        if not (isinstance(value, (int, float)) and value > 0):
-            raise InputError(f"{obj.name}.{name}", f"must be a number > 0, got {value!r}")
+def _positive_float(obj, name: str, least: float):
+    """A resolution (m) of at least ``least``: a finer one would take hours and the memory
+    of the machine, far beyond any accuracy the model has."""
+    value = getattr(obj, name)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.floating)) \
+            or not least <= value < math.inf:
+        raise InputError(f"{obj.name}.{name}", f"must be a number >= {least:g} m, got {value!r}")
+    object.__setattr__(obj, name, float(value))
+
+
+def _flag(obj, name: str):
+    if not isinstance(getattr(obj, name), (bool, np.bool_)):
+        raise InputError(f"{obj.name}.{name}", f"must be True or False, got {getattr(obj, name)!r}")
 
 
 _COUNTS = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256]

@@ -272,8 +272,13 @@ _ROD_NAMES = (["p_x", "p_y", "p_z"] + [f"R_{r}{c}" for c in range(3) for r in ra
 MODELS = {"multi": Multi, "single": Single, "rigid": Rigid}
 
 
-def make_model(name: str, n: int):
+def check_model(name) -> str:
+    """``name`` if it names a model; else an `InputError` with the allowed names."""
     from ..description.errors import InputError
-    if name not in MODELS:
-        raise InputError("model", f"unknown model '{name}'; allowed: {', '.join(MODELS)}")
-    return MODELS[name](n)
+    if not isinstance(name, str) or name not in MODELS:
+        raise InputError("model", f"unknown model {name!r}; allowed: {', '.join(MODELS)}")
+    return name
+
+
+def make_model(name: str, n: int):
+    return MODELS[check_model(name)](n)

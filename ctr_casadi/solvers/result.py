@@ -65,6 +65,19 @@ class _Result:
         return self.robot, Loads() if self.loads is None else self.loads
 
 
+def equilibrium_problem(sol, what: str) -> tuple[Robot, Loads]:
+    """The robot and loads of ``sol``, a converged result of solve or solve_tip; else an
+    `InputError` naming ``sol`` (``what``: the analysis that needs an equilibrium)."""
+    if not isinstance(sol, _Result):
+        raise InputError("sol", f"{what} needs a result of solve or solve_tip, got "
+                                f"{type(sol).__name__}")
+    if not sol.converged:
+        raise InputError("sol", f"{what} needs an equilibrium, and this solve did not converge "
+                                "(its status says why): solve again from another guess, with "
+                                "solve_stable or with the loads in smaller steps")
+    return sol.problem()
+
+
 @dataclass(frozen=True, eq=False)
 class Solution(_Result):
     """A solved (or, with ``converged=False``, attempted) equilibrium. Arrays are numpy;

@@ -26,6 +26,7 @@ from ..description.robot import Robot
 from ..discretisation.strategies import make_method
 from ..model.graph import Graph
 from ..model.layout import layout_and_segments
+from ..model.mechanics import check_model
 from ..model.lazy_casadi import ca
 from ..backend.newton_kernels import NewtonResult
 from .result import Solution, SolverStats, Status, TipSolution
@@ -137,6 +138,10 @@ def tip_solution(robot, loads, graph: Graph, alpha, beta, w, p_tip, r_tip,
 def prepare_solve(robot, alpha, beta, loads, model, method, guess, previous=None):
     """Validated inputs and the graph of a solve (`graph_for` near the ``guess``'s graph, or
     near the graph key ``previous`` without a guess)."""
+    if not isinstance(robot, Robot):
+        raise InputError("robot", f"must be a ctr_casadi.Robot (load_robot(NAME_OR_FILE) makes "
+                                  f"one), got {type(robot).__name__}")
+    check_model(model)
     loads = Loads() if loads is None else loads
     if not isinstance(loads, Loads):
         raise InputError("loads", "must be a ctr_casadi.Loads")

@@ -106,7 +106,7 @@ from ..analysis.stability import Stability, stability
 from ..backend.nlp import IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
-from ..description.loads import Loads, check_actuation
+from ..description.loads import Loads, check_actuation, points3
 from ..description.parameters import param_index, parameter_name, parse_name
 from ..description.robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
 from ..discretisation.strategies import Shooting
@@ -342,17 +342,6 @@ class _Config:
     snap_tube: int | None = None  # a snap check (tube k rotated by pi), not a target
 
 
-def _check_targets(targets) -> np.ndarray:
-    targets = np.asarray(targets, dtype=float)
-    if targets.ndim == 1 and targets.size == 3:
-        targets = targets[None, :]
-    if targets.ndim != 2 or targets.shape[1] != 3 or len(targets) == 0:
-        raise InputError("targets", "needs rows of x,y,z (m)")
-    if not np.all(np.isfinite(targets)):
-        raise InputError("targets", "must be finite numbers")
-    return targets
-
-
 def _objective_terms(variables, objective) -> np.ndarray:
     """(weight, centre, scale) per variable: the objective is
     ``sum_j weight_j ((d_j - centre_j) / scale_j)^2`` (module docstring)."""
@@ -528,7 +517,14 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     if objective not in OBJECTIVES:
         raise InputError("objective", f"unknown objective '{objective}'; allowed: "
                                         f"{', '.join(OBJECTIVES)}")
-    targets = _check_targets(targets)
+    if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 1:
+        raise InputError("rounds", f"must be an integer >= 1, got {rounds!r}")
+    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float, np.floating)) or \
+            not 0 < tolerance <= 1e-2:
+        raise InputError("tolerance", f"must be a number in (0, 0.01] m, got {tolerance!r}")
+    if not isinstance(loads, Loads):
+        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    targets = points3(targets, "targets")
     variables = design_variables(robot, vary, strain_limit=strain_limit)
     method = Shooting()
     lo, hi = joint_bounds(robot, beta_min, beta_max)

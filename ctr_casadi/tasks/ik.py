@@ -37,13 +37,15 @@ from itertools import chain
 import numpy as np
 
 from ..backend.function_cache import memoised
-from ..backend.nlp import IpoptOptions, nlp_problem
+from ..backend.nlp import IpoptOptions, check_ipopt, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
-from ..description.loads import Loads, check_actuation
+from ..description.loads import Loads, check_actuation, point3
 from ..description.robot import SECTION_PARAMS, Robot
 from ..model.graph import Graph
+from ..discretisation.strategies import make_method
 from ..model.layout import layout_and_segments
+from ..model.mechanics import check_model
 from ..model.lazy_casadi import ca
 from ..analysis.path import solve_stable
 from ..analysis.stability import Stability, stability
@@ -291,19 +293,37 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     the reference); ``ipopt``: options of the IK problem (`IpoptOptions`)."""
     t0 = time.perf_counter()
     loads = Loads() if loads is None else loads
-    target = np.asarray(target, dtype=float).ravel()
-    if target.size != 3 or not np.all(np.isfinite(target)):
-        raise InputError("target", f"must be three finite numbers X,Y,Z (m), got {target}")
+    # (checked here: a start that fails on an input error is only a start that failed)
+    if not isinstance(robot, Robot):
+        raise InputError("robot", f"must be a ctr_casadi.Robot, got {type(robot).__name__}")
+    if not isinstance(loads, Loads):
+        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    check_model(model)
+    make_method(method)
+    check_ipopt(ipopt)
+    target = point3(target, "target")
     if direction is not None:
-        direction = np.asarray(direction, dtype=float).ravel()
-        if direction.size != 3 or not np.all(np.isfinite(direction)) or not np.linalg.norm(direction):
-            raise InputError("direction", "must be three finite numbers, not all zero")
+        direction = point3(direction, "direction")
+        if not np.linalg.norm(direction):
+            raise InputError("direction", "must not be zero")
         direction = direction / np.linalg.norm(direction)
+    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
+        raise InputError("starts", f"must be an integer >= 1, got {starts!r}")
+    for name, value, most in (("tolerance", tolerance, 1e-2),
+                              ("direction_tolerance_deg", direction_tolerance_deg, 10.0)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or \
+                not 0 < value <= most:
+            raise InputError(name, f"must be a number in (0, {most:g}], got {value!r}")
     lo, hi = joint_bounds(robot, beta_min, beta_max)
     if q0 is None:
         q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5))
     else:
-        q_ref = check_actuation(robot, *q0)
+        try:
+            q_ref = check_actuation(robot, *q0)
+        except InputError as exc:
+            raise InputError("q0", f"{exc.field}: {exc.message}") from None
+        except (TypeError, ValueError):
+            raise InputError("q0", f"must be (alpha, beta), got {q0!r}") from None
     target_b, direction_b = _to_base(robot, target, direction)
     samples, distances = [], []  # the nearest random samples, their tips' distances
     at_ref = []  # the tip solve at q_ref (solved once, when first needed)

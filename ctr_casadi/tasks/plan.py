@@ -23,6 +23,7 @@ CasADi VM and compiles into the disk cache when hot (`nlp`).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -32,7 +33,7 @@ from ..analysis.stability import stability
 from ..backend.progress import progress as show_progress
 from ..backend.nlp import IpoptOptions, nlp_problem
 from ..description.errors import ConvergenceError, InputError
-from ..description.loads import Loads
+from ..description.loads import Loads, point3, points3
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
@@ -77,17 +78,16 @@ class PlanResult:
 
 
 def _check_plan_input(waypoints, normal, force_min, force_max):
-    waypoints = np.asarray(waypoints, dtype=float)
-    if waypoints.ndim != 2 or waypoints.shape[1] != 3 or len(waypoints) == 0:
-        raise InputError("waypoints", "needs rows of x,y,z (m)")
-    if not np.all(np.isfinite(waypoints)):
-        raise InputError("waypoints", "must be finite numbers")
-    normal = np.asarray(normal, dtype=float).ravel()
-    if normal.size != 3 or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) == 0:
-        raise InputError("normal", "must be three finite numbers, not all zero")
-    if not (np.isfinite(force_min) and np.isfinite(force_max) and 0 <= force_min <= force_max):
+    waypoints = points3(waypoints, "waypoints")
+    normal = point3(normal, "normal")
+    if np.linalg.norm(normal) == 0:
+        raise InputError("normal", "must not be zero")
+    forces = [f if isinstance(f, (int, float, np.floating)) and not isinstance(f, bool)
+              else math.nan for f in (force_min, force_max)]
+    if not (np.isfinite(forces).all() and 0 <= forces[0] <= forces[1]):
         raise InputError("force_min/force_max",
-                         f"need 0 <= force_min <= force_max, got {force_min}, {force_max}")
+                         f"need numbers 0 <= force_min <= force_max, got {force_min!r}, "
+                         f"{force_max!r}")
     return waypoints, normal / np.linalg.norm(normal)
 
 
@@ -155,6 +155,10 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
     waypoint; a plan that misses one is returned with ``converged=False``."""
     t0 = time.perf_counter()
     loads = Loads() if loads is None else loads
+    if not isinstance(robot, Robot):
+        raise InputError("robot", f"must be a ctr_casadi.Robot, got {type(robot).__name__}")
+    if not isinstance(loads, Loads):
+        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
     waypoints, normal = _check_plan_input(waypoints, normal, force_min, force_max)
     Rb = np.asarray(robot.base.rotation)
     normal_b = Rb.T @ normal

@@ -54,6 +54,7 @@ from ..analysis.stability import stability
 from ..description.errors import CTRError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot, RobotWarning
+from ..model.mechanics import check_model
 from ..solvers.solve import solve
 from .design import MIN_SECTION, DesignVariable, design_robot, design_variables
 from .ik import feasible_beta, joint_bounds
@@ -305,21 +306,31 @@ def sweep_grid(robot: Robot, axes, *, beta=None, loads: Loads | None = None,
     """The grid of ``axes`` (`parse_axis` answers or ``"NAME=..."`` strings), checked, with
     the options of `SweepOptions` (``beta`` defaults to `nominal_beta`)."""
     loads = Loads() if loads is None else loads
+    if not isinstance(loads, Loads):
+        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    check_model(model)
+    if isinstance(axes, str) or not isinstance(axes, (list, tuple)):
+        raise InputError("vary", f"must be a list of NAME=START:STOP:COUNT texts (or parse_axis "
+                                 f"answers), got {axes!r}")
     axes = [parse_axis(robot, a) if isinstance(a, str) else a for a in axes]
+    if not all(isinstance(a, tuple) and len(a) == 2 and isinstance(a[0], DesignVariable)
+               for a in axes):
+        raise InputError("vary", "each axis is a NAME=START:STOP:COUNT text or a parse_axis "
+                                 "answer (DesignVariable, values)")
     if not axes:
         raise InputError("vary", "give at least one NAME=START:STOP:COUNT, e.g. "
                                    "t1.curvature=2:20:10")
     names = [v.name for v, _ in axes]
     if len(set(names)) != len(names):
         raise InputError("vary", f"a parameter is given twice: {', '.join(names)}")
-    for name, value in (("samples_alpha", samples_alpha), ("samples_beta", samples_beta),
-                        ("snap_steps", snap_steps)):
-        if int(value) != value or value < 1:
-            raise InputError(name, f"must be an integer >= 1, got {value}")
-    if int(seed) != seed or seed < 0:
-        raise InputError("seed", f"must be an integer >= 0, got {seed}")
-    if not (np.isfinite(max_turns) and max_turns > 0):
-        raise InputError("max_turns", f"must be a number > 0, got {max_turns}")
+    for name, value, least in (("samples_alpha", samples_alpha, 1),
+                               ("samples_beta", samples_beta, 1), ("snap_steps", snap_steps, 1),
+                               ("seed", seed, 0)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise InputError(name, f"must be an integer >= {least}, got {value!r}")
+    if isinstance(max_turns, bool) or not isinstance(max_turns, (int, float, np.floating)) or \
+            not (np.isfinite(max_turns) and max_turns > 0):
+        raise InputError("max_turns", f"must be a number > 0, got {max_turns!r}")
     size = int(np.prod([len(vals) for _, vals in axes], dtype=float))
     if size > MAX_POINTS:
         raise InputError("vary", f"the grid has {size:g} points; at most {MAX_POINTS} (each "
@@ -338,8 +349,8 @@ def evaluate_grid(robot: Robot, grid: Grid, *, skip=(), workers: int = 2, schedu
     ``scheduler`` (an address or a ``distributed.Client``), on a Dask cluster."""
     if not isinstance(scheduler, (str, type(None))) and not hasattr(scheduler, "map"):
         raise InputError("scheduler", "must be an address such as tcp://127.0.0.1:8786")
-    if int(workers) != workers or workers < 1:
-        raise InputError("workers", f"must be an integer >= 1, got {workers}")
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise InputError("workers", f"must be an integer >= 1, got {workers!r}")
     skip = set(skip)
     tasks = [(k, robot, grid.variables, p, grid.options) for k, p in enumerate(grid.points)
              if k not in skip]
