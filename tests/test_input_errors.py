@@ -905,11 +905,13 @@ def _api_cases():
     (call, the field its InputError names)."""
     from dataclasses import replace
 
-    from ctr_casadi import Base, Collocation, IpoptOptions, Shooting, configure
+    from ctr_casadi import Base, Collocation, IpoptOptions, Shooting, configure, solve_tips
     from ctr_casadi.analysis.path import solve_stable
     from ctr_casadi.analysis.sensitivity import jacobian_and_compliance
     from ctr_casadi.analysis.snap import snap_map
     from ctr_casadi.analysis.stability import stability
+    from ctr_casadi.calibration.fit import calibrate
+    from ctr_casadi.calibration.validation import validate
     from ctr_casadi.tasks.sweep import sweep_grid
     r = load_robot("two_tube")
     a, b, t = [0.0, 1.0], [-0.05, -0.1], [0.02, 0.0, 0.2]
@@ -948,6 +950,14 @@ def _api_cases():
         (lambda: configure(cflags="-O3"), "cflags"),
         (lambda: sweep_grid(r, "t1.curvature=2:8:2"), "vary"),  # was read letter by letter
         (lambda: sweep_grid(r, ["t1.curvature=2:8:2"], model="mult"), "model"),
+        (lambda: load_robot(None), "ROBOT"),
+        (lambda: parse_robot(None), "text"),
+        (lambda: solve_tips(r, [[0, 1], [0]], [b, b]), "alpha"),  # ragged rows
+        (lambda: solve_tips(r, [a], [b], threads="x"), "threads"),
+        (lambda: solve_tips(r, [a], [b], loads=5), "loads"),
+        (lambda: validate(r, "data.csv"), "data"),
+        (lambda: calibrate(r, "data.csv", "base"), "train"),
+        (lambda: calibrate(r, "data.csv", ["base", 3]), "groups"),
     ]
 
 

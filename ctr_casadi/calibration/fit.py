@@ -34,8 +34,8 @@ from ..description.robot import Robot
 from .datasets import Dataset
 from .parametrisation import (Actuated, Parametrisation, hat, left_jacobian, parse_fit,
                               rotation_vector, split_at_base)
-from .validation import (ValidationResult, measurement_fields, sensor_points, solve_rows, tips_of,
-                         validate, validate_split)
+from .validation import (ValidationResult, check_measurement, measurement_fields, sensor_points,
+                         solve_rows, tips_of, validate, validate_split)
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,6 +208,9 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     """
     t_start = time.perf_counter()
     groups = parse_fit(groups)
+    check_measurement(robot, train, backlash, sensor, loads, name="train")
+    if test is not None:
+        check_measurement(robot, test, name="test")
     if log is None:
         log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
     if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 0:

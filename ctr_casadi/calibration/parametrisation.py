@@ -174,8 +174,12 @@ BOUNDS = {"poisson": (0.0, 0.5), "stiffness": (0.25, 4.0), "curvature": 0.5, "le
 
 def parse_fit(text) -> tuple[str, ...]:
     """'base,curvature,...' (or a list) -> validated group names, in canonical order."""
-    items = text.split(",") if isinstance(text, str) else list(text)
-    items = [s.strip() for s in items if s.strip()]
+    try:
+        items = text.split(",") if isinstance(text, str) else list(text)
+        items = [s.strip() for s in items if s.strip()]
+    except (TypeError, AttributeError):
+        raise InputError("groups", f"must be group names (text, or a list of them), e.g. "
+                                   f"'base,curvature'; allowed: {', '.join(FIT_GROUPS)}") from None
     aliases = {"poisson_ratio": "poisson", "stiffness_ratios": "stiffness", "offset": "offsets"}
     out = []
     for item in items:

@@ -212,6 +212,20 @@ class ValidationResult:
         return out
 
 
+def check_measurement(robot, data, backlash=None, sensor=None, loads=None, name="data"):
+    """The types of a validation's or calibration's inputs (an `InputError` naming the
+    parameter, not an AttributeError deep inside)."""
+    for field, value, kind, hint in (
+            ("robot", robot, Robot, "load_robot(NAME_OR_FILE)"),
+            (name, data, Dataset, "load_dataset(PATH, FORMAT)"),
+            ("backlash", backlash, Backlash, "Backlash(...) or None"),
+            ("sensor", sensor, Sensor, "Sensor(...) or None"),
+            ("loads", loads, Loads, "Loads(...) or None")):
+        if not isinstance(value, kind) and (value is not None or field in ("robot", name)):
+            raise InputError(field, f"must be a {kind.__name__} ({hint}), got "
+                                    f"{type(value).__name__}")
+
+
 def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
              sensor: Sensor | None = None, loads: Loads | None = None,
              model: str = "multi", method="shooting", first_guess=None, progress: bool = True,
@@ -225,6 +239,7 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     them (`Dataset.path`), so the equilibria are those of the dense data, also where the
     robot is bistable. ``tolerance``: see `solve_rows`."""
     t0 = time.perf_counter()
+    check_measurement(robot, data, backlash, sensor, loads)
     path, kept = data.path() if follow else (data, np.arange(len(data)))
     alpha = None if backlash is None else backlash.effective_alpha(path)[0]
     beta = None if backlash is None or not backlash.moves_beta else \

@@ -69,6 +69,9 @@ def shipped_robots() -> list[str]:
 
 def _robot_text(source: str | Path) -> tuple[str, str]:
     """(text, default name) of a robot file path or shipped robot name."""
+    if not isinstance(source, (str, Path)):
+        raise InputError("ROBOT", f"must be a robot file's path or a shipped robot's name "
+                                  f"({', '.join(shipped_robots())}), got {source!r}")
     path = Path(source)
     if path.suffix != ".toml" and str(source) in shipped_robots():
         return (resources.files("ctr_casadi.robots").joinpath(f"{source}.toml").read_text(),
@@ -108,6 +111,8 @@ def _toml(text: str) -> dict:
 
 def parse_robot(text: str, *, name: str = "robot") -> Robot:
     """Parse robot-file text; raises `InputError` naming the field on any problem."""
+    if not isinstance(text, str):
+        raise InputError("text", f"must be a robot file's text (TOML), got {type(text).__name__}")
     data = _toml(text)
     _check_keys(data, TOP_KEYS, "robot file")
     tubes_data = data.get("tube")

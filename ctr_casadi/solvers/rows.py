@@ -42,7 +42,7 @@ from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
-from .result import SolverStats, TipSolution
+from .result import Solution, SolverStats, TipSolution
 from .solve import (TOLERANCE, fallbacks, prepare_solve, solve_tip, solver_stats, tip_solution,
                     warm_start)
 
@@ -134,16 +134,35 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
     ``path=True``: the rows follow each other, each warm-started from the last converged
     row's solution (the first from ``guess``, a previous solution, if given): the
     equilibria of `solve_tip` calls made so, one compiled call for many rows."""
-    alpha = np.atleast_2d(np.asarray(alpha, dtype=float))
-    beta = np.atleast_2d(np.asarray(beta, dtype=float))
+    if not isinstance(robot, Robot):
+        raise InputError("robot", f"must be a ctr_casadi.Robot, got {type(robot).__name__}")
+    rows = []
+    for name, value in (("alpha", alpha), ("beta", beta)):
+        try:
+            arr = np.atleast_2d(np.array(value))
+        except (TypeError, ValueError):  # (ragged)
+            arr = None
+        if arr is None or arr.ndim != 2 or arr.shape[1] != robot.n or \
+                arr.dtype.kind not in "iuf":
+            raise InputError(name, f"must be rows of {robot.n} real numbers (one row per "
+                                   "configuration)")
+        rows.append(arr.astype(float))
+    alpha, beta = rows
     if alpha.shape != beta.shape:
         raise InputError("alpha/beta", f"need one row each per configuration, got shapes "
                                        f"{alpha.shape} and {beta.shape}")
     N = len(alpha)
     loads = [Loads() if loads is None else loads] * N if loads is None or \
-        isinstance(loads, Loads) else list(loads)
-    if len(loads) != N:
-        raise InputError("loads", f"needs one Loads per row ({N}), got {len(loads)}")
+        isinstance(loads, Loads) else list(loads) if isinstance(loads, (list, tuple)) else None
+    if loads is None or len(loads) != N or not all(isinstance(lo, Loads) for lo in loads):
+        raise InputError("loads", f"needs one Loads for every row or one per row ({N})")
+    if not isinstance(path, (bool, np.bool_)):
+        raise InputError("path", f"must be True or False, got {path!r}")
+    if threads is not None and (isinstance(threads, bool) or
+                                not isinstance(threads, (int, np.integer)) or threads < 1):
+        raise InputError("threads", f"must be an integer >= 1 or None, got {threads!r}")
+    if guess is not None and not isinstance(guess, (Solution, TipSolution)):
+        raise InputError("guess", "must be a Solution or TipSolution of a previous solve")
     if path:
         return _path(robot, alpha, beta, loads, model, method, guess)
     if guess is not None:
