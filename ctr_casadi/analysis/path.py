@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..backend.progress import progress as show_progress
+from ..description.checks import integer
 from ..description.errors import InputError
 from ..description.loads import Loads, check_actuation
 from ..solvers.result import Solution
@@ -155,8 +156,7 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
     loads = Loads() if loads is None else loads
     if not isinstance(loads, Loads):
         raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise InputError("steps", f"must be an integer >= 1, got {steps!r}")
+    integer(steps, "steps")
     alpha, beta = check_actuation(robot, alpha, beta)
     aligned = np.full_like(alpha, alpha[0])
     ts = np.linspace(0, 1, steps + 1)

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..backend.newton_kernels import CORRECTOR_PASSES
 from ..backend.progress import progress as show_progress
+from ..description.checks import integer, real
 from ..description.errors import InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
@@ -72,18 +73,11 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     if robot.n < 2:
         raise InputError("robot", f"'{robot.name}' has one tube: a snap map rotates one tube "
                                   "against the others")
-    for name, value, least in (("sweep_steps", sweep_steps, 1), ("max_points", max_points, 10)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-            raise InputError(name, f"must be an integer >= {least}, got {value!r}")
-    if isinstance(step, bool) or not isinstance(step, (int, float, np.floating)) or \
-            not 0 < step <= 1.0:
-        raise InputError("step", f"must be a number in (0, 1] (rad of arclength), got {step!r}")
-    if tube is not None and (isinstance(tube, bool) or not isinstance(tube, (int, np.integer))):
-        raise InputError("tube", f"must be a tube index (int), got {tube!r}")
-    k = robot.n - 1 if tube is None else int(tube)
-    if not 1 <= k < robot.n:
-        raise InputError("tube", f"must be 1..{robot.n - 1} (0-based; tube 0, the outermost, "
-                                 f"is the reference), got {tube}")
+    integer(sweep_steps, "sweep_steps")
+    integer(max_points, "max_points", 10)
+    real(step, "step", 0, 1, above=True, unit="(arclength)")
+    # (0-based; tube 0, the outermost, is the reference)
+    k = robot.n - 1 if tube is None else integer(tube, "tube", 1, robot.n - 1)
     alpha0, beta = check_actuation(robot, np.zeros(robot.n) if alpha is None else alpha, beta)
     e_k = np.eye(robot.n)[k]
 

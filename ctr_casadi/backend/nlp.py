@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import math
 import os
 import sys
 import time
@@ -35,6 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..description.checks import integer, real
 from ..description.errors import InputError
 from ..model.lazy_casadi import ca
 from .compile_jobs import Compilable, start_library_compile
@@ -68,21 +68,11 @@ class IpoptOptions:
     """IPOPT's output, 0 (none, the default) to 12."""
 
     def __post_init__(self):
-        for name, least in (("max_iter", 1), ("print_level", 0)):
-            v = getattr(self, name)
-            if v is None:
-                continue
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or \
-                    v < least or (name == "print_level" and v > 12):
-                raise InputError(f"ipopt.{name}", f"must be an integer >= {least}"
-                                                  + (" and <= 12" if name == "print_level" else "")
-                                                  + f", got {v!r}")
-            object.__setattr__(self, name, int(v))
-        for name in ("tol", "constr_viol_tol"):
-            v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float, np.floating))
-                                      and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-                raise InputError(f"ipopt.{name}", f"must be a number > 0, got {v!r}")
+        for name, check, args in (("max_iter", integer, (1,)), ("print_level", integer, (0, 12)),
+                                  ("tol", real, (0,)), ("constr_viol_tol", real, (0,))):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, check(getattr(self, name), f"ipopt.{name}", *args,
+                                                     **({"above": True} if check is real else {})))
         if self.hessian_approximation not in (None, *HESSIANS):
             raise InputError("ipopt.hessian_approximation",
                              f"unknown value {self.hessian_approximation!r}; allowed: "

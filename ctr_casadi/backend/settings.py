@@ -29,6 +29,7 @@ import sys
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
+from ..description.checks import real
 from ..description.errors import InputError
 
 #: Values of ``compile``.
@@ -80,10 +81,7 @@ class BackendSettings:
             raise InputError("compile", f"unknown mode {self.compile!r}; allowed: "
                                         f"{', '.join(COMPILE_MODES)}")
         for name in ("compile_after", "cache_mb"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                    not math.isfinite(value) or value < 0:
-                raise InputError(name, f"must be a finite number >= 0, got {value!r}")
+            object.__setattr__(self, name, real(getattr(self, name), name, 0))
 
     @classmethod
     def from_environment(cls, env=None) -> BackendSettings:

@@ -27,6 +27,7 @@ from scipy.optimize import least_squares
 
 from ..analysis.sensitivity import tip_sensitivity
 from ..backend.progress import progress as show_progress
+from ..description.checks import integer, real
 from ..description.errors import InputError
 from ..description.loads import ENCODER_TOLERANCE, Loads, project_actuation
 from ..description.measurement import Backlash, Sensor
@@ -213,15 +214,11 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         check_measurement(robot, test, name="test")
     if log is None:
         log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 0:
-        raise InputError("max_iter", f"must be an integer >= 0, got {max_iter!r}")
-    if not (isinstance(tangent_weight, (int, float)) and math.isfinite(tangent_weight)
-            and tangent_weight >= 0):
-        raise InputError("tangent_weight", f"must be a number >= 0, got {tangent_weight!r}")
+    integer(max_iter, "max_iter", 0)
+    real(tangent_weight, "tangent_weight", 0, unit="m/rad")
     if loss not in LOSSES:
         raise InputError("loss", f"unknown loss '{loss}'; allowed: {', '.join(LOSSES)}")
-    if not (isinstance(loss_scale, (int, float)) and loss_scale > 0):
-        raise InputError("loss_scale", f"must be a number > 0 (m), got {loss_scale!r}")
+    real(loss_scale, "loss_scale", 0, above=True, unit="m")
     if len(train) == 0:
         raise InputError("train", "no training configurations")
     if "transmission" in groups:

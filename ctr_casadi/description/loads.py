@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .checks import flag
 from .errors import InputError
 from .robot import Robot
 
@@ -65,8 +66,7 @@ class Loads:
     """Read ``tip_force`` and ``tip_moment`` in the tip frame instead of the base frame."""
 
     def __post_init__(self):
-        if not isinstance(self.tip_frame, (bool, np.bool_)):
-            raise InputError("tip_frame", f"must be True or False, got {self.tip_frame!r}")
+        object.__setattr__(self, "tip_frame", flag(self.tip_frame, "tip_frame"))
         for name in ("tip_force", "tip_moment", "distributed_force", "distributed_moment"):
             object.__setattr__(self, name, _vec3(getattr(self, name), name))
         try:
@@ -104,38 +104,6 @@ class Loads:
                      s(self.distributed_moment),
                      tuple(PointForce(p.s, s(p.force)) for p in self.point_forces),
                      self.tip_frame)
-
-
-def point3(value, name: str) -> np.ndarray:
-    """``value`` as three finite real numbers (a target, a direction, a normal); else an
-    `InputError` naming ``name``."""
-    arr = _reals(value)
-    if arr is None or arr.shape not in ((3,), (3, 1), (1, 3)):
-        raise InputError(name, f"must be three finite numbers X,Y,Z, got {value!r}")
-    return arr.ravel()
-
-
-def points3(value, name: str) -> np.ndarray:
-    """``value`` as rows of three finite real numbers (targets, waypoints; one point may be
-    given as a row of its own), at least one; else an `InputError` naming ``name``."""
-    arr = _reals(value)
-    if arr is not None and arr.shape == (3,):
-        arr = arr[None, :]
-    if arr is None or arr.ndim != 2 or arr.shape[1] != 3 or not len(arr):
-        raise InputError(name, "needs rows of x,y,z (m), finite numbers, at least one")
-    return arr
-
-
-def _reals(value) -> np.ndarray | None:
-    """``value`` as a float array if it holds finite real numbers only (no text, booleans
-    or complex numbers, not ragged), else None."""
-    try:
-        arr = np.array(value)
-    except (TypeError, ValueError):
-        return None
-    if arr.dtype.kind not in "iuf" or not np.all(np.isfinite(arr)):
-        return None
-    return arr.astype(float)
 
 
 def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:

@@ -17,13 +17,13 @@ a jump and never across it.
 
 from __future__ import annotations
 
-import math
 from bisect import bisect_left
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
+from ..description.checks import flag, integer, real
 from ..description.errors import InputError
 from ..model.lazy_casadi import ca
 from ..model.problem import Problem
@@ -66,9 +66,9 @@ class Shooting:
     resolution_field = "max_step"
 
     def __post_init__(self):
-        _positive_int(self, "substeps")
-        _positive_float(self, "max_step", 1e-4)
-        _flag(self, "condensed")
+        _checked(self, "substeps", integer)
+        _checked(self, "max_step", real, 1e-4, unit="m")  # (finer: hours, beyond the model)
+        _checked(self, "condensed", flag)
 
     def resolution(self, lengths) -> tuple[int, ...]:
         """Shooting intervals per segment for these numeric segment lengths."""
@@ -129,8 +129,8 @@ class Collocation:
     resolution_field = "max_interval"
 
     def __post_init__(self):
-        _positive_int(self, "degree", 9)  # (CasADi's collocation points go to degree 9)
-        _positive_float(self, "max_interval", 1e-3)
+        _checked(self, "degree", integer, 1, 9)  # (CasADi's collocation points: to 9)
+        _checked(self, "max_interval", real, 1e-3, unit="m")
         if self.scheme not in ("legendre", "radau"):
             raise InputError("collocation.scheme", f"unknown scheme '{self.scheme}'; allowed: "
                                                    "legendre, radau")
@@ -203,29 +203,11 @@ def _default_method(name: str) -> Shooting | Collocation:
     return METHODS[name]()
 
 
-def _positive_int(obj, name: str, most: int | None = None):
-    value = getattr(obj, name)
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or \
-            value < 1 or (most is not None and value > most):
-        raise InputError(f"{obj.name}.{name}", f"must be an integer >= 1"
-                                               + (f" and <= {most}" if most else "")
-                                               + f", got {value!r}")
-    object.__setattr__(obj, name, int(value))  # (a numpy integer: the same key as an int)
-
-
-def _positive_float(obj, name: str, least: float):
-    """A resolution (m) of at least ``least``: a finer one would take hours and the memory
-    of the machine, far beyond any accuracy the model has."""
-    value = getattr(obj, name)
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.floating)) \
-            or not least <= value < math.inf:
-        raise InputError(f"{obj.name}.{name}", f"must be a number >= {least:g} m, got {value!r}")
-    object.__setattr__(obj, name, float(value))
-
-
-def _flag(obj, name: str):
-    if not isinstance(getattr(obj, name), (bool, np.bool_)):
-        raise InputError(f"{obj.name}.{name}", f"must be True or False, got {getattr(obj, name)!r}")
+def _checked(obj, name: str, check, *args, **kwargs):
+    """Field ``name`` of a strategy through ``check`` (`description.checks`), stored as the
+    plain number it returns (a numpy integer: the same key as an int)."""
+    object.__setattr__(obj, name, check(getattr(obj, name), f"{obj.name}.{name}", *args,
+                                        **kwargs))
 
 
 _COUNTS = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256]

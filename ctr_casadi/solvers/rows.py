@@ -38,6 +38,7 @@ from ..backend.compiled import Numeric
 from ..backend.evaluators import FunctionEvaluator
 from ..backend.function_cache import FunctionCache
 from ..backend.newton_kernels import NEWTON_PASSES
+from ..description.checks import flag, integer
 from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
@@ -156,11 +157,9 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
         isinstance(loads, Loads) else list(loads) if isinstance(loads, (list, tuple)) else None
     if loads is None or len(loads) != N or not all(isinstance(lo, Loads) for lo in loads):
         raise InputError("loads", f"needs one Loads for every row or one per row ({N})")
-    if not isinstance(path, (bool, np.bool_)):
-        raise InputError("path", f"must be True or False, got {path!r}")
-    if threads is not None and (isinstance(threads, bool) or
-                                not isinstance(threads, (int, np.integer)) or threads < 1):
-        raise InputError("threads", f"must be an integer >= 1 or None, got {threads!r}")
+    flag(path, "path")
+    if threads is not None:
+        integer(threads, "threads")
     if guess is not None and not isinstance(guess, (Solution, TipSolution)):
         raise InputError("guess", "must be a Solution or TipSolution of a previous solve")
     if path:

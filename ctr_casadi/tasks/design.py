@@ -106,7 +106,8 @@ from ..analysis.stability import Stability, stability
 from ..backend.nlp import IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
-from ..description.loads import Loads, check_actuation, points3
+from ..description.checks import integer, points3, real
+from ..description.loads import Loads, check_actuation
 from ..description.parameters import param_index, parameter_name, parse_name
 from ..description.robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
 from ..discretisation.strategies import Shooting
@@ -517,11 +518,8 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     if objective not in OBJECTIVES:
         raise InputError("objective", f"unknown objective '{objective}'; allowed: "
                                         f"{', '.join(OBJECTIVES)}")
-    if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 1:
-        raise InputError("rounds", f"must be an integer >= 1, got {rounds!r}")
-    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float, np.floating)) or \
-            not 0 < tolerance <= 1e-2:
-        raise InputError("tolerance", f"must be a number in (0, 0.01] m, got {tolerance!r}")
+    integer(rounds, "rounds")
+    real(tolerance, "tolerance", 0, 1e-2, above=True, unit="m")
     if not isinstance(loads, Loads):
         raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
     targets = points3(targets, "targets")

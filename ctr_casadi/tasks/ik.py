@@ -40,7 +40,8 @@ from ..backend.function_cache import memoised
 from ..backend.nlp import IpoptOptions, check_ipopt, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError
-from ..description.loads import Loads, check_actuation, point3
+from ..description.checks import integer, point3, real
+from ..description.loads import Loads, check_actuation
 from ..description.robot import SECTION_PARAMS, Robot
 from ..model.graph import Graph
 from ..discretisation.strategies import make_method
@@ -307,13 +308,9 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         if not np.linalg.norm(direction):
             raise InputError("direction", "must not be zero")
         direction = direction / np.linalg.norm(direction)
-    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
-        raise InputError("starts", f"must be an integer >= 1, got {starts!r}")
-    for name, value, most in (("tolerance", tolerance, 1e-2),
-                              ("direction_tolerance_deg", direction_tolerance_deg, 10.0)):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or \
-                not 0 < value <= most:
-            raise InputError(name, f"must be a number in (0, {most:g}], got {value!r}")
+    integer(starts, "starts")
+    real(tolerance, "tolerance", 0, 1e-2, above=True, unit="m")
+    real(direction_tolerance_deg, "direction_tolerance_deg", 0, 10, above=True, unit="deg")
     lo, hi = joint_bounds(robot, beta_min, beta_max)
     if q0 is None:
         q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5))

@@ -23,7 +23,6 @@ CasADi VM and compiles into the disk cache when hot (`nlp`).
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -33,7 +32,8 @@ from ..analysis.stability import stability
 from ..backend.progress import progress as show_progress
 from ..backend.nlp import IpoptOptions, nlp_problem
 from ..description.errors import ConvergenceError, InputError
-from ..description.loads import Loads, point3, points3
+from ..description.checks import point3, points3, real
+from ..description.loads import Loads
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
@@ -82,12 +82,10 @@ def _check_plan_input(waypoints, normal, force_min, force_max):
     normal = point3(normal, "normal")
     if np.linalg.norm(normal) == 0:
         raise InputError("normal", "must not be zero")
-    forces = [f if isinstance(f, (int, float, np.floating)) and not isinstance(f, bool)
-              else math.nan for f in (force_min, force_max)]
-    if not (np.isfinite(forces).all() and 0 <= forces[0] <= forces[1]):
+    low, high = (real(f, "force_min/force_max", 0, unit="N") for f in (force_min, force_max))
+    if not low <= high:
         raise InputError("force_min/force_max",
-                         f"need numbers 0 <= force_min <= force_max, got {force_min!r}, "
-                         f"{force_max!r}")
+                         f"need 0 <= force_min <= force_max, got {force_min!r}, {force_max!r}")
     return waypoints, normal / np.linalg.norm(normal)
 
 

@@ -51,6 +51,7 @@ import numpy as np
 from ..analysis.path import follow_path, smooth
 from ..analysis.sensitivity import jacobian_and_compliance
 from ..analysis.stability import stability
+from ..description.checks import integer, real
 from ..description.errors import CTRError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot, RobotWarning
@@ -323,14 +324,11 @@ def sweep_grid(robot: Robot, axes, *, beta=None, loads: Loads | None = None,
     names = [v.name for v, _ in axes]
     if len(set(names)) != len(names):
         raise InputError("vary", f"a parameter is given twice: {', '.join(names)}")
-    for name, value, least in (("samples_alpha", samples_alpha, 1),
-                               ("samples_beta", samples_beta, 1), ("snap_steps", snap_steps, 1),
-                               ("seed", seed, 0)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-            raise InputError(name, f"must be an integer >= {least}, got {value!r}")
-    if isinstance(max_turns, bool) or not isinstance(max_turns, (int, float, np.floating)) or \
-            not (np.isfinite(max_turns) and max_turns > 0):
-        raise InputError("max_turns", f"must be a number > 0, got {max_turns!r}")
+    for name, value in (("samples_alpha", samples_alpha), ("samples_beta", samples_beta),
+                        ("snap_steps", snap_steps)):
+        integer(value, name)
+    integer(seed, "seed", 0)
+    real(max_turns, "max_turns", 0, above=True)
     size = int(np.prod([len(vals) for _, vals in axes], dtype=float))
     if size > MAX_POINTS:
         raise InputError("vary", f"the grid has {size:g} points; at most {MAX_POINTS} (each "
@@ -349,8 +347,7 @@ def evaluate_grid(robot: Robot, grid: Grid, *, skip=(), workers: int = 2, schedu
     ``scheduler`` (an address or a ``distributed.Client``), on a Dask cluster."""
     if not isinstance(scheduler, (str, type(None))) and not hasattr(scheduler, "map"):
         raise InputError("scheduler", "must be an address such as tcp://127.0.0.1:8786")
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise InputError("workers", f"must be an integer >= 1, got {workers!r}")
+    integer(workers, "workers")
     skip = set(skip)
     tasks = [(k, robot, grid.variables, p, grid.options) for k, p in enumerate(grid.points)
              if k not in skip]

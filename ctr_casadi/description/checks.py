@@ -1,0 +1,75 @@
+"""Checks of plain arguments, for every layer: whole numbers, real numbers in a range,
+flags, points (x, y, z) and rows of them. Each refuses text, booleans and complex numbers with an
+`InputError` naming the parameter and the range."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import InputError
+
+
+def integer(value, name: str, least: int = 1, most: int | None = None) -> int:
+    """``value`` as an int in ``[least, most]``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or \
+            value < least or (most is not None and value > most):
+        bound = f">= {least}" + ("" if most is None else f" and <= {most}")
+        raise InputError(name, f"must be an integer {bound}, got {value!r}")
+    return int(value)
+
+
+def real(value, name: str, low: float = -math.inf, high: float = math.inf, *,
+         above: bool = False, unit: str = "") -> float:
+    """``value`` as a finite float in ``[low, high]`` (``above``: greater than ``low``)."""
+    ok = not isinstance(value, (bool, np.bool_)) and \
+        isinstance(value, (int, float, np.integer, np.floating)) and math.isfinite(value) and \
+        (value > low if above else value >= low) and value <= high
+    if not ok:
+        parts = ([f"{'>' if above else '>='} {low:g}"] if low > -math.inf else []) + \
+            ([f"<= {high:g}"] if high < math.inf else [])
+        bound = " and ".join(parts) if parts else "(finite)"
+        raise InputError(name, f"must be a number {bound}{' ' + unit if unit else ''}, got "
+                               f"{value!r}")
+    return float(value)
+
+
+def flag(value, name: str) -> bool:
+    """``value`` as a bool (text such as 'False' is not one)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise InputError(name, f"must be True or False, got {value!r}")
+    return bool(value)
+
+
+def point3(value, name: str) -> np.ndarray:
+    """``value`` as three finite real numbers (a target, a direction, a normal)."""
+    arr = _reals(value)
+    if arr is None or arr.shape not in ((3,), (3, 1), (1, 3)):
+        raise InputError(name, f"must be three finite numbers X,Y,Z, got {value!r}")
+    return arr.ravel()
+
+
+def points3(value, name: str) -> np.ndarray:
+    """``value`` as rows of three finite real numbers (targets, waypoints; one point may be
+    given as a row of its own), at least one."""
+    arr = _reals(value)
+    if arr is not None and arr.shape == (3,):
+        arr = arr[None, :]
+    if arr is None or arr.ndim != 2 or arr.shape[1] != 3 or not len(arr):
+        raise InputError(name, "needs rows of x,y,z (m), finite numbers, at least one")
+    return arr
+
+
+def _reals(value) -> np.ndarray | None:
+    """``value`` as a float array if it holds finite real numbers only (not ragged)."""
+    try:
+        arr = np.array(value)
+    except (TypeError, ValueError):
+        return None
+    if arr.dtype.kind not in "iuf" or not np.all(np.isfinite(arr)):
+        return None
+    return arr.astype(float)
+
+
+__all__ = ["flag", "integer", "point3", "points3", "real"]
