@@ -324,20 +324,18 @@ def sweep_grid(robot: Robot, axes, *, beta=None, loads: Loads | None = None,
     names = [v.name for v, _ in axes]
     if len(set(names)) != len(names):
         raise InputError("vary", f"a parameter is given twice: {', '.join(names)}")
-    for name, value in (("samples_alpha", samples_alpha), ("samples_beta", samples_beta),
-                        ("snap_steps", snap_steps)):
-        integer(value, name)
-    integer(seed, "seed", 0)
-    real(max_turns, "max_turns", 0, above=True)
+    counts = {name: integer(value, name) for name, value in (
+        ("samples_alpha", samples_alpha), ("samples_beta", samples_beta), ("snap_steps", snap_steps))}
     size = int(np.prod([len(vals) for _, vals in axes], dtype=float))
     if size > MAX_POINTS:
         raise InputError("vary", f"the grid has {size:g} points; at most {MAX_POINTS} (each "
                                    "takes seconds): use fewer values")
-    beta = nominal_beta(robot) if beta is None else np.asarray(beta, dtype=float).ravel()
-    check_actuation(robot, np.zeros(robot.n), beta)
+    beta = check_actuation(robot, np.zeros(robot.n),
+                           nominal_beta(robot) if beta is None else beta)[1]
     points = tuple(np.array(p, dtype=float) for p in product(*[vals for _, vals in axes]))
-    opts = SweepOptions(tuple(float(b) for b in beta), loads, int(samples_alpha),
-                        int(samples_beta), int(seed), int(snap_steps), float(max_turns), model)
+    opts = SweepOptions(beta=tuple(beta.tolist()), loads=loads, seed=integer(seed, "seed", 0),
+                        max_turns=real(max_turns, "max_turns", 0, above=True), model=model,
+                        **counts)
     return Grid(tuple(axes), points, opts)
 
 
