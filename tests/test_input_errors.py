@@ -958,6 +958,7 @@ def _api_cases():
         (lambda: validate(r, "data.csv"), "data"),
         (lambda: calibrate(r, "data.csv", "base"), "train"),
         (lambda: calibrate(r, "data.csv", ["base", 3]), "groups"),
+        (lambda: design(r, [t], snap_free_beta=[0.1, 0.0]), "snap_free_beta"),  # was beta[1]
     ]
 
 

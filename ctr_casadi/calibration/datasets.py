@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..description.checks import integer
 from ..description.errors import InputError
 
 FORMATS = ("ha-dupont", "csv")
@@ -104,9 +105,7 @@ class Dataset:
 
     def every(self, k: int) -> "Dataset":
         """Every ``k``-th configuration (time order kept)."""
-        if not isinstance(k, (int, np.integer)) or k < 1:
-            raise InputError("every", f"must be an integer >= 1, got {k!r}")
-        return self.subset(slice(None, None, int(k)))
+        return self.subset(slice(None, None, integer(k, "every")))
 
     def path(self, max_alpha: float = 0.1, max_beta: float = 2e-3
              ) -> tuple["Dataset", np.ndarray]:

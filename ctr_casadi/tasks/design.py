@@ -540,7 +540,10 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
         if any(v.kind in ("ux", "uy") for v in variables):
             raise InputError("snap_free_beta", "the snap check needs the curvature directions "
                                                "held; vary curvature, not ux or uy")
-        snap_free_beta = check_actuation(robot, np.zeros(n), snap_free_beta)[1]
+        try:
+            snap_free_beta = check_actuation(robot, np.zeros(n), snap_free_beta)[1]
+        except InputError as exc:
+            raise InputError("snap_free_beta", f"{exc.field}: {exc.message}") from None
 
     # Starts: the initial design (clipped into its bounds) and per-target IK answers.
     values = np.clip([v.initial for v in variables], [v.lower for v in variables],
