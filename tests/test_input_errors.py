@@ -912,6 +912,7 @@ def _api_cases():
     from ctr_casadi.analysis.stability import stability
     from ctr_casadi.calibration.fit import calibrate
     from ctr_casadi.calibration.validation import validate
+    from ctr_casadi.io.sweep_files import sweep
     from ctr_casadi.tasks.sweep import sweep_grid
     r = load_robot("two_tube")
     a, b, t = [0.0, 1.0], [-0.05, -0.1], [0.02, 0.0, 0.2]
@@ -959,6 +960,7 @@ def _api_cases():
         (lambda: calibrate(r, "data.csv", "base"), "train"),
         (lambda: calibrate(r, "data.csv", ["base", 3]), "groups"),
         (lambda: design(r, [t], snap_free_beta=[0.1, 0.0]), "snap_free_beta"),  # was beta[1]
+        (lambda: sweep(r, ["t1.curvature=2:8:2"], None), "out_dir"),
     ]
 
 

@@ -18,7 +18,7 @@ def check_output_path(path, option: str, *, figure: bool = False) -> Path:
     """``path`` as a file that can be written: not a directory, a device or a pipe (outputs
     are written beside it and renamed over it), its directory made (or there) and writable,
     and (``figure``) a format a figure can be saved in."""
-    path = Path(path)
+    path = _path(path, option)
     if figure and path.suffix.lower() not in FIGURE_SUFFIXES:
         raise InputError(option, f"'{path}': a figure is saved as one of "
                                  f"{', '.join(FIGURE_SUFFIXES)}")
@@ -36,7 +36,7 @@ def check_output_path(path, option: str, *, figure: bool = False) -> Path:
 def check_output_dir(path, option: str) -> Path:
     """``path`` as a directory files can be written in: made if it is not there, and tried
     with a file of its own (permissions, read-only or pseudo file systems)."""
-    path = Path(path)
+    path = _path(path, option)
     if path.exists() and not path.is_dir():
         raise InputError(option, f"'{path}' is a file, not a directory: name a directory")
     try:
@@ -47,3 +47,9 @@ def check_output_dir(path, option: str) -> Path:
         raise InputError(option, f"cannot write in the directory '{path}' "
                                  f"({exc.strerror or exc})") from None
     return path
+
+
+def _path(path, option: str) -> Path:
+    if not isinstance(path, (str, Path)) or not str(path):
+        raise InputError(option, f"must be a path, got {path!r}")
+    return Path(path)
