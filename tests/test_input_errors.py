@@ -961,6 +961,7 @@ def _api_cases():
         (lambda: calibrate(r, "data.csv", ["base", 3]), "groups"),
         (lambda: design(r, [t], snap_free_beta=[0.1, 0.0]), "snap_free_beta"),  # was beta[1]
         (lambda: sweep(r, ["t1.curvature=2:8:2"], None), "out_dir"),
+        (lambda: PointForce("0.1", (1, 0, 0)), "point_force.s"),  # text was read as a number
     ]
 
 

@@ -216,6 +216,8 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
         log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
     integer(max_iter, "max_iter", 0)
     integer(fit_every, "fit_every")
+    real(tol, "tol", 0, above=True)
+    real(tolerance, "tolerance", 0, 1e-2, unit="m")
     real(tangent_weight, "tangent_weight", 0, unit="m/rad")
     if loss not in LOSSES:
         raise InputError("loss", f"unknown loss '{loss}'; allowed: {', '.join(LOSSES)}")

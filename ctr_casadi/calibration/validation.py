@@ -16,6 +16,7 @@ import numpy as np
 from ..analysis.stability import stability
 from ..backend.progress import progress as show_progress
 from ..description.errors import InputError
+from ..description.checks import real
 from ..description.loads import ENCODER_TOLERANCE, Loads, project_actuation
 from ..description.measurement import Backlash, Sensor
 from ..description.robot import Robot
@@ -240,6 +241,7 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     robot is bistable. ``tolerance``: see `solve_rows`."""
     t0 = time.perf_counter()
     check_measurement(robot, data, backlash, sensor, loads)
+    real(tolerance, "tolerance", 0, 1e-2, unit="m")
     path, kept = data.path() if follow else (data, np.arange(len(data)))
     alpha = None if backlash is None else backlash.effective_alpha(path)[0]
     beta = None if backlash is None or not backlash.moves_beta else \

@@ -39,7 +39,8 @@ class Parser(argparse.ArgumentParser):
     #: Library parameters whose option has another name.
     ALIASES = {"groups": "--fit", "train": "--data", "fmt": "--format",
                "snap_free_beta": "--snap-free-at", "loads.tip_frame": "--tip-frame",
-               "samples_alpha": "--samples", "out_dir": "--out"}
+               "samples_alpha": "--samples", "out_dir": "--out",
+               "tolerance": "--encoder-tolerance"}
 
     def __init__(self, *args, **kwargs):
         self.options: dict[str, str] = {}  # argument (dest) -> its long option

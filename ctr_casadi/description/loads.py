@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import flag
+from .checks import flag, real
 from .errors import InputError
 from .robot import Robot
 
@@ -35,13 +35,7 @@ class PointForce:
     force: tuple[float, float, float]
 
     def __post_init__(self):
-        try:
-            s = float(self.s)
-        except (TypeError, ValueError):
-            s = math.nan
-        if isinstance(self.s, bool) or not (math.isfinite(s) and s > 0):
-            raise InputError("point_force.s", f"must be a finite arc length > 0 m, got {self.s!r}")
-        object.__setattr__(self, "s", s)
+        object.__setattr__(self, "s", real(self.s, "point_force.s", 0, above=True, unit="m"))
         object.__setattr__(self, "force", _vec3(self.force, "point_force.force"))
 
 
