@@ -974,3 +974,14 @@ def test_bad_python_arguments_are_input_errors_naming_the_parameter():
             assert info.value.field == field, (field, info.value)
     finally:
         configure()
+
+
+def test_an_encoder_tolerance_beyond_a_centimetre_is_refused(tmp_path, capsys):
+    """The projection is for encoder-level errors: a tolerance of 5 cm would move rows onto
+    actuations they were not measured at."""
+    data = tmp_path / "data.csv"
+    data.write_text("alpha_1,alpha_2,beta_1,beta_2,x,y,z\n0,0,-0.05,-0.1,0,0,0.2\n"
+                    "0,1,-0.05,-0.1,0,0,0.2\n")
+    code, out, err = run_cli(["validate", "two_tube", "--data", data,
+                              "--encoder-tolerance", "0.05"], capsys)
+    assert code == 2 and "error: --encoder-tolerance: must be a number >= 0 and <= 0.01 m" in err
