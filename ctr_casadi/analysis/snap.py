@@ -70,6 +70,9 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
              sweep_steps: int = 72, max_points: int = 600) -> SnapMap:
     """The snap map of rotating tube ``tube`` (0-based; default the innermost) a full turn."""
     loads = Loads() if loads is None else loads
+    if not isinstance(robot, Robot) or not isinstance(loads, Loads):
+        raise InputError("robot" if not isinstance(robot, Robot) else "loads",
+                         "must be a ctr_casadi.Robot and a ctr_casadi.Loads")
     if robot.n < 2:
         raise InputError("robot", f"'{robot.name}' has one tube: a snap map rotates one tube "
                                   "against the others")
