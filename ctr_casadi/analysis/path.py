@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..backend.progress import progress as show_progress
-from ..description.checks import integer
+from ..description.checks import instance, integer, real_array
 from ..description.errors import InputError
 from ..description.loads import Loads, check_actuation
 from ..solvers.result import Solution
@@ -76,10 +76,8 @@ def follow_path(robot, alphas, beta, loads: Loads | list, *, model: str = "multi
     ``check_stability``, stable) step is smooth; ``judge_first=False`` takes the first row
     as it is solved (the start of a sweep); ``on_attempt(solution, stability)`` sees every
     solve, sub-steps included (its stability None where it did not converge)."""
-    try:
-        alphas = np.atleast_2d(np.asarray(alphas, dtype=float))
-    except (TypeError, ValueError):
-        alphas = None
+    alphas = real_array(alphas, finite=False)
+    alphas = None if alphas is None else np.atleast_2d(alphas)
     if alphas is None or alphas.ndim != 2 or alphas.shape[1] != robot.n or not len(alphas):
         raise InputError("alphas", f"must be rows of {robot.n} rotations (rad), one per step")
     if isinstance(loads, list) and len(loads) != len(alphas):
@@ -153,9 +151,7 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
     steps, each `smooth` or re-done in 4 sub-steps). Where the branch folds, turns unstable
     or jumps, the robot snaps: the stable equilibrium found from other starts is followed
     on."""
-    loads = Loads() if loads is None else loads
-    if not isinstance(loads, Loads):
-        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    loads = instance(Loads() if loads is None else loads, Loads, "loads")
     integer(steps, "steps")
     alpha, beta = check_actuation(robot, alpha, beta)
     aligned = np.full_like(alpha, alpha[0])

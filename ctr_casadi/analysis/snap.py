@@ -22,7 +22,7 @@ import numpy as np
 
 from ..backend.newton_kernels import CORRECTOR_PASSES
 from ..backend.progress import progress as show_progress
-from ..description.checks import integer, real
+from ..description.checks import instance, integer, real
 from ..description.errors import InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
@@ -69,10 +69,8 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
              loads: Loads | None = None, model: str = "multi", step: float = 0.06,
              sweep_steps: int = 72, max_points: int = 600) -> SnapMap:
     """The snap map of rotating tube ``tube`` (0-based; default the innermost) a full turn."""
-    loads = Loads() if loads is None else loads
-    if not isinstance(robot, Robot) or not isinstance(loads, Loads):
-        raise InputError("robot" if not isinstance(robot, Robot) else "loads",
-                         "must be a ctr_casadi.Robot and a ctr_casadi.Loads")
+    instance(robot, Robot, "robot")
+    loads = instance(Loads() if loads is None else loads, Loads, "loads")
     if robot.n < 2:
         raise InputError("robot", f"'{robot.name}' has one tube: a snap map rotates one tube "
                                   "against the others")

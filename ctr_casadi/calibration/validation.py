@@ -16,7 +16,7 @@ import numpy as np
 from ..analysis.stability import stability
 from ..backend.progress import progress as show_progress
 from ..description.errors import InputError
-from ..description.checks import real
+from ..description.checks import instance, real
 from ..description.loads import ENCODER_TOLERANCE, Loads, project_actuation
 from ..description.measurement import Backlash, Sensor
 from ..description.robot import Robot
@@ -216,15 +216,12 @@ class ValidationResult:
 def check_measurement(robot, data, backlash=None, sensor=None, loads=None, name="data"):
     """The types of a validation's or calibration's inputs (an `InputError` naming the
     parameter, not an AttributeError deep inside)."""
-    for field, value, kind, hint in (
-            ("robot", robot, Robot, "load_robot(NAME_OR_FILE)"),
-            (name, data, Dataset, "load_dataset(PATH, FORMAT)"),
-            ("backlash", backlash, Backlash, "Backlash(...) or None"),
-            ("sensor", sensor, Sensor, "Sensor(...) or None"),
-            ("loads", loads, Loads, "Loads(...) or None")):
-        if not isinstance(value, kind) and (value is not None or field in ("robot", name)):
-            raise InputError(field, f"must be a {kind.__name__} ({hint}), got "
-                                    f"{type(value).__name__}")
+    instance(robot, Robot, "robot", "load_robot(NAME_OR_FILE)")
+    instance(data, Dataset, name, "load_dataset(PATH, FORMAT)")
+    for field, value, kind in (("backlash", backlash, Backlash), ("sensor", sensor, Sensor),
+                               ("loads", loads, Loads)):
+        if value is not None:
+            instance(value, kind, field, "or None")
 
 
 def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,

@@ -7,10 +7,9 @@ import sys
 import numpy as np
 
 from ..description.errors import InputError
-from ..description.loads import check_actuation
 from ..description.robot_file import load_robot
 from ..io.batch_files import number, read_points, read_rows, run_batch
-from ..tasks.ik import inverse_kinematics
+from ..tasks.ik import check_q0, inverse_kinematics
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_columns, check_outputs,
                    floats, loads_from_args, print_json, refuse_options)
 
@@ -56,12 +55,9 @@ def _common(p):
 
 def _options(robot, args):
     q0 = floats(args.q0, "--q0", 2 * robot.n)
-    if q0 is not None:
-        try:
-            check_actuation(robot, q0[:robot.n], q0[robot.n:])
-        except InputError as exc:
-            raise InputError("--q0", f"{exc.field}: {exc.message}") from None
-    return dict(q0=None if q0 is None else (q0[:robot.n], q0[robot.n:]),
+    if q0 is not None:  # (before the batch: its rows would each fail on it)
+        q0 = check_q0(robot, (q0[:robot.n], q0[robot.n:]))
+    return dict(q0=q0,
                 beta_min=floats(args.beta_min, "--beta-min", robot.n),
                 beta_max=floats(args.beta_max, "--beta-max", robot.n),
                 model=args.model, method=args.method)

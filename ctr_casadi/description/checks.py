@@ -1,5 +1,5 @@
 """Checks of plain arguments, for every layer: whole numbers, real numbers in a range,
-flags, points (x, y, z) and rows of them. Each refuses text, booleans and complex numbers with an
+flags, types, points (x, y, z) and rows of them. Each refuses text, booleans and complex numbers with an
 `InputError` naming the parameter and the range."""
 
 from __future__ import annotations
@@ -42,9 +42,30 @@ def flag(value, name: str) -> bool:
     return bool(value)
 
 
+def instance(value, kind: type, name: str, hint: str = ""):
+    """``value`` if it is a ``kind`` (a `Robot`, `Loads`, ...); ``hint``: how to make one."""
+    if not isinstance(value, kind):
+        raise InputError(name, f"must be a {kind.__name__}"
+                               f"{f' ({hint})' if hint else ''}, got {type(value).__name__}")
+    return value
+
+
+def real_array(value, shape: tuple | None = None, *, finite: bool = True):
+    """``value`` as a float array (of ``shape``) if it holds real numbers only (no text,
+    booleans or complex numbers, not ragged; with ``finite``, finite ones), else None."""
+    try:
+        arr = np.array(value)
+    except (TypeError, ValueError):
+        return None
+    if arr.dtype.kind not in "iuf" or (shape is not None and arr.shape != shape) or \
+            (finite and not np.all(np.isfinite(arr))):
+        return None
+    return arr.astype(float)
+
+
 def point3(value, name: str) -> np.ndarray:
     """``value`` as three finite real numbers (a target, a direction, a normal)."""
-    arr = _reals(value)
+    arr = real_array(value)
     if arr is None or arr.shape not in ((3,), (3, 1), (1, 3)):
         raise InputError(name, f"must be three finite numbers X,Y,Z, got {value!r}")
     return arr.ravel()
@@ -53,7 +74,7 @@ def point3(value, name: str) -> np.ndarray:
 def points3(value, name: str) -> np.ndarray:
     """``value`` as rows of three finite real numbers (targets, waypoints; one point may be
     given as a row of its own), at least one."""
-    arr = _reals(value)
+    arr = real_array(value)
     if arr is not None and arr.shape == (3,):
         arr = arr[None, :]
     if arr is None or arr.ndim != 2 or arr.shape[1] != 3 or not len(arr):
@@ -61,15 +82,4 @@ def points3(value, name: str) -> np.ndarray:
     return arr
 
 
-def _reals(value) -> np.ndarray | None:
-    """``value`` as a float array if it holds finite real numbers only (not ragged)."""
-    try:
-        arr = np.array(value)
-    except (TypeError, ValueError):
-        return None
-    if arr.dtype.kind not in "iuf" or not np.all(np.isfinite(arr)):
-        return None
-    return arr.astype(float)
-
-
-__all__ = ["flag", "integer", "point3", "points3", "real"]
+__all__ = ["flag", "instance", "integer", "point3", "points3", "real", "real_array"]

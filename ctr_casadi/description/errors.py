@@ -8,6 +8,8 @@ iterate (a `Solution` with ``converged=False``). The CLI turns it into exit code
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 
 class CTRError(Exception):
     """Base class of every error this package raises on purpose."""
@@ -20,6 +22,16 @@ class InputError(CTRError, ValueError):
         self.field = field
         self.message = message
         super().__init__(f"{field}: {message}")
+
+
+@contextmanager
+def as_field(field: str):
+    """`InputError`s raised inside as errors of ``field`` (a parameter holding the checked
+    value), their own field kept in the message: ``q0: beta[1]: must be <= 0``."""
+    try:
+        yield
+    except InputError as exc:
+        raise InputError(field, f"{exc.field}: {exc.message}") from None
 
 
 class ConvergenceError(CTRError, RuntimeError):

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import flag, real
+from .checks import flag, real, real_array
 from .errors import InputError
 from .robot import Robot
 
@@ -107,13 +107,10 @@ def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
     n = robot.n
     arrays, values = [], []
     for name, value in (("alpha", alpha), ("beta", beta)):
-        try:
-            arr = np.array(value)
-            if arr.dtype.kind not in "iuf":  # (text, booleans and complex numbers)
-                raise TypeError
-            arr = arr.astype(float).ravel()
-        except (TypeError, ValueError, OverflowError):
-            raise InputError(name, f"must be {n} real numbers, got {value!r}") from None
+        arr = real_array(value, finite=False)  # (finiteness is said below)
+        if arr is None:
+            raise InputError(name, f"must be {n} real numbers, got {value!r}")
+        arr = arr.ravel()
         if arr.size != n:
             raise InputError(name, f"needs {n} values (one per tube, outermost first), "
                                    f"got {arr.size}")

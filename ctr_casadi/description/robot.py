@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .checks import instance, real_array
 from .errors import InputError
 
 #: Recoverable strain of superelastic NiTi used for the strain warning and as
@@ -83,7 +84,7 @@ class Base:
     rotation: tuple[tuple[float, ...], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
     def __post_init__(self):  # numpy forms, once (every solve's tip is mapped with them)
-        rot, pos = _numbers(self.rotation, (3, 3)), _numbers(self.position, (3,))
+        rot, pos = real_array(self.rotation, (3, 3)), real_array(self.position, (3,))
         if pos is None:
             raise InputError("base.position", f"must be three finite numbers (m), got "
                                               f"{self.position!r}")
@@ -164,7 +165,7 @@ class Robot:
     def with_params(self, values) -> "Robot":
         """A copy of this robot with its section parameters replaced by ``values``."""
         size = self._params.size
-        values = _numbers(np.ravel(values) if np.size(values) == size else values, (size,))
+        values = real_array(np.ravel(values) if np.size(values) == size else values, (size,))
         if values is None:
             raise InputError("values", f"must be {size} finite numbers (`params()`: per tube, "
                                        f"per section, {', '.join(SECTION_PARAMS)})")
@@ -177,18 +178,6 @@ class Robot:
                 secs.append(Section(length, (ux, uy), kxy, kz))
             tubes.append(replace(tube, sections=tuple(secs)))
         return replace(self, tubes=tuple(tubes))
-
-
-def _numbers(value, shape: tuple) -> np.ndarray | None:
-    """``value`` as a finite float array of ``shape``, or None (text, booleans and complex
-    numbers are not real numbers)."""
-    try:
-        arr = np.array(value)
-    except (TypeError, ValueError):  # (ragged)
-        return None
-    if arr.shape != shape or arr.dtype.kind not in "iuf" or not np.all(np.isfinite(arr)):
-        return None
-    return arr.astype(float)
 
 
 def _real(value) -> float | None:
@@ -207,8 +196,7 @@ MAX_TUBE_LENGTH = 10.0
 
 
 def _check_robot(robot: Robot) -> None:
-    if not isinstance(robot.base, Base):
-        raise InputError("base", f"must be a ctr_casadi.Base, got {robot.base!r}")
+    instance(robot.base, Base, "base")
     if not isinstance(robot.tubes, tuple) or not robot.tubes:
         raise InputError("tube", "a robot needs a tuple of at least one Tube (outermost first)")
     for i, tube in enumerate(robot.tubes, start=1):

@@ -361,8 +361,8 @@ def _parse_base(data: dict) -> Base:
         if not isinstance(rows, list) or len(rows) != 3:
             raise InputError("base.rotation", "must be 3 rows of 3 numbers")
         rot = np.array([_vector(r, "base.rotation", 3) for r in rows])
-    return Base(  # (Base checks the rotation)
-position=position, rotation=tuple(tuple(float(v) for v in r) for r in rot))
+    # (Base checks that it is a rotation)
+    return Base(position=position, rotation=tuple(tuple(float(v) for v in r) for r in rot))
 
 
 def robot_to_toml(robot: Robot, measurement: MeasurementModel | None = None) -> str:

@@ -38,7 +38,7 @@ from ..backend.compiled import Numeric
 from ..backend.evaluators import FunctionEvaluator
 from ..backend.function_cache import FunctionCache
 from ..backend.newton_kernels import NEWTON_PASSES
-from ..description.checks import flag, integer
+from ..description.checks import flag, instance, integer, real_array
 from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
@@ -135,19 +135,15 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
     ``path=True``: the rows follow each other, each warm-started from the last converged
     row's solution (the first from ``guess``, a previous solution, if given): the
     equilibria of `solve_tip` calls made so, one compiled call for many rows."""
-    if not isinstance(robot, Robot):
-        raise InputError("robot", f"must be a ctr_casadi.Robot, got {type(robot).__name__}")
+    instance(robot, Robot, "robot")
     rows = []
     for name, value in (("alpha", alpha), ("beta", beta)):
-        try:
-            arr = np.atleast_2d(np.array(value))
-        except (TypeError, ValueError):  # (ragged)
-            arr = None
-        if arr is None or arr.ndim != 2 or arr.shape[1] != robot.n or \
-                arr.dtype.kind not in "iuf":
+        arr = real_array(value, finite=False)  # (a row that is not finite fails on its own)
+        arr = None if arr is None else np.atleast_2d(arr)
+        if arr is None or arr.ndim != 2 or arr.shape[1] != robot.n:
             raise InputError(name, f"must be rows of {robot.n} real numbers (one row per "
                                    "configuration)")
-        rows.append(arr.astype(float))
+        rows.append(arr)
     alpha, beta = rows
     if alpha.shape != beta.shape:
         raise InputError("alpha/beta", f"need one row each per configuration, got shapes "

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..backend.compiled import get_graph
 from ..backend.nlp import nlp_problem
+from ..description.checks import instance
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
@@ -138,13 +139,9 @@ def tip_solution(robot, loads, graph: Graph, alpha, beta, w, p_tip, r_tip,
 def prepare_solve(robot, alpha, beta, loads, model, method, guess, previous=None):
     """Validated inputs and the graph of a solve (`graph_for` near the ``guess``'s graph, or
     near the graph key ``previous`` without a guess)."""
-    if not isinstance(robot, Robot):
-        raise InputError("robot", f"must be a ctr_casadi.Robot (load_robot(NAME_OR_FILE) makes "
-                                  f"one), got {type(robot).__name__}")
+    instance(robot, Robot, "robot", "load_robot(NAME_OR_FILE) makes one")
     check_model(model)
-    loads = Loads() if loads is None else loads
-    if not isinstance(loads, Loads):
-        raise InputError("loads", "must be a ctr_casadi.Loads")
+    loads = instance(Loads() if loads is None else loads, Loads, "loads")
     if guess is not None and not isinstance(guess, (Solution, TipSolution)):
         raise InputError("guess", "must be a Solution from a previous solve")
     alpha, beta = check_actuation(robot, alpha, beta)

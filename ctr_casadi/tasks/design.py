@@ -105,8 +105,8 @@ import numpy as np
 from ..analysis.stability import Stability, stability
 from ..backend.nlp import IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
-from ..description.errors import ConvergenceError, InputError
-from ..description.checks import integer, points3, real
+from ..description.errors import ConvergenceError, InputError, as_field
+from ..description.checks import instance, integer, points3, real
 from ..description.loads import Loads, check_actuation
 from ..description.parameters import param_index, parameter_name, parse_name
 from ..description.robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
@@ -520,8 +520,7 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
                                         f"{', '.join(OBJECTIVES)}")
     integer(rounds, "rounds")
     real(tolerance, "tolerance", 0, 1e-2, above=True, unit="m")
-    if not isinstance(loads, Loads):
-        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    instance(loads, Loads, "loads")
     targets = points3(targets, "targets")
     variables = design_variables(robot, vary, strain_limit=strain_limit)
     method = Shooting()
@@ -540,10 +539,8 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
         if any(v.kind in ("ux", "uy") for v in variables):
             raise InputError("snap_free_beta", "the snap check needs the curvature directions "
                                                "held; vary curvature, not ux or uy")
-        try:
+        with as_field("snap_free_beta"):
             snap_free_beta = check_actuation(robot, np.zeros(n), snap_free_beta)[1]
-        except InputError as exc:
-            raise InputError("snap_free_beta", f"{exc.field}: {exc.message}") from None
 
     # Starts: the initial design (clipped into its bounds) and per-target IK answers.
     values = np.clip([v.initial for v in variables], [v.lower for v in variables],

@@ -39,8 +39,8 @@ import numpy as np
 from ..backend.function_cache import memoised
 from ..backend.nlp import IpoptOptions, check_ipopt, nlp_problem
 from ..backend.progress import progress as show_progress
-from ..description.errors import ConvergenceError, InputError
-from ..description.checks import integer, point3, real
+from ..description.errors import ConvergenceError, InputError, as_field
+from ..description.checks import instance, integer, point3, real
 from ..description.loads import Loads, check_actuation
 from ..description.robot import SECTION_PARAMS, Robot
 from ..model.graph import Graph
@@ -282,6 +282,17 @@ def _evaluate(robot, q, target, direction, loads, model, method):
     return sol, stab, err, derr, robot_goes
 
 
+def check_q0(robot: Robot, q0) -> tuple[np.ndarray, np.ndarray]:
+    """The reference actuation ``q0 = (alpha, beta)`` checked (`check_actuation`; errors
+    named ``q0``)."""
+    try:
+        alpha, beta = q0
+    except (TypeError, ValueError):
+        raise InputError("q0", f"must be (alpha, beta), got {q0!r}") from None
+    with as_field("q0"):
+        return check_actuation(robot, alpha, beta)
+
+
 def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | None = None,
                        q0=None, beta_min=None, beta_max=None, model: str = "multi",
                        method="shooting", starts: int = 4, seed: int = 0,
@@ -293,12 +304,9 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     ``warm``: an actuation to try first (e.g. the previous answer of a batch; ``q0`` stays
     the reference); ``ipopt``: options of the IK problem (`IpoptOptions`)."""
     t0 = time.perf_counter()
-    loads = Loads() if loads is None else loads
     # (checked here: a start that fails on an input error is only a start that failed)
-    if not isinstance(robot, Robot):
-        raise InputError("robot", f"must be a ctr_casadi.Robot, got {type(robot).__name__}")
-    if not isinstance(loads, Loads):
-        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    instance(robot, Robot, "robot")
+    loads = instance(Loads() if loads is None else loads, Loads, "loads")
     check_model(model)
     make_method(method)
     check_ipopt(ipopt)
@@ -312,15 +320,8 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     real(tolerance, "tolerance", 0, 1e-2, above=True, unit="m")
     real(direction_tolerance_deg, "direction_tolerance_deg", 0, 10, above=True, unit="deg")
     lo, hi = joint_bounds(robot, beta_min, beta_max)
-    if q0 is None:
-        q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5))
-    else:
-        try:
-            q_ref = check_actuation(robot, *q0)
-        except InputError as exc:
-            raise InputError("q0", f"{exc.field}: {exc.message}") from None
-        except (TypeError, ValueError):
-            raise InputError("q0", f"must be (alpha, beta), got {q0!r}") from None
+    q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5)) if q0 is None else \
+        check_q0(robot, q0)
     target_b, direction_b = _to_base(robot, target, direction)
     samples, distances = [], []  # the nearest random samples, their tips' distances
     at_ref = []  # the tip solve at q_ref (solved once, when first needed)

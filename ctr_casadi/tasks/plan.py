@@ -32,7 +32,7 @@ from ..analysis.stability import stability
 from ..backend.progress import progress as show_progress
 from ..backend.nlp import IpoptOptions, nlp_problem
 from ..description.errors import ConvergenceError, InputError
-from ..description.checks import point3, points3, real
+from ..description.checks import instance, point3, points3, real
 from ..description.loads import Loads
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
@@ -152,11 +152,8 @@ def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
     Raises `ConvergenceError` when the sequential IK that starts the plan does not reach a
     waypoint; a plan that misses one is returned with ``converged=False``."""
     t0 = time.perf_counter()
-    loads = Loads() if loads is None else loads
-    if not isinstance(robot, Robot):
-        raise InputError("robot", f"must be a ctr_casadi.Robot, got {type(robot).__name__}")
-    if not isinstance(loads, Loads):
-        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    instance(robot, Robot, "robot")
+    loads = instance(Loads() if loads is None else loads, Loads, "loads")
     waypoints, normal = _check_plan_input(waypoints, normal, force_min, force_max)
     Rb = np.asarray(robot.base.rotation)
     normal_b = Rb.T @ normal

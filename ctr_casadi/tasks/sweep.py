@@ -51,7 +51,7 @@ import numpy as np
 from ..analysis.path import follow_path, smooth
 from ..analysis.sensitivity import jacobian_and_compliance
 from ..analysis.stability import stability
-from ..description.checks import integer, real
+from ..description.checks import instance, integer, real
 from ..description.errors import CTRError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot, RobotWarning
@@ -306,9 +306,7 @@ def sweep_grid(robot: Robot, axes, *, beta=None, loads: Loads | None = None,
                snap_steps: int = 36, max_turns: float = 3.0, model: str = "multi") -> Grid:
     """The grid of ``axes`` (`parse_axis` answers or ``"NAME=..."`` strings), checked, with
     the options of `SweepOptions` (``beta`` defaults to `nominal_beta`)."""
-    loads = Loads() if loads is None else loads
-    if not isinstance(loads, Loads):
-        raise InputError("loads", f"must be a ctr_casadi.Loads, got {loads!r}")
+    loads = instance(Loads() if loads is None else loads, Loads, "loads")
     check_model(model)
     if isinstance(axes, str) or not isinstance(axes, (list, tuple)):
         raise InputError("vary", f"must be a list of NAME=START:STOP:COUNT texts (or parse_axis "
