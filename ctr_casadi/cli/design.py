@@ -12,8 +12,9 @@ from ..description.errors import InputError
 from ..description.robot import NITI_STRAIN_LIMIT
 from ..description.robot_file import load_robot, robot_to_toml
 from ..io.batch_files import read_points
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_robot_argument, check_outputs, floats,
-                   loads_from_args, print_json)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_beta_bounds, add_load_options,
+                   add_robot_argument, beta_bounds, check_outputs, floats, loads_from_args,
+                   print_json)
 
 
 def register(sub):
@@ -36,8 +37,7 @@ def register(sub):
     p.add_argument("--objective", default="closest", choices=["closest", "strain"],
                    help="closest: the design nearest the initial one (default); strain: the "
                         "least bending strain")
-    p.add_argument("--beta-min", metavar="B1,..,Bn", help="lower bounds on beta, m")
-    p.add_argument("--beta-max", metavar="B1,..,Bn", help="upper bounds on beta, m")
+    add_beta_bounds(p)
     p.add_argument("--snap-free-at", metavar="B1,..,Bn",
                    help="also require the counter-rotated equilibrium (alpha_k = pi) at this "
                         "beta, m, to be stable: a pair then rotates a full turn without snapping")
@@ -105,8 +105,7 @@ def run_design(args) -> int:
         raise InputError("--out", f"the designed robot is a .toml file, got '{args.out}'")
     res = design(robot, targets, args.vary, loads=loads,
                  strain_limit=_strain_limit(args.strain_limit), objective=args.objective,
-                 beta_min=floats(args.beta_min, "--beta-min", robot.n),
-                 beta_max=floats(args.beta_max, "--beta-max", robot.n),
+                 **beta_bounds(args, robot),
                  snap_free_beta=floats(args.snap_free_at, "--snap-free-at", robot.n))
     if res.converged and args.out:
         Path(args.out).write_text(robot_to_toml(res.robot))

@@ -8,10 +8,12 @@ import numpy as np
 
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
-from ..io.batch_files import number, read_points, read_rows, run_batch
+from ..io.batch_files import number, q_columns, read_points, read_rows, run_batch
 from ..tasks.ik import check_q0, inverse_kinematics
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_columns, check_outputs,
-                   floats, loads_from_args, print_json, refuse_options)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_batch_options, add_beta_bounds,
+                   add_load_options, add_model_options, add_robot_argument, batch_binding,
+                   batch_mode, beta_bounds, check_columns, check_outputs, floats,
+                   loads_from_args, print_json)
 
 
 def register(sub):
@@ -22,10 +24,10 @@ def register(sub):
     p.add_argument("--target", metavar="X,Y,Z", help="tip target, m (base frame)")
     p.add_argument("--direction", metavar="DX,DY,DZ", help="tip tangent target (unit vector, base frame)")
     _common(p)
-    p.add_argument("--batch", metavar="TARGETS.csv", help="targets file: columns x,y,z (m; optional dx,dy,dz); needs --out")
-    p.add_argument("--out", metavar="OUT.csv",
-                   help="batch output: one row per target (alpha, beta, tip, error, stability, NLP starts and seconds)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
+    add_batch_options(p, "TARGETS.csv",
+                      "targets file: columns x,y,z (m; optional dx,dy,dz); needs --out",
+                      "batch output: one row per target (alpha, beta, tip, error, stability, "
+                      "NLP starts and seconds)")
     p.set_defaults(run=run_ik)
 
     p = sub.add_parser("plan", help="tip-force constrained planning along surface waypoints",
@@ -48,8 +50,7 @@ def register(sub):
 def _common(p):
     add_load_options(p)
     p.add_argument("--q0", metavar="A1,..,An,B1,..,Bn", help="start / reference actuation: rotations, rad, then translations, m")
-    p.add_argument("--beta-min", metavar="B1,..,Bn", help="lower bounds on beta, m")
-    p.add_argument("--beta-max", metavar="B1,..,Bn", help="upper bounds on beta, m")
+    add_beta_bounds(p)
     add_model_options(p)
 
 
@@ -57,10 +58,7 @@ def _options(robot, args):
     q0 = floats(args.q0, "--q0", 2 * robot.n)
     if q0 is not None:  # (before the batch: its rows would each fail on it)
         q0 = check_q0(robot, (q0[:robot.n], q0[robot.n:]))
-    return dict(q0=q0,
-                beta_min=floats(args.beta_min, "--beta-min", robot.n),
-                beta_max=floats(args.beta_max, "--beta-max", robot.n),
-                model=args.model, method=args.method)
+    return dict(q0=q0, **beta_bounds(args, robot), model=args.model, method=args.method)
 
 
 def run_ik(args) -> int:
@@ -68,13 +66,9 @@ def run_ik(args) -> int:
     robot = load_robot(args.robot)
     loads = loads_from_args(args, robot)
     options = _options(robot, args)
-    if args.batch:
-        if not args.out:
-            raise InputError("--out", "a batch needs --out OUT.csv")
-        refuse_options(args, ("target", "direction"), "with --batch (its rows give the "
-                                                      "targets, columns x,y,z and dx,dy,dz)")
+    if batch_mode(args, ("target", "direction"),
+                  "its rows give the targets, columns x,y,z and dx,dy,dz"):
         return _ik_batch(robot, loads, options, args)
-    refuse_options(args, ("out", "resume"), "without --batch")
     if args.target is None:
         raise InputError("--target", "give --target=X,Y,Z or --batch TARGETS.csv --out OUT.csv")
     res = inverse_kinematics(robot, floats(args.target, "--target", 3),
@@ -103,8 +97,7 @@ def _ik_batch(robot, loads, options, args) -> int:
     missing = [c for c in ("x", "y", "z") if c not in header]
     if missing:
         raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)}")
-    n = robot.n
-    q_cols = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
+    q_cols = q_columns(robot.n)
     outputs = q_cols + ["tip_x", "tip_y", "tip_z", "error_m", "stable", "margin", "converged",
                         "starts", "seconds", "error"]
     directions = ("dx", "dy", "dz")

@@ -113,11 +113,44 @@ def add_load_options(p: argparse.ArgumentParser):
                    help="force at arc length S: S in m, FX,FY,FZ in N (base frame); repeatable")
 
 
+def add_beta_bounds(p: argparse.ArgumentParser):
+    p.add_argument("--beta-min", metavar="B1,..,Bn", help="lower bounds on beta, m")
+    p.add_argument("--beta-max", metavar="B1,..,Bn", help="upper bounds on beta, m")
+
+
+def beta_bounds(args, robot) -> dict:
+    """``beta_min`` and ``beta_max`` of `add_beta_bounds`' options (None where not given)."""
+    return dict(beta_min=floats(args.beta_min, "--beta-min", robot.n),
+                beta_max=floats(args.beta_max, "--beta-max", robot.n))
+
+
+def add_batch_options(p: argparse.ArgumentParser, batch: str, batch_help: str, out_help: str):
+    """--batch (its metavar ``batch``), --out OUT.csv and --resume."""
+    p.add_argument("--batch", metavar=batch, help=batch_help)
+    p.add_argument("--out", metavar="OUT.csv", help=out_help)
+    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
+
+
+def batch_mode(args, single: tuple[str, ...], why: str,
+               batch_only: tuple[str, ...] = ("out", "resume")) -> bool:
+    """Whether ``args`` ask for a batch (`add_batch_options`): then --out is required and
+    the options of a single run (``single``) are refused, ``why`` they do nothing; else the
+    options of a batch only (``batch_only``) are refused."""
+    if args.batch:
+        if not args.out:
+            raise InputError("--out", "a batch needs --out OUT.csv")
+        refuse_options(args, single, f"with --batch ({why})")
+        return True
+    refuse_options(args, batch_only, "without --batch")
+    return False
+
+
 def loads_from_args(args, robot=None) -> Loads:
     """The loads of the load options; with ``robot``, a point force no actuation of it can
     reach (``s`` beyond its longest tube) is refused here, not row by row."""
-    vec = lambda name, opt: floats(getattr(args, name), opt, 3)  # noqa: E731
-    zero = (0.0, 0.0, 0.0)
+    def vec(name):  # (an option not given: zero)
+        value = floats(getattr(args, name), "--" + name.replace("_", "-"), 3)
+        return (0.0, 0.0, 0.0) if value is None else tuple(value)
     points = []
     for text in args.point_force:
         v = floats(text, "--point-force", 4)
@@ -126,16 +159,10 @@ def loads_from_args(args, robot=None) -> Loads:
                                               f"the robot (0 < S < {max(robot.lengths):g} m, its "
                                               "longest tube); the format is S,FX,FY,FZ")
         points.append(PointForce(float(v[0]), tuple(v[1:])))
-    return Loads(
-        tip_force=_or(vec("tip_force", "--tip-force"), zero),
-        tip_moment=_or(vec("tip_moment", "--tip-moment"), zero),
-        distributed_force=_or(vec("distributed_force", "--distributed-force"), zero),
-        distributed_moment=_or(vec("distributed_moment", "--distributed-moment"), zero),
-        point_forces=tuple(points), tip_frame=args.tip_frame)
-
-
-def _or(value, default):
-    return default if value is None else tuple(value)
+    return Loads(tip_force=vec("tip_force"), tip_moment=vec("tip_moment"),
+                 distributed_force=vec("distributed_force"),
+                 distributed_moment=vec("distributed_moment"),
+                 point_forces=tuple(points), tip_frame=args.tip_frame)
 
 
 #: The options that name input files (an output must not overwrite one).

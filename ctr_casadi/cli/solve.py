@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
@@ -13,15 +14,19 @@ from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import RobotWarning
 from ..description.robot_file import load_robot
-from ..io.batch_files import WarmStart, iter_columns, number, read_rows, run_batch, write_table
+from ..io.batch_files import WarmStart, number, q_columns, read_rows, run_batch, write_table
 from ..solvers.rows import solve_tips
 from ..solvers.solve import solve, solve_tip
 from ..solvers.warm_state import tip_from_state, tip_state
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options, add_robot_argument, batch_binding, check_columns, check_outputs,
-                   floats, loads_from_args, print_json, refuse_options)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_batch_options, add_load_options,
+                   add_model_options, add_robot_argument, batch_binding, batch_mode,
+                   check_columns, check_outputs, floats, loads_from_args, print_json,
+                   refuse_options)
 
-LOAD_COLUMNS = {"tip_force": "tip_force", "tip_moment": "tip_moment",
-                "distributed_force": "distributed_force"}
+#: The loads a batch row may give, as columns NAME_x, NAME_y, NAME_z.
+LOAD_COLUMNS = ("tip_force", "tip_moment", "distributed_force")
+#: The components of a tip wrench (the compliance's columns).
+WRENCH = ["f_x", "f_y", "f_z", "m_x", "m_y", "m_z"]
 #: Largest tip distance (m) between a finished row on file and its replay by ``--resume``
 #: (the solver's tolerance, a VM or compiled backend: far below a jump between branches).
 REPLAY_TOLERANCE = 1e-7
@@ -58,9 +63,8 @@ def register(sub):
     p.add_argument("--stable", action="store_true",
                    help="follow the actuation path from the aligned, unloaded robot and return "
                         "the stable equilibrium reached (reports snaps on the way)")
-    p.add_argument("--batch", metavar="IN.csv", help="solve every row of IN.csv")
-    p.add_argument("--out", metavar="OUT.csv", help="batch output (required with --batch)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
+    add_batch_options(p, "IN.csv", "solve every row of IN.csv",
+                      "batch output (required with --batch)")
     p.add_argument("--independent", action="store_true",
                    help="batch rows are unrelated (e.g. workspace samples): solve each from a "
                         "cold start, many at once (the model mapped over the rows on every "
@@ -78,16 +82,13 @@ def run(args) -> int:
     loads = loads_from_args(args, robot)
     if not args.json:
         refuse_options(args, ("with_shape",), "without --json")
-    if args.batch:
-        if not args.out:
-            raise InputError("--out", "a batch needs --out OUT.csv")
-        refuse_options(args, ("alpha", "beta", "plot", "shape", "stable"),
-                       "with --batch (its rows give alpha and beta; it writes OUT.csv)")
-        return _batch(robot, loads, args)
-    if args.no_stability:
+    if args.no_stability and not args.batch:
         raise InputError("--no-stability", "only with --batch: a single solve always reports "
                                            "its stability (it costs about a millisecond)")
-    refuse_options(args, ("out", "resume", "independent", "rotation"), "without --batch")
+    if batch_mode(args, ("alpha", "beta", "plot", "shape", "stable"),
+                  "its rows give alpha and beta; it writes OUT.csv",
+                  ("out", "resume", "independent", "rotation")):
+        return _batch(robot, loads, args)
     if args.alpha is None or args.beta is None:
         raise InputError("--alpha/--beta", f"give --alpha and --beta ({robot.n} values each), "
                                            "or --batch IN.csv --out OUT.csv")
@@ -141,9 +142,7 @@ def run(args) -> int:
             report.update(jacobian_and_compliance(sol))
             report["jacobian_layout"] = {
                 "rows": ["x", "y", "z", "rot_x", "rot_y", "rot_z"],
-                "jacobian_columns": [f"alpha_{i}" for i in range(1, robot.n + 1)]
-                + [f"beta_{i}" for i in range(1, robot.n + 1)],
-                "compliance_columns": ["f_x", "f_y", "f_z", "m_x", "m_y", "m_z"]}
+                "jacobian_columns": q_columns(robot.n), "compliance_columns": WRENCH}
         print_json(report)
     else:
         _print_text(sol)
@@ -171,7 +170,7 @@ def _print_matrices(sol):
     per_q = np.r_[np.full(n, np.radians(1)), np.full(n, 1e-3)]  # per degree, per mm
     for title, M, cols in (("kinematic Jacobian d tip / d q", d["jacobian"] * per_q, heads),
                            ("tip compliance d tip / d wrench (per N, per N m)", d["compliance"],
-                            ["f_x", "f_y", "f_z", "m_x", "m_y", "m_z"])):
+                            WRENCH)):
         print(title + ":")
         print(" " * 8 + "".join(f"{c:>17}" for c in cols))
         for name, k, row in zip(rows, scale, M):
@@ -199,13 +198,11 @@ def _print_text(sol):
 
 
 def _row_loads(row: dict, default: Loads) -> Loads:
-    values = {}
-    for name in ("tip_force", "tip_moment", "distributed_force"):
-        base = getattr(default, name)
-        values[name] = tuple(number(row, f"{name}_{c}", default=b) if f"{name}_{c}" in row else b
-                             for c, b in zip("xyz", base))
-    return Loads(values["tip_force"], values["tip_moment"], values["distributed_force"],
-                 default.distributed_moment, default.point_forces, default.tip_frame)
+    """``default`` with the loads of ``row``'s load columns (`LOAD_COLUMNS`)."""
+    return replace(default, **{
+        name: tuple(number(row, f"{name}_{c}", default=b) if f"{name}_{c}" in row else b
+                    for c, b in zip("xyz", getattr(default, name)))
+        for name in LOAD_COLUMNS})
 
 
 class _Chunks:
@@ -253,15 +250,14 @@ ROTATION_COLUMNS = tuple(f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3))
 
 def jacobian_columns(n: int) -> list[str]:
     """Batch columns of the Jacobian (6 x 2n, row-major) and the compliance (6 x 6)."""
-    qs = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)]
-    wrench = ["fx", "fy", "fz", "mx", "my", "mz"]
-    return [f"d{r}_d{c}" for r in POSE_ROWS for c in qs] + \
-        [f"d{r}_d{c}" for r in POSE_ROWS for c in wrench]
+    wrench = [c.replace("_", "") for c in WRENCH]  # (fx, .., mz)
+    return [f"d{r}_d{c}" for columns in (q_columns(n), wrench) for r in POSE_ROWS
+            for c in columns]
 
 
 def _batch(robot, loads, args) -> int:
     header, rows = read_rows(args.batch)
-    needed = list(iter_columns("alpha", robot.n)) + list(iter_columns("beta", robot.n))
+    needed = q_columns(robot.n)
     missing = [c for c in needed if c not in header]
     if missing:
         raise InputError("--batch", f"'{args.batch}' lacks columns {', '.join(missing)} "

@@ -31,7 +31,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable
 
 from ..description.errors import CTRError, InputError
 from .batch_record import (check_binding, exclusive, read_record, remove_record,
@@ -331,5 +331,6 @@ def _unstable(row: dict) -> bool:
     return str(row.get("stable")) == "False"
 
 
-def iter_columns(prefix: str, n: int) -> Iterable[str]:
-    return (f"{prefix}_{i}" for i in range(1, n + 1))
+def q_columns(n: int) -> list[str]:
+    """The columns of an actuation of ``n`` tubes: alpha_1..n, then beta_1..n."""
+    return [f"{q}_{i}" for q in ("alpha", "beta") for i in range(1, n + 1)]
