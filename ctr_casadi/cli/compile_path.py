@@ -6,6 +6,7 @@ import sys
 
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
+from ..model.mechanics import MODELS
 from .main import (EXIT_OK, add_load_options, add_robot_argument, check_outputs, floats,
                    loads_from_args)
 
@@ -26,7 +27,7 @@ def register(sub):
                    help="tube translations, m (<= 0): the event order the program serves")
     p.add_argument("--max-step", type=float, metavar="H",
                    help="longest RK4 step, m (default: the forward solve's, 0.005)")
-    p.add_argument("--model", default="multi", choices=["multi", "single", "rigid"],
+    p.add_argument("--model", default="multi", choices=list(MODELS),
                    help="mechanics: multi (the multi-tube model, default), single (single-tube "
                         "approximation) or rigid (torsionally rigid tubes)")
     add_load_options(p)

@@ -184,9 +184,8 @@ def run_validate(args) -> int:
     check_outputs(args, "plot", "out")
     robot = load_robot(args.robot)
     meas, backlash_source = _measurement(args)
-    backlash = meas.backlash
     data = _load(args)
-    result = validate(robot, data, backlash=backlash, sensor=meas.sensor, loads=meas.loads,
+    result = validate(robot, data, backlash=meas.backlash, sensor=meas.sensor, loads=meas.loads,
                       model=args.model, method=args.method, tolerance=args.encoder_tolerance)
     summary = result.summary()
     summary["model"] = args.model

@@ -47,7 +47,7 @@ def draw_robot(ax, sol: Solution, loads: Loads | None = None, *, label_tubes=Tru
             d = 0.6 * scale * moment / np.linalg.norm(moment)
             ax.quiver(*tip, *d, color="tab:purple", lw=2, arrow_length_ratio=0.25,
                       label=f"tip moment {np.linalg.norm(moment):.3g} N m (axis)")
-        for j, pf in enumerate(loads.point_forces):
+        for pf in loads.point_forces:
             k = int(np.argmin(np.abs(sol.s - pf.s)))
             f = np.asarray(sol.base_rotation) @ np.asarray(pf.force)
             if np.linalg.norm(f) > 0:

@@ -14,8 +14,6 @@ import numpy as np  # noqa: E402
 def plot_validation(result, path, *, title: str | None = None) -> Path:
     """One figure of a `ValidationResult`: tip-error histogram, error along the rows,
     and the measured and predicted tips in two projections (mm)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     err = 1e3 * result.tip_error
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     ax = axes[0, 0]
@@ -44,16 +42,11 @@ def plot_validation(result, path, *, title: str | None = None) -> Path:
         ax.legend(loc="best")
     fig.suptitle(title or f"{result.robot.name} on {Path(result.data.source).name}: "
                           f"{len(result.data)} configurations")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_error_distributions(named_errors: dict, path, *, title: str = "") -> Path:
     """Cumulative distributions of tip errors (m), one curve per name."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for name, err in named_errors.items():
         e = np.sort(1e3 * np.asarray(err)[np.isfinite(err)])
@@ -68,16 +61,11 @@ def plot_error_distributions(named_errors: dict, path, *, title: str = "") -> Pa
     axes[1].legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_tips_3d(result, path, *, title: str = "") -> Path:
     """Measured and predicted tips in 3D (mm), joined by error segments."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig = plt.figure(figsize=(8, 7))
     ax = fig.add_subplot(projection="3d")
     meas = 1e3 * result.data.tip
@@ -91,6 +79,13 @@ def plot_tips_3d(result, path, *, title: str = "") -> Path:
     ax.set_zlabel("z (mm)")
     ax.legend()
     ax.set_title(title)
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    """``fig`` laid out and saved to ``path`` (its folder made), then closed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
