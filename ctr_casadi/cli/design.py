@@ -86,8 +86,8 @@ def _strain_limit(text):
         return None
     try:
         value = float(text)
-    except ValueError:
-        raise InputError("--strain-limit", f"must be a number > 0 or 'none', got '{text}'") from None
+    except ValueError:  # (refused below, as a number out of range is)
+        value = math.nan
     if not (math.isfinite(value) and value > 0):
         raise InputError("--strain-limit", f"must be a number > 0 or 'none', got '{text}'")
     return value

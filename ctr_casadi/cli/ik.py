@@ -10,10 +10,10 @@ from ..description.errors import InputError
 from ..description.robot_file import load_robot
 from ..io.batch_files import number, q_columns, read_points, read_rows, run_batch
 from ..tasks.ik import check_q0, inverse_kinematics
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_batch_options, add_beta_bounds,
-                   add_load_options, add_model_options, add_robot_argument, batch_binding,
-                   batch_mode, beta_bounds, check_columns, check_outputs, floats,
-                   loads_from_args, print_json)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_beta_bounds, add_load_options,
+                   add_model_options, add_robot_argument, batch_binding, batch_mode,
+                   beta_bounds, check_columns, check_outputs, floats, loads_from_args,
+                   print_json)
 
 
 def register(sub):
@@ -24,10 +24,10 @@ def register(sub):
     p.add_argument("--target", metavar="X,Y,Z", help="tip target, m (base frame)")
     p.add_argument("--direction", metavar="DX,DY,DZ", help="tip tangent target (unit vector, base frame)")
     _common(p)
-    add_batch_options(p, "TARGETS.csv",
-                      "targets file: columns x,y,z (m; optional dx,dy,dz); needs --out",
-                      "batch output: one row per target (alpha, beta, tip, error, stability, "
-                      "NLP starts and seconds)")
+    p.add_argument("--batch", metavar="TARGETS.csv", help="targets file: columns x,y,z (m; optional dx,dy,dz); needs --out")
+    p.add_argument("--out", metavar="OUT.csv",
+                   help="batch output: one row per target (alpha, beta, tip, error, stability, NLP starts and seconds)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
     p.set_defaults(run=run_ik)
 
     p = sub.add_parser("plan", help="tip-force constrained planning along surface waypoints",

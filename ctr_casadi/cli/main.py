@@ -124,25 +124,17 @@ def beta_bounds(args, robot) -> dict:
                 beta_max=floats(args.beta_max, "--beta-max", robot.n))
 
 
-def add_batch_options(p: argparse.ArgumentParser, batch: str, batch_help: str, out_help: str):
-    """--batch (its metavar ``batch``), --out OUT.csv and --resume."""
-    p.add_argument("--batch", metavar=batch, help=batch_help)
-    p.add_argument("--out", metavar="OUT.csv", help=out_help)
-    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
-
-
 def batch_mode(args, single: tuple[str, ...], why: str,
                batch_only: tuple[str, ...] = ("out", "resume")) -> bool:
-    """Whether ``args`` ask for a batch (`add_batch_options`): then --out is required and
-    the options of a single run (``single``) are refused, ``why`` they do nothing; else the
-    options of a batch only (``batch_only``) are refused."""
-    if args.batch:
-        if not args.out:
-            raise InputError("--out", "a batch needs --out OUT.csv")
+    """Whether ``args`` ask for a batch (--batch, which needs --out and refuses the options of
+    a single run, ``single``, ``why``); else the options of a batch, ``batch_only``, are refused."""
+    if not args.batch:
+        refuse_options(args, batch_only, "without --batch")
+    elif not args.out:
+        raise InputError("--out", "a batch needs --out OUT.csv")
+    else:
         refuse_options(args, single, f"with --batch ({why})")
-        return True
-    refuse_options(args, batch_only, "without --batch")
-    return False
+    return bool(args.batch)
 
 
 def loads_from_args(args, robot=None) -> Loads:

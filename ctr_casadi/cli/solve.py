@@ -18,10 +18,9 @@ from ..io.batch_files import WarmStart, number, q_columns, read_rows, run_batch,
 from ..solvers.rows import solve_tips
 from ..solvers.solve import solve, solve_tip
 from ..solvers.warm_state import tip_from_state, tip_state
-from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_batch_options, add_load_options,
-                   add_model_options, add_robot_argument, batch_binding, batch_mode,
-                   check_columns, check_outputs, floats, loads_from_args, print_json,
-                   refuse_options)
+from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options,
+                   add_robot_argument, batch_binding, batch_mode, check_columns, check_outputs,
+                   floats, loads_from_args, print_json, refuse_options)
 
 #: The loads a batch row may give, as columns NAME_x, NAME_y, NAME_z.
 LOAD_COLUMNS = ("tip_force", "tip_moment", "distributed_force")
@@ -63,8 +62,9 @@ def register(sub):
     p.add_argument("--stable", action="store_true",
                    help="follow the actuation path from the aligned, unloaded robot and return "
                         "the stable equilibrium reached (reports snaps on the way)")
-    add_batch_options(p, "IN.csv", "solve every row of IN.csv",
-                      "batch output (required with --batch)")
+    p.add_argument("--batch", metavar="IN.csv", help="solve every row of IN.csv")
+    p.add_argument("--out", metavar="OUT.csv", help="batch output (required with --batch)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted batch")
     p.add_argument("--independent", action="store_true",
                    help="batch rows are unrelated (e.g. workspace samples): solve each from a "
                         "cold start, many at once (the model mapped over the rows on every "

@@ -221,17 +221,13 @@ def _evaluate(evaluate, row: dict, state) -> tuple[dict, object]:
         return {"converged": False, "error": f"internal error: {type(exc).__name__}: {exc}"}, state
 
 
-def _digest(text: str):
-    return hashlib.sha256(text.encode())
-
-
 def _restore(warm: WarmStart | None, rows, finished, saved, text: str, evaluate, out, desc):
     """The state after the ``finished`` rows: saved at the interruption if it was saved
     right after them, else by replaying them (each checked against the row on file)."""
     if warm is None or not finished or len(finished) == len(rows):  # nothing to continue
         return None
     if isinstance(saved, dict) and saved.get("rows") == len(finished) and \
-            saved.get("sha256") == _digest(text).hexdigest():
+            saved.get("sha256") == hashlib.sha256(text.encode()).hexdigest():
         try:
             return warm.load(saved.get("state"))
         except Exception:  # noqa: BLE001 - a damaged record: replaying restores the state
@@ -288,7 +284,7 @@ def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: lis
         ok_before = sum(_converged(r) for r in finished)
         counts = {"rows": len(rows), "skipped": done, "converged": ok_before,
                   "failed": done - ok_before, "unstable": sum(_unstable(r) for r in finished)}
-        digest = _digest(text)
+        digest = hashlib.sha256(text.encode())
         synced = time.monotonic()
         with out.open("a", newline="") as fh:
             try:

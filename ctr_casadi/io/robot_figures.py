@@ -80,13 +80,9 @@ def plot_robot(sol: Solution, path: str | Path, loads: Loads | None = None, titl
     fig = plt.figure(figsize=(6, 6))
     ax = fig.add_subplot(projection="3d")
     draw_robot(ax, sol, loads)
-    return _finish(fig, ax, [sol.positions], path, title or f"{sol.model} model, tip at "
-                   + ", ".join(f"{1e3 * v:.2f}" for v in sol.tip_position) + " mm")
-
-
-def _finish(fig, ax, point_sets, path, title):
-    """Equal axes around the base and ``point_sets``, labels, legend; save and close."""
-    _finish_axes(ax, np.vstack([np.zeros((1, 3))] + list(point_sets)), title)
+    _finish_axes(ax, np.vstack([np.zeros((1, 3)), sol.positions]),  # (the base in view)
+                 title or f"{sol.model} model, tip at "
+                 + ", ".join(f"{1e3 * v:.2f}" for v in sol.tip_position) + " mm")
     return _save(fig, path)
 
 
