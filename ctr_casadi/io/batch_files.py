@@ -35,7 +35,7 @@ from typing import Callable
 
 from ..description.errors import CTRError, InputError
 from .batch_record import (check_binding, exclusive, read_record, remove_record,
-                           write_record)
+                           write_atomically, write_record)
 from ..backend.progress import progress
 
 #: Longest time between fsyncs of a batch's output (s).
@@ -170,8 +170,8 @@ def write_table(path: str | Path, columns: dict | list[dict], *, fields: list[st
         columns = [dict(zip(fields, values)) for values in zip(*columns.values())]
     elif fields is None:
         fields = list(columns[0] if columns else ())
-    _write_atomically(Path(path), _line(fields, dict(zip(fields, fields)))
-                      + "".join(table_line(fields, row) for row in columns))
+    write_atomically(Path(path), _line(fields, dict(zip(fields, fields)))
+                     + "".join(table_line(fields, row) for row in columns))
 
 
 def table_line(fields: list[str], row: dict) -> str:
@@ -188,12 +188,6 @@ def _cell(v) -> str:
     if isinstance(v, bool) or type(v).__name__ in ("bool", "bool_"):  # (numpy's too)
         return str(bool(v))
     return "" if v != v else f"{v:.12g}"
-
-
-def _write_atomically(path: Path, text: str):
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 @dataclass(frozen=True)
@@ -273,11 +267,11 @@ def run_batch(rows: list[dict], out: str | Path, header: list[str], outputs: lis
             check_binding(record, binding, out)
             saved = record.get("interrupted")
             if torn:
-                _write_atomically(out, text)
+                write_atomically(out, text)
         else:
             finished, text = [], _line(fields, dict(zip(fields, fields)))
             remove_record(out)  # a crash before the new record: nothing claims the old rows
-            _write_atomically(out, text)
+            write_atomically(out, text)
         state = _restore(warm, rows, finished, saved, text, evaluate, out, desc)
         write_record(out, binding)
         done = len(finished)

@@ -71,18 +71,24 @@ def exclusive(out: str | Path):
         os.close(fd)  # releases the lock
 
 
+def write_atomically(path: Path, text: str, *, sync: bool = False):
+    """``text`` as the file ``path``, written beside it and renamed over it (a crash leaves
+    the old file or the new one); ``sync``: on disk before the rename."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w") as fh:
+        fh.write(text)
+        if sync:
+            fh.flush()
+            os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
 def write_record(out: str | Path, binding: dict, interrupted: dict | None = None):
     """Write the record of ``out`` atomically (a crash leaves the old one or the new one)."""
-    path = record_path(out)
     data = {"format": FORMAT, "binding": binding}
     if interrupted is not None:
         data["interrupted"] = interrupted
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w") as fh:
-        json.dump(data, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    write_atomically(record_path(out), json.dumps(data), sync=True)
 
 
 def remove_record(out: str | Path):

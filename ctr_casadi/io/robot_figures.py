@@ -19,7 +19,7 @@ TUBE_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", 
 
 
 def draw_robot(ax, sol: Solution, loads: Loads | None = None, *, label_tubes=True, alpha=1.0,
-               arrow_scale: float | None = None, box=None):
+               box=None):
     """Draw ``sol`` on a 3D axis; returns the axis. ``box`` = (centre, half width): only the
     backbone inside that cube (3D axes do not clip)."""
     pts = sol.positions
@@ -34,7 +34,7 @@ def draw_robot(ax, sol: Solution, loads: Loads | None = None, *, label_tubes=Tru
                 label=sol.tube_names[i] if label_tubes else None)
     if loads is not None:
         length = float(sol.tube_ends.max())
-        scale = arrow_scale or 0.25 * length
+        scale = 0.25 * length
         tip = pts[-1]
         rot = sol.tip_rotation if loads.tip_frame else np.asarray(sol.base_rotation)
         force = rot @ np.asarray(loads.tip_force)
