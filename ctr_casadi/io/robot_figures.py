@@ -185,14 +185,13 @@ def plot_snap_map(snap: SnapMap, path: str | Path, title: str = ""):
 
 
 def _num(row, key):
+    """A sweep row's cell as a number: True/False as 1/0, empty, missing or text as NaN."""
+    v = row.get(key)
+    if isinstance(v, str) and v in ("True", "False"):
+        return float(v == "True")
     try:
-        v = row.get(key)
-        if isinstance(v, str):
-            if v in ("True", "False"):
-                return float(v == "True")
-            return float(v) if v.strip() else np.nan
-        return float(v) if v is not None else np.nan
-    except (TypeError, ValueError):
+        return float(v)
+    except (TypeError, ValueError):  # (None, '', text)
         return np.nan
 
 
