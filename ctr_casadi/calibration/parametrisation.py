@@ -155,10 +155,15 @@ class FitParameter:
     unit: str
     """SI unit of ``value``."""
     display: tuple[str, float]
-    """(unit, factor) for human-readable output: value * factor in unit."""
+    """(unit, factor) for human-readable output: value * factor in unit (`DISPLAY`)."""
     lower: float = -math.inf
     """The physical range of the value (`BOUNDS`); the fit stays inside it."""
     upper: float = math.inf
+
+
+#: The unit (and factor) each SI unit's values are shown in (`FitParameter.display`).
+DISPLAY = {"rad": ("deg", 180 / math.pi), "m": ("mm", 1e3), "s": ("ms", 1e3), "1": ("", 1.0),
+           "1/m": ("1/m", 1.0), "N/m": ("N/m", 1.0)}
 
 
 #: The physical ranges of the fitted values, by group: NiTi's Poisson ratio; a tube's
@@ -214,9 +219,9 @@ class Parametrisation:
         self._syms: list = []
         if "base" in self.groups:
             for c in "xyz":
-                self._add(f"base.rotation.{c}", "base", "rad", ("deg", 180 / math.pi), 0.0)
+                self._add(f"base.rotation.{c}", "base", "rad", 0.0)
             for j, c in enumerate("xyz"):
-                self._add(f"base.position.{c}", "base", "m", ("mm", 1e3), robot.base.position[j])
+                self._add(f"base.position.{c}", "base", "m", robot.base.position[j])
         self.n_base = len(self._x0)
         # The mechanics: section parameters as expressions, from the nominal numbers; each
         # group (in this order) changes them.
@@ -260,11 +265,11 @@ class Parametrisation:
         self.lower = np.array([q.lower for q in self.params])
         self.upper = np.array([q.upper for q in self.params])
 
-    def _add(self, name, group, unit, display, value, lower=-math.inf, upper=math.inf,
-             extra=None):
-        """A fitted value: a symbol of the mechanics' map (returned), or with ``extra``
-        (``(kind, index)``) one of `extras`, or (the base) neither."""
-        self.params.append(FitParameter(name, group, unit, display, lower, upper))
+    def _add(self, name, group, unit, value, lower=-math.inf, upper=math.inf, extra=None):
+        """A fitted value in ``unit`` (shown in `DISPLAY`'s): a symbol of the mechanics' map
+        (returned), or with ``extra`` (``(kind, index)``) one of `extras`, or (the base)
+        neither."""
+        self.params.append(FitParameter(name, group, unit, DISPLAY[unit], lower, upper))
         self._x0.append(float(value))
         if extra is not None:
             self.extras.append(extra)
@@ -297,7 +302,7 @@ class Parametrisation:
                 if i == 0 and j == self._curved[0][0] and "base" in self.groups:
                     mag = math.hypot(ux, uy)
                     name = parameter_name(self.robot0, i, "curvature", j)
-                    k = self._add(name, "curvature", "1/m", ("1/m", 1.0), mag,
+                    k = self._add(name, "curvature", "1/m", mag,
                                   (1 - BOUNDS["curvature"]) * mag, (1 + BOUNDS["curvature"]) * mag)
                     vx, vy = k * (ux / mag), k * (uy / mag)
                     self.notes.append(f"the direction of {tube.name}'s curvature (section "
@@ -306,11 +311,9 @@ class Parametrisation:
                 else:
                     d = BOUNDS["curvature"] * math.hypot(ux, uy)
                     name = parameter_name(self.robot0, i, "ux", j)
-                    vx = self._add(name, "curvature", "1/m", ("1/m", 1.0), ux,
-                                   ux - d, ux + d)
+                    vx = self._add(name, "curvature", "1/m", ux, ux - d, ux + d)
                     name = parameter_name(self.robot0, i, "uy", j)
-                    vy = self._add(name, "curvature", "1/m", ("1/m", 1.0), uy,
-                                   uy - d, uy + d)
+                    vy = self._add(name, "curvature", "1/m", uy, uy - d, uy + d)
                 for jj in run:
                     self._secs[i][jj][1], self._secs[i][jj][2] = vx, vy
 
@@ -322,14 +325,13 @@ class Parametrisation:
                                   "distal curved run is one section (cut it into pieces)")
                 continue
             name = parameter_name(self.robot0, i, "curvature_gradient")
-            g = self._add(name, "gradient", "1", ("", 1.0), 0.0,
-                          *BOUNDS["gradient"])
+            g = self._add(name, "gradient", "1", 0.0, *BOUNDS["gradient"])
             lens = [tube.sections[jj].length for jj in run]
             total = sum(lens)
             for jj, mid in zip(run, np.cumsum(lens) - np.array(lens) / 2):
                 factor = 1 + g * (mid / total - 0.5)
-                self._secs[i][jj][1] = self._secs[i][jj][1] * factor
-                self._secs[i][jj][2] = self._secs[i][jj][2] * factor
+                sec = self._secs[i][jj]
+                sec[1:3] = [u * factor for u in sec[1:3]]  # ux, uy
 
     def _fit_stiffness(self, data):
         # (of the distal sections: a stiffened transmission behind the base is apart)
@@ -339,17 +341,15 @@ class Parametrisation:
             ratio0 = tube.sections[-1].bending_stiffness / k1
             lo, hi = BOUNDS["stiffness"]
             name = parameter_name(self.robot0, i, "stiffness_ratio")
-            r = self._add(name, "stiffness", "1", ("", 1.0), ratio0,
-                          lo * ratio0, hi * ratio0)
+            r = self._add(name, "stiffness", "1", ratio0, lo * ratio0, hi * ratio0)
             for sec in self._secs[i]:
-                sec[3] = sec[3] * (r / ratio0)
-                sec[4] = sec[4] * (r / ratio0)
+                sec[3:5] = [k * (r / ratio0) for k in sec[3:5]]  # kxy, kz
 
     def _fit_poisson(self, data):
         ratios = [s.bending_stiffness / s.torsional_stiffness - 1
                   for t in self.robot0.tubes for s in t.sections]
         nu0 = float(np.clip(np.mean(ratios), *BOUNDS["poisson"]))
-        nu = self._add("poisson_ratio", "poisson", "1", ("", 1.0), nu0, *BOUNDS["poisson"])
+        nu = self._add("poisson_ratio", "poisson", "1", nu0, *BOUNDS["poisson"])
         for tube_secs in self._secs:
             for sec in tube_secs:
                 sec[4] = sec[3] / (1 + nu)
@@ -365,11 +365,9 @@ class Parametrisation:
                                   "sections lies behind the base in every training row")
                 continue
             name = parameter_name(self.robot0, i, "transmission_stiffening")
-            f = self._add(name, "transmission", "1",
-                          ("", 1.0), 1.0, *BOUNDS["transmission"])
+            f = self._add(name, "transmission", "1", 1.0, *BOUNDS["transmission"])
             for j in behind:
-                self._secs[i][j][3] = self._secs[i][j][3] * f
-                self._secs[i][j][4] = self._secs[i][j][4] * f
+                self._secs[i][j][3:5] = [k * f for k in self._secs[i][j][3:5]]  # kxy, kz
             self.notes.append(
                 f"transmission of {tube.name}: the stiffness of its first "
                 f"{1e3 * sum(robot.section_lengths[i][:len(behind)]):.4g} mm (behind the "
@@ -386,7 +384,7 @@ class Parametrisation:
                                   "fitted it is the base's rotation about z")
             elif self._curved[i]:
                 a = self._add(parameter_name(self.robot0, i, "alpha_offset"), "offsets", "rad",
-                              ("deg", 180 / math.pi), 0.0)
+                              0.0)
                 c, s = ca.cos(a), ca.sin(a)
                 for j in self._curved[i]:
                     ux, uy = self._secs[i][j][1], self._secs[i][j][2]
@@ -400,7 +398,7 @@ class Parametrisation:
                                   "offset is a change of the tube's length")
                 continue
             name = parameter_name(self.robot0, i, "beta_offset")
-            b = self._add(name, "offsets", "m", ("mm", 1e3), 0.0)
+            b = self._add(name, "offsets", "m", 0.0)
             self._secs[i][0][0] = self._secs[i][0][0] + b
 
     def _fit_lengths(self, data):
@@ -424,7 +422,7 @@ class Parametrisation:
                                   "base in any training row")
                 continue
             name = parameter_name(self.robot0, i, "curved_length")
-            lc = self._add(name, "lengths", "m", ("mm", 1e3), L0,
+            lc = self._add(name, "lengths", "m", L0,
                            (1 - BOUNDS["lengths"]) * L0, (1 + BOUNDS["lengths"]) * L0)
             self._secs[i][j][0] = self._secs[i][j][0] + (lc - L0)
             if moves:
@@ -450,8 +448,8 @@ class Parametrisation:
                                       "constant in the training data")
                     continue
                 name = parameter_name(self.robot0, i, "backlash")
-                self._add(name, "backlash", "rad", ("deg", 180 / math.pi),
-                          self.backlash0[i], *BOUNDS["backlash"], extra=("backlash", i))
+                self._add(name, "backlash", "rad", self.backlash0[i], *BOUNDS["backlash"],
+                          extra=("backlash", i))
         if "play" in self.groups:
             for i, tube in enumerate(robot.tubes):
                 if np.ptp(data.beta[:, i]) <= 1e-9:
@@ -459,14 +457,13 @@ class Parametrisation:
                                       "is constant in the training data")
                     continue
                 name = parameter_name(self.robot0, i, "play")
-                self._add(name, "play", "m", ("mm", 1e3), self.play0[i],
-                          *BOUNDS["play"], extra=("play", i))
+                self._add(name, "play", "m", self.play0[i], *BOUNDS["play"], extra=("play", i))
         if "delay" in self.groups:
             if data.history_time is None:
                 raise InputError("groups", f"delay needs the data's time stamps, and "
                                           f"'{data.source}' has none (csv format: a 'time' "
                                           "column, s)")
-            self._add("delay", "delay", "s", ("ms", 1e3), self.delay0[0], *BOUNDS["delay"],
+            self._add("delay", "delay", "s", self.delay0[0], *BOUNDS["delay"],
                       extra=("delay", 0))
         if "sensor" in self.groups and "sensor_axial" in self.groups:
             raise InputError("groups", "give sensor (all 3 offset components) or sensor_axial "
@@ -474,12 +471,12 @@ class Parametrisation:
         comps = (0, 1, 2) if "sensor" in self.groups else (2,) if "sensor_axial" in \
             self.groups else ()
         for c in comps:
-            self._add(f"sensor.offset.{'xyz'[c]}", "sensor", "m", ("mm", 1e3), self.sensor0[c],
+            self._add(f"sensor.offset.{'xyz'[c]}", "sensor", "m", self.sensor0[c],
                       extra=("sensor", c))
         if "gravity" in self.groups:
             for c in range(3):
-                self._add(f"distributed_force.{'xyz'[c]}", "gravity", "N/m", ("N/m", 1.0),
-                          self.force0[c], extra=("gravity", c))
+                self._add(f"distributed_force.{'xyz'[c]}", "gravity", "N/m", self.force0[c],
+                          extra=("gravity", c))
 
     @property
     def size(self) -> int:
