@@ -117,7 +117,7 @@ from ..solvers.result import Solution
 from ..solvers.solve import graph_for, solve
 from . import design_block as proxy
 from .design_block import block_function, selection, stability_proxy
-from .ik import feasible_beta, inverse_kinematics, joint_bounds
+from .ik import Constraints, feasible_beta, inverse_kinematics, joint_bounds
 
 #: Tip error (m) of every re-solved configuration for a design to count as converged.
 DESIGN_TOLERANCE = 1e-6
@@ -395,7 +395,7 @@ def _design_problem(configs, nd: int):
     P = c + ca.mtimes(ca.reshape(A, nr, nd), d)
     weight, centre, spread = terms[:nd], terms[nd:2 * nd], terms[2 * nd:]
     obj = ca.sum1(weight * ((d - centre) / spread) ** 2)
-    x, g, lbg, ubg, kinds = [d_scaled], [], [], [], []
+    x, constraints, proxy_rows = [d_scaled], Constraints(), []
     params = [scale, c, A, load_p, lengths, length, terms]
     for k, (cfg, graph) in enumerate(zip(configs, graphs)):
         num, nw = graph.numeric, graph.nw
@@ -409,34 +409,24 @@ def _design_problem(configs, nd: int):
             q = sym(f"q{k}", 2 * n)
             params.append(q)
             y = fn(ca.DM.zeros(nw), ca.vertcat(q, P, load_p), steps, sel)
-            for expr, size, kind in ((y[nw + 1:nw + 1 + n_order], n_order, "other"),
-                                     (y[nw + 1 + n_order], 1, "proxy")):
-                g.append(expr)
-                kinds += [kind] * size
-                lbg += [0.0] * size
-                ubg += [np.inf] * size
+            constraints.add(y[nw + 1:nw + 1 + n_order], 0, np.inf)
+            proxy_rows += constraints.add(y[nw + 1 + n_order], 0, np.inf)
             continue
         target, ref = sym(f"target{k}", 3), sym(f"q_ref{k}", 2 * n)
         params += [target, ref]
         w, a, b = sym(f"w{k}", nw), sym(f"alpha{k}", n), sym(f"beta{k}", n)
         y = fn(w, ca.vertcat(a, b, P, load_p), steps, sel)
         ends = b + lengths
-        parts = [(y[:nw], nw, 0.0, 0.0),
-                 (y[nw:nw + 3] - target, 3, 0.0, 0.0),
-                 (y[nw + 3:nw + 3 + n_order], n_order, 0.0, np.inf),
-                 (y[nw + 3 + n_order], 1, None, np.inf)]
+        constraints.add(y[:nw])
+        constraints.add(y[nw:nw + 3] - target)
+        constraints.add(y[nw + 3:nw + 3 + n_order], 0, np.inf)
+        proxy_rows += constraints.add(y[nw + 3 + n_order], 0, np.inf)
         if n > 1:
-            parts.append((ends[1:] - ends[:-1], n - 1, 0.0, np.inf))
-        for expr, size, lb, ub in parts:
-            g.append(expr)
-            kinds += ["proxy" if lb is None else "other"] * size
-            lbg += [0.0 if lb is None else lb] * size
-            ubg += [ub] * size
+            constraints.add(ends[1:] - ends[:-1], 0, np.inf)
         x += [w, a, b]
         obj = obj + 1e-4 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
-    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g), "p": ca.vertcat(*params)}
-    return nlp, {"lbg": [float(v) for v in lbg], "ubg": [float(v) for v in ubg],
-                 "proxy_rows": [kk for kk, kind in enumerate(kinds) if kind == "proxy"]}
+    nlp, bounds = constraints.problem(ca.vertcat(*x), obj, ca.vertcat(*params))
+    return nlp, {**bounds, "proxy_rows": proxy_rows}
 
 
 def _build(robot, variables, configs, targets_b, loads, objective, lo, hi, length, ipopt):

@@ -124,15 +124,34 @@ def parameter_symbols(pl, sym):
     return sym("robot", robot_size), sym("loads", pl.size - 2 * pl.n - robot_size)
 
 
-def limit_constraints(num, par, beta, lengths):
-    """``(g, lbg, ubg)`` keeping a configuration's joint limits in an IPOPT problem: the
-    distal ends telescoping and the event order of its graph (margins >= 0)."""
-    n = beta.numel()
+class Constraints:
+    """The constraints ``lbg <= g <= ubg`` of an IPOPT problem (IK, plan, design), in the
+    order they are added."""
+
+    def __init__(self):
+        self.g, self.lbg, self.ubg = [], [], []
+
+    def add(self, expr, lower: float = 0.0, upper: float = 0.0) -> range:
+        """``lower <= expr <= upper`` for every entry of ``expr``; returns its rows in g."""
+        start, size = len(self.lbg), expr.numel()
+        self.g.append(expr)
+        self.lbg += [float(lower)] * size
+        self.ubg += [float(upper)] * size
+        return range(start, start + size)
+
+    def problem(self, x, f, p) -> tuple[dict, dict]:
+        """``(nlp, {"lbg", "ubg"})`` of variables ``x``, objective ``f``, parameters ``p``."""
+        return {"x": x, "f": f, "g": ca.vertcat(*self.g), "p": p}, \
+            {"lbg": self.lbg, "ubg": self.ubg}
+
+
+def add_limits(constraints: Constraints, num, par, beta, lengths) -> None:
+    """Add a configuration's joint limits to an IPOPT problem's ``constraints``: the distal
+    ends telescoping and the event order of its graph (margins >= 0)."""
     ends = beta + lengths
-    margins = num.symbolic_order(par)
-    g = ([ends[1:] - ends[:-1]] if n > 1 else []) + [margins]
-    count = max(n - 1, 0) + margins.numel()
-    return g, [0] * count, [ca.inf] * count
+    if beta.numel() > 1:
+        constraints.add(ends[1:] - ends[:-1], 0, ca.inf)
+    constraints.add(num.symbolic_order(par), 0, ca.inf)
 
 
 def ik_nlp(graph: Graph, with_direction: bool, reach: bool, ipopt: IpoptOptions | None = None):
@@ -170,15 +189,13 @@ def _ik_problem(graph: Graph, with_direction: bool, reach: bool):
     par = ca.vertcat(alpha, beta, robot_p, load_p)
     residual, p_tip, R_tip = num.symbolic_tip(w, par, steps)
     regular = ca.sumsqr(alpha - alpha0) + ca.sumsqr((beta - beta0) / length)
-    g = [residual]
-    lbg, ubg = [0] * graph.nw, [0] * graph.nw
+    constraints = Constraints()
+    constraints.add(residual)
     if reach:
         f = ca.sumsqr(p_tip - target) / length ** 2 + 1e-8 * regular
     else:
         f = regular
-        g.append(p_tip - target)
-        lbg += [0] * 3
-        ubg += [0] * 3
+        constraints.add(p_tip - target)
     if with_direction:
         t = R_tip[:, 2]
         # Two vectors orthogonal to the direction: t must have no component along them.
@@ -189,20 +206,13 @@ def _ik_problem(graph: Graph, with_direction: bool, reach: bool):
         if reach:
             f = f + ca.dot(t, e1) ** 2 + ca.dot(t, e2) ** 2
         else:
-            g += [ca.dot(t, e1), ca.dot(t, e2)]
-            lbg += [0, 0]
-            ubg += [0, 0]
-        g.append(ca.dot(t, direction))
-        lbg.append(0)
-        ubg.append(ca.inf)
-    g_lim, lb_lim, ub_lim = limit_constraints(num, par, beta, lengths)
-    g += g_lim
-    lbg += lb_lim
-    ubg += ub_lim
-    nlp = {"x": ca.vertcat(w, alpha, beta), "f": f, "g": ca.vertcat(*g),
-           "p": ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0, length, lengths,
-                           steps)}
-    return nlp, {"lbg": [float(v) for v in lbg], "ubg": [float(v) for v in ubg]}
+            constraints.add(ca.dot(t, e1))
+            constraints.add(ca.dot(t, e2))
+        constraints.add(ca.dot(t, direction), 0, ca.inf)
+    add_limits(constraints, num, par, beta, lengths)
+    return constraints.problem(ca.vertcat(w, alpha, beta), f,
+                               ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0,
+                                          length, lengths, steps))
 
 
 def _to_base(robot: Robot, target, direction):

@@ -37,7 +37,8 @@ from ..description.loads import Loads
 from ..description.robot import Robot
 from ..model.lazy_casadi import ca
 from ..solvers.solve import graph_for, solve
-from .ik import IKResult, inverse_kinematics, joint_bounds, limit_constraints, parameter_symbols
+from .ik import (Constraints, IKResult, add_limits, inverse_kinematics, joint_bounds,
+                 parameter_symbols)
 
 PLAN_TOLERANCE = 1e-6
 
@@ -121,17 +122,16 @@ def _plan_problem(graphs):
     targets = [sym(f"waypoint{k}", 3) for k in range(K)]
     refs = [sym(f"q_ref{k}", 2 * n) for k in range(K)]
     steps = [sym(f"steps{k}", num.steps.size) for k, num in enumerate(nums)]
-    x, g, lbg, ubg, qs = [], [], [], [], []
+    x, qs, constraints = [], [], Constraints()
     for k, (graph, num) in enumerate(zip(graphs, nums)):
         w, alpha, beta, f = (sym(f"w{k}", graph.nw), sym(f"alpha{k}", n), sym(f"beta{k}", n),
                              sym(f"f{k}"))
         load_k = ca.vertcat(load_p[:3] + f * normal, load_p[3:])
         par = ca.vertcat(alpha, beta, robot_p, load_k)
         residual, p_tip, _ = num.symbolic_tip(w, par, steps[k])
-        g_lim, lb_lim, ub_lim = limit_constraints(num, par, beta, lengths)
-        g += [residual, p_tip - targets[k], *g_lim]
-        lbg += [0] * (graph.nw + 3) + lb_lim
-        ubg += [0] * (graph.nw + 3) + ub_lim
+        constraints.add(residual)
+        constraints.add(p_tip - targets[k])
+        add_limits(constraints, num, par, beta, lengths)
         x += [w, alpha, beta, f]
         qs.append((alpha, beta))
     obj = 0
@@ -139,9 +139,8 @@ def _plan_problem(graphs):
         obj += ca.sumsqr(a1 - a0) + ca.sumsqr((b1 - b0) / length)
     for (a, b), ref in zip(qs, refs):
         obj += 1e-6 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
-    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g),
-           "p": ca.vertcat(robot_p, load_p, normal, lengths, length, *targets, *refs, *steps)}
-    return nlp, {"lbg": [float(v) for v in lbg], "ubg": [float(v) for v in ubg]}
+    return constraints.problem(ca.vertcat(*x), obj, ca.vertcat(robot_p, load_p, normal, lengths,
+                                                              length, *targets, *refs, *steps))
 
 
 def plan(robot: Robot, waypoints, normal, force_min: float, force_max: float, *,
