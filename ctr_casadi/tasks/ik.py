@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cache
 from itertools import chain
 
 import numpy as np
@@ -333,23 +334,17 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5)) if q0 is None else \
         check_q0(robot, q0)
     target_b, direction_b = _to_base(robot, target, direction)
-    samples, distances = [], []  # the nearest random samples, their tips' distances
-    at_ref = []  # the tip solve at q_ref (solved once, when first needed)
-
+    @cache
     def tip_at_ref():
-        if not at_ref:
-            at_ref.append(solve_tip(robot, *q_ref, loads, model=model, method=method,
-                                    raise_on_failure=False))
-        return at_ref[0]
+        """The tip solve at q_ref (solved once, when first needed)."""
+        return solve_tip(robot, *q_ref, loads, model=model, method=method,
+                         raise_on_failure=False)
 
-    def draw():
-        """The nearest random samples (drawn once, when first needed)."""
-        if not samples:
-            near, dist = _nearest_samples(robot, target, loads, model, method, lo, hi, seed,
-                                          starts - 1)
-            samples.extend(near)
-            distances.extend(dist)
-        return samples
+    @cache
+    def nearest():
+        """The nearest random samples and their tips' distances (drawn once, when first
+        needed)."""
+        return _nearest_samples(robot, target, loads, model, method, lo, hi, seed, starts - 1)
 
     def nearest_first() -> bool:
         """Whether the nearest sample is a better first start than q_ref: q_ref's tip is not
@@ -358,8 +353,9 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         infeasible after tens of iterations)."""
         ref = tip_at_ref()
         miss = np.linalg.norm(ref.tip_position - target) if ref.converged else np.inf
-        if miss <= NEAR_START or not draw():
+        if miss <= NEAR_START or not nearest()[0]:
             return False
+        samples, distances = nearest()
         return distances[0] < miss and \
             _order(robot, samples[0][1], loads) != _order(robot, q_ref[1], loads)
 
@@ -367,10 +363,10 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         """q_ref, then the nearest random samples; with ``reordered``, the nearest first
         where it is the better start (`nearest_first`)."""
         lead = 1 if reordered and count > 1 and nearest_first() else 0
-        yield from draw()[:1] if lead else ()
+        yield from nearest()[0][:1] if lead else ()
         yield q_ref
         if count > 1:
-            yield from draw()[lead:count - 1]
+            yield from nearest()[0][lead:count - 1]
 
     first = [] if warm is None else [check_actuation(robot, *warm)]
     # |p(L)| <= L, the longest distal end: farther targets go to the closest-point search.
