@@ -496,9 +496,10 @@ def _reached(got, tolerance, direction_tolerance_deg):
 def feasible_beta(robot: Robot, lo, hi, fraction) -> np.ndarray:
     """A telescoping beta inside [lo, hi]: distal ends placed at ``fraction`` of their range."""
     fraction = np.broadcast_to(np.asarray(fraction, dtype=float), (robot.n,))
-    beta = lo + fraction * (hi - lo)
-    ends = beta + robot.lengths
-    for i in range(1, robot.n):  # push inner tubes out until they telescope
-        if ends[i] < ends[i - 1]:
-            ends[i] = ends[i - 1]
+    return telescoped(robot, lo + fraction * (hi - lo), lo, hi)
+
+
+def telescoped(robot: Robot, beta, lo, hi) -> np.ndarray:
+    """``beta`` with inner tubes pushed out until the distal ends telescope, in [lo, hi]."""
+    ends = np.maximum.accumulate(beta + robot.lengths)
     return np.clip(ends - robot.lengths, lo, hi)

@@ -58,7 +58,7 @@ from ..description.robot import Robot, RobotWarning
 from ..model.mechanics import check_model
 from ..solvers.solve import solve
 from .design import MIN_SECTION, DesignVariable, design_robot, design_variables
-from .ik import feasible_beta, joint_bounds
+from .ik import feasible_beta, joint_bounds, telescoped
 
 METRICS = ("reachable_fraction", "workspace_volume_m3", "reach_radius_m", "z_min_m", "z_max_m",
            "snap_free", "snap_up_deg", "snap_down_deg", "min_margin", "swept_deg",
@@ -125,14 +125,7 @@ def nominal_beta(robot: Robot) -> np.ndarray:
     ends = np.array([robot.lengths[0] + 1e-3 * i for i in range(robot.n)])
     ends = np.minimum(ends, robot.lengths)
     beta = np.clip(ends - robot.lengths, lo, hi)
-    return _telescoped(robot, beta, lo, hi)
-
-
-def _telescoped(robot, beta, lo, hi):
-    ends = beta + robot.lengths
-    for i in range(1, robot.n):
-        ends[i] = max(ends[i], ends[i - 1])
-    return np.clip(ends - robot.lengths, lo, hi)
+    return telescoped(robot, beta, lo, hi)
 
 
 def _samples(robot: Robot, opts: SweepOptions):
