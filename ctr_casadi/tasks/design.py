@@ -618,13 +618,11 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
             st = stability(sol)
             if cfg.snap_tube is None:
                 err = float(np.linalg.norm(sol.tip_position - targets[k]))
-                tip = sol.tip_position
             else:  # "error" of a snap check: the twist off the base's counter-rotation
                 err = abs(float(sol.twist_tip[cfg.snap_tube] - sol.twist_tip[0])
                           - float(a[cfg.snap_tube] - a[0]))
-                tip = sol.tip_position
             evaluated.append(Configuration(targets[k] if k < K else np.full(3, np.nan), a, b,
-                                           tip, err, st, float(sigma[k]), sol))
+                                           sol.tip_position, err, st, float(sigma[k]), sol))
             if not st.stable and require_stability:
                 unstable.append(k)
             # Continue from the re-solved equilibrium, on the graph the forward model uses for
@@ -661,17 +659,15 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
                    if names else "tips off target after re-solving: rebuilt the "
                                     "discretisation")
     bar.close()
-    if len(evaluated) != len(configs) or any(e is None for e in evaluated):
-        ok = False
+    # (``ok`` only where the last round re-solved every configuration: ``complete``)
     done = [e for e in evaluated if e is not None]
+    snap_checks = tuple({"tube": configs[K + j].snap_tube + 1, "beta": e.beta.tolist(),
+                         "alpha": e.alpha.tolist(), "twist_error": e.error,
+                         "stability": e.stability.to_dict()}
+                        for j, e in enumerate(done[K:])) if complete else ()
     return DesignResult(ok, current, robot, tuple(variables), np.asarray(values, float),
-                        tuple(done[:K]) if len(done) == len(configs) else tuple(done),
-                        objective, strain_limit, rnd, time.perf_counter() - t0, status, message,
-                        tuple(
-                            {"tube": configs[K + j].snap_tube + 1, "beta": e.beta.tolist(),
-                             "alpha": e.alpha.tolist(), "twist_error": e.error,
-                             "stability": e.stability.to_dict()}
-                            for j, e in enumerate(done[K:]) if len(done) == len(configs)))
+                        tuple(done[:K]) if complete else tuple(done), objective, strain_limit,
+                        rnd, time.perf_counter() - t0, status, message, snap_checks)
 
 
 def _counter_rotated(robot: Robot, k: int) -> np.ndarray:
