@@ -267,12 +267,12 @@ class Parametrisation:
 
     def _add(self, name, group, unit, value, lower=-math.inf, upper=math.inf, extra=None):
         """A fitted value in ``unit`` (shown in `DISPLAY`'s): a symbol of the mechanics' map
-        (returned), or with ``extra`` (``(kind, index)``) one of `extras`, or (the base)
-        neither."""
+        (returned), or with ``extra`` (an index) the entry ``(group, extra)`` of `extras`, or
+        (the base) neither."""
         self.params.append(FitParameter(name, group, unit, DISPLAY[unit], lower, upper))
         self._x0.append(float(value))
         if extra is not None:
-            self.extras.append(extra)
+            self.extras.append((group, extra))
         elif group != "base":
             s = ca.SX.sym(name.replace(".", "_").replace("'", ""))
             self._syms.append(s)
@@ -448,8 +448,7 @@ class Parametrisation:
                                       "constant in the training data")
                     continue
                 name = parameter_name(self.robot0, i, "backlash")
-                self._add(name, "backlash", "rad", self.backlash0[i], *BOUNDS["backlash"],
-                          extra=("backlash", i))
+                self._add(name, "backlash", "rad", self.backlash0[i], *BOUNDS["backlash"], extra=i)
         if "play" in self.groups:
             for i, tube in enumerate(robot.tubes):
                 if np.ptp(data.beta[:, i]) <= 1e-9:
@@ -457,26 +456,24 @@ class Parametrisation:
                                       "is constant in the training data")
                     continue
                 name = parameter_name(self.robot0, i, "play")
-                self._add(name, "play", "m", self.play0[i], *BOUNDS["play"], extra=("play", i))
+                self._add(name, "play", "m", self.play0[i], *BOUNDS["play"], extra=i)
         if "delay" in self.groups:
             if data.history_time is None:
                 raise InputError("groups", f"delay needs the data's time stamps, and "
                                           f"'{data.source}' has none (csv format: a 'time' "
                                           "column, s)")
-            self._add("delay", "delay", "s", self.delay0[0], *BOUNDS["delay"],
-                      extra=("delay", 0))
+            self._add("delay", "delay", "s", self.delay0[0], *BOUNDS["delay"], extra=0)
         if "sensor" in self.groups and "sensor_axial" in self.groups:
             raise InputError("groups", "give sensor (all 3 offset components) or sensor_axial "
                                       "(the one along the tip tangent), not both")
         comps = (0, 1, 2) if "sensor" in self.groups else (2,) if "sensor_axial" in \
             self.groups else ()
         for c in comps:
-            self._add(f"sensor.offset.{'xyz'[c]}", "sensor", "m", self.sensor0[c],
-                      extra=("sensor", c))
+            self._add(f"sensor.offset.{'xyz'[c]}", "sensor", "m", self.sensor0[c], extra=c)
         if "gravity" in self.groups:
             for c in range(3):
                 self._add(f"distributed_force.{'xyz'[c]}", "gravity", "N/m", self.force0[c],
-                          extra=("gravity", c))
+                          extra=c)
 
     @property
     def size(self) -> int:
