@@ -472,17 +472,6 @@ def _unpack(x, configs, n, variables):
     return values, out
 
 
-def _start(robot, target, loads, model, method, q_prev, beta_min, beta_max):
-    """A start for one target: inverse kinematics on the initial robot (a stable equilibrium
-    the robot reaches; the closest point if out of reach, which the design NLP takes on), or
-    None where it finds no equilibrium at all."""
-    try:
-        return inverse_kinematics(robot, target, loads=loads, q0=q_prev, model=model,
-                                  method=method, beta_min=beta_min, beta_max=beta_max, starts=2)
-    except ConvergenceError:
-        return None
-
-
 def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = None,
            strain_limit: float | None = NITI_STRAIN_LIMIT, objective: str = "closest",
            beta_min=None, beta_max=None, snap_free_beta=None, model: str = "multi",
@@ -539,10 +528,16 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     configs, q_prev = [], None
     bar = show_progress(total=len(targets) + rounds, desc="design", unit="step")
     bar.set_postfix_str("starts (IK per target)")
-    for k, target in enumerate(targets):
+    for target in targets:
         bar.update()
-        res = _start(current, target, loads, model, method, q_prev, beta_min, beta_max)
-        if res is None:
+        # A start: inverse kinematics on the initial robot (a stable equilibrium the robot
+        # reaches; the closest point if out of reach, which the design NLP takes on), or where
+        # it finds no equilibrium at all, the aligned robot at a feasible beta.
+        try:
+            res = inverse_kinematics(current, target, loads=loads, q0=q_prev, model=model,
+                                     method=method, beta_min=beta_min, beta_max=beta_max,
+                                     starts=2)
+        except ConvergenceError:
             beta = feasible_beta(current, lo, hi, 0.5)
             sol = solve(current, np.zeros(n), beta, loads, model=model, method=method)
             alpha = np.zeros(n)
