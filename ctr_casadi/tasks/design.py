@@ -255,6 +255,12 @@ def param_map(robot: Robot, variables) -> tuple[np.ndarray, np.ndarray]:
     return c, A
 
 
+def max_strain(tube) -> float:
+    """A tube's largest bending strain ``|u| * outer_diameter / 2`` over its sections (it
+    needs the outer diameter)."""
+    return max(float(np.hypot(*s.curvature)) for s in tube.sections) * tube.outer_diameter / 2
+
+
 def design_robot(robot: Robot, variables, values) -> Robot:
     """A copy of ``robot`` with the design ``values`` (one per variable) applied."""
     c, A = param_map(robot, variables)
@@ -311,8 +317,7 @@ class DesignResult:
             d = {"name": tube.name, "curvature": kappa, "curvature_vector": u.tolist(),
                  "curved_length": tube.curved_length, "length": tube.length}
             if tube.outer_diameter is not None:
-                d["strain"] = max(float(np.hypot(*s.curvature)) for s in tube.sections) \
-                    * tube.outer_diameter / 2
+                d["strain"] = max_strain(tube)
             out.append(d)
         return out
 
@@ -684,4 +689,4 @@ def _config(robot, sol, alpha, beta, loads, model, method, snap_tube=None) -> _C
 
 
 __all__ = ["DESIGN_TOLERANCE", "Configuration", "DesignResult", "DesignVariable", "design",
-           "design_robot", "design_variables", "param_map", "stability_proxy"]
+           "design_robot", "design_variables", "max_strain", "param_map", "stability_proxy"]

@@ -57,7 +57,7 @@ from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot, RobotWarning
 from ..model.mechanics import check_model
 from ..solvers.solve import solve
-from .design import MIN_SECTION, DesignVariable, design_robot, design_variables
+from .design import MIN_SECTION, DesignVariable, design_robot, design_variables, max_strain
 from .ik import feasible_beta, joint_bounds, telescoped
 
 METRICS = ("reachable_fraction", "workspace_volume_m3", "reach_radius_m", "z_min_m", "z_max_m",
@@ -255,8 +255,7 @@ def evaluate_point(task) -> dict:
             point = design_robot(robot, variables, values)
             beta = np.asarray(opts.beta, dtype=float)
             check_actuation(point, np.zeros(point.n), beta)
-            strains = [max(float(np.hypot(*s.curvature)) for s in t.sections) * t.outer_diameter / 2
-                       for t in point.tubes if t.outer_diameter is not None]
+            strains = [max_strain(t) for t in point.tubes if t.outer_diameter is not None]
             row["max_strain"] = max(strains) if strains else np.nan
             row.update(_workspace(point, opts))
             row.update(snap_sweeps(point, beta, opts))
