@@ -334,6 +334,7 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5)) if q0 is None else \
         check_q0(robot, q0)
     target_b, direction_b = _to_base(robot, target, direction)
+
     @cache
     def tip_at_ref():
         """The tip solve at q_ref (solved once, when first needed)."""
