@@ -117,7 +117,7 @@ from ..solvers.result import Solution
 from ..solvers.solve import graph_for, solve
 from . import design_block as proxy
 from .design_block import block_function, selection, stability_proxy
-from .ik import feasible_beta, inverse_kinematics, joint_bounds
+from .ik import Constraints, feasible_beta, inverse_kinematics, joint_bounds
 
 #: Tip error (m) of every re-solved configuration for a design to count as converged.
 DESIGN_TOLERANCE = 1e-6
@@ -255,6 +255,12 @@ def param_map(robot: Robot, variables) -> tuple[np.ndarray, np.ndarray]:
     return c, A
 
 
+def max_strain(tube) -> float:
+    """A tube's largest bending strain ``|u| * outer_diameter / 2`` over its sections (it
+    needs the outer diameter)."""
+    return max(float(np.hypot(*s.curvature)) for s in tube.sections) * tube.outer_diameter / 2
+
+
 def design_robot(robot: Robot, variables, values) -> Robot:
     """A copy of ``robot`` with the design ``values`` (one per variable) applied."""
     c, A = param_map(robot, variables)
@@ -311,8 +317,7 @@ class DesignResult:
             d = {"name": tube.name, "curvature": kappa, "curvature_vector": u.tolist(),
                  "curved_length": tube.curved_length, "length": tube.length}
             if tube.outer_diameter is not None:
-                d["strain"] = max(float(np.hypot(*s.curvature)) for s in tube.sections) \
-                    * tube.outer_diameter / 2
+                d["strain"] = max_strain(tube)
             out.append(d)
         return out
 
@@ -395,7 +400,7 @@ def _design_problem(configs, nd: int):
     P = c + ca.mtimes(ca.reshape(A, nr, nd), d)
     weight, centre, spread = terms[:nd], terms[nd:2 * nd], terms[2 * nd:]
     obj = ca.sum1(weight * ((d - centre) / spread) ** 2)
-    x, g, lbg, ubg, kinds = [d_scaled], [], [], [], []
+    x, constraints, proxy_rows = [d_scaled], Constraints(), []
     params = [scale, c, A, load_p, lengths, length, terms]
     for k, (cfg, graph) in enumerate(zip(configs, graphs)):
         num, nw = graph.numeric, graph.nw
@@ -409,34 +414,24 @@ def _design_problem(configs, nd: int):
             q = sym(f"q{k}", 2 * n)
             params.append(q)
             y = fn(ca.DM.zeros(nw), ca.vertcat(q, P, load_p), steps, sel)
-            for expr, size, kind in ((y[nw + 1:nw + 1 + n_order], n_order, "other"),
-                                     (y[nw + 1 + n_order], 1, "proxy")):
-                g.append(expr)
-                kinds += [kind] * size
-                lbg += [0.0] * size
-                ubg += [np.inf] * size
+            constraints.add(y[nw + 1:nw + 1 + n_order], 0, np.inf)
+            proxy_rows += constraints.add(y[nw + 1 + n_order], 0, np.inf)
             continue
         target, ref = sym(f"target{k}", 3), sym(f"q_ref{k}", 2 * n)
         params += [target, ref]
         w, a, b = sym(f"w{k}", nw), sym(f"alpha{k}", n), sym(f"beta{k}", n)
         y = fn(w, ca.vertcat(a, b, P, load_p), steps, sel)
         ends = b + lengths
-        parts = [(y[:nw], nw, 0.0, 0.0),
-                 (y[nw:nw + 3] - target, 3, 0.0, 0.0),
-                 (y[nw + 3:nw + 3 + n_order], n_order, 0.0, np.inf),
-                 (y[nw + 3 + n_order], 1, None, np.inf)]
+        constraints.add(y[:nw])
+        constraints.add(y[nw:nw + 3] - target)
+        constraints.add(y[nw + 3:nw + 3 + n_order], 0, np.inf)
+        proxy_rows += constraints.add(y[nw + 3 + n_order], 0, np.inf)
         if n > 1:
-            parts.append((ends[1:] - ends[:-1], n - 1, 0.0, np.inf))
-        for expr, size, lb, ub in parts:
-            g.append(expr)
-            kinds += ["proxy" if lb is None else "other"] * size
-            lbg += [0.0 if lb is None else lb] * size
-            ubg += [ub] * size
+            constraints.add(ends[1:] - ends[:-1], 0, np.inf)
         x += [w, a, b]
         obj = obj + 1e-4 * (ca.sumsqr(a - ref[:n]) + ca.sumsqr((b - ref[n:]) / length))
-    nlp = {"x": ca.vertcat(*x), "f": obj, "g": ca.vertcat(*g), "p": ca.vertcat(*params)}
-    return nlp, {"lbg": [float(v) for v in lbg], "ubg": [float(v) for v in ubg],
-                 "proxy_rows": [kk for kk, kind in enumerate(kinds) if kind == "proxy"]}
+    nlp, bounds = constraints.problem(ca.vertcat(*x), obj, ca.vertcat(*params))
+    return nlp, {**bounds, "proxy_rows": proxy_rows}
 
 
 def _build(robot, variables, configs, targets_b, loads, objective, lo, hi, length, ipopt):
@@ -480,17 +475,6 @@ def _unpack(x, configs, n, variables):
         out.append((x[off:off + nw], x[off + nw:off + nw + n], x[off + nw + n:off + nw + 2 * n]))
         off += nw + 2 * n
     return values, out
-
-
-def _start(robot, target, loads, model, method, q_prev, beta_min, beta_max):
-    """A start for one target: inverse kinematics on the initial robot (a stable equilibrium
-    the robot reaches; the closest point if out of reach, which the design NLP takes on), or
-    None where it finds no equilibrium at all."""
-    try:
-        return inverse_kinematics(robot, target, loads=loads, q0=q_prev, model=model,
-                                  method=method, beta_min=beta_min, beta_max=beta_max, starts=2)
-    except ConvergenceError:
-        return None
 
 
 def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = None,
@@ -549,10 +533,16 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     configs, q_prev = [], None
     bar = show_progress(total=len(targets) + rounds, desc="design", unit="step")
     bar.set_postfix_str("starts (IK per target)")
-    for k, target in enumerate(targets):
+    for target in targets:
         bar.update()
-        res = _start(current, target, loads, model, method, q_prev, beta_min, beta_max)
-        if res is None:
+        # A start: inverse kinematics on the initial robot (a stable equilibrium the robot
+        # reaches; the closest point if out of reach, which the design NLP takes on), or where
+        # it finds no equilibrium at all, the aligned robot at a feasible beta.
+        try:
+            res = inverse_kinematics(current, target, loads=loads, q0=q_prev, model=model,
+                                     method=method, beta_min=beta_min, beta_max=beta_max,
+                                     starts=2)
+        except ConvergenceError:
             beta = feasible_beta(current, lo, hi, 0.5)
             sol = solve(current, np.zeros(n), beta, loads, model=model, method=method)
             alpha = np.zeros(n)
@@ -628,13 +618,11 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
             st = stability(sol)
             if cfg.snap_tube is None:
                 err = float(np.linalg.norm(sol.tip_position - targets[k]))
-                tip = sol.tip_position
             else:  # "error" of a snap check: the twist off the base's counter-rotation
                 err = abs(float(sol.twist_tip[cfg.snap_tube] - sol.twist_tip[0])
                           - float(a[cfg.snap_tube] - a[0]))
-                tip = sol.tip_position
             evaluated.append(Configuration(targets[k] if k < K else np.full(3, np.nan), a, b,
-                                           tip, err, st, float(sigma[k]), sol))
+                                           sol.tip_position, err, st, float(sigma[k]), sol))
             if not st.stable and require_stability:
                 unstable.append(k)
             # Continue from the re-solved equilibrium, on the graph the forward model uses for
@@ -671,17 +659,15 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
                    if names else "tips off target after re-solving: rebuilt the "
                                     "discretisation")
     bar.close()
-    if len(evaluated) != len(configs) or any(e is None for e in evaluated):
-        ok = False
+    # (``ok`` only where the last round re-solved every configuration: ``complete``)
     done = [e for e in evaluated if e is not None]
+    snap_checks = tuple({"tube": configs[K + j].snap_tube + 1, "beta": e.beta.tolist(),
+                         "alpha": e.alpha.tolist(), "twist_error": e.error,
+                         "stability": e.stability.to_dict()}
+                        for j, e in enumerate(done[K:])) if complete else ()
     return DesignResult(ok, current, robot, tuple(variables), np.asarray(values, float),
-                        tuple(done[:K]) if len(done) == len(configs) else tuple(done),
-                        objective, strain_limit, rnd, time.perf_counter() - t0, status, message,
-                        tuple(
-                            {"tube": configs[K + j].snap_tube + 1, "beta": e.beta.tolist(),
-                             "alpha": e.alpha.tolist(), "twist_error": e.error,
-                             "stability": e.stability.to_dict()}
-                            for j, e in enumerate(done[K:]) if len(done) == len(configs)))
+                        tuple(done[:K]) if complete else tuple(done), objective, strain_limit,
+                        rnd, time.perf_counter() - t0, status, message, snap_checks)
 
 
 def _counter_rotated(robot: Robot, k: int) -> np.ndarray:
@@ -703,4 +689,4 @@ def _config(robot, sol, alpha, beta, loads, model, method, snap_tube=None) -> _C
 
 
 __all__ = ["DESIGN_TOLERANCE", "Configuration", "DesignResult", "DesignVariable", "design",
-           "design_robot", "design_variables", "param_map", "stability_proxy"]
+           "design_robot", "design_variables", "max_strain", "param_map", "stability_proxy"]

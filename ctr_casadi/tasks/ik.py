@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cache
 from itertools import chain
 
 import numpy as np
@@ -124,15 +125,34 @@ def parameter_symbols(pl, sym):
     return sym("robot", robot_size), sym("loads", pl.size - 2 * pl.n - robot_size)
 
 
-def limit_constraints(num, par, beta, lengths):
-    """``(g, lbg, ubg)`` keeping a configuration's joint limits in an IPOPT problem: the
-    distal ends telescoping and the event order of its graph (margins >= 0)."""
-    n = beta.numel()
+class Constraints:
+    """The constraints ``lbg <= g <= ubg`` of an IPOPT problem (IK, plan, design), in the
+    order they are added."""
+
+    def __init__(self):
+        self.g, self.lbg, self.ubg = [], [], []
+
+    def add(self, expr, lower: float = 0.0, upper: float = 0.0) -> range:
+        """``lower <= expr <= upper`` for every entry of ``expr``; returns its rows in g."""
+        start, size = len(self.lbg), expr.numel()
+        self.g.append(expr)
+        self.lbg += [float(lower)] * size
+        self.ubg += [float(upper)] * size
+        return range(start, start + size)
+
+    def problem(self, x, f, p) -> tuple[dict, dict]:
+        """``(nlp, {"lbg", "ubg"})`` of variables ``x``, objective ``f``, parameters ``p``."""
+        return {"x": x, "f": f, "g": ca.vertcat(*self.g), "p": p}, \
+            {"lbg": self.lbg, "ubg": self.ubg}
+
+
+def add_limits(constraints: Constraints, num, par, beta, lengths) -> None:
+    """Add a configuration's joint limits to an IPOPT problem's ``constraints``: the distal
+    ends telescoping and the event order of its graph (margins >= 0)."""
     ends = beta + lengths
-    margins = num.symbolic_order(par)
-    g = ([ends[1:] - ends[:-1]] if n > 1 else []) + [margins]
-    count = max(n - 1, 0) + margins.numel()
-    return g, [0] * count, [ca.inf] * count
+    if beta.numel() > 1:
+        constraints.add(ends[1:] - ends[:-1], 0, ca.inf)
+    constraints.add(num.symbolic_order(par), 0, ca.inf)
 
 
 def ik_nlp(graph: Graph, with_direction: bool, reach: bool, ipopt: IpoptOptions | None = None):
@@ -170,15 +190,13 @@ def _ik_problem(graph: Graph, with_direction: bool, reach: bool):
     par = ca.vertcat(alpha, beta, robot_p, load_p)
     residual, p_tip, R_tip = num.symbolic_tip(w, par, steps)
     regular = ca.sumsqr(alpha - alpha0) + ca.sumsqr((beta - beta0) / length)
-    g = [residual]
-    lbg, ubg = [0] * graph.nw, [0] * graph.nw
+    constraints = Constraints()
+    constraints.add(residual)
     if reach:
         f = ca.sumsqr(p_tip - target) / length ** 2 + 1e-8 * regular
     else:
         f = regular
-        g.append(p_tip - target)
-        lbg += [0] * 3
-        ubg += [0] * 3
+        constraints.add(p_tip - target)
     if with_direction:
         t = R_tip[:, 2]
         # Two vectors orthogonal to the direction: t must have no component along them.
@@ -189,20 +207,13 @@ def _ik_problem(graph: Graph, with_direction: bool, reach: bool):
         if reach:
             f = f + ca.dot(t, e1) ** 2 + ca.dot(t, e2) ** 2
         else:
-            g += [ca.dot(t, e1), ca.dot(t, e2)]
-            lbg += [0, 0]
-            ubg += [0, 0]
-        g.append(ca.dot(t, direction))
-        lbg.append(0)
-        ubg.append(ca.inf)
-    g_lim, lb_lim, ub_lim = limit_constraints(num, par, beta, lengths)
-    g += g_lim
-    lbg += lb_lim
-    ubg += ub_lim
-    nlp = {"x": ca.vertcat(w, alpha, beta), "f": f, "g": ca.vertcat(*g),
-           "p": ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0, length, lengths,
-                           steps)}
-    return nlp, {"lbg": [float(v) for v in lbg], "ubg": [float(v) for v in ubg]}
+            constraints.add(ca.dot(t, e1))
+            constraints.add(ca.dot(t, e2))
+        constraints.add(ca.dot(t, direction), 0, ca.inf)
+    add_limits(constraints, num, par, beta, lengths)
+    return constraints.problem(ca.vertcat(w, alpha, beta), f,
+                               ca.vertcat(robot_p, load_p, target, direction, alpha0, beta0,
+                                          length, lengths, steps))
 
 
 def _to_base(robot: Robot, target, direction):
@@ -323,23 +334,18 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5)) if q0 is None else \
         check_q0(robot, q0)
     target_b, direction_b = _to_base(robot, target, direction)
-    samples, distances = [], []  # the nearest random samples, their tips' distances
-    at_ref = []  # the tip solve at q_ref (solved once, when first needed)
 
+    @cache
     def tip_at_ref():
-        if not at_ref:
-            at_ref.append(solve_tip(robot, *q_ref, loads, model=model, method=method,
-                                    raise_on_failure=False))
-        return at_ref[0]
+        """The tip solve at q_ref (solved once, when first needed)."""
+        return solve_tip(robot, *q_ref, loads, model=model, method=method,
+                         raise_on_failure=False)
 
-    def draw():
-        """The nearest random samples (drawn once, when first needed)."""
-        if not samples:
-            near, dist = _nearest_samples(robot, target, loads, model, method, lo, hi, seed,
-                                          starts - 1)
-            samples.extend(near)
-            distances.extend(dist)
-        return samples
+    @cache
+    def nearest():
+        """The nearest random samples and their tips' distances (drawn once, when first
+        needed)."""
+        return _nearest_samples(robot, target, loads, model, method, lo, hi, seed, starts - 1)
 
     def nearest_first() -> bool:
         """Whether the nearest sample is a better first start than q_ref: q_ref's tip is not
@@ -348,8 +354,9 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         infeasible after tens of iterations)."""
         ref = tip_at_ref()
         miss = np.linalg.norm(ref.tip_position - target) if ref.converged else np.inf
-        if miss <= NEAR_START or not draw():
+        if miss <= NEAR_START or not nearest()[0]:
             return False
+        samples, distances = nearest()
         return distances[0] < miss and \
             _order(robot, samples[0][1], loads) != _order(robot, q_ref[1], loads)
 
@@ -357,10 +364,10 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         """q_ref, then the nearest random samples; with ``reordered``, the nearest first
         where it is the better start (`nearest_first`)."""
         lead = 1 if reordered and count > 1 and nearest_first() else 0
-        yield from draw()[:1] if lead else ()
+        yield from nearest()[0][:1] if lead else ()
         yield q_ref
         if count > 1:
-            yield from draw()[lead:count - 1]
+            yield from nearest()[0][lead:count - 1]
 
     first = [] if warm is None else [check_actuation(robot, *warm)]
     # |p(L)| <= L, the longest distal end: farther targets go to the closest-point search.
@@ -490,9 +497,10 @@ def _reached(got, tolerance, direction_tolerance_deg):
 def feasible_beta(robot: Robot, lo, hi, fraction) -> np.ndarray:
     """A telescoping beta inside [lo, hi]: distal ends placed at ``fraction`` of their range."""
     fraction = np.broadcast_to(np.asarray(fraction, dtype=float), (robot.n,))
-    beta = lo + fraction * (hi - lo)
-    ends = beta + robot.lengths
-    for i in range(1, robot.n):  # push inner tubes out until they telescope
-        if ends[i] < ends[i - 1]:
-            ends[i] = ends[i - 1]
+    return telescoped(robot, lo + fraction * (hi - lo), lo, hi)
+
+
+def telescoped(robot: Robot, beta, lo, hi) -> np.ndarray:
+    """``beta`` with inner tubes pushed out until the distal ends telescope, in [lo, hi]."""
+    ends = np.maximum.accumulate(beta + robot.lengths)
     return np.clip(ends - robot.lengths, lo, hi)
