@@ -64,6 +64,7 @@ import sys
 import threading
 import time
 from dataclasses import fields, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -77,10 +78,11 @@ from ..model.lazy_casadi import ca
 from ..model.mechanics import make_model
 from . import newton_kernels as kernels
 from .compile_jobs import LOCK, Compilable, start_library_compile, wait_for_jobs
-from .disk_cache import (cache_ok, casadi_identity, digest, entry_paths, library_hash, prune,
-                         read_verified, source_fingerprint, verified, warn_cache, write_atomic)
+from .disk_cache import (cache_ok, casadi_identity, digest, entry_paths, library_hash,
+                         library_path, prune, read_verified, source_fingerprint, verified,
+                         warn_cache, write_atomic)
 from .evaluators import FunctionEvaluator, Library
-from .function_cache import FunctionCache, clear_all, memoised
+from .function_cache import clear_all, memoised
 from .settings import NLP_PREFIX, cache_dir, compiler, mode, say
 
 #: A family of capacity ``b`` (bits) runs up to 2**b - 1 RK4 steps per segment, as blocks
@@ -95,8 +97,6 @@ _FAMILIES: dict = {}
 PARTS = {"_analysis": ("jacobi", "tip_rates"), "_snap": ("corrector",)}
 PART_TEXT = {"": "", "_analysis": "the analyses of ", "_snap": "the snap-map corrector of "}
 _IN_PARTS = {f: suffix for suffix, names in PARTS.items() for f in names}
-_JACOBI = FunctionCache()
-_SENS = FunctionCache()
 _WARNED: set = set()
 
 
@@ -125,18 +125,19 @@ class Family(Compilable):
     Its library holds the functions of the solves; the other functions are in parts of
     their own (`PARTS`, `part`), compiled when hot."""
 
-    def __init__(self, family: tuple, name: str, functions: dict, meta: dict, *,
-                 backend: str, path: Path | None = None, suffix: str = ""):
+    def __init__(self, family: tuple, name: str, functions: dict | None, meta: dict, *,
+                 suffix: str = ""):
         self.family, self.name, self.meta = family, name, meta
-        self.backend, self.path = backend, path
+        #: The compiled library in use (`_open`), None on the VM.
+        self.path: Path | None = None
         #: The part this is (a key of `PARTS`), "" for a family's own library.
         self.suffix = suffix
         #: The functions of this library (key: C name).
         self.names = _functions_of(meta, suffix)
-        # ``functions``: CasADi Functions on the VM (kept to generate C from), or a compiled
-        # `Library`.
-        self._vm_functions = functions if backend == "vm" else None
-        self._fn = functions if backend == "compiled" else \
+        # ``functions``: CasADi Functions on the VM (kept to generate C from); None for a
+        # family that opens its compiled `Library` at once (`_from_library`).
+        self._vm_functions = functions
+        self._fn = None if functions is None else \
             {k: FunctionEvaluator(f) for k, f in functions.items() if k in self.names}
         self._parts: dict = {}
 
@@ -155,31 +156,51 @@ class Family(Compilable):
         compiled when its library is in the cache, else on the VM."""
         with LOCK:
             if suffix not in self._parts:
-                names = _functions_of(self.meta, suffix)
                 name = f"{self.name}{suffix}"
-                so = None if not cache_ok() or mode() == "never" else _library_path(name)
-                part = None
-                if so is not None and so.is_file():
-                    try:
-                        part = Family(self.family, name, Library(so, names), self.meta,
-                                      backend="compiled", path=so, suffix=suffix)
-                    except (OSError, AttributeError):  # a damaged library: the VM, rebuilt
-                        pass
-                if part is None:
-                    part = Family(self.family, name, {k: self.symbolic(k) for k in names},
-                                  self.meta, backend="vm", suffix=suffix)
+                part = _from_library(self.family, name, self.meta, suffix)
+                if part is None:  # (none, or a damaged one: the VM, and rebuilt)
+                    part = Family(self.family, name, {k: self.symbolic(k) for k in
+                                                      _functions_of(self.meta, suffix)},
+                                  self.meta, suffix=suffix)
                     if mode() == "always":
                         part.compile(wait=True)
                 self._parts[suffix] = part
             return self._parts[suffix]
 
     def _use(self, job) -> bool:
-        self._fn = Library(job.so, job.names)
-        self.backend, self.path = "compiled", job.so
+        return self._open(job.so)
+
+    def _open(self, so: Path) -> bool:
+        """Switch to the compiled library ``so``; False when it is missing or damaged."""
+        try:
+            self._fn = Library(so, self.names)
+        except Exception:  # noqa: BLE001 - a damaged library: compile a new one
+            return False
+        self.backend, self.path = "compiled", so
         return True
 
     def _start(self, wait: bool):
-        return _start_compile(self, wait)
+        """Start compiling this library (`compile_jobs.start_library_compile`)."""
+        so = library_path(self.name)
+        if so is None:
+            return None
+        meta_path = entry_paths(self.name)["meta"]
+        if not self.suffix and not meta_path.is_file():  # the cache was cleared meanwhile
+            try:
+                write_atomic(meta_path, json.dumps(self.meta, indent=1))
+            except OSError as exc:
+                warn_cache(exc)
+                return None
+
+        def generate(c_file: Path):
+            cg = ca.CodeGenerator(c_file.name, {"with_header": False})
+            for key in sorted(self.names):
+                cg.add(self._vm_functions[key])
+            cg.generate(str(c_file.parent) + os.sep)
+        meta = self.meta
+        what = (f"{meta['model']} model, {meta['n']} tubes, {len(meta['presence'])} segments "
+                f"({PART_TEXT[self.suffix]}family {self.name})")
+        return start_library_compile(so.stem, generate, what, wait, dict(self.names))
 
     def symbolic(self, name: str) -> ca.Function:
         """A family function on the VM (differentiable), also for a compiled family."""
@@ -191,18 +212,8 @@ class Family(Compilable):
     def _load(self) -> bool:
         """Use this compiler's library of the family if it is in the cache already (another
         process may have compiled it)."""
-        cc = compiler()
-        if cc is None or not cache_ok():
-            return False
-        so = cache_dir() / f"{library_hash(self.name, cc)}.so"
-        if not so.is_file():
-            return False
-        try:
-            self._fn = Library(so, self.names)
-        except Exception:  # noqa: BLE001 - a damaged library: compile a new one
-            return False
-        self.backend, self.path = "compiled", so
-        return True
+        so = library_path(self.name)
+        return so is not None and self._open(so)
 
 
 class Numeric:
@@ -339,7 +350,8 @@ DENSE_UNKNOWNS = 100
 
 
 class GraphNumeric:
-    """A graph's own Functions through function buffers (keys without a family)."""
+    """A graph's own Functions through function buffers (keys without a family); the
+    functions of its kernels and analyses are built on first use."""
 
     backend = "vm"
 
@@ -347,8 +359,8 @@ class GraphNumeric:
         self._graph = graph
         self._fn = {name: FunctionEvaluator(getattr(graph, name))
                     for name in ("residual", "guess", "nodes", "tip")}
-        self._newton = self._corrector = None
         self.dense = graph.nw <= DENSE_UNKNOWNS
+        self._node_count = graph.nodes.size2_out(graph.nodes.index_out("theta"))
 
     def residual(self, w, par):
         return self._fn["residual"](w, par)[0]
@@ -360,19 +372,21 @@ class GraphNumeric:
                ) -> kernels.NewtonResult:
         """The Newton kernel (`newton_kernels`) on the graph's own Functions, on the VM:
         dense (with its inverse matrix) up to `DENSE_UNKNOWNS` unknowns, sparse LU beyond."""
-        if self._newton is None:
-            g = self._graph
-            w, p, steps = ca.MX.sym("w", g.nw), ca.MX.sym("par", g.par.size), ca.MX.sym("s", 0)
-            p_tip, r_tip = g.tip(w, p)
-            res_tip = ca.Function("res_tip", [w, p, steps],
-                                  [g.residual(w, p), ca.vertcat(p_tip, ca.vec(r_tip))])
-            res_jac = ca.Function("res_jac", [w, p, steps], list(g.residual_jacobian(w, p)))
-            self._lu = None if self.dense else \
-                kernels.sparse_lu("graph_lu", res_jac.sparsity_out(1))
-            self._newton = FunctionEvaluator(kernels.newton_kernel(
-                res_tip, res_jac, "graph", sparse_solve=self._lu))
         return kernels.run(self._newton, w0, inverse, par, self.steps, tol, passes,
                            dense=self.dense)
+
+    @cached_property
+    def _newton(self) -> FunctionEvaluator:
+        g = self._graph
+        w, p, steps = ca.MX.sym("w", g.nw), ca.MX.sym("par", g.par.size), ca.MX.sym("s", 0)
+        p_tip, r_tip = g.tip(w, p)
+        res_tip = ca.Function("res_tip", [w, p, steps],
+                              [g.residual(w, p), ca.vertcat(p_tip, ca.vec(r_tip))])
+        res_jac = ca.Function("res_jac", [w, p, steps], list(g.residual_jacobian(w, p)))
+        self._lu = None if self.dense else \
+            kernels.sparse_lu("graph_lu", res_jac.sparsity_out(1))
+        return FunctionEvaluator(kernels.newton_kernel(
+            res_tip, res_jac, "graph", sparse_solve=self._lu))
 
     def guess(self, z, par):
         return self._fn["guess"](z, par)[0]
@@ -403,115 +417,112 @@ class GraphNumeric:
                   ) -> kernels.NewtonResult:
         """As `Numeric.corrector`, on the graph's own Functions (VM)."""
         g = self._graph
-        n_nodes = g.nodes.size2_out(g.nodes.index_out("theta"))
-        if self._corrector is None:
-            w, par, steps = ca.MX.sym("w", g.nw), ca.MX.sym("par", g.par.size), ca.MX.sym("s", 0)
-            res = ca.Function("res", [w, par, steps], [g.residual(w, par)])
-            theta = lambda ww, pp, ss: g.nodes(w=ww, par=pp)["theta"]  # noqa: E731
-            self._corrector = FunctionEvaluator(kernels.arclength_kernel(res, _twist_coordinate(
-                theta, w.sparsity(), par.sparsity(), steps.sparsity(), g.par.n, n_nodes,
-                "graph"), "graph"))
         ends = g.tube_end_nodes
-        cp = _twist_selection(g.par.n, n_nodes, k, ends[k], ends[0])
+        cp = _twist_selection(g.par.n, self._node_count, k, ends[k], ends[0])
         return kernels.run(self._corrector, y0, inverse, np.r_[p, cp], self.steps, tol, passes)
 
+    @cached_property
+    def _corrector(self) -> FunctionEvaluator:
+        g = self._graph
+        w, par, steps = ca.MX.sym("w", g.nw), ca.MX.sym("par", g.par.size), ca.MX.sym("s", 0)
+        res = ca.Function("res", [w, par, steps], [g.residual(w, par)])
+        theta = lambda ww, pp, ss: g.nodes(w=ww, par=pp)["theta"]  # noqa: E731
+        return FunctionEvaluator(kernels.arclength_kernel(res, _twist_coordinate(
+            theta, w.sparsity(), par.sparsity(), steps.sparsity(), g.par.n, self._node_count,
+            "graph"), "graph"))
+
     def jacobi(self, z, par):
-        """As `Numeric.jacobi`, shooting the graph's own segment functions from the base."""
-        return _shooting_matrices(self._graph, z, par)
+        """As `Numeric.jacobi`, shooting the graph's own segment functions from the base:
+        arc lengths s_j and J(s_j) = db(s_j)/dz along the single-shooting nodes (as the
+        family's ``jacobi``, `looped_shooting`)."""
+        graph = self._graph
+        steps, init, tip_jac, tube_rows = self._jacobi_functions
+        layout, method = graph.layout, graph.method
+        x, phi = (np.asarray(v.full()) for v in init(z, par))
+        x = x.ravel()
+        lengths = np.asarray(graph.segment_lengths(par)).ravel()
+        ends = {layout.tube_end_segment(i): i for i in range(layout.n - 1)}
+        fixed = {}  # rows of tubes that have ended: their condition at their end
+        s_all, J_all = [0.0], []
+        s = 0.0
+
+        def rows(xx, ph):
+            parts = []
+            for i in range(layout.n - 1):
+                if tube_rows[i] is None:
+                    continue
+                parts.append(fixed[i] if i in fixed else np.asarray(tube_rows[i](xx).full()) @ ph)
+            parts.append(np.asarray(tip_jac(xx, par).full()) @ ph)
+            return np.vstack(parts)
+
+        J_all.append(rows(x, phi))
+        for k, (step, count) in enumerate(zip(steps, graph.intervals)):
+            m = count * method.substeps
+            h = lengths[k] / m
+            for _ in range(m):
+                nxt, A = step(x, par, h)
+                x, phi = np.asarray(nxt).ravel(), np.asarray(A.full()) @ phi
+                s += h
+                s_all.append(s)
+                J_all.append(rows(x, phi))
+            if k in ends and tube_rows[ends[k]] is not None:
+                fixed[ends[k]] = np.asarray(tube_rows[ends[k]](x).full()) @ phi
+            ev = layout.events[k]
+            if ev.kind == "point":  # the jump in n is constant in z: only the state moves
+                f = graph.par.split(par)[3][N_LOAD + 4 * ev.index + 1:N_LOAD + 4 * ev.index + 4]
+                x = x.copy()
+                x[graph.model.nx - 6:graph.model.nx - 3] -= np.asarray(f).ravel()
+        return np.array(s_all), np.array(J_all)
+
+    @cached_property
+    def _jacobi_functions(self):
+        """Per segment, one RK4 step and its state Jacobian; the base map and its
+        z-Jacobian; per node kind, the Jacobian of the boundary conditions b with respect to
+        the state (`jacobi`)."""
+        graph = self._graph
+        model, n = graph.model, graph.layout.n
+        x = ca.SX.sym("x", model.nx)
+        z = ca.SX.sym("z", graph.nz)
+        h = ca.SX.sym("h")
+        par = ca.SX.sym("par", graph.par.size)
+        steps = []
+        for f in graph.rhs:
+            nxt = rk4(lambda xx, f=f: f(xx, par), x, h)
+            steps.append(ca.Function("step", [x, par, h], [nxt, ca.jacobian(nxt, x)]))
+        x0 = graph.initial(z, par)
+        init = ca.Function("init", [z, par], [x0, ca.jacobian(x0, z)])
+        alpha, _, _, loads = graph.par.split(par)
+        tip = model.tip(x, alpha, load_dict(loads))
+        tip_jac = ca.Function("tip_jac", [x, par], [ca.jacobian(tip, x)])
+        tube_rows = []
+        for i in range(n - 1):
+            c = model.tube_end(x, i)
+            tube_rows.append(None if c is None else
+                             ca.Function("end_jac", [x], [ca.jacobian(c, x)]))
+        return steps, init, tip_jac, tube_rows
 
     def sensitivity(self, w, par, columns=None) -> dict:
         """As `Numeric.sensitivity` (CasADi matrices: sparse for large systems)."""
-        out = _sensitivity_function(self._graph)(w=w, par=par)
+        out = self._sensitivity_function(w=w, par=par)
         if columns is not None:
             for key in ("g_par", "y_par"):
                 out[key] = out[key][:, list(columns)]
         return out
 
-
-def _sensitivity_function(graph: Graph):
-    """(w, par) -> the Jacobians of the residual g and of the outputs y (as
-    `Numeric.sensitivity`) on a graph's own functions (`GraphNumeric.sensitivity`)."""
-    if graph.key not in _SENS:
+    @cached_property
+    def _sensitivity_function(self) -> ca.Function:
+        """(w, par) -> the Jacobians of the residual g and of the outputs y (as
+        `Numeric.sensitivity`) on the graph's own functions."""
+        graph = self._graph
         w = ca.SX.sym("w", graph.nw)
         par = ca.SX.sym("par", graph.par.size)
         g = graph.residual(w, par)
         p, R = graph.tip(w, par)
         y = ca.vertcat(p, ca.reshape(R, 9, 1))
-        _SENS[graph.key] = ca.Function(
+        return ca.Function(
             "tip_sensitivity", [w, par],
             [ca.jacobian(g, w), ca.jacobian(g, par), ca.jacobian(y, w), ca.jacobian(y, par)],
             ["w", "par"], ["g_w", "g_par", "y_w", "y_par"])
-    return _SENS[graph.key]
-
-
-def _jacobi_functions(graph: Graph):
-    """Per segment, one RK4 step and its state Jacobian; the base map and its z-Jacobian;
-    per node kind, the Jacobian of the boundary conditions b with respect to the state (the
-    Jacobi test on a graph's own functions, `GraphNumeric.jacobi`)."""
-    if graph.key in _JACOBI:
-        return _JACOBI[graph.key]
-    model, n = graph.model, graph.layout.n
-    x = ca.SX.sym("x", model.nx)
-    z = ca.SX.sym("z", graph.nz)
-    h = ca.SX.sym("h")
-    par = ca.SX.sym("par", graph.par.size)
-    steps = []
-    for f in graph.rhs:
-        nxt = rk4(lambda xx, f=f: f(xx, par), x, h)
-        steps.append(ca.Function("step", [x, par, h], [nxt, ca.jacobian(nxt, x)]))
-    x0 = graph.initial(z, par)
-    init = ca.Function("init", [z, par], [x0, ca.jacobian(x0, z)])
-    alpha, _, _, loads = graph.par.split(par)
-    tip = model.tip(x, alpha, load_dict(loads))
-    tip_jac = ca.Function("tip_jac", [x, par], [ca.jacobian(tip, x)])
-    tube_rows = []
-    for i in range(n - 1):
-        c = model.tube_end(x, i)
-        tube_rows.append(None if c is None else ca.Function("end_jac", [x], [ca.jacobian(c, x)]))
-    _JACOBI[graph.key] = (steps, init, tip_jac, tube_rows)
-    return _JACOBI[graph.key]
-
-
-def _shooting_matrices(graph: Graph, z, par):
-    """Arc lengths s_j and J(s_j) = db(s_j)/dz along the single-shooting nodes (as the
-    family's ``jacobi``, `looped_shooting`)."""
-    steps, init, tip_jac, tube_rows = _jacobi_functions(graph)
-    layout, method = graph.layout, graph.method
-    x, phi = (np.asarray(v.full()) for v in init(z, par))
-    x = x.ravel()
-    lengths = np.asarray(graph.segment_lengths(par)).ravel()
-    ends = {layout.tube_end_segment(i): i for i in range(layout.n - 1)}
-    fixed = {}  # rows of tubes that have ended: their condition at their end
-    s_all, J_all = [0.0], []
-    s = 0.0
-
-    def rows(xx, ph):
-        parts = []
-        for i in range(layout.n - 1):
-            if tube_rows[i] is None:
-                continue
-            parts.append(fixed[i] if i in fixed else np.asarray(tube_rows[i](xx).full()) @ ph)
-        parts.append(np.asarray(tip_jac(xx, par).full()) @ ph)
-        return np.vstack(parts)
-
-    J_all.append(rows(x, phi))
-    for k, (step, count) in enumerate(zip(steps, graph.intervals)):
-        m = count * method.substeps
-        h = lengths[k] / m
-        for _ in range(m):
-            nxt, A = step(x, par, h)
-            x, phi = np.asarray(nxt).ravel(), np.asarray(A.full()) @ phi
-            s += h
-            s_all.append(s)
-            J_all.append(rows(x, phi))
-        if k in ends and tube_rows[ends[k]] is not None:
-            fixed[ends[k]] = np.asarray(tube_rows[ends[k]](x).full()) @ phi
-        ev = layout.events[k]
-        if ev.kind == "point":  # the jump in n is constant in z: only the state moves
-            f = graph.par.split(par)[3][N_LOAD + 4 * ev.index + 1:N_LOAD + 4 * ev.index + 4]
-            x = x.copy()
-            x[graph.model.nx - 6:graph.model.nx - 3] -= np.asarray(f).ravel()
-    return np.array(s_all), np.array(J_all)
 
 
 class _Builder:
@@ -565,14 +576,9 @@ class LazyFunction:
 @memoised(maxsize=64)
 def get_graph(layout, model_name: str, method, intervals: tuple[int, ...]) -> Graph:
     """The graph of ``model_name`` on ``layout`` discretised by ``method`` with ``intervals``
-    per segment (`model.graph.build_graph`), built once per key, with its numerics
-    (`cached_graph`: compiled from the disk cache when they exist, then the SX functions are
-    built on first use)."""
-    return cached_graph(layout, model_name, method, intervals, symbolic.build_graph)
-
-
-def cached_graph(layout, model_name: str, method, intervals, build) -> Graph:
-    """The `Graph` of a key with its `Graph.numeric` (`get_graph`'s, uncached).
+    per segment (`model.graph.build_graph`), built once per key, with its `Graph.numeric`
+    (compiled from the disk cache when they exist, then the SX functions are built on first
+    use).
 
     The graph's own (unrolled SX) Functions are `LazyFunction`s, built on first use (IK,
     planning, IPOPT, sensitivities); the Newton loop runs on the family. A family comes from
@@ -580,6 +586,7 @@ def cached_graph(layout, model_name: str, method, intervals, build) -> Graph:
     from a graph of the same event order with one interval per segment (cheap to build:
     the family does not depend on the resolution) and saved to the disk cache."""
     intervals = tuple(intervals)
+    build = symbolic.build_graph
     fam = family_of(layout, model_name, method, intervals)
     if fam is None:
         graph = build(layout, model_name, method, intervals)
@@ -624,7 +631,7 @@ def _new_family(fam: tuple, graph: Graph) -> Family:
             write_atomic(paths["meta"], json.dumps(meta, indent=1))
         except OSError as exc:
             warn_cache(exc)
-    family = Family(fam, name, functions, meta, backend="vm")
+    family = Family(fam, name, functions, meta)
     _FAMILIES[fam] = family  # in use: never pruned by this process
     prune_cache()
     return family
@@ -642,12 +649,20 @@ def _read_vm_functions(name: str, meta: dict) -> dict:
     return {key: de.unpack() for key in sorted(meta["functions"])}
 
 
+def _from_library(fam: tuple, name: str, meta: dict, suffix: str = "") -> Family | None:
+    """The family ``name`` (or its part ``suffix``, `PARTS`) compiled, from its library in
+    the disk cache (`_library_path`); None when there is none (or ``never`` compile) or it
+    does not load (a damaged library)."""
+    so = None if not cache_ok() or mode() == "never" else _library_path(name)
+    family = Family(fam, name, None, meta, suffix=suffix)
+    return family if so is not None and family._open(so) else None
+
+
 def _library_path(name: str) -> Path | None:
     """Where the compiled library of ``name`` (a family or one of its `PARTS`) is: this
     compiler's; with no compiler now, the newest any compiler made (it still works)."""
-    cc = compiler()
-    if cc is not None:
-        return cache_dir() / f"{library_hash(name, cc)}.so"
+    if compiler() is not None:
+        return library_path(name)
     found = sorted((p for p in cache_dir().glob(f"{name}_*.so")
                     if not p.name.startswith(tuple(f"{name}{suffix}" for suffix in PARTS))),
                    key=lambda p: p.stat().st_mtime)
@@ -671,15 +686,11 @@ def _load_family(fam: tuple) -> Family | None:
         os.utime(paths["meta"])  # last use, for prune_cache
     except (OSError, ValueError):
         return None
-    so = None if mode() == "never" else _library_path(name)
-    if so is not None and so.is_file():
-        try:
-            return Family(fam, name, Library(so, _functions_of(meta)), meta,
-                          backend="compiled", path=so)
-        except Exception:  # noqa: BLE001 - a damaged library: fall back to the VM form
-            pass
-    try:
-        return Family(fam, name, _read_vm_functions(name, meta), meta, backend="vm")
+    family = _from_library(fam, name, meta)
+    if family is not None:
+        return family
+    try:  # (no library, or a damaged one: the VM form)
+        return Family(fam, name, _read_vm_functions(name, meta), meta)
     except Exception:  # noqa: BLE001 - a damaged or foreign entry: rebuild it
         return None
 
@@ -691,30 +702,6 @@ def reset():
     with LOCK:
         _FAMILIES.clear()
     clear_all()
-
-
-def _start_compile(family: Family, wait: bool):
-    cc = compiler()
-    if cc is None or not cache_ok():
-        return None
-    meta_path = entry_paths(family.name)["meta"]
-    if not family.suffix and not meta_path.is_file():  # the cache was cleared meanwhile
-        try:
-            write_atomic(meta_path, json.dumps(family.meta, indent=1))
-        except OSError as exc:
-            warn_cache(exc)
-            return None
-
-    def generate(c_file: Path):
-        cg = ca.CodeGenerator(c_file.name, {"with_header": False})
-        for key in sorted(family.names):
-            cg.add(family._vm_functions[key])
-        cg.generate(str(c_file.parent) + os.sep)
-    meta = family.meta
-    what = (f"{meta['model']} model, {meta['n']} tubes, {len(meta['presence'])} segments "
-            f"({PART_TEXT[family.suffix]}family {family.name})")
-    return start_library_compile(library_hash(family.name, cc), generate, what, wait,
-                                 dict(family.names))
 
 
 def compile_cache(wait: bool = True, names=None, *, parts: tuple[str, ...] = ()) -> int:
@@ -737,12 +724,11 @@ def compile_cache(wait: bool = True, names=None, *, parts: tuple[str, ...] = ())
         try:
             meta = json.loads(read_verified(meta_path))
             family = Family((None, meta["model"], meta["bits"]), name,
-                            _read_vm_functions(name, meta), meta, backend="vm")
+                            _read_vm_functions(name, meta), meta)
         except Exception:  # noqa: BLE001 - not a family of this version: leave it
             continue
         for member in wanted:
-            job = _start_compile(family if member == name else
-                                 family.part(member[len(name):]), wait)
+            job = (family if member == name else family.part(member[len(name):]))._start(wait)
             if job is not None:
                 started += 1
                 if not wait:

@@ -43,7 +43,7 @@ import time
 from pathlib import Path
 
 from ..model.lazy_casadi import ca
-from .settings import NLP_PREFIX, cache_dir, cache_limit, cflags, say, settings
+from .settings import NLP_PREFIX, cache_dir, cache_limit, cflags, compiler, say, settings
 
 try:  # hashlib's blake2b itself, without hashlib loading OpenSSL (~3 ms of a short process)
     from _blake2 import blake2b as _blake2b
@@ -104,6 +104,16 @@ def library_hash(name: str, cc: str) -> str:
                        "platform": sys.platform,
                        "machine": os.uname().machine}, sort_keys=True)
     return f"{name}_{digest(text)[:12]}"
+
+
+def library_path(name: str) -> Path | None:
+    """Where this compiler's library of ``name`` (a family, a part of one, an IPOPT problem)
+    is in the cache (`library_hash`), whether it is there or not; None when there is no
+    compiler or no disk cache."""
+    cc = compiler()
+    if cc is None or not cache_ok():
+        return None
+    return cache_dir() / f"{library_hash(name, cc)}.so"
 
 
 def prune(limit: int | None = None, in_use=frozenset()) -> int:

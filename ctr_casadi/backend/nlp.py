@@ -38,10 +38,10 @@ from ..description.checks import integer, real
 from ..description.errors import InputError
 from ..model.lazy_casadi import ca
 from .compile_jobs import Compilable, start_library_compile
-from .disk_cache import (cache_ok, casadi_identity, digest, library_hash, read_verified,
+from .disk_cache import (casadi_identity, digest, library_path, read_verified,
                          source_fingerprint, verified, write_atomic)
 from .function_cache import FunctionCache
-from .settings import NLP_PREFIX, cache_dir, compiler, mode
+from .settings import NLP_PREFIX, mode
 
 _SOLVERS: weakref.WeakSet = weakref.WeakSet()  # every NlpSolver of this process
 #: The options every problem of the package is solved with: quiet, and a failed solve is a
@@ -131,14 +131,8 @@ class NlpSolver(Compilable):
                 self._solver = self._ran = self._vm
         return self._vm
 
-    def _library(self) -> Path | None:
-        cc = compiler()
-        if cc is None or not cache_ok():
-            return None
-        return cache_dir() / f"{library_hash(self.lib_name, cc)}.so"
-
     def _load(self) -> bool:
-        so = self._library()
+        so = library_path(self.lib_name)
         if so is None or not verified(so):  # (a damaged library is removed: compiled anew)
             return False
         used = so.with_name(f"{self.lib_name}.json")
@@ -166,7 +160,7 @@ class NlpSolver(Compilable):
         return True
 
     def _start(self, wait: bool):
-        so, solver = self._library(), self._on_vm()
+        so, solver = library_path(self.lib_name), self._on_vm()
         if so is None:
             return None
 
