@@ -4,6 +4,7 @@ on the VM until a library of it is compiled (families, IPOPT problems)."""
 
 from __future__ import annotations
 
+import os
 import shlex
 import shutil
 import sys
@@ -11,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+from ..model.lazy_casadi import ca
 from .disk_cache import INSTALL, cache_ok, warn_cache
 from .settings import NLP_PREFIX, cache_dir, cflags, compile_after, compiler, mode, say
 
@@ -91,14 +93,15 @@ def compiling_elsewhere(d: Path, lib: str, minutes: float = 10.0) -> bool:
         return False
 
 
-def start_library_compile(lib: str, generate, what: str, wait: bool,
+def start_library_compile(so: Path, functions, what: str, wait: bool,
                           names: dict | None = None) -> CompileJob | None:
-    """Write C with ``generate(c_file)`` into a temporary directory of the cache and compile
-    it to ``<cache>/<lib>.so`` (in the background unless ``wait``): the one compilation path
+    """Write the CasADi ``functions`` as C (CasADi's ``CodeGenerator``) into a temporary
+    directory of the cache and compile them to the library ``so`` (a path in the cache:
+    `disk_cache.library_path`), in the background unless ``wait``: the one compilation path
     of the families and of the IPOPT problems (`nlp`). None when there is no compiler or
-    cache, or when another process is compiling ``lib``."""
+    cache, or when another process is compiling it."""
     cc = compiler()
-    d = cache_dir()
+    d, lib = cache_dir(), so.stem
     if cc is None or not cache_ok() or compiling_elsewhere(d, lib):
         return None
     import tempfile
@@ -109,9 +112,12 @@ def start_library_compile(lib: str, generate, what: str, wait: bool,
         return None
     t0 = time.perf_counter()
     c_file = tmp / f"{lib}.c"
-    generate(c_file)
+    cg = ca.CodeGenerator(c_file.name, {"with_header": False})
+    for f in functions:
+        cg.add(f)
+    cg.generate(str(tmp) + os.sep)
     codegen = time.perf_counter() - t0
-    so, tmp_so = d / f"{lib}.so", tmp / f"{lib}.so"
+    tmp_so = tmp / f"{lib}.so"
     flags = cflags(lib.startswith(NLP_PREFIX), c_file.stat().st_size)
     argv = [cc, *flags, "-shared", "-fPIC", "-o", str(tmp_so), str(c_file), "-lm"]
     # On success the library's digest is recorded and the library moved into place

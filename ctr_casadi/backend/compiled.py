@@ -97,7 +97,6 @@ _FAMILIES: dict = {}
 PARTS = {"_analysis": ("jacobi", "tip_rates"), "_snap": ("corrector",)}
 PART_TEXT = {"": "", "_analysis": "the analyses of ", "_snap": "the snap-map corrector of "}
 _IN_PARTS = {f: suffix for suffix, names in PARTS.items() for f in names}
-_WARNED: set = set()
 
 
 def family_of(layout, model_name: str, method, intervals) -> tuple | None:
@@ -191,16 +190,11 @@ class Family(Compilable):
             except OSError as exc:
                 warn_cache(exc)
                 return None
-
-        def generate(c_file: Path):
-            cg = ca.CodeGenerator(c_file.name, {"with_header": False})
-            for key in sorted(self.names):
-                cg.add(self._vm_functions[key])
-            cg.generate(str(c_file.parent) + os.sep)
         meta = self.meta
         what = (f"{meta['model']} model, {meta['n']} tubes, {len(meta['presence'])} segments "
                 f"({PART_TEXT[self.suffix]}family {self.name})")
-        return start_library_compile(so.stem, generate, what, wait, dict(self.names))
+        return start_library_compile(so, [self._vm_functions[k] for k in sorted(self.names)],
+                                     what, wait, dict(self.names))
 
     def symbolic(self, name: str) -> ca.Function:
         """A family function on the VM (differentiable), also for a compiled family."""
@@ -618,9 +612,8 @@ def _new_family(fam: tuple, graph: Graph) -> Family:
     name = family_hash(fam)
     functions, meta = family_functions(graph, name, fam[2])
     meta["functions"] = {k: f.name() for k, f in functions.items()}
-    if mode() == "always" and compiler() is None and "cc" not in _WARNED:
-        _WARNED.add("cc")
-        say("no C compiler found (CTR_CASADI_CC, CC, gcc, cc): using the CasADi VM")
+    if mode() == "always" and compiler() is None:
+        say("no C compiler found (CTR_CASADI_CC, CC, gcc, cc): using the CasADi VM", once="cc")
     if cache_ok():
         try:
             paths = entry_paths(name)
@@ -716,9 +709,9 @@ def compile_cache(wait: bool = True, names=None, *, parts: tuple[str, ...] = ())
     started = 0
     for meta_path in sorted(cache_dir().glob("ctr_*.json")):
         name = meta_path.stem
-        wanted = [m for m in (name, *(f"{name}{suffix}" for suffix in PARTS))
-                  if (m in names if names is not None else m[len(name):] in ("", *parts))
-                  and not (cache_dir() / f"{library_hash(m, cc)}.so").is_file()]
+        wanted = [suffix for suffix in ("", *PARTS)
+                  if (name + suffix in names if names is not None else suffix in ("", *parts))
+                  and not (cache_dir() / f"{library_hash(name + suffix, cc)}.so").is_file()]
         if name.startswith(NLP_PREFIX) or not wanted:
             continue
         try:
@@ -727,8 +720,8 @@ def compile_cache(wait: bool = True, names=None, *, parts: tuple[str, ...] = ())
                             _read_vm_functions(name, meta), meta)
         except Exception:  # noqa: BLE001 - not a family of this version: leave it
             continue
-        for member in wanted:
-            job = (family if member == name else family.part(member[len(name):]))._start(wait)
+        for suffix in wanted:
+            job = (family.part(suffix) if suffix else family)._start(wait)
             if job is not None:
                 started += 1
                 if not wait:

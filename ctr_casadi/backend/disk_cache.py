@@ -65,7 +65,6 @@ SOURCES = ("model/graph.py", "model/problem.py", "model/mechanics.py", "model/la
            "backend/newton_kernels.py")
 _FINGERPRINT: list[str] = []
 _CASADI: list[str] = []
-_WARNED: set = set()
 
 
 def digest(data: str | bytes) -> str:
@@ -230,11 +229,10 @@ def cache_ok() -> bool:
         warn_cache(exc)
         return False
     why = _unsafe(st)
-    if why is not None and ("unsafe", d) not in _WARNED:
-        _WARNED.add(("unsafe", d))
+    if why is not None:
         say(f"not using the cache {d}: it is {why}, so others could put code in it; "
             f"going on without it (fix: chmod go-w {d}, or set CTR_CASADI_CACHE to a "
-            "directory of yours, or CTR_CASADI_CACHE=off)")
+            "directory of yours, or CTR_CASADI_CACHE=off)", once=("unsafe", d))
     return why is None
 
 
@@ -301,6 +299,4 @@ def read_verified(path: Path) -> bytes:
 
 
 def warn_cache(exc):
-    if "cache" not in _WARNED:
-        _WARNED.add("cache")
-        say(f"cannot write the cache {cache_dir()} ({exc}); going on without it")
+    say(f"cannot write the cache {cache_dir()} ({exc}); going on without it", once="cache")

@@ -163,14 +163,9 @@ class NlpSolver(Compilable):
         so, solver = library_path(self.lib_name), self._on_vm()
         if so is None:
             return None
-
-        def generate(c_file: Path):
-            cg = ca.CodeGenerator(c_file.name, {"with_header": False})
-            cg.add(solver.oracle())  # "nlp": (x, p) -> (f, g), and what IPOPT calls
-            for fname in solver.get_function():
-                cg.add(solver.get_function(fname))
-            cg.generate(str(c_file.parent) + "/")
-        return start_library_compile(so.stem, generate, self._what, wait)
+        # "nlp": (x, p) -> (f, g), and what IPOPT calls
+        functions = [solver.oracle(), *map(solver.get_function, solver.get_function())]
+        return start_library_compile(so, functions, self._what, wait)
 
     def _use(self, job) -> bool:
         return self._load()

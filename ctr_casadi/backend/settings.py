@@ -230,6 +230,14 @@ def cache_limit() -> int:
     return int(settings().cache_mb * 2 ** 20)
 
 
-def say(text: str):
-    """One line of the backend's news on stderr."""
+_SAID: set = set()  # the ``once`` keys of `say`
+
+
+def say(text: str, once=None):
+    """One line of the backend's news on stderr; with ``once`` (a key), only the first time
+    that key is said in this process."""
+    if once is not None:
+        if once in _SAID:
+            return
+        _SAID.add(once)
     print(f"ctr_casadi: {text}", file=sys.stderr, flush=True)
