@@ -158,8 +158,7 @@ class Family(Compilable):
                 name = f"{self.name}{suffix}"
                 part = _from_library(self.family, name, self.meta, suffix)
                 if part is None:  # (none, or a damaged one: the VM, and rebuilt)
-                    part = Family(self.family, name, {k: self.symbolic(k) for k in
-                                                      _functions_of(self.meta, suffix)},
+                    part = Family(self.family, name, {k: self.symbolic(k) for k in PARTS[suffix]},
                                   self.meta, suffix=suffix)
                     if mode() == "always":
                         part.compile(wait=True)
