@@ -43,7 +43,7 @@ import time
 from pathlib import Path
 
 from ..model.lazy_casadi import ca
-from .settings import NLP_PREFIX, cache_dir, cache_limit, cflags, say, settings
+from .settings import NLP_PREFIX, cache_dir, cache_limit, cflags, compiler, say, settings
 
 try:  # hashlib's blake2b itself, without hashlib loading OpenSSL (~3 ms of a short process)
     from _blake2 import blake2b as _blake2b
@@ -65,7 +65,6 @@ SOURCES = ("model/graph.py", "model/problem.py", "model/mechanics.py", "model/la
            "backend/newton_kernels.py")
 _FINGERPRINT: list[str] = []
 _CASADI: list[str] = []
-_WARNED: set = set()
 
 
 def digest(data: str | bytes) -> str:
@@ -104,6 +103,16 @@ def library_hash(name: str, cc: str) -> str:
                        "platform": sys.platform,
                        "machine": os.uname().machine}, sort_keys=True)
     return f"{name}_{digest(text)[:12]}"
+
+
+def library_path(name: str) -> Path | None:
+    """Where this compiler's library of ``name`` (a family, a part of one, an IPOPT problem)
+    is in the cache (`library_hash`), whether it is there or not; None when there is no
+    compiler or no disk cache."""
+    cc = compiler()
+    if cc is None or not cache_ok():
+        return None
+    return cache_dir() / f"{library_hash(name, cc)}.so"
 
 
 def prune(limit: int | None = None, in_use=frozenset()) -> int:
@@ -220,11 +229,10 @@ def cache_ok() -> bool:
         warn_cache(exc)
         return False
     why = _unsafe(st)
-    if why is not None and ("unsafe", d) not in _WARNED:
-        _WARNED.add(("unsafe", d))
+    if why is not None:
         say(f"not using the cache {d}: it is {why}, so others could put code in it; "
             f"going on without it (fix: chmod go-w {d}, or set CTR_CASADI_CACHE to a "
-            "directory of yours, or CTR_CASADI_CACHE=off)")
+            "directory of yours, or CTR_CASADI_CACHE=off)", once=("unsafe", d))
     return why is None
 
 
@@ -291,6 +299,4 @@ def read_verified(path: Path) -> bytes:
 
 
 def warn_cache(exc):
-    if "cache" not in _WARNED:
-        _WARNED.add("cache")
-        say(f"cannot write the cache {cache_dir()} ({exc}); going on without it")
+    say(f"cannot write the cache {cache_dir()} ({exc}); going on without it", once="cache")
