@@ -36,7 +36,7 @@ import numpy as np
 
 from ..backend.compiled import Numeric
 from ..backend.evaluators import FunctionEvaluator
-from ..backend.function_cache import FunctionCache
+from ..backend.function_cache import memoised
 from ..backend.newton_kernels import NEWTON_PASSES
 from ..description.checks import flag, instance, integer, real_array
 from ..description.errors import InputError
@@ -52,9 +52,6 @@ MIN_MAPPED = 2
 #: Most rows of a folded call (`_fold`): its row counts are powers of two up to this, so
 #: that a few folded Functions serve every path.
 FOLD_ROWS = 64
-_MAPS = FunctionCache()  # (library, function, columns, threads) -> mapped Function
-_FOLDS = FunctionCache()  # (library, rows) -> the folded Newton kernel, on function buffers
-_EXTERNALS = FunctionCache()  # (library, function) -> casadi.external
 
 
 def cores() -> int:
@@ -65,35 +62,28 @@ def cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+# The Functions below are memoised per family: a family's library does not change once it
+# is compiled (only compiled families get here).
+@memoised()
 def _mapped(family, name: str, columns: int, nthreads: int):
     """The compiled family function ``name`` mapped over ``columns`` rows on ``nthreads``
     threads (``casadi.external`` of the family's library, ``Function.map``)."""
-    key = (str(family.path), name, columns, nthreads)
-    f = _MAPS.get(key)
-    if f is None:
-        ext = _external(family, name)
-        f = _MAPS[key] = ext.map(columns, "thread", nthreads) if nthreads > 1 \
-            else ext.map(columns)
-    return f
+    ext = _external(family, name)
+    return ext.map(columns, "thread", nthreads) if nthreads > 1 else ext.map(columns)
 
 
+@memoised()
 def _folded(family, rows: int) -> FunctionEvaluator:
     """The compiled Newton kernel of ``family`` folded over ``rows`` rows
     (``Function.mapaccum`` on its ``w``, ``inv`` and ``has_inv``)."""
-    key = (str(family.path), rows)
-    f = _FOLDS.get(key)
-    if f is None:
-        f = _FOLDS[key] = FunctionEvaluator(
-            _external(family, "newton").mapaccum("newton_path", rows, [0, 1, 2], [0, 4, 5]))
-    return f
+    return FunctionEvaluator(
+        _external(family, "newton").mapaccum("newton_path", rows, [0, 1, 2], [0, 4, 5]))
 
 
+@memoised()
 def _external(family, name: str):
     """``casadi.external`` of a function of a compiled family's library."""
-    key = (str(family.path), name)
-    if key not in _EXTERNALS:
-        _EXTERNALS[key] = ca.external(family.meta["functions"][name], str(family.path))
-    return _EXTERNALS[key]
+    return ca.external(family.meta["functions"][name], str(family.path))
 
 
 def _newton_rows(graphs, w0: np.ndarray, par: np.ndarray, nthreads: int):
