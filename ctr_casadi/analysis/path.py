@@ -55,6 +55,12 @@ def snap_target(robot, alpha, beta, loads, model, method, previous):
     return None
 
 
+def relative_tip_twist(sol, k: int) -> float:
+    """The tip twist of tube ``k`` relative to the outer tube's, ``theta_k(d_k) -
+    theta_1(d_1)`` (rad), of the solution ``sol``."""
+    return float(sol.twist_tip[k] - sol.twist_tip[0])
+
+
 def smooth(new, st, old, da) -> bool:
     """A step of a path is smooth (the robot stayed on its branch) when every tube's tip
     twist relative to the outer tube's moved by at most ``0.5 rad + 4 max |da|``: a snap
@@ -176,4 +182,5 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
     return StablePath(sol, st, tuple(snaps))
 
 
-__all__ = ["PathStep", "StablePath", "follow_path", "smooth", "snap_target", "solve_stable"]
+__all__ = ["PathStep", "StablePath", "follow_path", "relative_tip_twist", "smooth",
+           "snap_target", "solve_stable"]

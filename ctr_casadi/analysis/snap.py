@@ -16,7 +16,7 @@ curves are computed on the forward model's graph:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from ..description.errors import InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
 from ..solvers.solve import TOLERANCE, graph_for, solve
-from .path import follow_path
+from .path import follow_path, relative_tip_twist
 from .stability import stability
 
 
@@ -61,10 +61,6 @@ class SnapMap:
                 "curve_points": int(self.stable.size)}
 
 
-def _tip_twist(sol, k):
-    return float(sol.twist_tip[k] - sol.twist_tip[0])
-
-
 def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
              loads: Loads | None = None, model: str = "multi", step: float = 0.06,
              sweep_steps: int = 72, max_points: int = 600) -> SnapMap:
@@ -92,7 +88,8 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
         twists = []  # where a step does not converge, the robot snaps
         for point in follow_path(robot, alpha0 + path[:, None] * e_k, beta, loads,
                                  model=model, check_stability=False):
-            twists.append(_tip_twist(point.solution, k) if point.solution.converged else np.nan)
+            sol = point.solution
+            twists.append(relative_tip_twist(sol, k) if sol.converged else np.nan)
             bar.update()
         sweeps.append((path.copy(), np.array(twists)))
     bar.set_postfix_str("equilibrium curve")
@@ -108,7 +105,7 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     dpar[k] = 1.0  # (alpha_k is par[k])
     second = solve(robot, alpha0 + 1e-3 * e_k, beta, loads, model=model, guess=sol0)
     pts = [(sol0.w, 0.0), (second.w, 1e-3)]
-    curve = [np.array([0.0, _tip_twist(sol0, k)]), np.array([1e-3, _tip_twist(second, k)])]
+    curve = [np.array([a, relative_tip_twist(s, k)]) for a, s in ((0.0, sol0), (1e-3, second))]
     inverse = None
     while len(pts) < max_points and curve[-1][0] < 2 * np.pi:
         (w1, a1), (w0, a0) = pts[-1], pts[-2]
@@ -147,7 +144,6 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
 
 def _as_solution(robot, alpha, beta, loads, model, w, like):
     """The converged equilibrium with unknowns ``w`` as a Solution (a zero-step solve)."""
-    from dataclasses import replace
     sol = solve(robot, alpha, beta, loads, model=model, guess=replace(like, w=w),
                 raise_on_failure=False)
     return sol if sol.converged else None

@@ -48,7 +48,7 @@ from itertools import product
 
 import numpy as np
 
-from ..analysis.path import follow_path, smooth
+from ..analysis.path import follow_path, relative_tip_twist, smooth
 from ..analysis.sensitivity import jacobian_and_compliance
 from ..analysis.stability import stability
 from ..description.checks import instance, integer, real
@@ -178,9 +178,6 @@ def rotation_sweep(robot, beta, opts, k, path, sol, stop_twist=None):
     e_k = np.eye(robot.n)[k]
     snapped, margins, twist, tip, angles = [], [], [], [], []
 
-    def rel(s):
-        return float(s.twist_tip[k] - s.twist_tip[0])
-
     def record(new, st):
         if st is not None:
             margins.append(st.margin)
@@ -195,7 +192,7 @@ def rotation_sweep(robot, beta, opts, k, path, sol, stop_twist=None):
         if sol is None:
             continue
         angles.append(path[step.index])
-        twist.append(rel(sol))
+        twist.append(relative_tip_twist(sol, k))
         tip.append(sol.tip_position)
         if stop_twist is not None and abs(twist[-1] - twist[0]) >= stop_twist:
             break
