@@ -30,7 +30,7 @@ length ``beta_bar`` behind the base, ``h(0) = beta_bar h'(0)`` moves the boundar
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -50,8 +50,7 @@ class Stability:
     method: str = "jacobi-conjugate-point"
 
     def to_dict(self) -> dict:
-        return {"stable": self.stable, "margin": self.margin,
-                "conjugate_point": self.conjugate_point, "method": self.method}
+        return asdict(self)
 
 
 def stability(sol: Solution) -> Stability:
