@@ -77,16 +77,12 @@ class Dataset:
     def __post_init__(self):
         if self.axial_shift is None:
             object.__setattr__(self, "axial_shift", np.zeros(len(self.rows)))
-        if self.history_alpha is None:
-            full = np.full((int(self.rows.max()) + 1 if len(self.rows) else 0, self.alpha.shape[1]),
-                           np.nan)
-            full[self.rows] = self.alpha
-            object.__setattr__(self, "history_alpha", full)
-        if self.history_beta is None:
-            full = np.full((int(self.rows.max()) + 1 if len(self.rows) else 0, self.beta.shape[1]),
-                           np.nan)
-            full[self.rows] = self.beta
-            object.__setattr__(self, "history_beta", full)
+        for name, values in (("history_alpha", self.alpha), ("history_beta", self.beta)):
+            if getattr(self, name) is None:
+                full = np.full((int(self.rows.max()) + 1 if len(self.rows) else 0,
+                                values.shape[1]), np.nan)
+                full[self.rows] = values
+                object.__setattr__(self, name, full)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -132,19 +128,16 @@ class Dataset:
         if len(rows) == len(self):
             return self, np.arange(len(self))
         kept = np.searchsorted(rows, self.rows)
-        tip = np.full((len(rows), 3), np.nan)
-        tip[kept] = self.tip
-        tangent = None
-        if self.tangent is not None:
-            tangent = np.full((len(rows), 3), np.nan)
-            tangent[kept] = self.tangent
-        lines = np.zeros(len(rows), dtype=int)
-        lines[kept] = self.lines
-        shift = np.zeros(len(rows))
-        shift[kept] = self.axial_shift
+
+        def spread(values, fill, dtype=float):  # these rows' values at ``kept``, ``fill`` between
+            out = np.full((len(rows),) + np.shape(values)[1:], fill, dtype=dtype)
+            out[kept] = values
+            return out
         return replace(self, alpha=self.history_alpha[rows], beta=self.history_beta[rows],
-                       tip=tip, tangent=tangent, rows=rows, lines=lines,
-                       axial_shift=shift), kept
+                       tip=spread(self.tip, np.nan),
+                       tangent=None if self.tangent is None else spread(self.tangent, np.nan),
+                       rows=rows, lines=spread(self.lines, 0, int),
+                       axial_shift=spread(self.axial_shift, 0.0)), kept
 
     def split(self, train_fraction: float = 0.7) -> tuple["Dataset", "Dataset"]:
         """Contiguous time split: the first ``train_fraction`` of the rows, and the rest."""
@@ -184,15 +177,33 @@ def _cell(value: str, where: str) -> float:
     return out
 
 
+def _data_lines(text: str) -> list[tuple[int, str]]:
+    """(1-based line number, line) of every line that is not blank or a ``#`` comment."""
+    return [(k, ln) for k, ln in enumerate(text.splitlines(), start=1)
+            if ln.strip() and not ln.lstrip().startswith("#")]
+
+
+def _unit(vectors: np.ndarray, source: str, lines, columns: str) -> np.ndarray:
+    """(N, 3) ``vectors`` normalised; a zero one raises `InputError` naming its line and
+    ``columns``."""
+    norm = np.linalg.norm(vectors, axis=1, keepdims=True)
+    for k in np.flatnonzero(norm.ravel() == 0):
+        raise InputError(f"{source} line {lines[k]} columns {columns}", "zero vector")
+    return vectors / norm
+
+
+def _columns(n: int) -> list[str]:
+    """alpha_1..n, beta_1..n, x, y, z: the columns the csv format needs."""
+    return [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
+        + ["x", "y", "z"]
+
+
 def read_ha_dupont(text: str, source: str = "<text>") -> Dataset:
     """Parse the ha-dupont format (see the module docstring)."""
     ncol = len(HA_DUPONT_COLUMNS)
     values, lines = [], []
-    for number, line in enumerate(text.splitlines(), start=1):
-        stripped = line.strip()
-        if not stripped or stripped.startswith("#"):
-            continue
-        cells = stripped.split()
+    for number, line in _data_lines(text):
+        cells = line.split()
         if len(cells) != ncol:
             raise InputError(f"{source} line {number}",
                              f"expected {ncol} whitespace-separated columns (time, alpha_1..3, "
@@ -203,20 +214,16 @@ def read_ha_dupont(text: str, source: str = "<text>") -> Dataset:
     arr = np.array(values, dtype=float).reshape(-1, ncol)
     t = arr[:, 4:7] / 1000.0
     beta = t - t[:, :1]
-    sensor_x = arr[:, 10:13]
-    norm = np.linalg.norm(sensor_x, axis=1, keepdims=True)
-    for k in np.flatnonzero(norm.ravel() == 0):
-        raise InputError(f"{source} line {lines[k]} columns 10-12 (sensor X)", "zero vector")
+    sensor_x = _unit(arr[:, 10:13], source, lines, "10-12 (sensor X)")
     return Dataset(alpha=arr[:, 1:4], beta=beta, tip=arr[:, 7:10] / 1000.0,
-                   tangent=-sensor_x / norm, rows=np.arange(len(lines)), lines=np.array(lines),
+                   tangent=-sensor_x, rows=np.arange(len(lines)), lines=np.array(lines),
                    axial_shift=t[:, 0].copy(), source=source, format="ha-dupont",
                    history_time=arr[:, 0].copy())
 
 
 def read_csv(text: str, source: str = "<text>") -> Dataset:
     """Parse the generic CSV format (see the module docstring)."""
-    numbered = [(k, ln) for k, ln in enumerate(text.splitlines(), start=1)
-                if ln.strip() and not ln.lstrip().startswith("#")]
+    numbered = _data_lines(text)
     if not numbered:
         raise InputError(source, "empty file: needs a header row alpha_1..n, beta_1..n, x, y, z")
     header_line, header_text = numbered[0]
@@ -229,8 +236,7 @@ def read_csv(text: str, source: str = "<text>") -> Dataset:
                          "the header names no alpha_1 column (needs alpha_1..n, beta_1..n, "
                          "x, y, z); a Ha & Dupont tracker file (numbers from its first line) "
                          "is read with --format ha-dupont (fmt='ha-dupont' in Python)")
-    needed = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
-        + ["x", "y", "z"]
+    needed = _columns(n)
     missing = [c for c in needed if c not in header]
     if missing:
         raise InputError(f"{source} line {header_line}", f"missing columns {', '.join(missing)}")
@@ -252,13 +258,8 @@ def read_csv(text: str, source: str = "<text>") -> Dataset:
                        for c in wanted])
         lines.append(number)
     arr = np.array(values, dtype=float).reshape(-1, len(wanted))
-    tangent = None
-    if has_tangent:
-        tangent = arr[:, 2 * n + 3:2 * n + 6]
-        norm = np.linalg.norm(tangent, axis=1, keepdims=True)
-        for k in np.flatnonzero(norm.ravel() == 0):
-            raise InputError(f"{source} line {lines[k]} columns 'tx, ty, tz'", "zero vector")
-        tangent = tangent / norm
+    tangent = _unit(arr[:, 2 * n + 3:2 * n + 6], source, lines, "'tx, ty, tz'") \
+        if has_tangent else None
     times = arr[:, -1].copy() if "time" in header else None
     return Dataset(alpha=arr[:, :n], beta=arr[:, n:2 * n], tip=arr[:, 2 * n:2 * n + 3],
                    tangent=tangent, rows=np.arange(len(lines)), lines=np.array(lines),
@@ -268,8 +269,7 @@ def read_csv(text: str, source: str = "<text>") -> Dataset:
 def write_csv(data: Dataset, path: str | Path) -> None:
     """Write ``data`` in the generic CSV format (the model's base frame is not involved)."""
     n = data.n
-    header = [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
-        + ["x", "y", "z"] + (["tx", "ty", "tz"] if data.tangent is not None else []) \
+    header = _columns(n) + (["tx", "ty", "tz"] if data.tangent is not None else []) \
         + (["time"] if data.history_time is not None else [])
     lines = [",".join(header)]
     for k in range(len(data)):
