@@ -104,24 +104,17 @@ class Backlash:
     def beta_widths(self) -> tuple[float, ...]:
         return self.beta if self.beta else (0.0,) * len(self.alpha)
 
-    def _check(self, data):
-        if len(self.alpha) != data.n:
-            raise InputError("actuation.backlash", f"needs {data.n} values (one per tube), "
-                                                   f"got {len(self.alpha)}")
-
     def effective_alpha(self, data, delay_rate: bool = False):
         """(alpha, d alpha / d width, d alpha / d delay) at the rows of ``data``, (N, n)
         each, from the play operator run over the file's whole history
         (`Dataset.history_alpha`), read ``delay`` earlier. The last is None unless the
         delay is non-zero or ``delay_rate``."""
-        self._check(data)
         return self._run(data, data.history_alpha, np.asarray(self.alpha), True, delay_rate)
 
     def effective_beta(self, data, delay_rate: bool = False):
         """(beta, d beta / d width, d beta / d delay) at the rows of ``data``, (N, n) each,
         from the play operator on the translations over the file's whole history (as
         `effective_alpha`)."""
-        self._check(data)
         return self._run(data, data.history_beta, np.asarray(self.beta_widths), False,
                          delay_rate)
 
@@ -134,6 +127,9 @@ class Backlash:
         return out
 
     def _run(self, data, hist, width, unwrap, delay_rate):
+        if len(self.alpha) != data.n:
+            raise InputError("actuation.backlash", f"needs {data.n} values (one per tube), "
+                                                   f"got {len(self.alpha)}")
         known = np.all(np.isfinite(hist), axis=1)
         if not known[data.rows].all():
             raise InputError("data", "the actuation history is incomplete")
