@@ -358,10 +358,9 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     final_sensor = par.sensor(x) if {"sensor", "sensor_axial"} & set(groups) or \
         sensor is not None else None
     final_loads = par.loads(x) if "gravity" in groups or loads is not None else None
-    extra = dict(backlash=final_backlash, sensor=final_sensor, loads=final_loads,
-                 tolerance=tolerance)
-    train_val, test_val = validate_split(final, train, test, **extra, model=model,
-                                         method=method, progress=progress)
+    train_val, test_val = validate_split(final, train, test, backlash=final_backlash,
+                                         sensor=final_sensor, loads=final_loads, model=model,
+                                         method=method, progress=progress, tolerance=tolerance)
     listed = {u["line"] for u in unused}
     unused += [{"line": int(line), "why": why or "no equilibrium found (calibrated robot)"}
                for line, why, o in zip(train.lines, train_val.invalid, train_val.converged)

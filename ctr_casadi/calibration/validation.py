@@ -45,7 +45,7 @@ def angle_deg(a, b) -> np.ndarray:
 
 # --------------------------------------------------------------------------- forward solves
 
-def _own_graph_guess(robot: Robot, beta, guess, model, method, loads=None):
+def _own_graph_guess(robot: Robot, beta, guess, model, method, loads: Loads):
     """``guess`` such that the solve lands on the default-resolution graph of ``beta``.
 
     `solve` keeps a warm start's graph when its resolution is close enough, so a solution's
@@ -55,7 +55,7 @@ def _own_graph_guess(robot: Robot, beta, guess, model, method, loads=None):
     default graph."""
     if guess is None or guess.graph_key is None:
         return guess
-    key = graph_for(robot, beta, Loads() if loads is None else loads, model, method).key
+    key = graph_for(robot, beta, loads, model, method).key
     if guess.graph_key == key:
         return guess
     return replace(guess, graph_key=(None,) + tuple(guess.graph_key[1:]))
@@ -252,9 +252,7 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     pred[~ok] = np.nan
     tang[~ok] = np.nan
     err = np.linalg.norm(pred - data.tip, axis=1)
-    terr = None if data.tangent is None else angle_deg(tang, data.tangent)
-    if terr is not None:
-        terr[~ok] = np.nan
+    terr = None if data.tangent is None else angle_deg(tang, data.tangent)  # (NaN where tang is)
     return ValidationResult(robot, data, pred, tang, ok, err, terr, time.perf_counter() - t0,
                             rows.moved[kept], tuple(rows.invalid[k] for k in kept), sols,
                             backlash, sensor, loads)
