@@ -201,16 +201,14 @@ class ValidationResult:
 
     def summary(self) -> dict:
         flags = self.flags()
-        out = {"robot": self.robot.name, "data": self.data.source, "rows": int(len(self.data)),
-               "failed": int((~self.converged).sum()),
-               "projected": sum(f.startswith("projected") for f in flags),
-               "invalid": sum(f.startswith("invalid") for f in flags),
-               **measurement_fields(self.backlash, self.sensor, self.loads),
-               "tip_error": error_stats(self.tip_error), "worst": self.worst()}
-        out["tangent_error_deg"] = None if self.tangent_error is None else \
-            error_stats(self.tangent_error)
-        out["seconds"] = self.seconds
-        return out
+        return {"robot": self.robot.name, "data": self.data.source, "rows": int(len(self.data)),
+                "failed": int((~self.converged).sum()),
+                "projected": sum(f.startswith("projected") for f in flags),
+                "invalid": sum(f.startswith("invalid") for f in flags),
+                **measurement_fields(self.backlash, self.sensor, self.loads),
+                "tip_error": error_stats(self.tip_error), "worst": self.worst(),
+                "tangent_error_deg": None if self.tangent_error is None else
+                error_stats(self.tangent_error), "seconds": self.seconds}
 
 
 def check_measurement(robot, data, backlash=None, sensor=None, loads=None, name="data"):
