@@ -68,11 +68,13 @@ class IpoptOptions:
     """IPOPT's output, 0 (none, the default) to 12."""
 
     def __post_init__(self):
-        for name, check, args in (("max_iter", integer, (1,)), ("print_level", integer, (0, 12)),
-                                  ("tol", real, (0,)), ("constr_viol_tol", real, (0,))):
+        positive = {"low": 0, "above": True}
+        for name, check, bounds in (("max_iter", integer, {"least": 1}),
+                                    ("print_level", integer, {"least": 0, "most": 12}),
+                                    ("tol", real, positive), ("constr_viol_tol", real, positive)):
             if getattr(self, name) is not None:
-                object.__setattr__(self, name, check(getattr(self, name), f"ipopt.{name}", *args,
-                                                     **({"above": True} if check is real else {})))
+                object.__setattr__(self, name, check(getattr(self, name), f"ipopt.{name}",
+                                                     **bounds))
         if self.hessian_approximation not in (None, *HESSIANS):
             raise InputError("ipopt.hessian_approximation",
                              f"unknown value {self.hessian_approximation!r}; allowed: "
