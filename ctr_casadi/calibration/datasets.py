@@ -34,6 +34,7 @@ import numpy as np
 
 from ..description.checks import integer
 from ..description.errors import InputError
+from ..description.loads import q_columns
 
 FORMATS = ("ha-dupont", "csv")
 
@@ -194,8 +195,7 @@ def _unit(vectors: np.ndarray, source: str, lines, columns: str) -> np.ndarray:
 
 def _columns(n: int) -> list[str]:
     """alpha_1..n, beta_1..n, x, y, z: the columns the csv format needs."""
-    return [f"alpha_{i}" for i in range(1, n + 1)] + [f"beta_{i}" for i in range(1, n + 1)] \
-        + ["x", "y", "z"]
+    return q_columns(n) + ["x", "y", "z"]
 
 
 def read_ha_dupont(text: str, source: str = "<text>") -> Dataset:

@@ -8,7 +8,8 @@ import numpy as np
 
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
-from ..io.batch_files import number, q_columns, read_points, read_rows, run_batch
+from ..description.loads import q_columns
+from ..io.batch_files import number, read_points, read_rows, run_batch
 from ..tasks.ik import check_q0, inverse_kinematics
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_beta_bounds, add_load_options,
                    add_model_options, add_robot_argument, batch_binding, batch_mode,

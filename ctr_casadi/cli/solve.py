@@ -11,10 +11,10 @@ import numpy as np
 from ..analysis.sensitivity import jacobian_and_compliance
 from ..analysis.stability import stability
 from ..description.errors import InputError
-from ..description.loads import Loads
+from ..description.loads import Loads, q_columns
 from ..description.robot import RobotWarning
 from ..description.robot_file import load_robot
-from ..io.batch_files import WarmStart, number, q_columns, read_rows, run_batch, write_table
+from ..io.batch_files import WarmStart, number, read_rows, run_batch, write_table
 from ..solvers.rows import solve_tips
 from ..solvers.solve import solve, solve_tip
 from ..solvers.warm_state import tip_from_state, tip_state

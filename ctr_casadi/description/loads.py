@@ -100,6 +100,12 @@ class Loads:
                      self.tip_frame)
 
 
+def q_columns(n: int) -> list[str]:
+    """The column names of an actuation of ``n`` tubes (batch files, data sets):
+    alpha_1..n, then beta_1..n."""
+    return [f"{q}_{i}" for q in ("alpha", "beta") for i in range(1, n + 1)]
+
+
 def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
     """Validate q = (alpha, beta) against MODEL.md "Actuation"; returns numpy arrays.
     (Checked on Python floats: a batch row calls this once, numpy reductions on 3 values

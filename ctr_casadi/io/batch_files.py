@@ -320,7 +320,3 @@ def _converged(row: dict) -> bool:
 def _unstable(row: dict) -> bool:
     return str(row.get("stable")) == "False"
 
-
-def q_columns(n: int) -> list[str]:
-    """The columns of an actuation of ``n`` tubes: alpha_1..n, then beta_1..n."""
-    return [f"{q}_{i}" for q in ("alpha", "beta") for i in range(1, n + 1)]
