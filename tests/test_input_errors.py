@@ -231,6 +231,10 @@ def test_bad_actuation_api():
         solve(robot, [0, 0, 0], [-0.1, -0.1])
     with pytest.raises(InputError, match="tip_force"):
         Loads(tip_force=(float("nan"), 0, 0))
+    with pytest.raises(InputError, match="alpha"):  # a boolean is not an angle (numpy: 1)
+        solve(robot, [0, True], [-0.1, -0.1])
+    with pytest.raises(InputError, match="tip_force"):
+        Loads(tip_force=(0.5, False, 0))
 
 
 @pytest.mark.parametrize("make, field", [

@@ -58,9 +58,18 @@ def real_array(value, shape: tuple | None = None, *, finite: bool = True):
     except (TypeError, ValueError):
         return None
     if arr.dtype.kind not in "iuf" or (shape is not None and arr.shape != shape) or \
-            (finite and not np.all(np.isfinite(arr))):
+            (finite and not np.all(np.isfinite(arr))) or \
+            (not isinstance(value, np.ndarray) and _holds_bool(value)):
         return None
     return arr.astype(float)
+
+
+def _holds_bool(value) -> bool:
+    """Whether the (nested) sequence ``value`` holds a boolean, which numpy would take as
+    0 or 1 beside numbers (``[0, True, 0]``)."""
+    if isinstance(value, (list, tuple)):
+        return any(map(_holds_bool, value))
+    return isinstance(value, (bool, np.bool_))
 
 
 def point3(value, name: str) -> np.ndarray:
