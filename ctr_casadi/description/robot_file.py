@@ -34,16 +34,13 @@ import warnings
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import InputError
 from .loads import Loads
+from .measurement import Backlash, Sensor
 from .robot import Base, Robot, RobotWarning, Section, Tube
-
-if TYPE_CHECKING:  # imported where a file has these tables (most robot files do not)
-    from .measurement import Backlash, Sensor
 
 STIFFNESS_KEYS = ("outer_diameter", "inner_diameter", "youngs_modulus", "poisson_ratio",
                   "shear_modulus", "bending_stiffness", "torsional_stiffness")
@@ -147,8 +144,6 @@ def _number_list(value, where: str, size: int, *, nonnegative=False) -> tuple[fl
 
 def _parse_measurement(data: dict, n: int) -> MeasurementModel:
     backlash = sensor = loads = None
-    if "actuation" in data or "sensor" in data:
-        from .measurement import Backlash, Sensor
     if "actuation" in data:
         table = data["actuation"]
         _check_keys(table, ("backlash", "translational_play", "delay"), "actuation")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..description.errors import InputError
 from .lazy_casadi import ca
 
 
@@ -274,7 +275,6 @@ MODELS = {"multi": Multi, "single": Single, "rigid": Rigid}
 
 def check_model(name) -> str:
     """``name`` if it names a model; else an `InputError` with the allowed names."""
-    from ..description.errors import InputError
     if not isinstance(name, str) or name not in MODELS:
         raise InputError("model", f"unknown model {name!r}; allowed: {', '.join(MODELS)}")
     return name
