@@ -143,7 +143,7 @@ def prepare_solve(robot, alpha, beta, loads, model, method, guess, previous=None
     check_model(model)
     loads = instance(Loads() if loads is None else loads, Loads, "loads")
     if guess is not None and not isinstance(guess, (Solution, TipSolution)):
-        raise InputError("guess", "must be a Solution from a previous solve")
+        raise InputError("guess", "must be a Solution or TipSolution of a previous solve")
     alpha, beta = check_actuation(robot, alpha, beta)
     graph = graph_for(robot, beta, loads, model, method,
                       previous=previous if guess is None else guess.graph_key)
