@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -142,7 +143,10 @@ def main():
     pairs, diff = revisits(data)
     delay = 0.0 if backlash is None else backlash.delay
     delayed = revisits(data, delay=delay)[1] if delay else None
-    summary = {name: {"train": tr.summary(), "heldout": te.summary()}
+    # the data file as a repository path, so that a regeneration elsewhere writes the same text
+    shown = os.path.relpath(Path(args.data).resolve(), REPO)
+    summary = {name: {"train": {**tr.summary(), "data": shown},
+                      "heldout": {**te.summary(), "data": shown}}
                for name, (tr, te, _) in rows.items()}
     summary["revisits"] = {"pairs": len(pairs), "tip_difference_m": error_stats(diff)}
     if delay:
