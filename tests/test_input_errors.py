@@ -862,6 +862,31 @@ def test_a_spreadsheets_byte_order_mark_is_read(tmp_path, capsys):
     assert row["alpha_1"] == "0" and row["converged"] == "True"
 
 
+def test_a_robot_file_with_a_byte_order_mark_is_read(tmp_path, capsys):
+    tips = []
+    for name, bom in (("plain.toml", b""), ("bom.toml", b"\xef\xbb\xbf")):
+        path = tmp_path / name
+        path.write_bytes(bom + robot_toml(TWO_TUBE).encode())
+        code, out, err = run_cli(["solve", path, *Q], capsys)
+        assert code == 0, err
+        tips.append([line for line in out.splitlines() if line.startswith("tip position")])
+    assert tips[0] == tips[1] and len(tips[0]) == 1
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["solve", "FILE"], "ROBOT"),
+    (["solve", "two_tube", "--batch", "FILE", "--out", "o.csv"], "--batch"),
+    (["validate", "two_tube", "--data", "FILE"], "--data"),
+    (["design", "two_tube", "--targets", "FILE", "--vary", "curvature"], "--targets"),
+])
+def test_every_input_file_that_is_not_utf8_is_named(tmp_path, capsys, argv, option):
+    path = tmp_path / "latin1.txt"
+    path.write_bytes("alpha_1,\xe4\n".encode("latin-1"))
+    argv = [str(path) if a == "FILE" else a for a in argv]
+    code, out, err = run_cli(argv + (Q if argv[1] == str(path) else []), capsys)
+    assert_input_error(code, out, err, f"{option}: '{path}' is not UTF-8 text")
+
+
 @pytest.mark.parametrize("argv, message", [
     (["solve", "two_tube", "--batch", "DIR", "--out", "DIR/o.csv"], "--batch: 'DIR' is a directory"),
     (["validate", "two_tube", "--data", "DIR"], "--data: 'DIR' is a directory"),

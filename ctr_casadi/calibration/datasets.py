@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..description.checks import integer
+from ..description.checks import input_text, integer
 from ..description.errors import InputError
 from ..description.loads import q_columns
 
@@ -151,17 +151,9 @@ class Dataset:
 
 def load_dataset(path: str | Path, fmt: str = "csv", *, option: str = "path") -> Dataset:
     """Read measured data in format ``fmt`` ('ha-dupont' or 'csv')."""
-    path = Path(path)
     if fmt not in FORMATS:
         raise InputError("fmt", f"unknown format '{fmt}'; allowed: {', '.join(FORMATS)}")
-    if path.is_dir():
-        raise InputError(option, f"'{path}' is a directory: name a file")
-    if not path.is_file():
-        raise InputError(option, f"no such file '{path}'")
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # (a spreadsheet's byte-order mark)
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(option, f"cannot read '{path}': {exc}") from None
+    text = input_text(path, option)
     data = read_ha_dupont(text, str(path)) if fmt == "ha-dupont" else read_csv(text, str(path))
     if len(data) == 0:
         raise InputError(option, f"'{path}' holds no data rows")

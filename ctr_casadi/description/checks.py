@@ -1,10 +1,11 @@
 """Checks of plain arguments, for every layer: whole numbers, real numbers in a range,
-flags, types, points (x, y, z) and rows of them. Each refuses text, booleans and complex numbers with an
-`InputError` naming the parameter and the range."""
+flags, types, points (x, y, z) and rows of them, and input files. Each refuses text, booleans
+and complex numbers with an `InputError` naming the parameter and the range."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -92,3 +93,22 @@ def points3(value, name: str) -> np.ndarray:
 
 
 __all__ = ["flag", "instance", "integer", "point3", "points3", "real", "real_array"]
+
+
+def input_text(path, name: str, *, instead: str = "") -> str:
+    """The text of the input file ``path``: UTF-8 (a spreadsheet's byte-order mark dropped),
+    line ends as they are (for a CSV reader). A directory, a missing, unreadable or not UTF-8
+    file is an `InputError` naming ``name``; ``instead`` says what else to give."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(name, f"'{path}' is a directory: name a file")
+    if not path.is_file():
+        raise InputError(name, f"no such file '{path}'" + (f" ({instead})" if instead else ""))
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            return fh.read()
+    except UnicodeDecodeError as exc:
+        raise InputError(name, f"'{path}' is not UTF-8 text: {exc.reason} at byte "
+                               f"{exc.start}") from None
+    except OSError as exc:
+        raise InputError(name, f"cannot read '{path}': {exc.strerror or exc}") from None

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import input_text
 from .errors import InputError
 from .loads import Loads
 from .measurement import Backlash, Sensor
@@ -73,16 +74,8 @@ def _robot_text(source: str | Path) -> tuple[str, str]:
     if path.suffix != ".toml" and str(source) in shipped_robots():
         return (resources.files("ctr_casadi.robots").joinpath(f"{source}.toml").read_text(),
                 str(source))
-    if not path.is_file():
-        raise InputError("ROBOT", f"no robot file '{source}' (give a .toml path or one of the "
-                                  f"shipped robots: {', '.join(shipped_robots())})")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError("ROBOT", f"'{source}' is not UTF-8 text (TOML files are UTF-8): "
-                                  f"{exc.reason} at byte {exc.start}") from None
-    except OSError as exc:
-        raise InputError("ROBOT", f"cannot read '{source}': {exc.strerror or exc}") from None
+    text = input_text(path, "ROBOT", instead="give a .toml path or one of the shipped robots: "
+                                            f"{', '.join(shipped_robots())}")
     return text, path.stem
 
 

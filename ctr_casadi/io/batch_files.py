@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from ..description.checks import input_text
 from ..description.errors import CTRError, InputError
 from .batch_record import (check_binding, exclusive, read_record, remove_record,
                            write_atomically, write_record)
@@ -45,20 +46,14 @@ SYNC_SECONDS = 1.0
 def read_rows(path: str | Path, option: str = "--batch") -> tuple[list[str], list[dict]]:
     """Header and rows (at least one) of a CSV file (values left as strings); errors
     name ``option``."""
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(option, f"'{path}' is a directory: name a file")
-    if not path.is_file():
-        raise InputError(option, f"no such file '{path}'")
+    reader = csv.DictReader(io.StringIO(input_text(path, option), newline=""))
     try:
-        with path.open(newline="", encoding="utf-8-sig") as fh:  # (a spreadsheet's BOM)
-            reader = csv.DictReader(fh)
-            if not reader.fieldnames:
-                raise InputError(option, f"'{path}' has no header row")
-            header = [h.strip() for h in reader.fieldnames]
-            _unique(header, path, option, reader.line_num)
-            rows = [{k.strip() if k else k: v for k, v in r.items()} for r in reader]
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        if not reader.fieldnames:
+            raise InputError(option, f"'{path}' has no header row")
+        header = [h.strip() for h in reader.fieldnames]
+        _unique(header, path, option, reader.line_num)
+        rows = [{k.strip() if k else k: v for k, v in r.items()} for r in reader]
+    except csv.Error as exc:
         raise InputError(option, f"cannot read '{path}': {exc}") from None
     if not rows:
         raise InputError(option, f"'{path}' has a header but no rows")
