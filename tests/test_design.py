@@ -266,6 +266,13 @@ def test_a_sweep_resumed_after_a_crash_evaluates_the_torn_row_again(tmp_path):
     with pytest.raises(InputError, match="another sweep") as err:
         sweep(robot, ["t1.curvature=2:8:3"], tmp_path, resume=True, workers=1, **SMALL)
     assert err.value.field == "resume"
+    # so is a file that is not a table: binary, or not UTF-8
+    for damaged, message in ((b"index,\0\n", "not written by this sweep"),
+                             ("index,\xe4\n".encode("latin-1"), "not UTF-8 text")):
+        path.write_bytes(damaged)
+        with pytest.raises(InputError, match=message) as err:
+            sweep(robot, ["t1.curvature=2:6:3"], tmp_path, resume=True, workers=1, **SMALL)
+        assert err.value.field == "resume" and path.read_bytes() == damaged
 
 
 @pytest.mark.parametrize("option, value, message", [

@@ -6,6 +6,7 @@ computes, and where the points run: `tasks.sweep`."""
 from __future__ import annotations
 
 import csv
+import io
 import os
 import time
 from dataclasses import dataclass
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..backend.progress import progress as show_progress
+from ..description.checks import input_text
 from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
@@ -75,12 +77,15 @@ def _finished(path: Path, grid: Grid) -> dict[int, dict]:
     left out: it is evaluated again)."""
     if not path.is_file():
         return {}
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        if reader.fieldnames != grid.columns:
-            raise InputError("resume", f"'{path}' was written by another sweep (its columns "
-                                       "differ); remove it or give another --out")
+    reader = csv.DictReader(io.StringIO(input_text(path, "resume"), newline=""))
+    try:
+        same = reader.fieldnames == grid.columns
         rows = list(reader)
+    except csv.Error:
+        same = False
+    if not same:
+        raise InputError("resume", f"'{path}' was not written by this sweep (its columns "
+                                   "differ); remove it or give another --out")
     if rows and None in rows[-1].values():
         rows.pop()
     done = {}
