@@ -88,6 +88,10 @@ BAD_FILES = {
                        ["tube[2]", "length", "at most 10 m"]),
     "a diameter beyond floats": ({"2.outer_diameter": 1.2e77},  # (its 4th power overflows)
                                  ["tube[2]", "outer_diameter", "too large"]),
+    "a diameter below floats": ({"2.outer_diameter": 1e-90, "2.inner_diameter": 0.0},
+                                ["tube[2]", "outer_diameter", "too small"]),  # (I = 0)
+    "a modulus whose stiffness underflows": ({"2.youngs_modulus": 1e-320},
+                                             ["tube[2]", "bending_stiffness", "> 0"]),
 }
 
 
@@ -1014,3 +1018,67 @@ def test_an_encoder_tolerance_beyond_a_centimetre_is_refused(tmp_path, capsys):
     code, out, err = run_cli(["validate", "two_tube", "--data", data,
                               "--encoder-tolerance", "0.05"], capsys)
     assert code == 2 and "error: --encoder-tolerance: must be a number >= 0 and <= 0.01 m" in err
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["solve", "two_tube", *Q, "--plot", ""], "--plot"),
+    (["solve", "two_tube", "--batch", "", "--out", "o.csv"], "--batch"),
+    (["solve", "", *Q], "ROBOT"),
+    (["compile-path", "two_tube", "--beta=-0.05,-0.1", "--out", ""], "--out"),
+    (["solve", "two_tube", *Q, "--point-force", "0.1,0,0,1", "--point-force", ""],
+     "--point-force"),
+])
+def test_an_empty_argument_is_named_not_taken_for_one_not_given(tmp_path, capsys, argv, option,
+                                                                monkeypatch):
+    """`--plot ''` (an unset shell variable) once ran the solve and drew nothing; `--out ''`
+    made compile-path write ./path_solver while it said it wrote '.'."""
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_cli(argv, capsys)
+    assert_input_error(code, out, err, f"error: {option}: is empty")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["solve", "ROBOT", *Q, "--shape", "ROBOT"], "--shape: 'ROBOT' is the robot file"),
+    (["solve", "ROBOT", "--batch", "IN", "--out", "ROBOT"], "--out: 'ROBOT' is the robot file"),
+    (["calibrate", "ROBOT", "--data", "DATA", "--fit", "base", "--out", "ROBOT"],
+     "--out: 'ROBOT' is the robot file"),
+    (["solve", "two_tube", *Q, "--shape", "same.png", "--plot", "same.png"],
+     "--shape: 'same.png' is the output of --plot"),
+    (["validate", "two_tube", "--data", "DATA", "--out", "same.png", "--plot", "same.png"],
+     "--out: 'same.png' is the output of --plot"),
+])
+def test_an_output_is_neither_the_robot_file_nor_another_output(tmp_path, capsys, monkeypatch,
+                                                                argv, message):
+    """`--out mine.toml` once overwrote the robot file it had read with a CSV, and
+    `--shape same.png --plot same.png` lost the figure."""
+    monkeypatch.chdir(tmp_path)
+    robot = write(tmp_path, robot_toml(TWO_TUBE), "mine.toml")
+    (tmp_path / "in.csv").write_text(ROWS)
+    (tmp_path / "data.csv").write_text("alpha_1,alpha_2,beta_1,beta_2,x,y,z\n"
+                                       "0,0,-0.05,-0.1,0,0,0.2\n")
+    names = {"ROBOT": "mine.toml", "IN": "in.csv", "DATA": "data.csv"}
+    before = robot.read_text()
+    code, out, err = run_cli([names.get(a, a) for a in argv], capsys)
+    assert_input_error(code, out, err, message.replace("ROBOT", "mine.toml"))
+    assert robot.read_text() == before and not (tmp_path / "same.png").exists()
+
+
+@pytest.mark.parametrize("command", ["solve", "ik"])
+def test_json_with_a_batch_is_refused(tmp_path, capsys, command):
+    """A batch writes OUT.csv and printed nothing on stdout for --json to parse."""
+    rows = tmp_path / "rows.csv"
+    rows.write_text(ROWS if command == "solve" else "x,y,z\n0.01,0,0.2\n")
+    code, out, err = run_cli([command, "two_tube", "--batch", rows, "--out", tmp_path / "o.csv",
+                              "--json"], capsys)
+    assert_input_error(code, out, err, "--json: does nothing with --batch")
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_an_interrupted_single_solve_does_not_speak_of_rows(capsys, monkeypatch):
+    """Ctrl-C ends a command with 130; only a batch or a sweep has rows on disk to resume."""
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(ctr_casadi.cli.solve, "solve", interrupted)
+    code, out, err = run_cli(["solve", "two_tube", *Q], capsys)
+    assert code == 130 and err.strip() == "interrupted" and out == "", err

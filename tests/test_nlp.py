@@ -175,3 +175,28 @@ def test_stats_come_from_the_solver_that_ran_the_call(cache, monkeypatch):
     stats = solver.stats()
     assert stats["success"] and stats["iter_count"] >= 1
     assert np.allclose(np.asarray(out["x"]).ravel(), [0.0, 0.0], atol=1e-8)
+
+
+def test_a_ctrl_c_in_ipopt_is_an_interrupt_not_a_failed_solve():
+    """CasADi ends an IPOPT solve that Ctrl-C stops with a warning and a failed status: a
+    batch took that row for a non-convergence and went on. The problem raises it again."""
+    from ctr_casadi.model.lazy_casadi import ca
+
+    class Interrupted(ca.Callback):  # an objective during whose evaluation Ctrl-C comes
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("interrupted", {"enable_fd": True})
+
+        def get_sparsity_in(self, i):
+            return ca.Sparsity.dense(2, 1)
+
+        def eval(self, arg):
+            raise KeyboardInterrupt
+
+    f = Interrupted()
+    x = ca.MX.sym("x", 2)
+    solver = NlpSolver("interrupted", lambda: ({"x": x, "f": f(x)}, {}),
+                       {**nlp.QUIET, "ipopt.hessian_approximation": "limited-memory"},
+                       key="interrupted", source=__file__)
+    with pytest.raises(KeyboardInterrupt):
+        solver(x0=[1.0, 2.0])

@@ -180,6 +180,8 @@ class NlpSolver(Compilable):
         # task's result says what that means); what else it writes there is passed on.
         with contextlib.redirect_stderr(io.StringIO()) as err:
             out = solver(**kwargs)
+        if "KeyboardInterruptException" in err.getvalue():  # Ctrl-C: CasADi ends the solve
+            raise KeyboardInterrupt  # with a warning, as if it had failed; it was stopped
         sys.stderr.write("".join(line for line in err.getvalue().splitlines(keepends=True)
                                  if "NLP is overconstrained" not in line))
         if solver is self._vm:

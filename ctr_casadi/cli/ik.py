@@ -67,7 +67,7 @@ def run_ik(args) -> int:
     robot = load_robot(args.robot)
     loads = loads_from_args(args, robot)
     options = _options(robot, args)
-    if batch_mode(args, ("target", "direction"),
+    if batch_mode(args, ("target", "direction", "json"),
                   "its rows give the targets, columns x,y,z and dx,dy,dz"):
         return _ik_batch(robot, loads, options, args)
     if args.target is None:

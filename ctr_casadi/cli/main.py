@@ -163,15 +163,27 @@ INPUT_FILES = ("batch", "targets", "waypoints", "data")
 
 def check_outputs(args, *dests: str):
     """The output files among ``dests`` (``plot``: a figure) checked before any work: each
-    writable, and none of them an input file."""
-    inputs = {Path(v).resolve(): d for d in INPUT_FILES if (v := getattr(args, d, None))}
+    writable, and none of them an input file (the robot's among them) or another output."""
+    taken = {Path(v).resolve(): f"the input file of --{d}" for d in INPUT_FILES
+             if (v := getattr(args, d, None))}
+    if Path(args.robot).is_file():
+        taken[Path(args.robot).resolve()] = "the robot file (ROBOT)"
     for dest in dests:
         value = getattr(args, dest, None)
         if value:
-            path = check_output_path(value, f"--{dest}", figure=dest == "plot")
-            if path.resolve() in inputs:
-                raise InputError(f"--{dest}", f"'{value}' is the input file of "
-                                              f"--{inputs[path.resolve()]}: name another file")
+            path = check_output_path(value, f"--{dest}", figure=dest == "plot").resolve()
+            if path in taken:
+                raise InputError(f"--{dest}", f"'{value}' is {taken[path]}: name another file")
+            taken[path] = f"the output of --{dest}"
+
+
+def refuse_empty(args, command: Parser):
+    """An error naming the first argument given as an empty text (``--out ''``, a shell
+    variable that was not set): taken for one not given, it would be ignored."""
+    for dest, value in vars(args).items():
+        if value == "" or (isinstance(value, list) and "" in value):
+            raise InputError(command.options.get(dest, dest.upper()),
+                             "is empty: give a value, or drop the option")
 
 
 def refuse_options(args, dests, when: str):
@@ -244,10 +256,11 @@ def _run(argv) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: usage errors exit 2, --help exits 0
         return int(exc.code or 0)
+    command = parser.commands.choices[args.command]
     try:
+        refuse_empty(args, command)
         return int(args.run(args) or EXIT_OK)
     except InputError as exc:
-        command = parser.commands.choices[args.command]
         print(f"error: {command.option_for(exc.field)}: {exc.message}", file=sys.stderr)
         return EXIT_INPUT
     except ConvergenceError as exc:  # no answer: why (also as the JSON asked for), no result
@@ -256,7 +269,9 @@ def _run(argv) -> int:
         print(f"not converged: {exc}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     except KeyboardInterrupt:
-        print("interrupted: finished rows are on disk (use --resume)", file=sys.stderr)
+        rows = getattr(args, "batch", None) or args.command == "sweep"
+        print("interrupted" + (": finished rows are on disk (use --resume)" if rows else ""),
+              file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader of stdout has gone (e.g. `| head`): no traceback
         _stdout_to_devnull()

@@ -85,7 +85,7 @@ def run(args) -> int:
     if args.no_stability and not args.batch:
         raise InputError("--no-stability", "only with --batch: a single solve always reports "
                                            "its stability (it costs about a millisecond)")
-    if batch_mode(args, ("alpha", "beta", "plot", "shape", "stable"),
+    if batch_mode(args, ("alpha", "beta", "plot", "shape", "stable", "json"),
                   "its rows give alpha and beta; it writes OUT.csv",
                   ("out", "resume", "independent", "rotation")):
         return _batch(robot, loads, args)

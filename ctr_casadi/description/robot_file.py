@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import tomllib
 import warnings
 from dataclasses import dataclass
@@ -109,12 +110,13 @@ def parse_robot(text: str, *, name: str = "robot") -> Robot:
     if not isinstance(tubes_data, list) or not tubes_data:
         raise InputError("tube", "the robot file needs one [[tube]] table per tube, outermost first")
     tubes = tuple(_parse_tube(t, i) for i, t in enumerate(tubes_data, start=1))
-    _warn_unphysical_torsion(tubes)
     base = _parse_base(data["base"]) if "base" in data else Base()
     _parse_measurement(data, len(tubes))  # validated here too: a bad table fails on load
     if not isinstance(data.get("name", name), str):
         raise InputError("name", f"the robot's name must be text in quotes, got {data['name']!r}")
-    return Robot(tubes=tubes, name=data.get("name", name), base=base)
+    robot = Robot(tubes=tubes, name=data.get("name", name), base=base)
+    _warn_unphysical_torsion(robot.tubes)  # (of a valid robot: its stiffnesses are > 0)
+    return robot
 
 
 def parse_measurement_model(text: str, *, name: str = "robot") -> MeasurementModel:
@@ -252,6 +254,9 @@ def _stiffness(table: dict, where: str) -> tuple[float, float]:
     if kxy is None:
         E = _number(table, "youngs_modulus", where, positive=True)
         kxy = E * second_moment
+    if second_moment is not None and second_moment < sys.float_info.min:
+        raise InputError(f"{where}.outer_diameter", f"{od:g} m is too small for its stiffness "
+                                                    "to be computed (diameters are in metres)")
     if kz is None:
         if G is not None:
             kz = G * 2 * second_moment  # J = 2 I
