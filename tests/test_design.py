@@ -306,3 +306,25 @@ def test_snap_free_design_makes_the_counter_rotated_pair_stable():
     assert np.prod(res.values) < 8 * 12
     cfg = res.configurations[0]
     assert cfg.error < 1e-6 and cfg.stability.stable
+
+
+def test_a_sweep_resumed_with_another_robot_or_options_is_refused(tmp_path):
+    """The rows kept by a resume must be this sweep's: those of another robot or sample
+    count were once kept (only a changed grid was refused) and drawn as its heat map."""
+    one = tmp_path / "one.toml"
+    one.write_text(ONE_TUBE)
+    robot = load_robot(one)
+    sweep(robot, ["t1.curvature=2:6:2"], tmp_path, workers=1, figures=False, **SMALL)
+    before = (tmp_path / "sweep.csv").read_text()
+    longer = tmp_path / "longer.toml"
+    longer.write_text(ONE_TUBE.replace("\nlength = 0.2\n", "\nlength = 0.25\n"))
+    for other, options, differs in ((load_robot(longer), SMALL, "robot_content"),
+                                    (robot, {**SMALL, "samples_alpha": 3}, "samples_alpha")):
+        with pytest.raises(InputError, match=differs) as err:
+            sweep(other, ["t1.curvature=2:6:2"], tmp_path, resume=True, workers=1,
+                  figures=False, **options)
+        assert err.value.field == "--resume"
+        assert (tmp_path / "sweep.csv").read_text() == before
+    again = sweep(robot, ["t1.curvature=2:6:2"], tmp_path, resume=True, workers=1,
+                  figures=False, **SMALL)
+    assert again.skipped == 2

@@ -10,9 +10,10 @@ from ..description.errors import InputError
 from ..description.robot_file import load_robot
 from ..description.loads import q_columns
 from ..io.batch_files import number, read_points, read_rows, run_batch
+from ..io.batch_record import batch_binding
 from ..tasks.ik import check_q0, inverse_kinematics
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_beta_bounds, add_load_options,
-                   add_model_options, add_robot_argument, batch_binding, batch_mode,
+                   add_model_options, add_robot_argument, batch_mode,
                    beta_bounds, check_columns, check_outputs, floats, loads_from_args,
                    print_json)
 

@@ -9,12 +9,10 @@ reader of stdout went away (`ctr ... | head`: quietly, as a process SIGPIPE ends
 from __future__ import annotations
 
 import argparse
-import hashlib
 import os
 import re
 import sys
 import warnings
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +20,7 @@ import numpy as np
 from .. import __version__
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, PointForce
-from ..description.robot_file import robot_to_toml, shipped_robots
+from ..description.robot_file import shipped_robots
 from ..discretisation.strategies import METHODS
 from ..model.mechanics import MODELS
 from ..io.paths import check_output_path
@@ -203,15 +201,6 @@ def check_columns(header, known, option: str, path):
             raise InputError(option, f"'{path}' has a column '{name}' that this command does "
                                      f"not read (it reads {', '.join(sorted(known))}): rename or "
                                      "remove it")
-
-
-def batch_binding(command: str, robot, loads: Loads, **options) -> dict:
-    """What determines a batch's rows, recorded with its output for ``--resume`` to check:
-    the command, this version, the robot's content (digest), the loads and ``options``
-    (JSON-able: model, method, ...)."""
-    digest = hashlib.sha256(robot_to_toml(robot).encode()).hexdigest()
-    return {"command": command, "ctr_casadi": __version__, "robot": robot.name,
-            "robot_content": f"sha256:{digest}", "loads": asdict(loads), **options}
 
 
 def print_json(obj):

@@ -15,11 +15,12 @@ from ..description.loads import Loads, q_columns
 from ..description.robot import RobotWarning
 from ..description.robot_file import load_robot
 from ..io.batch_files import WarmStart, number, read_rows, run_batch, write_table
+from ..io.batch_record import batch_binding
 from ..solvers.rows import solve_tips
 from ..solvers.solve import solve, solve_tip
 from ..solvers.warm_state import tip_from_state, tip_state
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_options,
-                   add_robot_argument, batch_binding, batch_mode, check_columns, check_outputs,
+                   add_robot_argument, batch_mode, check_columns, check_outputs,
                    floats, loads_from_args, print_json, refuse_options)
 
 #: The loads a batch row may give, as columns NAME_x, NAME_y, NAME_z.

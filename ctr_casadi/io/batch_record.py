@@ -16,12 +16,18 @@ Both are named after the resolved path, so two spellings of one output share the
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from contextlib import contextmanager
+from dataclasses import asdict
 from pathlib import Path
 
+from .. import __version__
 from ..description.errors import InputError
+from ..description.loads import Loads
+from ..description.robot import Robot
+from ..description.robot_file import robot_to_toml
 
 try:
     import fcntl
@@ -81,6 +87,15 @@ def write_atomically(path: Path, text: str, *, sync: bool = False):
             fh.flush()
             os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+def batch_binding(command: str, robot: Robot, loads: Loads, **options) -> dict:
+    """What determines a batch's rows, recorded with its output for ``--resume`` to check:
+    the command, this version, the robot's content (digest), the loads and ``options``
+    (JSON-able: model, method, ...)."""
+    digest = hashlib.sha256(robot_to_toml(robot).encode()).hexdigest()
+    return {"command": command, "ctr_casadi": __version__, "robot": robot.name,
+            "robot_content": f"sha256:{digest}", "loads": asdict(loads), **options}
 
 
 def write_record(out: str | Path, binding: dict, interrupted: dict | None = None):

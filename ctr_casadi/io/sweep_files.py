@@ -1,7 +1,9 @@
 """A design sweep's files (`ctr sweep`): ``sweep.csv``, a row appended as each grid point
 finishes (flushed and fsync'ed: a crash loses no finished point; ``resume=True`` keeps
-them), rewritten in grid order at the end, and the heat maps ``sweep.png``. What a point
-computes, and where the points run: `tasks.sweep`."""
+them), rewritten in grid order at the end, and the heat maps ``sweep.png``. Like a batch
+output, ``sweep.csv`` has a record of the robot and options that wrote it, which a resume
+checks, and a lock (`batch_record`). What a point computes, and where the points run:
+`tasks.sweep`."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import csv
 import io
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +23,8 @@ from ..description.loads import Loads
 from ..description.robot import Robot
 from ..tasks.sweep import Grid, evaluate_grid, sweep_grid
 from .batch_files import table_line, write_table
+from .batch_record import (batch_binding, check_binding, exclusive, read_record, remove_record,
+                           write_record)
 from .paths import check_output_dir
 from .robot_figures import plot_sweep
 
@@ -53,21 +57,31 @@ def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
                       max_turns=max_turns, model=model)
     out = check_output_dir(out_dir, "out_dir")
     path = out / "sweep.csv"
-    done = _finished(path, grid) if resume else {}
-    rows = evaluate_grid(robot, grid, skip=done, workers=workers, scheduler=scheduler)
-    write_table(path, [done[k] for k in sorted(done)], fields=grid.columns)
-    found = dict(done)
-    with path.open("a", newline="") as fh, \
-            show_progress(total=len(grid.points), initial=len(done), desc="sweep", unit="point",
-                          show=progress) as bar:
-        for row in rows:
-            fh.write(table_line(grid.columns, row))
-            fh.flush()
-            os.fsync(fh.fileno())
-            found[row["index"]] = row
-            bar.update(1)
-    ordered = [found[k] for k in sorted(found)]
-    write_table(path, ordered, fields=grid.columns)
+    options = asdict(grid.options)
+    binding = batch_binding("sweep", robot, grid.options.loads,
+                            **{k: v for k, v in options.items() if k != "loads"})
+    with exclusive(path):
+        done = {}
+        if resume and path.is_file():  # (the rows of another robot or options are refused)
+            check_binding(read_record(path), binding, path)
+            done = _finished(path, grid)
+        else:
+            remove_record(path)  # (a crash before the new record: nothing claims old rows)
+        rows = evaluate_grid(robot, grid, skip=done, workers=workers, scheduler=scheduler)
+        write_table(path, [done[k] for k in sorted(done)], fields=grid.columns)
+        write_record(path, binding)
+        found = dict(done)
+        with path.open("a", newline="") as fh, \
+                show_progress(total=len(grid.points), initial=len(done), desc="sweep",
+                              unit="point", show=progress) as bar:
+            for row in rows:
+                fh.write(table_line(grid.columns, row))
+                fh.flush()
+                os.fsync(fh.fileno())
+                found[row["index"]] = row
+                bar.update(1)
+        ordered = [found[k] for k in sorted(found)]
+        write_table(path, ordered, fields=grid.columns)
     figure = plot_sweep(ordered, grid.axes, out / "sweep.png") if figures else None
     return SweepResult(ordered, path, figure, time.perf_counter() - t0, len(done))
 
@@ -75,8 +89,6 @@ def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
 def _finished(path: Path, grid: Grid) -> dict[int, dict]:
     """The rows of an earlier run of the same sweep, by index (a last row torn by a crash
     left out: it is evaluated again)."""
-    if not path.is_file():
-        return {}
     reader = csv.DictReader(io.StringIO(input_text(path, "resume"), newline=""))
     try:
         same = reader.fieldnames == grid.columns
