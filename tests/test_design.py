@@ -199,7 +199,7 @@ def test_design_input_errors_targets_and_missing_diameter(tmp_path, capsys):
     assert "straight section" in capsys.readouterr().err
 
 
-SMALL = dict(samples_alpha=2, samples_beta=2, snap_steps=8, max_turns=1)
+SMALL = dict(samples_alpha=2, samples_beta=2, snap_steps=12, max_turns=1)
 ONE_TUBE = ('[[tube]]\nname = "t"\nlength = 0.2\ncurved_length = 0.1\ncurvature = 5.0\n'
             'outer_diameter = 2.0e-3\ninner_diameter = 1.6e-3\nyoungs_modulus = 50e9\n'
             'poisson_ratio = 0.3\n')
@@ -277,7 +277,7 @@ def test_a_sweep_resumed_after_a_crash_evaluates_the_torn_row_again(tmp_path):
 
 @pytest.mark.parametrize("option, value, message", [
     ("--samples", "0", "integer >= 1"), ("--samples-beta", "0", "integer >= 1"),
-    ("--snap-steps", "0", "integer >= 1"), ("--max-turns", "0", "> 0"),
+    ("--snap-steps", "8", "integer >= 12"), ("--max-turns", "0", "> 0"),
     ("--workers", "0", "integer >= 1"), ("--seed", "-1", "integer >= 0"),
     ("--scheduler", "no-port", "cannot connect"),
     # a grid too large to run is refused before it is made (not an out-of-memory kill)
@@ -328,3 +328,19 @@ def test_a_sweep_resumed_with_another_robot_or_options_is_refused(tmp_path):
     again = sweep(robot, ["t1.curvature=2:6:2"], tmp_path, resume=True, workers=1,
                   figures=False, **SMALL)
     assert again.skipped == 2
+
+
+def test_a_sweep_stopped_before_every_tip_orientation_does_not_call_a_point_snap_free(tmp_path):
+    """`--max-turns 0.01` swept nothing, and every point was 'snap-free'. A point whose
+    sweep did not cover a full relative tip turn is neither (an empty cell); one tube has
+    no relative turn to cover and cannot snap."""
+    short = {**SMALL, "max_turns": 0.05}
+    res = sweep(load_robot("two_tube"), ["t1.curvature=5"], tmp_path / "two", workers=1,
+                figures=False, **short)
+    (row,) = res.rows
+    assert row["ok"] and row["tip_twist_covered_deg"] < 360 and row["snap_free"] is None
+    one = tmp_path / "one.toml"
+    one.write_text(ONE_TUBE)
+    (row,) = sweep(load_robot(one), ["t1.curvature=5"], tmp_path / "one", workers=1,
+                   figures=False, **short).rows
+    assert row["ok"] and row["snap_free"] is True

@@ -66,7 +66,8 @@ def register(sub):
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="seed of the workspace samples (default 0)")
     p.add_argument("--snap-steps", type=int, default=36, metavar="N",
-                   help="rotation steps per base turn in the snap sweeps (default 36)")
+                   help="rotation steps per base turn in the snap sweeps (default 36, at "
+                        "least 12: a coarser step can rotate past a snap unseen)")
     p.add_argument("--max-turns", type=float, default=3.0, metavar="T",
                    help="longest snap sweep, in base turns (default 3)")
     p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
@@ -152,7 +153,11 @@ def run_sweep(args) -> int:
         print_json(res.rows)
     else:
         free = sum(1 for r in res.rows if str(r.get("snap_free")) == "True")
-        print(f"{len(res.rows)} points ({res.skipped} kept from before), {free} snap-free, "
+        unseen = sum(1 for r in res.rows if r.get("ok") in (True, "True")
+                     and str(r.get("snap_free")) not in ("True", "False"))
+        free = f"{free} snap-free" + (f" ({unseen} more not shown either way: the sweeps "
+                                       "stopped at --max-turns)" if unseen else "")
+        print(f"{len(res.rows)} points ({res.skipped} kept from before), {free}, "
               f"{res.failed} failed, {res.seconds:.1f} s; wrote {res.csv_path}"
               + (f" and {res.figure}" if res.figure else ""))
     return EXIT_OK if res.failed == 0 else EXIT_NOT_CONVERGED

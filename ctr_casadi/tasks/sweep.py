@@ -18,7 +18,9 @@ Each grid point is a robot (the design parameters of `design.design_variables`, 
   than ``0.5 rad + 4 |da|`` (``da`` the base rotation of the step), or the tip position by
   more than ``max(5 % of L, 10 x`` its median step``)``. A coarse step that fails one of
   these is re-done in four sub-steps and counts as a snap only if a sub-step fails too.
-  Reported: ``snap_free``, the base rotations of the first snap up and down, the
+  Reported: ``snap_free`` (empty when no snap was met but the sweep stopped at
+  ``max_turns`` before the tips met every relative orientation: not shown either way),
+  the base rotations of the first snap up and down, the
   smallest stability margin met on the sweeps, the base rotation swept and the relative
   tip twist it covered (less than 360 deg: the sweep stopped at ``max_turns`` before
   seeing every tip orientation);
@@ -68,6 +70,11 @@ METRICS = ("reachable_fraction", "workspace_volume_m3", "reach_radius_m", "z_min
 
 #: The most points a sweep's grid may have (each takes seconds: 10,000 take hours).
 MAX_POINTS = 100_000
+
+
+#: The fewest snap-sweep steps per base turn (30 deg each): the tip-twist jump a step may
+#: make, 0.5 rad + 4 |da|, stays below half a turn, and a snap cannot be rotated past unseen.
+MIN_SNAP_STEPS = 12
 
 
 @dataclass(frozen=True)
@@ -225,7 +232,8 @@ def snap_sweeps(robot, beta, opts):
             first_up = float(np.degrees(a_up[min(snaps_up)]))
         if snaps_dn and first_down is None:
             first_down = float(np.degrees(a_dn[min(snaps_dn)]))
-    free = first_up is None and first_down is None
+    seen = all(c >= 2 * np.pi for c in covered)  # every relative tip orientation met
+    free = (True if seen else None) if first_up is None and first_down is None else False
     return {"snap_free": free, "snap_up_deg": np.nan if first_up is None else first_up,
             "snap_down_deg": np.nan if first_down is None else first_down,
             "min_margin": float(np.min(margins)) if margins else np.nan,
@@ -311,8 +319,9 @@ def sweep_grid(robot: Robot, axes, *, beta=None, loads: Loads | None = None,
     names = [v.name for v, _ in axes]
     if len(set(names)) != len(names):
         raise InputError("vary", f"a parameter is given twice: {', '.join(names)}")
-    counts = {name: integer(value, name) for name, value in (
-        ("samples_alpha", samples_alpha), ("samples_beta", samples_beta), ("snap_steps", snap_steps))}
+    counts = {name: integer(value, name, least) for name, value, least in (
+        ("samples_alpha", samples_alpha, 1), ("samples_beta", samples_beta, 1),
+        ("snap_steps", snap_steps, MIN_SNAP_STEPS))}
     size = int(np.prod([len(vals) for _, vals in axes], dtype=float))
     if size > MAX_POINTS:
         raise InputError("vary", f"the grid has {size:g} points; at most {MAX_POINTS} (each "
