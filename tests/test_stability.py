@@ -122,6 +122,23 @@ def test_snap_map_has_hysteresis_exactly_beyond_the_critical_length(terminal):
     assert not calm.hysteresis and not calm.folds and calm.stable.all()
 
 
+def test_a_snap_map_without_an_equilibrium_at_its_start_stops_there(monkeypatch):
+    """Under a load no equilibrium bears (`ctr snap --tip-force=1000,0,0`), every step of
+    the sweeps went through every fallback of the forward solve (minutes) before the
+    start's failure was found. The start is solved first (here: a solve that finds none)."""
+    from ctr_casadi import ConvergenceError
+    from ctr_casadi.analysis import path, snap
+
+    def none_found(*args, **kwargs):
+        raise ConvergenceError("no equilibrium found")
+    steps = []
+    monkeypatch.setattr(snap, "solve", none_found)
+    monkeypatch.setattr(path, "solve", lambda *a, **k: steps.append(a) or solve(*a, **k))
+    with pytest.raises(ConvergenceError, match="no equilibrium"):
+        snap.snap_map(load_robot("two_tube"), [0, 0], loads=Loads(tip_force=(1e3, 0, 0)))
+    assert steps == []
+
+
 @pytest.mark.parametrize("loads", [Loads(tip_force=(0.1, 0.0, -0.05)),
                                    Loads(point_forces=(PointForce(0.1, (0.05, 0.0, 0.0)),))])
 def test_family_jacobi_matrices_equal_the_unrolled_graphs(loads):

@@ -77,6 +77,9 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     k = robot.n - 1 if tube is None else integer(tube, "tube", 1, robot.n - 1)
     alpha0, beta = check_actuation(robot, np.zeros(robot.n) if alpha is None else alpha, beta)
     e_k = np.eye(robot.n)[k]
+    # The start, first: without an equilibrium there (ConvergenceError), every step of the
+    # sweeps would go through every fallback of the forward solve, for minutes.
+    sol0 = solve(robot, alpha0, beta, loads, model=model)
 
     # The sweeps a robot would make (stable branches, snaps where they fold).
     angles = np.linspace(0, 2 * np.pi, sweep_steps + 1)
@@ -98,7 +101,6 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
     snaps_down = _jumps(*sweeps[1], step=2 * np.pi / sweep_steps)
 
     # The equilibrium curve by pseudo-arclength continuation in (a, tip twist).
-    sol0 = solve(robot, alpha0, beta, loads, model=model)
     graph = graph_for(robot, beta, loads, model, "shooting", previous=sol0.graph_key)
     par0 = graph.par.pack(alpha0, beta, robot.params(), loads.vector())
     dpar = np.zeros_like(par0)
