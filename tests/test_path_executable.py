@@ -104,7 +104,7 @@ def test_without_force_columns_the_built_in_loads_apply(exe, tmp_path):
 @pytest.mark.parametrize("text, message", [
     ("alpha_1,alpha_2,beta_1,beta_2,beta_3\n0,0,-0.05,-0.1,-0.15\n", "lacks the column alpha_3"),
     (HEADER + "0,1,2,-0.055,-0.113,-0.171,0,0,0\n0,1,x,-0.055,-0.113,-0.171,0,0,0\n",
-     "row 2: column alpha_3 is not a number: 'x'"),
+     "row 2: column alpha_3 is not a finite number: 'x'"),
     ("", "is empty"),
     (HEADER, "has a header but no rows"),
     ("alpha_1,alpha_1,alpha_2,alpha_3,beta_1,beta_2,beta_3\n", "names the column alpha_1 twice"),
@@ -117,8 +117,24 @@ def test_bad_input_exits_2_naming_the_column_or_row(exe, tmp_path, text, message
     res, got = _run(exe, tmp_path, text)
     assert res.returncode == 2
     assert message in res.stderr
-    if "row 2" in message:  # the rows before it are written
-        assert len(got) == 1 and got[0]["converged"] == "True"
+
+
+def test_a_bad_row_is_written_unsolved_and_the_rows_after_it_are_solved(exe, tmp_path):
+    """As `ctr solve --batch`: a cell that is not a number (or a row of too many cells)
+    marks its row, the batch goes on (warm from the last converged row), exit 2."""
+    rows = _rows(8)
+    cells = [",".join(repr(float(v)) for v in r) for r in rows]
+    cells[1] = cells[1].replace(cells[1].split(",")[2], "x", 1)
+    cells[2] += ",7"
+    res, got = _run(exe, tmp_path, HEADER + "\n".join(cells) + "\n")
+    assert res.returncode == 2, res.stderr
+    assert "row 2: column alpha_3 is not a finite number: 'x'" in res.stderr
+    assert "row 3 has 10 cells but the header 9" in res.stderr
+    assert [r["converged"] for r in got] == ["True", "False", "False"] + ["True"] * 5
+    assert got[1]["x"] == got[2]["x"] == "" and got[1]["alpha_3"] == "x"
+    for row, out in zip(rows[3:], got[3:]):
+        tip = np.array([float(out[c]) for c in "xyz"])
+        assert np.linalg.norm(tip - _expected(row).tip_position) < 1e-9
 
 
 def test_a_directory_or_the_input_as_output_exits_2(exe, tmp_path):

@@ -187,20 +187,17 @@ int main(int argc, char** argv) {
   path_state s;
   if (!path_open(&s)) { fprintf(stderr, "error: out of memory\n"); return 2; }
   double q[2 * N], force[3], p[3], t[3], its, resid;
-  int failed = 0, row = 0;
+  int failed = 0, bad = 0, row = 0;
   while (fgets(line, sizeof line, in)) {
     line[strcspn(line, "\r\n")] = 0;
     strcpy(copy, line);
     if (!*trim(copy)) continue;
     row++;
-    int nf = split(copy, fields, 512);
-    if (nf > ncol) {
-      fprintf(stderr, "error: row %d has %d cells but the header %d (a decimal comma?)\n", row,
-              nf, ncol);
-      fclose(out);
-      return 2;
-    }
-    for (int i = 0; i < 2 * N + 3; i++) {
+    int nf = split(copy, fields, 512), ok = nf <= ncol;
+    if (!ok)
+      fprintf(stderr, "error: row %d has %d cells but the header %d (a decimal comma?); "
+              "written unsolved\n", row, nf, ncol);
+    for (int i = 0; ok && i < 2 * N + 3; i++) {
       double* dst = i < 2 * N ? &q[i] : &force[i - 2 * N];
       *dst = 0;
       if (col[i] < 0) continue;
@@ -208,13 +205,17 @@ int main(int argc, char** argv) {
       const char* f = col[i] < nf ? fields[col[i]] : "";
       *dst = strtod(f, &end);
       if (end == f || *end || !isfinite(*dst)) {
-        fprintf(stderr, "error: row %d: column %s is not a number: '%s'\n", row,
-                names[col[i]], f);
-        fclose(out);
-        return 2;
+        fprintf(stderr, "error: row %d: column %s is not a finite number: '%s'; written "
+                "unsolved\n", row, names[col[i]], f);
+        ok = 0;
       }
     }
-    if (path_row(&s, q, force, p, t, &its, &resid)) {
+    if (!ok) {  /* marked (its cells under the header's), the rows after it solved */
+      bad++;
+      for (int i = 0; i < ncol; i++)
+        fprintf(out, "%s%s", i ? "," : "", i < nf ? fields[i] : "");
+      fprintf(out, ",,,,,,,False,0,\n");
+    } else if (path_row(&s, q, force, p, t, &its, &resid)) {
       fprintf(out, "%s,%.12g,%.12g,%.12g,%.12g,%.12g,%.12g,True,%d,%.3g\n", line, p[0], p[1],
               p[2], t[0], t[1], t[2], (int)its, resid);
     } else {
@@ -228,7 +229,7 @@ int main(int argc, char** argv) {
     fprintf(stderr, "error: %s has a header but no rows\n", argv[1]);
     return 2;
   }
-  fprintf(stderr, "%d rows: %d converged, %d failed; wrote %s\n", row, row - failed, failed,
-          argv[2]);
-  return failed ? 1 : 0;
+  fprintf(stderr, "%d rows: %d converged, %d failed, %d bad input; wrote %s\n", row,
+          row - failed - bad, failed, bad, argv[2]);
+  return bad ? 2 : failed ? 1 : 0;
 }
