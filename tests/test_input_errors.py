@@ -218,6 +218,9 @@ BAD_Q = {
     "tube 2 behind base": (["--alpha=0,0", "--beta=-0.1,-0.3"], ["beta[2]", "behind the base"]),
     "tube 1 behind base": (["--alpha=0,0", "--beta=-0.25,-0.1"], ["beta[1]", "behind the base"]),
     "missing beta": (["--alpha=0,0"], ["--beta"]),
+    # (1e20 rad is not an angle to a turn: its twist was 5.7e21 deg, its tip another's)
+    "alpha beyond an angle's precision": (["--alpha=1e20,1", "--beta=-0.05,-0.1"],
+                                          ["alpha[1]", "at most 100000 rad", "1e+20"]),
 }
 
 

@@ -106,6 +106,11 @@ def q_columns(n: int) -> list[str]:
     return [f"{q}_{i}" for q in ("alpha", "beta") for i in range(1, n + 1)]
 
 
+#: The largest base rotation (rad): beyond it a float does not hold an angle to the
+#: solver's tolerance (1e-10; at 1e20 rad not even to a turn).
+MAX_ROTATION = 1e5
+
+
 def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
     """Validate q = (alpha, beta) against MODEL.md "Actuation"; returns numpy arrays.
     (Checked on Python floats: a batch row calls this once, numpy reductions on 3 values
@@ -125,6 +130,11 @@ def check_actuation(robot: Robot, alpha, beta) -> tuple[np.ndarray, np.ndarray]:
             raise InputError(name, f"must be finite, got {vals}")
         arrays.append(arr)
         values.append(vals)
+    for i, a in enumerate(values[0], start=1):
+        if abs(a) > MAX_ROTATION:
+            raise InputError(f"alpha[{i}]", f"|alpha| must be at most {MAX_ROTATION:g} rad (about "
+                                            f"{MAX_ROTATION / (2 * math.pi):,.0f} turns; "
+                                            f"rotations are in radians), got {a:g}")
     beta_values = values[1]
     for i, b in enumerate(beta_values, start=1):
         if b > 0:
