@@ -344,3 +344,15 @@ def test_a_sweep_stopped_before_every_tip_orientation_does_not_call_a_point_snap
     (row,) = sweep(load_robot(one), ["t1.curvature=5"], tmp_path / "one", workers=1,
                    figures=False, **short).rows
     assert row["ok"] and row["snap_free"] is True
+
+
+def test_a_sweep_point_without_an_equilibrium_says_so(tmp_path, monkeypatch):
+    """A point whose snap sweep finds no equilibrium at its start is a failed row saying
+    that (it said 'alphas: must be rows of 2 rotations', of a sweep back down from
+    nowhere)."""
+    from ctr_casadi.tasks import sweep as sweeps
+    monkeypatch.setattr(sweeps, "rotation_sweep",
+                        lambda *a, **k: (np.zeros(0), [], [], np.zeros(0), None))
+    (row,) = sweep(load_robot("two_tube"), ["t1.curvature=5"], tmp_path, workers=1,
+                   figures=False, **SMALL).rows
+    assert row["ok"] is False and "no equilibrium at the nominal beta" in row["error"]

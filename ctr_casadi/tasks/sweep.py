@@ -54,7 +54,7 @@ from ..analysis.path import follow_path, relative_tip_twist, smooth
 from ..analysis.sensitivity import jacobian_and_compliance
 from ..analysis.stability import stability
 from ..description.checks import instance, integer, real
-from ..description.errors import CTRError, InputError
+from ..description.errors import ConvergenceError, CTRError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot, RobotWarning
 from ..model.mechanics import check_model
@@ -223,6 +223,9 @@ def snap_sweeps(robot, beta, opts):
         up = np.arange(0, 2 * np.pi * opts.max_turns + step / 2, step)
         a_up, snaps_up, m_up, tw_up, last = rotation_sweep(robot, beta, opts, k, up, None,
                                                            stop_twist=2 * np.pi)
+        if not a_up.size:  # (no equilibrium to start from: nothing to sweep)
+            raise ConvergenceError(f"no equilibrium at the nominal beta with tube {k + 1} "
+                                   "unturned under these loads: no snap sweep")
         down = a_up[::-1]
         a_dn, snaps_dn, m_dn, _, _ = rotation_sweep(robot, beta, opts, k, down, last)
         margins += m_up + m_dn
