@@ -1085,3 +1085,24 @@ def test_an_interrupted_single_solve_does_not_speak_of_rows(capsys, monkeypatch)
     monkeypatch.setattr(ctr_casadi.cli.solve, "solve", interrupted)
     code, out, err = run_cli(["solve", "two_tube", *Q], capsys)
     assert code == 130 and err.strip() == "interrupted" and out == "", err
+
+
+def test_a_fit_group_without_parameters_says_why(tmp_path, capsys):
+    """`--fit gradient` on tubes whose curved run is one section said 'nothing to fit'."""
+    data = tmp_path / "data.csv"
+    data.write_text("alpha_1,alpha_2,beta_1,beta_2,x,y,z\n0,0,-0.05,-0.1,0,0,0.2\n"
+                    "0,1,-0.05,-0.1,0,0,0.2\n")
+    code, out, err = run_cli(["calibrate", "two_tube", "--data", data, "--fit", "gradient",
+                              "--out", tmp_path / "fit.toml"], capsys)
+    assert_input_error(code, out, err, "--fit: nothing to fit in gradient on 'two_tube'",
+                       "curvature gradient of outer not fitted", "(groups: base,")
+    assert not (tmp_path / "fit.toml").exists()
+
+
+@pytest.mark.parametrize("bound", ["inf", "nan"])
+def test_a_sweep_axis_that_is_not_finite_is_refused_without_numpy_warnings(tmp_path, capsys,
+                                                                          bound):
+    code, out, err = run_cli(["sweep", "two_tube", "--vary", f"t1.curvature={bound}:8:2",
+                              "--out", tmp_path / "s"], capsys)
+    assert_input_error(code, out, err, "--vary", "values must be finite")
+    assert "warning" not in err

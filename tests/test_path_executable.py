@@ -157,6 +157,7 @@ def test_usage_without_two_files_exits_2(exe):
     (["--beta=0.1,-0.1,-0.2"], "beta[1]: must be <= 0"),
     (["--beta=-0.05,-0.1"], "--beta: needs 3 comma-separated values"),
     (["--beta=-0.05,-0.1,-0.15", "--max-step=-1"], "--max-step: must be a number > 0"),
+    (["--beta=-0.05,-0.1,-0.15", "--max-step=1e-7"], "--max-step: must be a number >= 0.0001"),
     (["--beta=-0.05,-0.1,-0.15", "--tip-force=0.1,0,0", "--tip-frame"], "--tip-frame"),
     (["--beta=-0.05,-0.1,-0.15", "--out", "."], "--out: '.' is a directory"),
 ])

@@ -261,7 +261,10 @@ class Parametrisation:
         self._fit_extras(data)
         self.x0 = np.array(self._x0, dtype=float)
         if not self.params:
-            raise InputError("groups", "nothing to fit")
+            raise InputError("groups", f"nothing to fit in {', '.join(self.groups)} on "
+                                       f"'{robot.name}'" + "".join(f"; {note}" for note in
+                                                                    self.notes)
+                             + f" (groups: {', '.join(FIT_GROUPS)})")
         self.lower = np.array([q.lower for q in self.params])
         self.upper = np.array([q.upper for q in self.params])
 

@@ -38,7 +38,7 @@ class Parser(argparse.ArgumentParser):
     ALIASES = {"groups": "--fit", "train": "--data", "fmt": "--format",
                "snap_free_beta": "--snap-free-at", "loads.tip_frame": "--tip-frame",
                "samples_alpha": "--samples", "out_dir": "--out",
-               "tolerance": "--encoder-tolerance"}
+               "tolerance": "--encoder-tolerance", "shooting.max_step": "--max-step"}
 
     def __init__(self, *args, **kwargs):
         self.options: dict[str, str] = {}  # argument (dest) -> its long option

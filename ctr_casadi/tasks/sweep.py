@@ -41,6 +41,7 @@ resumable, and ``sweep.png``): `io.sweep_files.sweep`.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 import warnings
@@ -115,7 +116,7 @@ def parse_axis(robot: Robot, text: str) -> tuple[DesignVariable, np.ndarray]:
         if count_i > MAX_POINTS:
             raise InputError("vary", f"'{text}': at most {MAX_POINTS} values (each point "
                                        "takes seconds)")
-        grid = np.linspace(start, stop, count_i)
+        grid = np.linspace(start, stop, count_i) if math.isfinite(start + stop) else [math.inf]
     if not np.all(np.isfinite(grid)):
         raise InputError("vary", f"'{text}': values must be finite")
     if np.any(grid < var.lower - 1e-12) or np.any(grid > var.upper + 1e-12):
