@@ -1106,3 +1106,11 @@ def test_a_sweep_axis_that_is_not_finite_is_refused_without_numpy_warnings(tmp_p
                               "--out", tmp_path / "s"], capsys)
     assert_input_error(code, out, err, "--vary", "values must be finite")
     assert "warning" not in err
+
+
+def test_tip_frame_without_a_tip_load_is_refused(capsys):
+    code, out, err = run_cli(["solve", "two_tube", *Q, "--tip-frame"], capsys)
+    assert_input_error(code, out, err, "--tip-frame: does nothing without --tip-force")
+    code, out, err = run_cli(["solve", "two_tube", *Q, "--tip-frame", "--tip-moment=0,0.001,0"],
+                             capsys)
+    assert code == 0, err

@@ -138,6 +138,11 @@ def batch_mode(args, single: tuple[str, ...], why: str,
 def loads_from_args(args, robot=None) -> Loads:
     """The loads of the load options; with ``robot``, a point force no actuation of it can
     reach (``s`` beyond its longest tube) is refused here, not row by row."""
+    if args.tip_frame and args.tip_force is None and args.tip_moment is None and \
+            not getattr(args, "batch", None):
+        raise InputError("--tip-frame", "does nothing without --tip-force or --tip-moment (or "
+                                        "a batch's tip load columns): give one, or drop it")
+
     def vec(name):  # (an option not given: zero)
         value = floats(getattr(args, name), "--" + name.replace("_", "-"), 3)
         return (0.0, 0.0, 0.0) if value is None else tuple(value)
