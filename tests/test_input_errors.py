@@ -88,6 +88,8 @@ BAD_FILES = {
                        ["tube[2]", "length", "at most 10 m"]),
     "a diameter beyond floats": ({"2.outer_diameter": 1.2e77},  # (its 4th power overflows)
                                  ["tube[2]", "outer_diameter", "too large"]),
+    "an integer beyond floats": ({"2.youngs_modulus": int("9" * 400)},
+                                 ["tube[2]", "youngs_modulus", "finite"]),
     "a diameter below floats": ({"2.outer_diameter": 1e-90, "2.inner_diameter": 0.0},
                                 ["tube[2]", "outer_diameter", "too small"]),  # (I = 0)
     "a modulus whose stiffness underflows": ({"2.youngs_modulus": 1e-320},
@@ -1114,3 +1116,37 @@ def test_tip_frame_without_a_tip_load_is_refused(capsys):
     code, out, err = run_cli(["solve", "two_tube", *Q, "--tip-frame", "--tip-moment=0,0.001,0"],
                              capsys)
     assert code == 0, err
+
+
+def test_a_description_holds_its_numbers_not_the_arrays_it_was_given():
+    """Robot descriptions are immutable: an array given to a Base was kept by reference
+    (changing it after moved `solve`'s tip but not `solve_tip`'s, a result's base rotation
+    was the robot's, the robot was unhashable), and numpy numbers were written to a robot
+    file as `np.float64(...)`, which does not read back."""
+    from ctr_casadi import Base, solve_tip
+    two = load_robot("two_tube")
+    q = ([0.0, 1.0], [-0.05, -0.1])
+    c, s_ = np.cos(0.3), np.sin(0.3)
+    turned = [[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]
+    pos, rot = np.array([0.0, 0.0, 0.1]), np.array(turned)
+    robot = Robot(two.tubes, base=Base(position=pos, rotation=rot))
+    before = solve(robot, *q).tip_position
+    pos[2], rot[0, 0] = 0.5, 5.0
+    sol = solve(robot, *q)
+    assert np.array_equal(sol.tip_position, before)
+    assert np.allclose(solve_tip(robot, *q).tip_position, before, atol=1e-9)
+    sol.base_rotation[0, 0] = 7.0  # a result's arrays are its own
+    assert robot.base.rotation[0][0] == c
+    same = Robot(two.tubes, base=Base(position=(0, 0, 0.1), rotation=turned))
+    assert robot == same and hash(robot) == hash(same)
+    outer, first = two.tubes[0], two.tubes[0].sections[0]
+    length = np.array(first.length)  # a 0-d array, changed after
+    sections = (Section(length, np.array(first.curvature), np.float64(first.bending_stiffness),
+                        np.float32(first.torsional_stiffness)), *outer.sections[1:])
+    numpy_robot = Robot((Tube(outer.name, sections,
+                              outer_diameter=np.float64(outer.outer_diameter),
+                              inner_diameter=np.float64(outer.inner_diameter)), two.tubes[1]),
+                        base=robot.base)
+    length[()] = 0.15  # (held as the float it was)
+    assert numpy_robot.tubes[0].length == pytest.approx(outer.length)
+    assert parse_robot(robot_to_toml(numpy_robot), name=numpy_robot.name) == numpy_robot

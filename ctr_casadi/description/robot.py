@@ -47,8 +47,15 @@ class Section:
     """``G J`` (N m^2), > 0."""
 
     def __post_init__(self):
-        if isinstance(self.curvature, (list, np.ndarray)):  # keep it hashable and comparable
-            object.__setattr__(self, "curvature", tuple(np.asarray(self.curvature).tolist()))
+        # Held as plain floats (an array given is copied: the section cannot change after, is
+        # hashable and is written to a robot file as numbers); what is not a real number is
+        # left as it is, for the robot's check to name.
+        for key in ("length", "bending_stiffness", "torsional_stiffness"):
+            _hold_float(self, key)
+        u = self.curvature
+        if isinstance(u, (tuple, list, np.ndarray)) and np.ndim(u) == 1:
+            values = [_real(c) for c in u]
+            object.__setattr__(self, "curvature", tuple(u) if None in values else tuple(values))
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,10 @@ class Tube:
     outer_diameter: float | None = None
     """m; used for the nesting check and the strain warning."""
     inner_diameter: float | None = None
+
+    def __post_init__(self):  # (as Section's numbers)
+        for key in ("outer_diameter", "inner_diameter"):
+            _hold_float(self, key)
 
     @property
     def length(self) -> float:
@@ -92,6 +103,12 @@ class Base:
                                and np.linalg.det(rot) > 0):
             raise InputError("base.rotation", "must be a proper rotation matrix (3 rows of 3 "
                                               f"numbers, orthonormal, det +1), got {self.rotation!r}")
+        # Held as tuples of floats (an array given is copied: the base cannot change after),
+        # and as read-only arrays.
+        object.__setattr__(self, "position", tuple(pos.tolist()))
+        object.__setattr__(self, "rotation", tuple(map(tuple, rot.tolist())))
+        rot, pos = np.array(self.rotation), np.array(self.position)
+        rot.flags.writeable = pos.flags.writeable = False
         object.__setattr__(self, "_arrays", (rot, pos))
         object.__setattr__(self, "_identity", rot.shape == (3, 3) and pos.shape == (3,)
                            and not pos.any() and bool((rot == np.eye(3)).all()))
@@ -178,6 +195,14 @@ class Robot:
                 secs.append(Section(length, (ux, uy), kxy, kz))
             tubes.append(replace(tube, sections=tuple(secs)))
         return replace(self, tubes=tuple(tubes))
+
+
+def _hold_float(obj, key: str):
+    """Set the field ``key`` of the frozen ``obj`` to its value as a float, if it is a real
+    number (None and what is not a number stay)."""
+    value = _real(getattr(obj, key))
+    if value is not None:
+        object.__setattr__(obj, key, value)
 
 
 def _real(value) -> float | None:

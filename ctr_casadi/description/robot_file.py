@@ -129,7 +129,7 @@ def _number_list(value, where: str, size: int, *, nonnegative=False) -> tuple[fl
     if not (isinstance(value, list) and len(value) == size and all(
             isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
         raise InputError(where, f"must be a list of {size} numbers, got {value!r}")
-    out = tuple(float(v) for v in value)
+    out = tuple(_as_float(v) for v in value)
     if not all(math.isfinite(v) for v in out):
         raise InputError(where, f"must be finite, got {list(out)}")
     if nonnegative and any(v < 0 for v in out):
@@ -178,6 +178,14 @@ def _check_keys(table: dict, allowed: tuple[str, ...], where: str) -> None:
             raise InputError(f"{where}.{key}", f"unknown field; allowed: {', '.join(allowed)}")
 
 
+def _as_float(value: int | float) -> float:
+    """A TOML number as a float: an integer beyond floats (hundreds of digits) as +-inf."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
 def _number(table: dict, key: str, where: str, *, required=True, positive=False,
             nonnegative=False, default=None):
     if key not in table:
@@ -187,7 +195,7 @@ def _number(table: dict, key: str, where: str, *, required=True, positive=False,
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{where}.{key}", f"must be a number, got {value!r}")
-    value = float(value)
+    value = _as_float(value)
     if not math.isfinite(value):
         raise InputError(f"{where}.{key}", f"must be finite, got {value}")
     if positive and value <= 0:
@@ -199,7 +207,7 @@ def _number(table: dict, key: str, where: str, *, required=True, positive=False,
 
 def _vector(value, where: str, size: int) -> tuple[float, ...]:
     if isinstance(value, (list, tuple)) and len(value) == size and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(_as_float(v))
             for v in value):
         return tuple(float(v) for v in value)
     raise InputError(where, f"must be a list of {size} finite numbers, got {value!r}")
@@ -208,8 +216,8 @@ def _vector(value, where: str, size: int) -> tuple[float, ...]:
 def _curvature(table: dict, where: str) -> tuple[float, float]:
     value = table.get("curvature", 0.0)
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if not math.isfinite(value):
-            raise InputError(f"{where}.curvature", f"must be finite, got {value}")
+        if not math.isfinite(_as_float(value)):
+            raise InputError(f"{where}.curvature", f"must be finite, got {_as_float(value)}")
         return (float(value), 0.0)  # a scalar means (curvature, 0): MODEL.md
     return _vector(value, f"{where}.curvature", 2)
 
