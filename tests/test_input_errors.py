@@ -1150,3 +1150,20 @@ def test_a_description_holds_its_numbers_not_the_arrays_it_was_given():
     length[()] = 0.15  # (held as the float it was)
     assert numpy_robot.tubes[0].length == pytest.approx(outer.length)
     assert parse_robot(robot_to_toml(numpy_robot), name=numpy_robot.name) == numpy_robot
+
+
+def test_a_guess_of_a_robot_with_another_tube_count_is_refused():
+    """It was a ValueError of CasADi ('input 0 has 7 values, needs 8'), or, the other way
+    round, its base unknowns were cut to fit."""
+    from ctr_casadi import solve_tip, solve_tips
+    two, three = load_robot("two_tube"), load_robot("three_tube")
+    q3 = ([0.0, 1.0, 2.0], [-0.05, -0.1, -0.15])
+    for guess, robot, q in ((solve(two, [0, 1], [-0.05, -0.1]), three, q3),
+                            (solve_tip(three, *q3), two, ([0, 1], [-0.05, -0.1]))):
+        for call in (lambda: solve(robot, *q, guess=guess),
+                     lambda: solve_tip(robot, *q, guess=guess),
+                     lambda: solve(robot, *q, guess=guess, method="collocation"),
+                     lambda: solve_tips(robot, [q[0]], [q[1]], path=True, guess=guess)):
+            with pytest.raises(InputError, match=f"a robot of {guess.alpha.size} tubes") as err:
+                call()
+            assert err.value.field.endswith("guess")

@@ -144,6 +144,9 @@ def prepare_solve(robot, alpha, beta, loads, model, method, guess, previous=None
     loads = instance(Loads() if loads is None else loads, Loads, "loads")
     if guess is not None and not isinstance(guess, (Solution, TipSolution)):
         raise InputError("guess", "must be a Solution or TipSolution of a previous solve")
+    if guess is not None and len(guess.alpha) != robot.n:
+        raise InputError("guess", f"is a solution of a robot of {len(guess.alpha)} tubes; this "
+                                  f"one has {robot.n}: give one of its own, or none")
     alpha, beta = check_actuation(robot, alpha, beta)
     graph = graph_for(robot, beta, loads, model, method,
                       previous=previous if guess is None else guess.graph_key)
