@@ -952,9 +952,12 @@ def _api_cases():
     from ctr_casadi.calibration.validation import validate
     from ctr_casadi.io.sweep_files import sweep
     from ctr_casadi.tasks.sweep import sweep_grid
+    from ctr_casadi.analysis.path import follow_path
+    from ctr_casadi.calibration.datasets import load_dataset, read_csv
     r = load_robot("two_tube")
     a, b, t = [0.0, 1.0], [-0.05, -0.1], [0.02, 0.0, 0.2]
     failed = replace(solve(r, a, b), converged=False)
+    data = read_csv("alpha_1,alpha_2,beta_1,beta_2,x,y,z\n0,1,-0.05,-0.1,0,0,0.2\n")
     return [
         (lambda: Base(position="abc"), "base.position"),
         (lambda: Base(position=(np.nan, 0, 0)), "base.position"),  # was a NaN tip, converged
@@ -1000,6 +1003,38 @@ def _api_cases():
         (lambda: design(r, [t], snap_free_beta=[0.1, 0.0]), "snap_free_beta"),  # was beta[1]
         (lambda: sweep(r, ["t1.curvature=2:8:2"], None), "out_dir"),
         (lambda: PointForce("0.1", (1, 0, 0)), "point_force.s"),  # text was read as a number
+        # found by exploring the API: each was a TypeError, ValueError, AttributeError or
+        # IndexError of numpy, CasADi or Python, or (booleans, a set) silently taken
+        (lambda: inverse_kinematics(r, t, beta_min="abc"), "beta_min"),
+        (lambda: inverse_kinematics(r, t, beta_max=[-0.1, -0.1, -0.1]), "beta_max"),
+        (lambda: inverse_kinematics(r, t, beta_min=np.nan), "beta_min"),  # was 'beta'
+        (lambda: plan(r, [t], [0, 0, 1], 0.0, 1.0, beta_min=1j), "beta_min"),
+        (lambda: design(r, [t], beta_max="x"), "beta_max"),
+        (lambda: inverse_kinematics(r, t, seed=-1), "seed"),
+        (lambda: inverse_kinematics(r, t, warm="x"), "warm"),
+        (lambda: inverse_kinematics(r, t, warm=([0, 1], [0.1, 0.0])), "warm"),  # was 'beta[1]'
+        (lambda: inverse_kinematics(r, t, raise_on_failure="no"), "raise_on_failure"),
+        (lambda: solve(r, a, b, raise_on_failure="no"), "raise_on_failure"),
+        (lambda: solve(r, a, b, raise_on_failure=None), "raise_on_failure"),
+        (lambda: list(follow_path(None, [a], b, Loads())), "robot"),
+        (lambda: list(follow_path(r, [a], b, None)), "loads"),
+        (lambda: list(follow_path(r, [a, a], b, (Loads(),))), "loads"),  # was an IndexError
+        (lambda: list(follow_path(r, [a], b, Loads(), accept=1)), "accept"),
+        (lambda: list(follow_path(r, [a], b, Loads(), refine=-1)), "refine"),
+        (lambda: list(follow_path(r, [a], b, Loads(), check_stability="no")), "check_stability"),
+        (lambda: solve_stable(None, a, b), "robot"),
+        (lambda: design(None, [t]), "robot"),
+        (lambda: design(r, [t], strain_limit="0.05"), "strain_limit"),
+        (lambda: design(r, [t], strain_limit=True), "strain_limit"),  # was a limit of 100 %
+        (lambda: design(r, [t], vary=5), "vary"),
+        (lambda: Loads(tip_force={3, 1, 2}), "tip_force"),  # was reordered (1, 2, 3)
+        (lambda: solve_tips(r, np.zeros((0, 2)), np.zeros((0, 2)), model="bogus"), "model"),
+        (lambda: solve_tips(r, np.zeros((0, 2)), np.zeros((0, 2)), method="bogus"), "method"),
+        (lambda: load_dataset(None), "path"),
+        (lambda: validate(r, data, first_guess="x"), "first_guess"),
+        (lambda: validate(r, data, progress="no"), "progress"),
+        (lambda: data.subset([100]), "index"),
+        (lambda: calibrate(r, data, "base", log=1), "log"),
     ]
 
 

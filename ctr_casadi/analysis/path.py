@@ -16,9 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..backend.progress import progress as show_progress
-from ..description.checks import instance, integer, real_array
+from ..description.checks import flag, function, instance, integer, real_array
 from ..description.errors import InputError
 from ..description.loads import Loads, check_actuation
+from ..description.robot import Robot
 from ..solvers.result import Solution
 from ..solvers.solve import snap_starts, solve
 from .stability import Stability, stability
@@ -82,12 +83,24 @@ def follow_path(robot, alphas, beta, loads: Loads | list, *, model: str = "multi
     ``check_stability``, stable) step is smooth; ``judge_first=False`` takes the first row
     as it is solved (the start of a sweep); ``on_attempt(solution, stability)`` sees every
     solve, sub-steps included (its stability None where it did not converge)."""
+    instance(robot, Robot, "robot")
+    if not isinstance(loads, (list, tuple)):
+        instance(loads, Loads, "loads")
+    if guess is not None:
+        instance(guess, Solution, "guess")
+    flag(check_stability, "check_stability")
+    flag(judge_first, "judge_first")
+    integer(refine, "refine", 0)
+    function(accept, "accept")
+    function(on_attempt, "on_attempt")
     alphas = real_array(alphas, finite=False)
     alphas = None if alphas is None else np.atleast_2d(alphas)
     if alphas is None or alphas.ndim != 2 or alphas.shape[1] != robot.n or not len(alphas):
         raise InputError("alphas", f"must be rows of {robot.n} rotations (rad), one per step")
-    if isinstance(loads, list) and len(loads) != len(alphas):
-        raise InputError("loads", f"one Loads per row: {len(alphas)} rows, {len(loads)} loads")
+    if isinstance(loads, (list, tuple)) and (len(loads) != len(alphas) or not all(
+            isinstance(lo, Loads) for lo in loads)):
+        raise InputError("loads", f"one Loads, or one per row: {len(alphas)} rows, "
+                                  f"{len(loads)} loads")
     sol, prev_a = guess, None
 
     def attempt(a, lo, start):
@@ -157,6 +170,7 @@ def solve_stable(robot, alpha, beta, loads: Loads | None = None, *, model: str =
     steps, each `smooth` or re-done in 4 sub-steps). Where the branch folds, turns unstable
     or jumps, the robot snaps: the stable equilibrium found from other starts is followed
     on."""
+    instance(robot, Robot, "robot")
     loads = instance(Loads() if loads is None else loads, Loads, "loads")
     integer(steps, "steps")
     alpha, beta = check_actuation(robot, alpha, beta)

@@ -94,7 +94,11 @@ class Dataset:
 
     def subset(self, index) -> "Dataset":
         """The configurations ``index`` (an index array, slice or boolean mask), in order."""
-        index = np.arange(len(self))[index]
+        try:
+            index = np.arange(len(self))[index]
+        except (IndexError, TypeError, ValueError) as exc:
+            raise InputError("index", f"must index the {len(self)} configurations (an index "
+                                      f"array, slice or boolean mask): {exc}") from None
         return replace(self, alpha=self.alpha[index], beta=self.beta[index], tip=self.tip[index],
                        tangent=None if self.tangent is None else self.tangent[index],
                        rows=self.rows[index], lines=self.lines[index],

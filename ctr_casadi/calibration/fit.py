@@ -27,7 +27,7 @@ from scipy.optimize import least_squares
 
 from ..analysis.sensitivity import tip_sensitivity
 from ..backend.progress import progress as show_progress
-from ..description.checks import integer, real
+from ..description.checks import flag, function, integer, real
 from ..description.errors import InputError
 from ..description.loads import ENCODER_TOLERANCE, Loads, project_actuation
 from ..description.measurement import Backlash, Sensor
@@ -212,7 +212,8 @@ def calibrate(robot: Robot, train: Dataset, groups, *, test: Dataset | None = No
     check_measurement(robot, train, backlash, sensor, loads, name="train")
     if test is not None:
         check_measurement(robot, test, name="test")
-    if log is None:
+    flag(progress, "progress")
+    if function(log, "log") is None:
         log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
     integer(max_iter, "max_iter", 0)
     integer(fit_every, "fit_every")

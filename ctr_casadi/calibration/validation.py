@@ -16,10 +16,11 @@ import numpy as np
 from ..analysis.stability import stability
 from ..backend.progress import progress as show_progress
 from ..description.errors import InputError
-from ..description.checks import instance, real
+from ..description.checks import flag, instance, real
 from ..description.loads import ENCODER_TOLERANCE, Loads, project_actuation
 from ..description.measurement import Backlash, Sensor
 from ..description.robot import Robot
+from ..solvers.result import Solution
 from ..solvers.solve import graph_for, solve
 from .datasets import Dataset
 
@@ -237,6 +238,10 @@ def validate(robot: Robot, data: Dataset, *, backlash: Backlash | None = None,
     t0 = time.perf_counter()
     check_measurement(robot, data, backlash, sensor, loads)
     real(tolerance, "tolerance", 0, 1e-2, unit="m")
+    flag(progress, "progress")
+    flag(follow, "follow")
+    if first_guess is not None:
+        instance(first_guess, Solution, "first_guess")
     path, kept = data.path() if follow else (data, np.arange(len(data)))
     alpha = None if backlash is None else backlash.effective_alpha(path)[0]
     beta = None if backlash is None or not backlash.moves_beta else \

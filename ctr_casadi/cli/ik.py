@@ -11,7 +11,7 @@ from ..description.robot_file import load_robot
 from ..description.loads import q_columns
 from ..io.batch_files import number, read_points, read_rows, run_batch
 from ..io.batch_record import batch_binding
-from ..tasks.ik import check_q0, inverse_kinematics
+from ..tasks.ik import check_q, inverse_kinematics
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_beta_bounds, add_load_options,
                    add_model_options, add_robot_argument, batch_mode,
                    beta_bounds, check_columns, check_outputs, floats, loads_from_args,
@@ -59,7 +59,7 @@ def _common(p):
 def _options(robot, args):
     q0 = floats(args.q0, "--q0", 2 * robot.n)
     if q0 is not None:  # (before the batch: its rows would each fail on it)
-        q0 = check_q0(robot, (q0[:robot.n], q0[robot.n:]))
+        q0 = check_q(robot, (q0[:robot.n], q0[robot.n:]), "q0")
     return dict(q0=q0, **beta_bounds(args, robot), model=args.model, method=args.method)
 
 

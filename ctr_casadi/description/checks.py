@@ -51,6 +51,13 @@ def instance(value, kind: type, name: str, hint: str = ""):
     return value
 
 
+def function(value, name: str):
+    """``value`` if it is None or can be called (a callback)."""
+    if value is not None and not callable(value):
+        raise InputError(name, f"must be a function (or None), got {value!r}")
+    return value
+
+
 def real_array(value, shape: tuple | None = None, *, finite: bool = True):
     """``value`` as a float array (of ``shape``) if it holds real numbers only (no text,
     booleans or complex numbers, not ragged; with ``finite``, finite ones), else None."""
@@ -99,6 +106,8 @@ def input_text(path, name: str, *, instead: str = "") -> str:
     """The text of the input file ``path``: UTF-8 (a spreadsheet's byte-order mark dropped),
     line ends as they are (for a CSV reader). A directory, a missing, unreadable or not UTF-8
     file is an `InputError` naming ``name``; ``instead`` says what else to give."""
+    if not isinstance(path, (str, Path)) or not str(path):
+        raise InputError(name, f"must be a file's path, got {path!r}")
     path = Path(path)
     if path.is_dir():
         raise InputError(name, f"'{path}' is a directory: name a file")

@@ -13,15 +13,12 @@ from .robot import Robot
 
 
 def _vec3(value, name: str) -> tuple[float, float, float]:
-    try:
-        if isinstance(value, (str, bytes, dict)) or any(
-                isinstance(v, (bool, np.bool_, str, bytes)) for v in value):
-            raise TypeError
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise InputError(name, f"must be three numbers FX,FY,FZ, got {value!r}") from None
-    if len(out) != 3:
-        raise InputError(name, f"must be three numbers, got {len(out)}")
+    """``value`` as three floats (a sequence or array of three real numbers: not text, not a
+    set, whose order is not the components')."""
+    arr = real_array(value, (3,), finite=False)
+    if arr is None:
+        raise InputError(name, f"must be three numbers FX,FY,FZ, got {value!r}")
+    out = tuple(arr.tolist())
     if not all(math.isfinite(v) for v in out):
         raise InputError(name, f"must be finite numbers, got {out}")
     return out

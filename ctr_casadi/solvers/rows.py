@@ -42,7 +42,9 @@ from ..description.checks import flag, instance, integer, real_array
 from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
+from ..discretisation.strategies import make_method
 from ..model.lazy_casadi import ca
+from ..model.mechanics import check_model
 from .result import Solution, SolverStats, TipSolution
 from .solve import (TOLERANCE, fallbacks, prepare_solve, solve_tip, solver_stats, tip_solution,
                     warm_start)
@@ -126,6 +128,8 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
     row's solution (the first from ``guess``, a previous solution, if given): the
     equilibria of `solve_tip` calls made so, one compiled call for many rows."""
     instance(robot, Robot, "robot")
+    check_model(model)  # (here: no row may check them)
+    make_method(method)
     rows = []
     for name, value in (("alpha", alpha), ("beta", beta)):
         arr = real_array(value, finite=False)  # (a row that is not finite fails on its own)

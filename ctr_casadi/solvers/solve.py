@@ -20,7 +20,7 @@ import numpy as np
 
 from ..backend.compiled import get_graph
 from ..backend.nlp import nlp_problem
-from ..description.checks import instance
+from ..description.checks import flag, instance
 from ..description.errors import ConvergenceError, InputError
 from ..description.loads import Loads, check_actuation
 from ..description.robot import Robot
@@ -91,6 +91,7 @@ def solve(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: str =
     the last iterate) unless ``raise_on_failure=False``, which returns it with
     ``converged=False``.
     """
+    flag(raise_on_failure, "raise_on_failure")
     loads, alpha, beta, graph = prepare_solve(robot, alpha, beta, loads, model, method, guess)
     t0 = time.perf_counter()
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())
@@ -112,6 +113,7 @@ def solve_tip(robot: Robot, alpha, beta, loads: Loads | None = None, *, model: s
     iteration starts from its inverse matrix (Broyden steps, one compiled call of the
     kernel, `newton_kernels`); the fallbacks are `solve`'s (cold start, continuation,
     IPOPT)."""
+    flag(raise_on_failure, "raise_on_failure")
     loads, alpha, beta, graph = prepare_solve(robot, alpha, beta, loads, model, method, guess)
     t0 = time.perf_counter()
     par = graph.par.pack(alpha, beta, robot.params(), loads.vector())

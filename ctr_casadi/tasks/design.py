@@ -106,7 +106,7 @@ from ..analysis.stability import Stability, stability
 from ..backend.nlp import IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError, as_field
-from ..description.checks import instance, integer, points3, real
+from ..description.checks import flag, instance, integer, points3, real
 from ..description.loads import Loads, check_actuation
 from ..description.parameters import param_index, parameter_name, parse_name
 from ..description.robot import NITI_STRAIN_LIMIT, SECTION_PARAMS, Robot
@@ -175,12 +175,14 @@ def design_variables(robot: Robot, specs, *, strain_limit: float | None = NITI_S
     ``strain_limit=None`` (a bound on one component is not the strain limit)."""
     if isinstance(specs, str):
         specs = [specs]
+    if specs is not None and not isinstance(specs, (list, tuple)):
+        raise InputError(option, f"must be a list of parameter names, got {specs!r}")
     specs = [str(spec).strip() for spec in (specs or [])]
     if not specs:
         raise InputError(option, f"give at least one of {', '.join(KINDS)} "
                                  "(or a tube's, e.g. t1.curvature)")
-    if strain_limit is not None and not (math.isfinite(strain_limit) and strain_limit > 0):
-        raise InputError("strain_limit", f"must be a number > 0 (or 'none'), got {strain_limit}")
+    if strain_limit is not None:
+        real(strain_limit, "strain_limit", 0, above=True)
     wanted: dict[tuple, str] = {}
     for spec in specs:
         names = [parse_name(robot, f"t{i + 1}.{spec}", KINDS, option) for i in range(robot.n)] \
@@ -498,7 +500,9 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     stability of every configuration is still reported, and ``converged`` then only means
     the targets are reached). ``ipopt``: options of the design problem (`IpoptOptions`)."""
     t0 = time.perf_counter()
+    instance(robot, Robot, "robot")
     loads = Loads() if loads is None else loads
+    flag(require_stability, "require_stability")
     if objective not in OBJECTIVES:
         raise InputError("objective", f"unknown objective '{objective}'; allowed: "
                                         f"{', '.join(OBJECTIVES)}")

@@ -41,7 +41,7 @@ from ..backend.function_cache import memoised
 from ..backend.nlp import IpoptOptions, check_ipopt, nlp_problem
 from ..backend.progress import progress as show_progress
 from ..description.errors import ConvergenceError, InputError, as_field
-from ..description.checks import instance, integer, point3, real
+from ..description.checks import flag, instance, integer, point3, real, real_array
 from ..description.loads import Loads, check_actuation
 from ..description.robot import SECTION_PARAMS, Robot
 from ..model.graph import Graph
@@ -104,10 +104,14 @@ def joint_bounds(robot: Robot, beta_min=None, beta_max=None, margin: float = 1e-
     """Box bounds on beta: user bounds intersected with (-L_i + margin, 0]."""
     lo = -robot.lengths + margin
     hi = np.zeros(robot.n)
-    for name, value, is_lo in (("--beta-min", beta_min, True), ("--beta-max", beta_max, False)):
+    for name, value, is_lo in (("beta_min", beta_min, True), ("beta_max", beta_max, False)):
         if value is None:
             continue
-        v = np.broadcast_to(np.asarray(value, dtype=float), (robot.n,))
+        arr = real_array(value)
+        if arr is None or arr.size not in (1, robot.n):
+            raise InputError(name, f"must be one finite number or {robot.n} (m, one per tube), "
+                                   f"got {value!r}")
+        v = np.broadcast_to(arr.ravel(), (robot.n,))
         if is_lo:
             lo = np.maximum(lo, v)
         else:
@@ -293,14 +297,14 @@ def _evaluate(robot, q, target, direction, loads, model, method):
     return sol, stab, err, derr, robot_goes
 
 
-def check_q0(robot: Robot, q0) -> tuple[np.ndarray, np.ndarray]:
-    """The reference actuation ``q0 = (alpha, beta)`` checked (`check_actuation`; errors
-    named ``q0``)."""
+def check_q(robot: Robot, q, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """An actuation ``q = (alpha, beta)`` checked (`check_actuation`; errors named ``name``:
+    ``q0``, ``warm``)."""
     try:
-        alpha, beta = q0
+        alpha, beta = q
     except (TypeError, ValueError):
-        raise InputError("q0", f"must be (alpha, beta), got {q0!r}") from None
-    with as_field("q0"):
+        raise InputError(name, f"must be (alpha, beta), got {q!r}") from None
+    with as_field(name):
         return check_actuation(robot, alpha, beta)
 
 
@@ -328,11 +332,13 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
             raise InputError("direction", "must not be zero")
         direction = direction / np.linalg.norm(direction)
     integer(starts, "starts")
+    integer(seed, "seed", 0)
+    flag(raise_on_failure, "raise_on_failure")
     real(tolerance, "tolerance", 0, 1e-2, above=True, unit="m")
     real(direction_tolerance_deg, "direction_tolerance_deg", 0, 10, above=True, unit="deg")
     lo, hi = joint_bounds(robot, beta_min, beta_max)
     q_ref = (np.zeros(robot.n), feasible_beta(robot, lo, hi, 0.5)) if q0 is None else \
-        check_q0(robot, q0)
+        check_q(robot, q0, "q0")
     target_b, direction_b = _to_base(robot, target, direction)
 
     @cache
@@ -369,7 +375,7 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         if count > 1:
             yield from nearest()[0][lead:count - 1]
 
-    first = [] if warm is None else [check_actuation(robot, *warm)]
+    first = [] if warm is None else [check_q(robot, warm, "warm")]
     # |p(L)| <= L, the longest distal end: farther targets go to the closest-point search.
     beyond = np.linalg.norm(target_b) > np.max(hi + robot.lengths)
 
