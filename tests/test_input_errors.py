@@ -1035,6 +1035,7 @@ def _api_cases():
         (lambda: validate(r, data, progress="no"), "progress"),
         (lambda: data.subset([100]), "index"),
         (lambda: calibrate(r, data, "base", log=1), "log"),
+        (lambda: robot_to_toml(None), "robot"),
     ]
 
 

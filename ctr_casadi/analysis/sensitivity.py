@@ -78,7 +78,10 @@ def jacobian_and_compliance(sol: Solution | TipSolution) -> dict:
     the tip frame, columns alpha_1..n then beta_1..n) and the tip compliance d tip pose /
     d tip wrench (6 x 6: columns base-frame tip force then tip moment), both in the output
     frame. The rotation is work-conjugate to the moment: at an equilibrium under dead
-    forces the compliance is symmetric (Maxwell-Betti)."""
+    forces the compliance is symmetric (Maxwell-Betti). Where two transition points
+    coincide (a tube's end at another's curved start: the tip is not differentiable in
+    beta there), the beta columns are the one-sided derivatives of the event order the
+    solve was discretised in."""
     robot, _ = equilibrium_problem(sol, "jacobian_and_compliance()")
     n = robot.n
     k = 2 * n + len(robot.params())  # the tip force and moment come first among the loads

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .checks import input_text
+from .checks import input_text, instance
 from .errors import InputError
 from .loads import Loads
 from .measurement import Backlash, Sensor
@@ -369,6 +369,7 @@ def _parse_base(data: dict) -> Base:
 def robot_to_toml(robot: Robot, measurement: MeasurementModel | None = None) -> str:
     """Write a robot (and the optional tables of ``measurement``) as a sectioned robot file
     (the form `parse_robot` and `parse_measurement_model` read back exactly)."""
+    instance(robot, Robot, "robot")
     lines = [f"name = {_string(robot.name)}", ""]
     if not robot.base.is_identity:
         lines += ["[base]", f"position = {list(robot.base.position)!r}",
