@@ -320,3 +320,45 @@ def test_a_direction_a_two_tube_robot_cannot_have_is_explained_without_casadi_no
     assert not res.converged and res.direction_error_deg > 1.0
     assert "5 conditions and this robot has 4 actuators" in res.message
     assert "overconstrained" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("saved", [True, False])
+def test_a_resumed_ik_batch_warm_starts_from_the_last_kept_answer(tmp_path, capsys, saved):
+    """As an uninterrupted batch: each row starts from the previous row's answer (among
+    redundant ones, the nearest), also the first row after a resume, from the state saved
+    at the interruption or from replaying the kept rows. It restarted cold, and a resumed
+    batch of a circle of targets took another branch."""
+    import csv
+    import json
+    from unittest import mock
+
+    import ctr_casadi.cli.ik
+    from ctr_casadi.io.batch_record import record_path
+    targets = [solve(ROBOT, [0, 1.0, 2.0 + 0.05 * k], [-0.05, -0.1, -0.14]).tip_position
+               for k in range(3)]
+    src = tmp_path / "targets.csv"
+    src.write_text("x,y,z\n" + "".join(",".join(map(str, t)) + "\n" for t in targets))
+    out = tmp_path / "out.csv"
+    real_ik, warms = ctr_casadi.cli.ik.inverse_kinematics, []
+
+    def spy(*args, **kwargs):
+        warms.append(kwargs.get("warm"))
+        if len(warms) == 3 and stop:
+            raise KeyboardInterrupt
+        return real_ik(*args, **kwargs)
+    stop = True
+    with mock.patch.object(ctr_casadi.cli.ik, "inverse_kinematics", spy):
+        assert main(["ik", "three_tube", "--batch", str(src), "--out", str(out)]) == 130
+        kept = list(csv.DictReader(out.open()))
+        assert len(kept) == 2
+        if not saved:  # (as after a kill: the rows are replayed)
+            record = json.loads(record_path(out).read_text())
+            record.pop("interrupted")
+            record_path(out).write_text(json.dumps(record))
+        stop, warms[:] = False, []
+        assert main(["ik", "three_tube", "--batch", str(src), "--out", str(out),
+                     "--resume"]) == 0, capsys.readouterr().err
+    last = [float(kept[1][f"{p}_{i}"]) for p in ("alpha", "beta") for i in (1, 2, 3)]
+    assert warms[-1] is not None and np.allclose(np.r_[warms[-1][0], warms[-1][1]], last,
+                                                 atol=1e-9)
+    assert len(list(csv.DictReader(out.open()))) == 3

@@ -9,7 +9,7 @@ import numpy as np
 from ..description.errors import InputError
 from ..description.robot_file import load_robot
 from ..description.loads import q_columns
-from ..io.batch_files import number, read_points, read_rows, run_batch
+from ..io.batch_files import WarmStart, number, read_points, read_rows, run_batch, tips_agree
 from ..io.batch_record import batch_binding
 from ..tasks.ik import check_q, inverse_kinematics
 from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_beta_bounds, add_load_options,
@@ -129,8 +129,13 @@ def _ik_batch(robot, loads, options, args) -> int:
     binding = batch_binding("ik", robot, loads, **{
         k: v if v is None or isinstance(v, str) else np.concatenate(v, axis=None).tolist()
         for k, v in options.items()})
+    n = robot.n  # (a resumed batch warm-starts from the last kept answer, as it had)
+    warm = WarmStart(dump=lambda q: None if q is None else np.r_[q[0], q[1]].tolist(),
+                     load=lambda data: None if data is None else
+                     (np.array(data[:n], dtype=float), np.array(data[n:], dtype=float)),
+                     agrees=tips_agree(("tip_x", "tip_y", "tip_z")))
     counts = run_batch(rows, args.out, header, outputs, evaluate, binding=binding,
-                       resume=args.resume, desc="ik")
+                       resume=args.resume, warm=warm, desc="ik")
     print(f"{counts['converged']} reached, {counts['failed']} failed, {counts['skipped']} "
           f"already done; wrote {args.out}", file=sys.stderr)
     return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED

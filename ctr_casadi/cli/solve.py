@@ -14,7 +14,7 @@ from ..description.errors import InputError
 from ..description.loads import Loads, q_columns
 from ..description.robot import RobotWarning
 from ..description.robot_file import load_robot
-from ..io.batch_files import WarmStart, number, read_rows, run_batch, write_table
+from ..io.batch_files import WarmStart, number, read_rows, run_batch, tips_agree, write_table
 from ..io.batch_record import batch_binding
 from ..solvers.rows import solve_tips
 from ..solvers.solve import solve, solve_tip
@@ -27,9 +27,6 @@ from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_load_options, add_model_opti
 LOAD_COLUMNS = ("tip_force", "tip_moment", "distributed_force")
 #: The components of a tip wrench (the compliance's columns).
 WRENCH = ["f_x", "f_y", "f_z", "m_x", "m_y", "m_z"]
-#: Largest tip distance (m) between a finished row on file and its replay by ``--resume``
-#: (the solver's tolerance, a VM or compiled backend: far below a jump between branches).
-REPLAY_TOLERANCE = 1e-7
 
 
 def register(sub):
@@ -319,7 +316,7 @@ def _batch(robot, loads, args) -> int:
         dump=lambda sol: None if sol is None else tip_state(sol),
         load=lambda data: None if data is None else tip_from_state(
             robot, data, model=args.model, method=args.method),
-        agrees=_same_tip)
+        agrees=tips_agree("xyz"))
     counts = run_batch(rows, args.out, header, outputs, evaluate, binding=binding,
                        resume=args.resume, warm=warm_start, desc="solve")
     kept = f" ({counts['skipped']} kept from the previous run)" if counts["skipped"] else ""
@@ -328,17 +325,3 @@ def _batch(robot, loads, args) -> int:
     print(f"{counts['rows']} rows: {counts['converged']} converged{warn}, {counts['failed']} "
           f"failed{kept}; wrote {args.out}", file=sys.stderr)
     return EXIT_OK if counts["failed"] == 0 else EXIT_NOT_CONVERGED
-
-
-def _same_tip(done: dict, again: dict) -> str | None:
-    """None when a replayed row (``again``) is the row on file (``done``), else how not."""
-    if str(done.get("converged")) != str(again.get("converged")):
-        return f"converged {done.get('converged')} on file, {again.get('converged')} now"
-    if str(again.get("converged")) == "True":
-        try:
-            d = max(abs(float(done[c]) - float(again[c])) for c in "xyz")
-        except (KeyError, ValueError):
-            return "its tip on file is not a number"
-        if not d <= REPLAY_TOLERANCE:
-            return f"a tip {1e3 * d:.4g} mm from the one on file"
-    return None

@@ -198,6 +198,29 @@ class WarmStart:
     agrees: Callable[[dict, dict], str | None] = lambda done, again: None
 
 
+#: Largest tip distance (m) between a finished row on file and its replay by ``--resume``
+#: (the solver's tolerance, a VM or compiled backend: far below a jump between branches).
+REPLAY_TOLERANCE = 1e-7
+
+
+def tips_agree(columns) -> Callable[[dict, dict], str | None]:
+    """`WarmStart.agrees` of rows whose tip position (m) is in the three ``columns``: None
+    when a replayed row is the row on file (converged alike, the tips within
+    `REPLAY_TOLERANCE`), else how not."""
+    def agrees(done: dict, again: dict) -> str | None:
+        if str(done.get("converged")) != str(again.get("converged")):
+            return f"converged {done.get('converged')} on file, {again.get('converged')} now"
+        if str(again.get("converged")) == "True":
+            try:
+                d = max(abs(float(done[c]) - float(again[c])) for c in columns)
+            except (KeyError, ValueError):
+                return "its tip on file is not a number"
+            if not d <= REPLAY_TOLERANCE:
+                return f"a tip {1e3 * d:.4g} mm from the one on file"
+        return None
+    return agrees
+
+
 def _evaluate(evaluate, row: dict, state) -> tuple[dict, object]:
     """``evaluate(row, state)``, a failure as a failed row (the state kept)."""
     try:
