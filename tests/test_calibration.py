@@ -488,6 +488,23 @@ def test_cli_calibrate_writes_sensor_table_and_validate_applies_it(tmp_path, cap
     assert json.loads(capsys.readouterr().out)["tip_error"]["mean"] > 1e-3
 
 
+def test_a_line_break_in_a_path_or_name_does_not_break_the_written_robot_file(tmp_path,
+                                                                              capsys):
+    """The header comment quoted the command line as it was: a data file named 'a<LF>b'
+    ended the comment, and the robot file written was malformed TOML."""
+    robot = small_robot()
+    alpha, beta = trajectory(6)
+    data = tmp_path / "measured\nrun.csv"
+    write_csv(synthetic(robot, alpha, beta, 0.0, np.random.default_rng(3)), data)
+    (tmp_path / "r.toml").write_text(robot_to_toml(robot))
+    out = tmp_path / "c.toml"
+    assert main(["calibrate", str(tmp_path / "r.toml"), "--data", str(data), "--fit", "base",
+                 "--train-fraction", "1", "--name", "x\ny", "--out", str(out)]) == 0
+    capsys.readouterr()
+    back = parse_robot(out.read_text())
+    assert back.name == "x\ny" and back.n == robot.n
+
+
 # ----------------------------------------------------------------------------- data readers
 
 HA_ROW = "0\t0\t0.1\t0.2\t0\t-17\t-100\t50\t1\t160\t-0.8\t0\t-0.6\t0\t1\t0\t0.6\t0\t-0.8\t"

@@ -156,8 +156,9 @@ def test_unreachable_target_is_not_converged_exit_1_and_writes_no_robot(tmp_path
     code = main(["design", "two_tube", "--targets", str(path), "--vary", "curvature", "--json",
                  "--out", str(out)])
     captured = capsys.readouterr()
-    assert code == 1 and json.loads(captured.out)["converged"] is False
-    assert not out.exists() and "Traceback" not in captured.err
+    report = json.loads(captured.out)
+    assert code == 1 and report == {"converged": False, "error": report["error"]}  # why, only
+    assert report["error"] and not out.exists() and "Traceback" not in captured.err
 
 
 @pytest.mark.parametrize("args, option", [

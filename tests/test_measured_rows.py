@@ -69,6 +69,7 @@ def test_encoder_level_violations_are_projected_flagged_and_the_rest_validated(t
     assert code == 1  # one row could not be used: said, the others validated
     assert "1 invalid actuation(s): line 8: beta[2]:" in shown.err
     assert (report["rows"], report["projected"], report["invalid"], report["failed"]) == (8, 3, 1, 1)
+    assert report["converged"] is False and "1 invalid actuation(s): line 8" in report["error"]
     # The projected rows are where the robot was: its tips, to the solver's accuracy.
     assert report["tip_error"]["max"] < 1e-9
     assert [w["line"] for w in report["worst"]] and all(

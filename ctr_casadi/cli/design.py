@@ -110,8 +110,9 @@ def run_design(args) -> int:
                  snap_free_beta=floats(args.snap_free_at, "--snap-free-at", robot.n))
     if res.converged and args.out:
         Path(args.out).write_text(robot_to_toml(res.robot))
-    if args.json:
-        print_json(res.to_dict())
+    if args.json:  # (a failed design: why, not a design that looks like one)
+        print_json(res.to_dict() if res.converged else {"converged": False,
+                                                        "error": res.message})
     elif res.converged:  # (a failed design prints only why, on stderr)
         print(f"design converged after {res.rounds} round(s), {res.seconds:.1f} s "
               f"(objective: {res.objective})")

@@ -195,6 +195,17 @@ def run_validate(args) -> int:
         plot_validation(result, args.plot)
     if args.out:
         write_table(args.out, result.table())
+    summary["converged"] = not summary["failed"]
+    if summary["failed"]:  # (said with the JSON too: the errors are over the other rows)
+        invalid = [why for why in result.invalid if why]
+        unsolved = [line for line, ok, why in zip(data.lines, result.converged, result.invalid)
+                    if not ok and not why]
+        summary["error"] = (
+            f"{summary['failed']} configurations could not be used (the errors are over the "
+            "others)" + (f"; no equilibrium found at lines {', '.join(map(str, unsolved[:10]))}"
+                         if unsolved else "")
+            + (f"; {len(invalid)} invalid actuation(s): {invalid[0]}"
+               + (" ..." if len(invalid) > 1 else "") if invalid else ""))
     if args.json:
         print_json(summary)
     else:
@@ -209,15 +220,7 @@ def run_validate(args) -> int:
             print("  " + line)
         print(f"  {summary['seconds']:.1f} s")
     if summary["failed"]:
-        invalid = [why for why in result.invalid if why]
-        unsolved = [line for line, ok, why in zip(data.lines, result.converged, result.invalid)
-                    if not ok and not why]
-        print(f"not converged: {summary['failed']} configurations could not be used (the "
-              "errors are over the others)"
-              + (f"; no equilibrium found at lines {', '.join(map(str, unsolved[:10]))}"
-                 if unsolved else "")
-              + (f"; {len(invalid)} invalid actuation(s): {invalid[0]}"
-                 + (" ..." if len(invalid) > 1 else "") if invalid else ""), file=sys.stderr)
+        print(f"not converged: {summary['error']}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK
 
@@ -355,7 +358,8 @@ def _header(args, robot, result) -> str:
     lines += ["#" + line[1:] for line in format_parameters(result.parameters)]
     lines += [f"# note: {n}" for n in result.notes]
     lines += [f"# left out of the fit: line {u['line']} ({u['why']})" for u in result.unused]
-    return "\n".join(lines) + "\n"
+    # (a line break in a path or name given would end the comment: the file would not read)
+    return "".join(line.replace("\r", "\\r").replace("\n", "\\n") + "\n" for line in lines)
 
 
 __all__ = ["register"]
