@@ -362,3 +362,35 @@ def test_a_resumed_ik_batch_warm_starts_from_the_last_kept_answer(tmp_path, caps
     assert warms[-1] is not None and np.allclose(np.r_[warms[-1][0], warms[-1][1]], last,
                                                  atol=1e-9)
     assert len(list(csv.DictReader(out.open()))) == 3
+
+
+def test_a_plan_on_a_turned_base_reports_the_force_its_solve_takes(capsys, tmp_path):
+    """The normal and the waypoints are in the output frame, the loads of `solve` in the base
+    frame: on a turned base the reported contact force (output frame) is not what `ctr solve
+    --tip-force` takes; `solve_tip_force` is (the base-frame load of the waypoint's solve,
+    the robot's own tip force included), and it reproduces the tip."""
+    import json
+
+    from ctr_casadi import Base, Robot, robot_to_toml
+    c, s = np.cos(0.35), np.sin(0.35)
+    turned = Robot(load_robot("two_tube").tubes, name="turned",
+                   base=Base(rotation=((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))))
+    normal = np.array([0.0, 1.0, 0.0])
+    extra = (0.0, 0.0, -0.01)
+    waypoints = [solve(turned, [0, 1.0 + 0.1 * k], [-0.05, -0.1],
+                       Loads(tip_force=extra)).tip_position for k in range(2)]
+    (tmp_path / "turned.toml").write_text(robot_to_toml(turned))
+    (tmp_path / "w.csv").write_text("x,y,z\n" + "".join(",".join(map(str, w)) + "\n"
+                                                        for w in waypoints))
+    code = main(["plan", str(tmp_path / "turned.toml"), "--waypoints", str(tmp_path / "w.csv"),
+                 "--normal=0,1,0", "--force-min=0.01", "--force-max=0.05",
+                 "--tip-force=0,0,-0.01", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0, report["message"]
+    for wp, target in zip(report["waypoints"], waypoints):
+        assert np.cross(wp["tip_force"], normal) == pytest.approx(np.zeros(3), abs=1e-12)
+        base_frame = np.asarray(turned.base.rotation).T @ wp["tip_force"] + extra
+        assert wp["solve_tip_force"] == pytest.approx(base_frame, abs=1e-12)
+        tip = solve(turned, wp["alpha"], wp["beta"],
+                    Loads(tip_force=tuple(wp["solve_tip_force"]))).tip_position
+        assert np.linalg.norm(tip - target) < 1e-6

@@ -39,7 +39,8 @@ def register(sub):
     add_robot_argument(p)
     p.add_argument("--waypoints", metavar="WP.csv", required=True, help="columns x,y,z (m)")
     p.add_argument("--normal", metavar="NX,NY,NZ", required=True,
-                   help="surface normal (unit vector, base frame), from the surface toward the robot")
+                   help="surface normal (unit vector, output frame, as the waypoints), from the "
+                        "surface toward the robot")
     p.add_argument("--force-min", type=float, required=True, metavar="FMIN",
                    help="least contact force the surface exerts at each waypoint, N (>= 0)")
     p.add_argument("--force-max", type=float, required=True, metavar="FMAX",

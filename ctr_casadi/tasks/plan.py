@@ -71,11 +71,14 @@ class PlanResult:
                 "waypoints": [
                     {"target": wp.tolist(), "alpha": a.tolist(), "beta": b.tolist(),
                      "force": float(f), "tip_force": tf.tolist(),
+                     # the whole tip force of its forward solve, in the base frame (where
+                     # `solve`'s loads and `ctr solve --tip-force` are): it reproduces the tip
+                     "solve_tip_force": list(s.loads.tip_force) if s.loads else None,
                      "tip": {"position": p.tolist()}, "error": float(e),
                      "stability": None if st is None else st.to_dict()}
-                    for wp, a, b, f, tf, p, e, st in zip(
+                    for wp, a, b, f, tf, s, p, e, st in zip(
                         self.waypoints, self.alpha, self.beta, self.forces, self.tip_forces,
-                        self.tip_positions, self.errors, self.stability)]}
+                        self.solutions, self.tip_positions, self.errors, self.stability)]}
 
 
 def _check_plan_input(waypoints, normal, force_min, force_max):
