@@ -357,3 +357,23 @@ def test_a_sweep_point_without_an_equilibrium_says_so(tmp_path, monkeypatch):
     (row,) = sweep(load_robot("two_tube"), ["t1.curvature=5"], tmp_path, workers=1,
                    figures=False, **SMALL).rows
     assert row["ok"] is False and "no equilibrium at the nominal beta" in row["error"]
+
+
+def test_a_design_whose_actuation_the_robot_does_not_go_to_is_not_converged(monkeypatch):
+    """A designed configuration can be a stable equilibrium on another branch than the one
+    the robot goes to from the aligned, unloaded state (`ctr solve --stable` ended 15 mm
+    from a target 'reached'). The design checks that path, as IK does for its answers."""
+    from types import SimpleNamespace
+
+    from ctr_casadi.tasks import design as designs
+    real = designs.solve_stable
+    first = design(TWO, _targets()[:1], ["curvature"])
+    assert first.converged, first.message  # (the path goes there)
+
+    def elsewhere(*args, **kwargs):  # the path ends 1 cm from where it went
+        path = real(*args, **kwargs)
+        moved = SimpleNamespace(tip_position=path.solution.tip_position + [0.01, 0, 0])
+        return SimpleNamespace(complete=True, stability=path.stability, solution=moved)
+    monkeypatch.setattr(designs, "solve_stable", elsewhere)
+    res = design(TWO, _targets()[:1], ["curvature"])
+    assert not res.converged and "target(s) 1" in res.message and "--stable" in res.message

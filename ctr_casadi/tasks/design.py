@@ -102,6 +102,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..analysis.path import solve_stable
 from ..analysis.stability import Stability, stability
 from ..backend.nlp import IpoptOptions, nlp_problem
 from ..backend.progress import progress as show_progress
@@ -665,6 +666,15 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     bar.close()
     # (``ok`` only where the last round re-solved every configuration: ``complete``)
     done = [e for e in evaluated if e is not None]
+    if ok and require_stability:  # as IK's answers: the equilibrium the robot goes to
+        astray = [k + 1 for k, e in enumerate(done[:K]) if not _reached_by_path(
+            current, e, loads, model, method, tolerance)]
+        if astray:
+            ok = False
+            message = (f"target(s) {', '.join(map(str, astray))}: the designed actuation is "
+                       "a stable equilibrium the robot does not go to (the path from the "
+                       "aligned, unloaded robot, `ctr solve --stable`, ends elsewhere); try "
+                       "other starts (--vary, bounds) or ctr ik on the design")
     snap_checks = tuple({"tube": configs[K + j].snap_tube + 1, "beta": e.beta.tolist(),
                          "alpha": e.alpha.tolist(), "twist_error": e.error,
                          "stability": e.stability.to_dict()}
@@ -672,6 +682,14 @@ def design(robot: Robot, targets, vary=("curvature",), *, loads: Loads | None = 
     return DesignResult(ok, current, robot, tuple(variables), np.asarray(values, float),
                         tuple(done[:K]) if complete else tuple(done), objective, strain_limit,
                         rnd, time.perf_counter() - t0, status, message, snap_checks)
+
+
+def _reached_by_path(robot, cfg: Configuration, loads, model, method, tolerance) -> bool:
+    """Whether the path from the aligned, unloaded robot (`path.solve_stable`) to the
+    configuration's actuation ends at its tip (the equilibrium the robot goes to)."""
+    path = solve_stable(robot, cfg.alpha, cfg.beta, loads, model=model, method=method)
+    return path.complete and path.stability.stable and \
+        float(np.linalg.norm(path.solution.tip_position - cfg.tip_position)) <= tolerance
 
 
 def _counter_rotated(robot: Robot, k: int) -> np.ndarray:
