@@ -394,3 +394,17 @@ def test_a_plan_on_a_turned_base_reports_the_force_its_solve_takes(capsys, tmp_p
         tip = solve(turned, wp["alpha"], wp["beta"],
                     Loads(tip_force=tuple(wp["solve_tip_force"]))).tip_position
         assert np.linalg.norm(tip - target) < 1e-6
+
+
+def test_ik_under_a_point_force_beyond_some_samples_tips_draws_its_starts_from_the_others():
+    """A point force at s = 0.25 m lies beyond the tip of a two-tube robot pulled back: IK's
+    random start samples that pull it back were an input error of the whole IK ('row 48:
+    point_force[1].s'), though the target is reached with the force inside the robot."""
+    from ctr_casadi import PointForce
+    two = load_robot("two_tube")
+    loads = Loads(point_forces=(PointForce(0.25, (0.01, 0.0, 0.0)),))
+    q = ([0.0, 1.0], [-0.05, -0.03])
+    target = solve(two, *q, loads).tip_position
+    res = inverse_kinematics(two, target, loads=loads, starts=4)
+    assert res.converged, res.message
+    assert np.linalg.norm(solve(two, res.alpha, res.beta, loads).tip_position - target) < 1e-6

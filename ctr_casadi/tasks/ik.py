@@ -343,9 +343,13 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
 
     @cache
     def tip_at_ref():
-        """The tip solve at q_ref (solved once, when first needed)."""
-        return solve_tip(robot, *q_ref, loads, model=model, method=method,
-                         raise_on_failure=False)
+        """The tip solve at q_ref (solved once, when first needed; None where the robot
+        ends there before a point force acts)."""
+        try:
+            return solve_tip(robot, *q_ref, loads, model=model, method=method,
+                             raise_on_failure=False)
+        except InputError:
+            return None
 
     @cache
     def nearest():
@@ -359,12 +363,13 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
         target's neighbourhood is there, which an NLP from q_ref cannot leave: it would end
         infeasible after tens of iterations)."""
         ref = tip_at_ref()
-        miss = np.linalg.norm(ref.tip_position - target) if ref.converged else np.inf
+        miss = np.linalg.norm(ref.tip_position - target) if ref and ref.converged else np.inf
         if miss <= NEAR_START or not nearest()[0]:
             return False
         samples, distances = nearest()
-        return distances[0] < miss and \
-            _order(robot, samples[0][1], loads) != _order(robot, q_ref[1], loads)
+        return distances[0] < miss and (ref is None or  # (q_ref cannot bear the loads)
+                                         _order(robot, samples[0][1], loads)
+                                         != _order(robot, q_ref[1], loads))
 
     def candidates(count, reordered=True):
         """q_ref, then the nearest random samples; with ``reordered``, the nearest first
@@ -481,9 +486,14 @@ def _sample_tips(robot, loads, model, method, lo, hi, seed):
     alphas = rng.uniform(-np.pi, np.pi, (SAMPLES, robot.n))
     betas = np.array([feasible_beta(robot, np.array(lo), np.array(hi),
                                     rng.uniform(0.05, 0.95, robot.n)) for _ in range(SAMPLES)])
-    tips = np.array([t.tip_position if t.converged else np.full(3, np.nan)
-                     for t in solve_tips(robot, alphas, betas, loads, model=model,
-                                         method=method)])
+    # (a sample whose robot ends before a point force acts: no tip, not an input error)
+    s_max = max((p.s for p in loads.point_forces), default=0.0)
+    bears = np.max(betas + robot.lengths, axis=1) > s_max
+    tips = np.full((SAMPLES, 3), np.nan)
+    if bears.any():
+        tips[bears] = [t.tip_position if t.converged else np.full(3, np.nan)
+                       for t in solve_tips(robot, alphas[bears], betas[bears], loads,
+                                           model=model, method=method)]
     for a in (alphas, betas, tips):
         a.flags.writeable = False
     return alphas, betas, tips
