@@ -373,7 +373,7 @@ def test_a_design_whose_actuation_the_robot_does_not_go_to_is_not_converged(monk
     def elsewhere(*args, **kwargs):  # the path ends 1 cm from where it went
         path = real(*args, **kwargs)
         moved = SimpleNamespace(tip_position=path.solution.tip_position + [0.01, 0, 0])
-        return SimpleNamespace(complete=True, stability=path.stability, solution=moved)
+        return replace(path, solution=moved)
     monkeypatch.setattr(designs, "solve_stable", elsewhere)
     res = design(TWO, _targets()[:1], ["curvature"])
     assert not res.converged and "target(s) 1" in res.message and "--stable" in res.message

@@ -159,6 +159,11 @@ class StablePath:
     where it ended before, with no stable equilibrium to snap to (``solution`` is then the
     last equilibrium on the way, not an answer at the requested q)."""
 
+    @property
+    def reached(self) -> bool:
+        """The robot goes to ``solution``: the path is complete and ends stable."""
+        return self.complete and self.stability.stable
+
     def to_dict(self) -> dict:
         return {"snaps": list(self.snaps), "complete": self.complete}
 

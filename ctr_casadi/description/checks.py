@@ -99,9 +99,6 @@ def points3(value, name: str) -> np.ndarray:
     return arr
 
 
-__all__ = ["flag", "instance", "integer", "point3", "points3", "real", "real_array"]
-
-
 def input_text(path, name: str, *, instead: str = "") -> str:
     """The text of the input file ``path``: UTF-8 (a spreadsheet's byte-order mark dropped),
     line ends as they are (for a CSV reader). A directory, a missing, unreadable or not UTF-8
@@ -121,3 +118,7 @@ def input_text(path, name: str, *, instead: str = "") -> str:
                                f"{exc.start}") from None
     except OSError as exc:
         raise InputError(name, f"cannot read '{path}': {exc.strerror or exc}") from None
+
+
+__all__ = ["flag", "function", "input_text", "instance", "integer", "point3", "points3",
+           "real", "real_array"]

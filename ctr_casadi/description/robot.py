@@ -104,10 +104,9 @@ class Base:
             raise InputError("base.rotation", "must be a proper rotation matrix (3 rows of 3 "
                                               f"numbers, orthonormal, det +1), got {self.rotation!r}")
         # Held as tuples of floats (an array given is copied: the base cannot change after),
-        # and as read-only arrays.
+        # and as read-only arrays (`real_array`'s, copies too).
         object.__setattr__(self, "position", tuple(pos.tolist()))
         object.__setattr__(self, "rotation", tuple(map(tuple, rot.tolist())))
-        rot, pos = np.array(self.rotation), np.array(self.position)
         rot.flags.writeable = pos.flags.writeable = False
         object.__setattr__(self, "_arrays", (rot, pos))
         object.__setattr__(self, "_identity", rot.shape == (3, 3) and pos.shape == (3,)

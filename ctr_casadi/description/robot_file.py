@@ -216,9 +216,10 @@ def _vector(value, where: str, size: int) -> tuple[float, ...]:
 def _curvature(table: dict, where: str) -> tuple[float, float]:
     value = table.get("curvature", 0.0)
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if not math.isfinite(_as_float(value)):
-            raise InputError(f"{where}.curvature", f"must be finite, got {_as_float(value)}")
-        return (float(value), 0.0)  # a scalar means (curvature, 0): MODEL.md
+        value = _as_float(value)
+        if not math.isfinite(value):
+            raise InputError(f"{where}.curvature", f"must be finite, got {value}")
+        return (value, 0.0)  # a scalar means (curvature, 0): MODEL.md
     return _vector(value, f"{where}.curvature", 2)
 
 

@@ -688,7 +688,7 @@ def _reached_by_path(robot, cfg: Configuration, loads, model, method, tolerance)
     """Whether the path from the aligned, unloaded robot (`path.solve_stable`) to the
     configuration's actuation ends at its tip (the equilibrium the robot goes to)."""
     path = solve_stable(robot, cfg.alpha, cfg.beta, loads, model=model, method=method)
-    return path.complete and path.stability.stable and \
+    return path.reached and \
         float(np.linalg.norm(path.solution.tip_position - cfg.tip_position)) <= tolerance
 
 

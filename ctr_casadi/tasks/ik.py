@@ -283,7 +283,7 @@ def _evaluate(robot, q, target, direction, loads, model, method):
         return None
     path = solve_stable(robot, alpha, beta, loads, model=model, method=method)
     sol, stab, robot_goes = path.solution, path.stability, True
-    if not (path.complete and path.stability.stable):
+    if not path.reached:
         sol = solve(robot, alpha, beta, loads, model=model, method=method,
                     raise_on_failure=False)
         if not sol.converged:

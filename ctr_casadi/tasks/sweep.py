@@ -236,8 +236,10 @@ def snap_sweeps(robot, beta, opts):
             first_up = float(np.degrees(a_up[min(snaps_up)]))
         if snaps_dn and first_down is None:
             first_down = float(np.degrees(a_dn[min(snaps_dn)]))
-    seen = all(c >= 2 * np.pi for c in covered)  # every relative tip orientation met
-    free = (True if seen else None) if first_up is None and first_down is None else False
+    if first_up is not None or first_down is not None:
+        free = False
+    else:  # no snap met: free if every relative tip orientation was, else not shown
+        free = True if all(c >= 2 * np.pi for c in covered) else None
     return {"snap_free": free, "snap_up_deg": np.nan if first_up is None else first_up,
             "snap_down_deg": np.nan if first_down is None else first_down,
             "min_margin": float(np.min(margins)) if margins else np.nan,
