@@ -290,7 +290,7 @@ def test_sweep_option_errors_name_the_option(tmp_path, capsys, option, value, me
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert f"error: {option}:" in err and message in err, err
-    assert not (out / "sweep.csv").exists()
+    assert not out.exists()  # (refused before --out is made)
 
 
 def test_snap_free_design_makes_the_counter_rotated_pair_stable():

@@ -21,7 +21,7 @@ from ..description.checks import input_text
 from ..description.errors import InputError
 from ..description.loads import Loads
 from ..description.robot import Robot
-from ..tasks.sweep import Grid, evaluate_grid, sweep_grid
+from ..tasks.sweep import Grid, evaluate_grid, grid_runner, sweep_grid
 from .batch_files import table_line, write_table
 from .batch_record import (batch_binding, check_binding, exclusive, read_record, remove_record,
                            write_record)
@@ -55,33 +55,34 @@ def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
     grid = sweep_grid(robot, axes, beta=beta, loads=loads, samples_alpha=samples_alpha,
                       samples_beta=samples_beta, seed=seed, snap_steps=snap_steps,
                       max_turns=max_turns, model=model)
-    out = check_output_dir(out_dir, "out_dir")
-    path = out / "sweep.csv"
-    options = asdict(grid.options)
-    binding = batch_binding("sweep", robot, grid.options.loads,
-                            **{k: v for k, v in options.items() if k != "loads"})
-    with exclusive(path):
-        done = {}
-        if resume and path.is_file():  # (the rows of another robot or options are refused)
-            check_binding(read_record(path), binding, path)
-            done = _finished(path, grid)
-        else:
-            remove_record(path)  # (a crash before the new record: nothing claims old rows)
-        rows = evaluate_grid(robot, grid, skip=done, workers=workers, scheduler=scheduler)
-        write_table(path, [done[k] for k in sorted(done)], fields=grid.columns)
-        write_record(path, binding)
-        found = dict(done)
-        with path.open("a", newline="") as fh, \
-                show_progress(total=len(grid.points), initial=len(done), desc="sweep",
-                              unit="point", show=progress) as bar:
-            for row in rows:
-                fh.write(table_line(grid.columns, row))
-                fh.flush()
-                os.fsync(fh.fileno())
-                found[row["index"]] = row
-                bar.update(1)
-        ordered = [found[k] for k in sorted(found)]
-        write_table(path, ordered, fields=grid.columns)
+    with grid_runner(workers=workers, scheduler=scheduler) as run:  # (checked before --out)
+        out = check_output_dir(out_dir, "out_dir")
+        path = out / "sweep.csv"
+        options = asdict(grid.options)
+        binding = batch_binding("sweep", robot, grid.options.loads,
+                                **{k: v for k, v in options.items() if k != "loads"})
+        with exclusive(path):
+            done = {}
+            if resume and path.is_file():  # (the rows of another robot or options are refused)
+                check_binding(read_record(path), binding, path)
+                done = _finished(path, grid)
+            else:
+                remove_record(path)  # (a crash before the new record: nothing claims old rows)
+            rows = evaluate_grid(robot, grid, run=run, skip=done)
+            write_table(path, [done[k] for k in sorted(done)], fields=grid.columns)
+            write_record(path, binding)
+            found = dict(done)
+            with path.open("a", newline="") as fh, \
+                    show_progress(total=len(grid.points), initial=len(done), desc="sweep",
+                                  unit="point", show=progress) as bar:
+                for row in rows:
+                    fh.write(table_line(grid.columns, row))
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                    found[row["index"]] = row
+                    bar.update(1)
+            ordered = [found[k] for k in sorted(found)]
+            write_table(path, ordered, fields=grid.columns)
     figure = plot_sweep(ordered, grid.axes, out / "sweep.png") if figures else None
     return SweepResult(ordered, path, figure, time.perf_counter() - t0, len(done))
 

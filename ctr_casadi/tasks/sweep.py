@@ -32,7 +32,7 @@ The nominal ``beta`` defaults to every tube's distal end at the outermost tube's
 extension (plus 1 mm per tube to keep the ends apart): the largest overlap of the curved
 sections, where a pair snaps first.
 
-Points run in parallel (`evaluate_grid`): locally on a
+Points run in parallel (`grid_runner`): locally on a
 `concurrent.futures.ProcessPoolExecutor` (2 workers by default, ``workers=1`` runs in this
 process) or, with ``scheduler=ADDRESS``, on an existing Dask distributed cluster (``pip
 install ctr_casadi[sweep]``). The sweep's files (``sweep.csv`` written as points finish,
@@ -46,6 +46,7 @@ import os
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from itertools import product
 
@@ -341,19 +342,33 @@ def sweep_grid(robot: Robot, axes, *, beta=None, loads: Loads | None = None,
     return Grid(tuple(axes), points, opts)
 
 
-def evaluate_grid(robot: Robot, grid: Grid, *, skip=(), workers: int = 2, scheduler=None):
-    """The rows (`evaluate_point`) of the grid's points but those in ``skip`` (indices), in
-    the order they finish: on ``workers`` local processes (1: in this process) or, with
-    ``scheduler`` (an address or a ``distributed.Client``), on a Dask cluster."""
+@contextmanager
+def grid_runner(*, workers: int = 2, scheduler=None):
+    """Where a grid's points run, checked (and a cluster connected) before any work: on
+    ``workers`` local processes (1: in this process) or, with ``scheduler`` (an address or a
+    ``distributed.Client``), on a Dask cluster. Yields ``run(tasks)``, the rows of
+    `evaluate_point` in the order they finish; a client made from an address is closed on
+    exit."""
     if not isinstance(scheduler, (str, type(None))) and not hasattr(scheduler, "map"):
         raise InputError("scheduler", "must be an address such as tcp://127.0.0.1:8786")
     integer(workers, "workers")
-    skip = set(skip)
-    tasks = [(k, robot, grid.variables, p, grid.options) for k, p in enumerate(grid.points)
-             if k not in skip]
     if scheduler is None:
-        return _run_local(tasks, workers)
-    return _run_dask(tasks, _client(scheduler), close=isinstance(scheduler, str))
+        yield lambda tasks: _run_local(tasks, workers)
+        return
+    client = _client(scheduler)
+    try:
+        yield lambda tasks: _run_dask(tasks, client)
+    finally:
+        if isinstance(scheduler, str):
+            client.close()
+
+
+def evaluate_grid(robot: Robot, grid: Grid, *, run, skip=()):
+    """The rows (`evaluate_point`) of the grid's points but those in ``skip`` (indices), in
+    the order they finish, run by ``run`` (`grid_runner`)."""
+    skip = set(skip)
+    return run([(k, robot, grid.variables, p, grid.options) for k, p in enumerate(grid.points)
+                if k not in skip])
 
 
 def _run_local(tasks, workers):
@@ -385,16 +400,11 @@ def _client(scheduler):
                                         f"'{scheduler}': {exc}") from None
 
 
-def _run_dask(tasks, client, close: bool):
+def _run_dask(tasks, client):
     from distributed import as_completed as dask_completed
-    try:
-        futures = client.map(evaluate_point, tasks, pure=False)
-        for f in dask_completed(futures):
-            yield f.result()
-    finally:
-        if close:
-            client.close()
+    for f in dask_completed(client.map(evaluate_point, tasks, pure=False)):
+        yield f.result()
 
 
-__all__ = ["MAX_POINTS", "METRICS", "Grid", "SweepOptions", "evaluate_grid", "evaluate_point", "nominal_beta",
+__all__ = ["MAX_POINTS", "METRICS", "Grid", "SweepOptions", "evaluate_grid", "evaluate_point", "grid_runner", "nominal_beta",
            "parse_axis", "rotation_sweep", "snap_sweeps", "sweep_grid"]
