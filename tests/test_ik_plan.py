@@ -179,6 +179,14 @@ def test_ik_batch_writes_every_row_and_marks_the_bad_one(tmp_path, capsys):
         q = [float(r[f"{p}_{i}"]) for p in ("alpha", "beta") for i in (1, 2, 3)]
         tip = solve(ROBOT, q[:3], q[3:]).tip_position
         assert np.linalg.norm(tip - t) < 1e-5
+    # the output is a batch `ctr solve` reads (its tip_x.. carried along): its tips are
+    # the IK's, and the row IK could not answer is marked there too
+    again = tmp_path / "again.csv"
+    assert main(["solve", "three_tube", "--batch", str(out), "--out", str(again)]) == 1
+    solved = list(csv.DictReader(again.open()))
+    assert [r["converged"] for r in solved] == ["True", "False", "True"]
+    for r in (solved[0], solved[2]):
+        assert max(abs(float(r[c]) - float(r[f"tip_{c}"])) for c in "xyz") < 1e-9
 
 
 def _random_robot_and_stable_target(seed):

@@ -101,6 +101,15 @@ def test_without_force_columns_the_built_in_loads_apply(exe, tmp_path):
     assert np.linalg.norm(np.array([float(got[0][c]) for c in "xyz"]) - ref.tip_position) < 1e-9
 
 
+def test_the_tip_columns_of_an_ik_batch_are_carried_along(exe, tmp_path):
+    row = _rows(3)[1]
+    res, got = _run(exe, tmp_path, HEADER.rstrip("\n") + ",tip_x,tip_y,tip_z\n"
+                    + ",".join(repr(float(v)) for v in row) + ",1,2,3\n")
+    assert res.returncode == 0, res.stderr
+    tip = np.array([float(got[0][c]) for c in "xyz"])
+    assert np.linalg.norm(tip - _expected(row).tip_position) < 1e-9
+
+
 @pytest.mark.parametrize("text, message", [
     ("alpha_1,alpha_2,beta_1,beta_2,beta_3\n0,0,-0.05,-0.1,-0.15\n", "lacks the column alpha_3"),
     (HEADER + "0,1,2,-0.055,-0.113,-0.171,0,0,0\n0,1,x,-0.055,-0.113,-0.171,0,0,0\n",

@@ -199,10 +199,12 @@ def refuse_options(args, dests, when: str):
 
 def check_columns(header, known, option: str, path):
     """Refuse a column that looks like one the command reads but is not (a misspelt load, a
-    tube the robot does not have): it would be ignored and the rows solved without it."""
+    tube the robot does not have): it would be ignored and the rows solved without it. The
+    tip position an `ik` batch writes (``tip_x``, ..) is no load: it is carried along."""
     known = set(known)
     for name in header:
-        if name not in known and re.match(r"(alpha|beta)_\d+$|(tip|distributed|point)_", name):
+        if (name not in known and re.match(r"(alpha|beta)_\d+$|(tip|distributed|point)_", name)
+                and not re.fullmatch(r"tip_[xyz]", name)):
             raise InputError(option, f"'{path}' has a column '{name}' that this command does "
                                      f"not read (it reads {', '.join(sorted(known))}): rename or "
                                      "remove it")

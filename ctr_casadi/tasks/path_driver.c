@@ -168,10 +168,12 @@ int main(int argc, char** argv) {
     }
   }
   /* A column that looks like one it reads but is not (a misspelt load, a tube this robot
-     lacks) would be ignored: refused. */
+     lacks) would be ignored: refused. The tip position an ik batch writes (tip_x, ..) is
+     no load. */
   for (int k = 0; k < ncol; k++) {
     int known = 0;
     for (int i = 0; i < 2 * N + 3; i++) known |= col[i] == k;
+    known |= strlen(names[k]) == 5 && !strncmp(names[k], "tip_", 4) && strchr("xyz", names[k][4]);
     if (!known && (!strncmp(names[k], "alpha_", 6) || !strncmp(names[k], "beta_", 5) ||
                    !strncmp(names[k], "tip_", 4) || !strncmp(names[k], "distributed_", 12) ||
                    !strncmp(names[k], "point_", 6))) {
