@@ -122,6 +122,27 @@ def test_snap_map_has_hysteresis_exactly_beyond_the_critical_length(terminal):
     assert not calm.hysteresis and not calm.folds and calm.stable.all()
 
 
+@pytest.mark.parametrize("sweep_steps", [36, 72])
+def test_each_fold_of_a_snap_map_is_a_snap_of_its_sweep_small_ones_too(sweep_steps):
+    """Sweeping up, the robot leaves its branch at each fold where the curve turns back
+    (a maximum of the base twist), sweeping down at each minimum: one snap a sweep step past
+    each. This S-curve's upward snap is a jump of about 35 deg, under the 10-usual-steps
+    rule alone (which missed it: 'snaps_up: []')."""
+    from ctr_casadi.analysis.snap import snap_map
+    m = snap_map(load_robot("three_tube"), [-0.05, -0.1, -0.15], alpha=[0, 1, 2], tube=1,
+                 step=0.12, sweep_steps=sweep_steps)
+    a = m.base_twist
+    turns = [i for i in range(1, a.size - 1) if (a[i] - a[i - 1]) * (a[i + 1] - a[i]) < 0]
+    up = [a[i] for i in turns if a[i] > a[i - 1]]
+    down = [a[i] for i in turns if a[i] < a[i - 1]]
+    assert len(up) == len(down) == 1 and down[0] < up[0]  # (the S: hysteresis between)
+    h = 2 * np.pi / sweep_steps
+    assert len(m.snaps_up) == 1 and up[0] < m.snaps_up[0] <= up[0] + h
+    assert len(m.snaps_down) == 1 and down[0] - h <= m.snaps_down[0] < down[0]
+    assert m.start == 1.0  # alpha_2 - alpha_1 at the start
+    assert abs(m.lag[0] - (m.tip_twist[0] - 1.0)) < 1e-12
+
+
 def test_a_snap_map_without_an_equilibrium_at_its_start_stops_there(monkeypatch):
     """Under a load no equilibrium bears (`ctr snap --tip-force=1000,0,0`), every step of
     the sweeps went through every fallback of the forward solve (minutes) before the

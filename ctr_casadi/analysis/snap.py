@@ -11,7 +11,10 @@ curves are computed on the forward model's graph:
 - the *sweeps* a robot makes: ``a`` stepped up from 0 to 2 pi and back, each solve
   warm-started from the last, so the robot follows a stable branch until it folds and
   then snaps. The folds of the equilibrium curve (local extrema of ``a``) are the snap
-  angles; the hysteresis is the gap between the up and down snaps.
+  angles; the hysteresis is the gap between the up and down snaps. A sweep step is a snap
+  where its tip twist jumps far beyond a usual step, or beyond twice a usual step across
+  a fold where the curve turns back against the sweep (a maximum of ``a`` sweeping up, a
+  minimum sweeping down): small snaps, of a few tens of degrees, are found there.
 """
 
 from __future__ import annotations
@@ -47,6 +50,14 @@ class SnapMap:
     snaps_down: tuple[float, ...]
     folds: tuple[float, ...]
     """Base twists of the folds of the equilibrium curve (rad)."""
+    start: float = 0.0
+    """The relative base rotation alpha_k - alpha_1 at the start (rad): a torsionally rigid
+    robot's relative tip twist is ``start + base_twist``."""
+
+    @property
+    def lag(self) -> np.ndarray:
+        """(N,) how far the relative tip twist lags the rigid one on the curve (rad)."""
+        return self.tip_twist - (self.start + self.base_twist)
 
     @property
     def hysteresis(self) -> bool:
@@ -54,6 +65,7 @@ class SnapMap:
 
     def to_dict(self) -> dict:
         return {"tube": self.tube + 1, "snap_free": not self.hysteresis,
+                "start_deg": float(np.degrees(self.start)),
                 "snaps_up_deg": np.degrees(self.snaps_up).tolist(),
                 "snaps_down_deg": np.degrees(self.snaps_down).tolist(),
                 "folds_deg": np.degrees(self.folds).tolist(),
@@ -97,8 +109,6 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
         sweeps.append((path.copy(), np.array(twists)))
     bar.set_postfix_str("equilibrium curve")
     shown = 0  # degrees of the curve on the bar
-    snaps_up = _jumps(*sweeps[0], step=2 * np.pi / sweep_steps)
-    snaps_down = _jumps(*sweeps[1], step=2 * np.pi / sweep_steps)
 
     # The equilibrium curve by pseudo-arclength continuation in (a, tip twist).
     graph = graph_for(robot, beta, loads, model, "shooting", previous=sol0.graph_key)
@@ -138,10 +148,13 @@ def snap_map(robot: Robot, beta, *, alpha=None, tube: int | None = None,
         sol = _as_solution(robot, alpha0 + a * e_k, beta, loads, model, w, sol0)
         stable.append(sol is not None and stability(sol).stable)
     a_curve = curve[:, 0]
-    folds = tuple(float(a_curve[i]) for i in range(1, len(a_curve) - 1)
-                  if (a_curve[i] - a_curve[i - 1]) * (a_curve[i + 1] - a_curve[i]) < 0)
+    turns = [i for i in range(1, len(a_curve) - 1)
+             if (a_curve[i] - a_curve[i - 1]) * (a_curve[i + 1] - a_curve[i]) < 0]
+    up_folds = [a_curve[i] for i in turns if a_curve[i] > a_curve[i - 1]]  # (maxima of a)
+    down_folds = [a_curve[i] for i in turns if a_curve[i] < a_curve[i - 1]]
     return SnapMap(k, a_curve, curve[:, 1], np.array(stable, dtype=bool), sweeps[0], sweeps[1],
-                   snaps_up, snaps_down, folds)
+                   _jumps(*sweeps[0], up_folds), _jumps(*sweeps[1], down_folds),
+                   tuple(float(a_curve[i]) for i in turns), float(alpha0[k] - alpha0[0]))
 
 
 def _as_solution(robot, alpha, beta, loads, model, w, like):
@@ -151,10 +164,16 @@ def _as_solution(robot, alpha, beta, loads, model, w, like):
     return sol if sol.converged else None
 
 
-def _jumps(angles, twists, step):
-    """Base twists where the tip twist jumps by much more than a smooth step allows."""
+def _jumps(angles, twists, folds):
+    """Base twists where a sweep's tip twist jumps: by much more than a usual step, or by
+    more than twice one across one of ``folds`` (where the sweep's branch ends)."""
     ok = np.isfinite(twists)
     a, t = angles[ok], twists[ok]
     d = np.abs(np.diff(t))
     typical = np.median(d) if d.size else 0.0
-    return tuple(float(a[i + 1]) for i in np.nonzero(d > max(10 * typical, 0.5))[0])
+
+    def across_fold(i):
+        lo, hi = sorted((a[i], a[i + 1]))
+        return any(lo <= f <= hi for f in folds)
+    return tuple(float(a[i + 1]) for i in range(d.size)
+                 if d[i] > max(10 * typical, 0.5) or (d[i] > 2 * typical and across_fold(i)))

@@ -44,12 +44,12 @@ def run(args) -> int:
         print_json(snap.to_dict())
     else:
         d = snap.to_dict()
-        print("snap-free" if d["snap_free"] else
-              f"snaps: sweeping up at {', '.join(f'{v:.1f}' for v in d['snaps_up_deg'])} deg, "
-              f"down at {', '.join(f'{v:.1f}' for v in d['snaps_down_deg'])} deg")
+        print("snap-free" if d["snap_free"] else "snaps: " + ", ".join(
+            f"sweeping {way} at {', '.join(f'{v:.1f}' for v in d[f'snaps_{way}_deg'])} deg"
+            for way in ("up", "down") if d[f"snaps_{way}_deg"]))
         if d["folds_deg"]:
             print("folds of the equilibrium curve at "
                   + ", ".join(f"{v:.1f}" for v in d["folds_deg"]) + " deg")
         print(f"{d['unstable_points']} of {d['curve_points']} equilibria on the curve unstable; "
-              f"max tip twist lag {np.degrees(np.max(np.abs(snap.tip_twist - snap.base_twist))):.1f} deg")
+              f"max tip twist lag {np.degrees(np.max(np.abs(snap.lag))):.1f} deg")
     return EXIT_OK

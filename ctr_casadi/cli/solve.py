@@ -126,7 +126,7 @@ def run(args) -> int:
     stab = path.stability if path else stability(sol)
     if args.plot:
         from ..io.robot_figures import plot_robot
-        plot_robot(sol, args.plot, loads)
+        plot_robot(sol, args.plot, loads, stability=stab)
     if args.shape:
         write_table(args.shape, sol.shape())
     if args.json:

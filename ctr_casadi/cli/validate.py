@@ -190,7 +190,7 @@ def run_validate(args) -> int:
     summary = result.summary()
     summary["model"] = args.model
     summary["actuation_source"] = backlash_source
-    if args.plot:
+    if args.plot and summary["failed"] < len(data):  # (a figure of the rows validated)
         from ..io.validation_figures import plot_validation
         plot_validation(result, args.plot)
     if args.out:
@@ -227,6 +227,9 @@ def run_validate(args) -> int:
 
 def run_calibrate(args) -> int:
     check_outputs(args, "plot", "out")
+    if args.plot and args.train_fraction >= 1:
+        raise InputError("--plot", "draws the held-out rows, and --train-fraction 1 holds none "
+                                   "out: give a --train-fraction below 1, or drop --plot")
     parse_fit(args.fit)  # a bad --fit fails before any work
     if args.loss_scale is not None and args.loss == "l2":
         raise InputError("--loss-scale", "acts only with --loss soft-l1 (l2 has no scale): "
@@ -260,7 +263,7 @@ def run_calibrate(args) -> int:
     measurement = MeasurementModel(result.backlash, result.sensor, result.loads)
     out.write_text(_header(args, robot, result) + robot_to_toml(result.robot, measurement)
                    + "\n")
-    if args.plot and result.test is not None:
+    if args.plot and result.test.summary()["failed"] < len(result.test.data):
         from ..io.validation_figures import plot_validation
         plot_validation(result.test, args.plot, title=f"{name}: held-out rows")
     if args.json:

@@ -11,18 +11,29 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
+
 from ..analysis.snap import SnapMap  # noqa: E402
+from ..description.checks import instance  # noqa: E402
+from ..description.errors import InputError  # noqa: E402
 from ..description.loads import Loads  # noqa: E402
 from ..solvers.result import Solution  # noqa: E402
+from .paths import check_output_path  # noqa: E402
 
 TUBE_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
 
 def draw_robot(ax, sol: Solution, loads: Loads | None = None, *, label_tubes=True, alpha=1.0,
                box=None):
-    """Draw ``sol`` on a 3D axis; returns the axis. ``box`` = (centre, half width): only the
-    backbone inside that cube (3D axes do not clip)."""
+    """Draw ``sol`` on a 3D axis; returns the points drawn (backbone and arrows: what the
+    axes must show). ``box`` = (centre, half width): only the backbone inside that cube (3D
+    axes do not clip)."""
     pts = sol.positions
+    drawn = [pts]
+
+    def arrow(start, d, **style):
+        ax.quiver(*start, *d, arrow_length_ratio=0.25, **style)
+        drawn.append(np.vstack([start, start + d]))
     if box is not None:
         pts = pts.copy()
         pts[np.any(np.abs(pts - box[0]) > box[1], axis=1)] = np.nan
@@ -40,65 +51,76 @@ def draw_robot(ax, sol: Solution, loads: Loads | None = None, *, label_tubes=Tru
         force = rot @ np.asarray(loads.tip_force)
         if np.linalg.norm(force) > 0:
             d = scale * force / np.linalg.norm(force)
-            ax.quiver(*(tip - d), *d, color="k", lw=2, arrow_length_ratio=0.25,
-                      label=f"tip force {np.linalg.norm(force):.3g} N")
+            arrow(tip - d, d, color="k", lw=2, label=f"tip force {np.linalg.norm(force):.3g} N")
         moment = rot @ np.asarray(loads.tip_moment)
         if np.linalg.norm(moment) > 0:  # (its axis, right-hand rule)
             d = 0.6 * scale * moment / np.linalg.norm(moment)
-            ax.quiver(*tip, *d, color="tab:purple", lw=2, arrow_length_ratio=0.25,
-                      label=f"tip moment {np.linalg.norm(moment):.3g} N m (axis)")
+            arrow(tip, d, color="tab:purple", lw=2,
+                  label=f"tip moment {np.linalg.norm(moment):.3g} N m (axis)")
         for pf in loads.point_forces:
             k = int(np.argmin(np.abs(sol.s - pf.s)))
             f = np.asarray(sol.base_rotation) @ np.asarray(pf.force)
             if np.linalg.norm(f) > 0:
                 d = scale * f / np.linalg.norm(f)
-                ax.quiver(*(pts[k] - d), *d, color="tab:red", lw=1.5, arrow_length_ratio=0.25,
-                          label=f"point force {np.linalg.norm(f):.3g} N at s = "
-                                f"{1e3 * pf.s:.0f} mm")
+                arrow(pts[k] - d, d, color="tab:red", lw=1.5,
+                      label=f"point force {np.linalg.norm(f):.3g} N at s = {1e3 * pf.s:.0f} mm")
         fd = np.asarray(sol.base_rotation) @ np.asarray(loads.distributed_force)
         if np.linalg.norm(fd) > 0:
             d = 0.4 * scale * fd / np.linalg.norm(fd)
             for j, k in enumerate(np.linspace(0, len(pts) - 1, 8).astype(int)[1:]):
-                ax.quiver(*(pts[k] - d), *d, color="tab:gray", lw=1, arrow_length_ratio=0.3,
-                          label=None if j else f"distributed force {np.linalg.norm(fd):.3g} N/m")
+                arrow(pts[k] - d, d, color="tab:gray", lw=1,
+                      label=None if j else f"distributed force {np.linalg.norm(fd):.3g} N/m")
         if np.linalg.norm(loads.distributed_moment) > 0:
             ax.plot([], [], " ", label="distributed moment "
                     f"{np.linalg.norm(loads.distributed_moment):.3g} N m/m (not drawn)")
-    return ax
+    return np.vstack(drawn)
 
 
 def equal_axes(ax, points):
+    """Axes of equal scale around ``points`` (m): equal ranges in a cubic box (matplotlib
+    draws a 3D box 4:4:3 unless told), ticks in mm."""
     points = np.asarray(points).reshape(-1, 3)
     centre = (points.max(0) + points.min(0)) / 2
     half = max(float(np.ptp(points, axis=0).max()) / 2, 1e-3)
     for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
         setter(c - half, c + half)
+    ax.set_box_aspect((1, 1, 1))
+    for axis, name in zip((ax.xaxis, ax.yaxis, ax.zaxis), "xyz"):
+        axis.set_major_locator(MaxNLocator(5))
+        axis.set_major_formatter(FuncFormatter(lambda v, _: f"{1e3 * v:.4g}"))
+        axis.set_label_text(f"{name} (mm)")
 
 
-def plot_robot(sol: Solution, path: str | Path, loads: Loads | None = None, title: str = ""):
-    """Write a 3D figure of ``sol`` to ``path``."""
-    fig = plt.figure(figsize=(6, 6))
+def plot_robot(sol: Solution, path: str | Path, loads: Loads | None = None, title: str = "",
+               *, stability=None):
+    """Write a 3D figure of ``sol`` to ``path``; with its ``stability`` (`stability`), an
+    unstable equilibrium is marked so in the title."""
+    instance(sol, Solution, "sol")
+    if not sol.converged:
+        raise InputError("sol", "did not converge: it has no shape to draw "
+                                f"({sol.solver.message})")
+    fig = plt.figure(figsize=(6, 6.6))
     ax = fig.add_subplot(projection="3d")
-    draw_robot(ax, sol, loads)
-    _finish_axes(ax, np.vstack([np.zeros((1, 3)), sol.positions]),  # (the base in view)
-                 title or f"{sol.model} model, tip at "
-                 + ", ".join(f"{1e3 * v:.2f}" for v in sol.tip_position) + " mm")
-    return _save(fig, path)
+    drawn = draw_robot(ax, sol, loads)
+    title = title or (f"{sol.model} model, tip at "
+                      + ", ".join(f"{1e3 * v:.2f}" for v in sol.tip_position) + " mm")
+    if stability is not None and not stability.stable:
+        title += f"\nUNSTABLE equilibrium (margin {stability.margin:.3g})"
+    _finish_axes(ax, np.vstack([np.zeros((1, 3)), drawn]), title)  # (the base in view)
+    return save_figure(fig, path)
 
 
 def _finish_axes(ax, points, title):
-    """Equal axes around ``points``, labels, title, legend."""
+    """Equal axes around ``points``, labels, title, the legend below the box."""
     equal_axes(ax, points)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
     ax.set_title(title)
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.04), ncol=2, fontsize=8)
 
 
-def _save(fig, path):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def save_figure(fig, path) -> Path:
+    """``fig`` saved to ``path`` (checked first: a figure format, its folder made), then
+    closed."""
+    path = check_output_path(path, "path", figure=True)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
@@ -125,7 +147,7 @@ def plot_plan(result, path: str | Path, loads: Loads | None = None):
             draw_robot(ax, sol, None, label_tubes=(k == 0 and zoom is None), alpha=fade,
                        box=None if zoom is None else (centre, zoom))
             pts.append(sol.positions if zoom is None else sol.positions[-1:])
-        _surface(ax, centre, normal, 1.3 * (zoom or 0.3 * reach))
+        _surface(ax, centre, normal, 0.98 * zoom if zoom else 0.4 * reach)  # (in the box)
         for k, (wp, f, tip_force) in enumerate(zip(wps, result.forces, result.tip_forces)):
             d = arrow * np.asarray(tip_force) / fmax
             ax.quiver(*(wp - d), *d, color="k", lw=1.5, arrow_length_ratio=0.2,
@@ -139,9 +161,10 @@ def plot_plan(result, path: str | Path, loads: Loads | None = None):
             _finish_axes(ax, np.vstack([np.zeros((1, 3))] + pts), title)
         else:
             _finish_axes(ax, np.vstack([centre - zoom, centre + zoom]), title)
-    fig.suptitle(f"plan: {len(wps)} waypoints, contact force "
-                 f"{np.min(result.forces):.3g}-{np.max(result.forces):.3g} N along the normal")
-    return _save(fig, path)
+    low, high = (f"{f:.3g}" for f in (np.min(result.forces), np.max(result.forces)))
+    force = low if low == high else f"{low}-{high}"
+    fig.suptitle(f"plan: {len(wps)} waypoints, contact force {force} N along the normal")
+    return save_figure(fig, path)
 
 
 def _surface(ax, centre, normal, half: float):
@@ -173,15 +196,16 @@ def plot_snap_map(snap: SnapMap, path: str | Path, title: str = ""):
             label="sweep down")
     for x in snap.snaps_up + snap.snaps_down:
         ax.axvline(deg(x), color="gray", lw=0.8, ls=":")
-    ax.plot([0, 360], [0, 360], color="gray", lw=0.8, label="torsionally rigid")
-    ax.set_xlabel(f"base rotation of tube {snap.tube + 1} (deg)")
+    rigid = deg(snap.start) + np.array([0, 360])
+    ax.plot([0, 360], rigid, color="gray", lw=0.8, label="torsionally rigid")
+    ax.set_xlabel(f"base rotation of tube {snap.tube + 1} from the start (deg)")
     ax.set_ylabel(f"tip relative twist, tube {snap.tube + 1} vs tube 1 (deg)")
     ax.set_title(title or ("snap-free" if not snap.hysteresis else
                            "snaps at " + ", ".join(f"{deg(x):.0f}" for x in
                                                    snap.snaps_up + snap.snaps_down) + " deg"))
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _num(row, key):
@@ -204,8 +228,9 @@ SWEEP_PANELS = (("workspace_volume_m3", "workspace volume (cm$^3$)", 1e6),
 def plot_sweep(rows, axes, path):
     """Heat maps (two varied parameters) or curves (one) of the sweep's metrics; for more
     parameters, heat maps over the first two with the others at their first value.
-    Points that snap are marked with a cross."""
-    if not rows:
+    Points that snap are marked with a cross; a failed point is a gap. Without a finished
+    point, no figure (None)."""
+    if not any(str(r.get("ok")) == "True" for r in rows):
         return None
     names = [v.name for v, _ in axes]
     fig, axs = plt.subplots(2, 2, figsize=(10, 8))
@@ -251,7 +276,7 @@ def plot_sweep(rows, axes, path):
             ax.set_title(label, fontsize=10)
     fig.suptitle(f"design sweep{note}; x = snaps over the actuation sweep", fontsize=11)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _edges(g):

@@ -84,6 +84,8 @@ def sweep(robot: Robot, axes, out_dir, *, beta=None, loads: Loads | None = None,
             ordered = [found[k] for k in sorted(found)]
             write_table(path, ordered, fields=grid.columns)
     figure = plot_sweep(ordered, grid.axes, out / "sweep.png") if figures else None
+    if figures and figure is None:  # (no finished point: no figure, not an earlier run's)
+        (out / "sweep.png").unlink(missing_ok=True)
     return SweepResult(ordered, path, figure, time.perf_counter() - t0, len(done))
 
 

@@ -10,27 +10,33 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..description.errors import InputError  # noqa: E402
+from .robot_figures import save_figure  # noqa: E402
+
 
 def plot_validation(result, path, *, title: str | None = None) -> Path:
     """One figure of a `ValidationResult`: tip-error histogram, error along the rows,
-    and the measured and predicted tips in two projections (mm)."""
+    and the measured and predicted tips in two projections (mm), of the rows it validated
+    (an invalid or unsolved row is left out, and counted in the title)."""
     err = 1e3 * result.tip_error
+    used = np.isfinite(err)
+    if not used.any():
+        raise InputError("result", "has no validated row: nothing to draw")
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     ax = axes[0, 0]
-    finite = err[np.isfinite(err)]
-    ax.hist(finite, bins=40, color="tab:blue", alpha=0.8)
-    for value, style, label in ((np.mean(finite), "-", "mean"),
-                                (np.median(finite), "--", "median")):
+    ax.hist(err[used], bins=40, color="tab:blue", alpha=0.8)
+    for value, style, label in ((np.mean(err[used]), "-", "mean"),
+                                (np.median(err[used]), "--", "median")):
         ax.axvline(value, color="k", ls=style, lw=1, label=f"{label} {value:.2f} mm")
     ax.set_xlabel("tip position error (mm)")
     ax.set_ylabel("configurations")
     ax.legend()
     ax = axes[0, 1]
-    ax.plot(result.data.rows, err, ".", ms=3)
+    ax.plot(np.asarray(result.data.rows)[used], err[used], ".", ms=3)
     ax.set_xlabel("data row (time order)")
     ax.set_ylabel("tip position error (mm)")
-    meas = 1e3 * result.data.tip
-    pred = 1e3 * result.predicted
+    meas = 1e3 * result.data.tip[used]
+    pred = 1e3 * result.predicted[used]
     for ax, (i, j) in zip(axes[1], ((0, 1), (0, 2))):
         ax.plot(meas[:, i], meas[:, j], ".", ms=3, color="k", label="measured")
         ax.plot(pred[:, i], pred[:, j], ".", ms=3, color="tab:red", alpha=0.7, label="model")
@@ -40,18 +46,24 @@ def plot_validation(result, path, *, title: str | None = None) -> Path:
         ax.set_ylabel(f"{'xyz'[j]} (mm)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend(loc="best")
-    fig.suptitle(title or f"{result.robot.name} on {Path(result.data.source).name}: "
-                          f"{len(result.data)} configurations")
-    return _save(fig, path)
+    count = (f"{len(err)} configurations" if used.all() else
+             f"{used.sum()} of {len(err)} configurations (the others could not be used)")
+    fig.suptitle(title or f"{result.robot.name} on {Path(result.data.source).name}: {count}")
+    fig.tight_layout()
+    return save_figure(fig, path)
 
 
 def plot_error_distributions(named_errors: dict, path, *, title: str = "") -> Path:
     """Cumulative distributions of tip errors (m), one curve per name."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    for name, err in named_errors.items():
-        e = np.sort(1e3 * np.asarray(err)[np.isfinite(err)])
-        axes[0].plot(e, np.arange(1, e.size + 1) / e.size, label=f"{name} (mean {e.mean():.2f})")
-        axes[1].hist(e, bins=np.linspace(0, 16, 65), histtype="step", lw=1.5, label=name)
+    errors = {name: np.sort(1e3 * np.asarray(err)[np.isfinite(err)])
+              for name, err in named_errors.items()}
+    largest = max((e[-1] for e in errors.values() if e.size), default=1.0)
+    bins = np.linspace(0, largest * 1.0001, 65)  # (every error in a bin)
+    for name, e in errors.items():
+        axes[0].plot(e, np.arange(1, e.size + 1) / e.size,
+                     label=f"{name} (mean {e.mean():.2f} mm)")
+        axes[1].hist(e, bins=bins, histtype="step", lw=1.5, label=name)
     axes[0].set_xlabel("tip position error (mm)")
     axes[0].set_ylabel("fraction of configurations")
     axes[0].grid(alpha=0.3)
@@ -61,7 +73,8 @@ def plot_error_distributions(named_errors: dict, path, *, title: str = "") -> Pa
     axes[1].legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    fig.tight_layout()
+    return save_figure(fig, path)
 
 
 def plot_tips_3d(result, path, *, title: str = "") -> Path:
@@ -79,14 +92,5 @@ def plot_tips_3d(result, path, *, title: str = "") -> Path:
     ax.set_zlabel("z (mm)")
     ax.legend()
     ax.set_title(title)
-    return _save(fig, path)
-
-
-def _save(fig, path) -> Path:
-    """``fig`` laid out and saved to ``path`` (its folder made), then closed."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
