@@ -26,7 +26,7 @@ def register(sub):
                     "Objective: the design closest to the initial one (or --objective strain: "
                     "the least bending strain).")
     add_robot_argument(p)
-    p.add_argument("--targets", metavar="T.csv", required=True, help="targets file: columns x,y,z (m, base frame)")
+    p.add_argument("--targets", metavar="T.csv", required=True, help="targets file: columns x,y,z (m, output frame)")
     p.add_argument("--vary", action="append", default=[], metavar="PARAM",
                    help="curvature or curved_length (every tube), or a name: TUBE.curvature, "
                         "TUBE.curved_length, TUBE.SECTION.curvature, TUBE.SECTION.ux / uy (with "

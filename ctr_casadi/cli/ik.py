@@ -21,10 +21,12 @@ from .main import (EXIT_NOT_CONVERGED, EXIT_OK, add_beta_bounds, add_load_option
 def register(sub):
     p = sub.add_parser("ik", help="inverse kinematics under load",
                        description="Find q = (alpha, beta) that puts the tip at a target under "
-                                   "the given loads. Among redundant solutions: closest to q0.")
+                                   "the given loads. Among redundant solutions: the one closest to "
+                                   "q0 from the start that reaches the target (README: IK).")
     add_robot_argument(p)
-    p.add_argument("--target", metavar="X,Y,Z", help="tip target, m (base frame)")
-    p.add_argument("--direction", metavar="DX,DY,DZ", help="tip tangent target (unit vector, base frame)")
+    p.add_argument("--target", metavar="X,Y,Z",
+                   help="tip target, m (output frame: the robot file's [base] applied)")
+    p.add_argument("--direction", metavar="DX,DY,DZ", help="tip tangent target (unit vector, output frame)")
     _common(p)
     p.add_argument("--batch", metavar="TARGETS.csv", help="targets file: columns x,y,z (m; optional dx,dy,dz); needs --out")
     p.add_argument("--out", metavar="OUT.csv",
@@ -37,7 +39,7 @@ def register(sub):
                                    "along NORMAL with a force in [FMIN, FMAX] N (a decision "
                                    "variable); one NLP keeps consecutive actuations close.")
     add_robot_argument(p)
-    p.add_argument("--waypoints", metavar="WP.csv", required=True, help="columns x,y,z (m)")
+    p.add_argument("--waypoints", metavar="WP.csv", required=True, help="columns x,y,z (m, output frame)")
     p.add_argument("--normal", metavar="NX,NY,NZ", required=True,
                    help="surface normal (unit vector, output frame, as the waypoints), from the "
                         "surface toward the robot")

@@ -94,7 +94,7 @@ def add_model_options(p: argparse.ArgumentParser, method: bool = True):
                         "tubes)")
     if method:
         p.add_argument("--method", default="shooting", choices=list(METHODS),
-                       help="discretisation of the boundary value problem: shooting (multiple "
+                       help="discretisation of the boundary value problem: shooting (single "
                             "shooting, default) or collocation (orthogonal collocation)")
     p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
 
