@@ -84,3 +84,33 @@ def test_torsionally_rigid_limit_is_stiffness_weighted_precurvature():
     np.testing.assert_allclose(sol.u[1:-1, :2], np.tile(expected, (len(sol.s) - 2, 1)), atol=1e-5)
     rigid = solve(robot, [0, a2], [0, 0], model="rigid")
     np.testing.assert_allclose(rigid.tip_position, sol.tip_position, atol=1e-6)
+
+
+def _elastica_tip(a: float) -> tuple[float, float]:
+    """Tip (x, z) / L of a straight cantilever along z under a dead tip force along x,
+    a = F L^2 / EI (Bisshopp and Drucker 1945): with theta_L the tip's angle from z,
+    m = (1 + sin theta_L) / 2 and sin phi = 1 / sqrt(2 m), sqrt(a) = K(m) - F(phi | m),
+    x / L = 1 - 2 (E(m) - E(phi | m)) / sqrt(a) and z / L = sqrt(2 sin theta_L / a)."""
+    from scipy.special import ellipe, ellipeinc, ellipk, ellipkinc
+
+    def parts(theta):
+        m = (1 + np.sin(theta)) / 2
+        return m, np.arcsin(1 / np.sqrt(2 * m))
+    theta = brentq(lambda t: ellipk(parts(t)[0]) - ellipkinc(parts(t)[1], parts(t)[0])
+                   - np.sqrt(a), 1e-12, np.pi / 2 - 1e-15, xtol=1e-15)
+    m, phi = parts(theta)
+    return 1 - 2 * (ellipe(m) - ellipeinc(phi, m)) / np.sqrt(a), np.sqrt(2 * np.sin(theta) / a)
+
+
+def test_the_stable_path_reaches_the_elastica_of_a_heavily_loaded_cantilever():
+    """F L^2 / EI = 100: the path from the unloaded tube follows the one stable branch to
+    the closed-form elastica. A load step it could not take was re-done in sub-steps of the
+    rotations only, at the full step's load: it reported 'no stable equilibrium found after
+    the fold', of a branch that has none."""
+    from ctr_casadi.analysis.path import solve_stable
+    assert np.allclose(_elastica_tip(1.0), (0.30172, 0.94357), atol=1e-5)  # the oracle
+    L, EI, a = 0.3, 2.5e-4, 100.0
+    path = solve_stable(straight_tube(L, EI), [0], [0], Loads(tip_force=(a * EI / L ** 2, 0, 0)))
+    assert path.reached and not path.snaps
+    x, z = _elastica_tip(a)
+    assert np.allclose(path.solution.tip_position / L, (x, 0, z), atol=2e-6)

@@ -254,9 +254,12 @@ def test_targets_draw_their_starts_from_one_set_of_random_samples(monkeypatch):
     calls = spy(monkeypatch, ik, "solve_tips")
     lo, hi = ik.joint_bounds(ROBOT)
     targets = [np.array([0.02, -0.01, 0.2]), np.array([-0.03, 0.04, 0.17])]
-    picked = [ik._nearest_samples(ROBOT, t, LOADS, "multi", "shooting", lo, hi, 0, 3)
-              for t in targets]
-    assert len(calls) == 1
+    picked = [ik._nearest_samples(ROBOT, targets[0], LOADS, "multi", "shooting", lo, hi, 0, 3)]
+    first = len(calls)  # (Newton from cold starts, then the fallbacks of the rows it left)
+    assert 1 <= first <= 2
+    picked.append(ik._nearest_samples(ROBOT, targets[1], LOADS, "multi", "shooting", lo, hi, 0,
+                                      3))
+    assert len(calls) == first
     alphas, betas, tips = ik._sample_tips(ROBOT, LOADS, "multi", "shooting", tuple(lo),
                                           tuple(hi), 0)
     for target, (starts, distances) in zip(targets, picked):
@@ -269,6 +272,24 @@ def test_targets_draw_their_starts_from_one_set_of_random_samples(monkeypatch):
         for k in chosen:  # the stored tips are the forward model's
             tip = solve_tip(ROBOT, alphas[k], betas[k], LOADS).tip_position
             assert np.linalg.norm(tip - tips[k]) < 1e-9
+
+
+def test_under_a_load_no_equilibrium_bears_the_samples_skip_the_fallbacks(monkeypatch):
+    """1e6 N: q_ref's solve finds no equilibrium and Newton none from any sample's cold
+    start; the forward solve's fallbacks (seconds a row: IPOPT's 300 iterations, the
+    snapping path) are not spent on the 64 samples. Where a sample converges, the others
+    take them (the tips are those of a full solve)."""
+    from ctr_casadi.solvers import rows
+    from ctr_casadi.tasks import ik
+    from conftest import spy
+    lo, hi = (tuple(b) for b in ik.joint_bounds(ROBOT))
+    fallbacks = spy(monkeypatch, rows, "solve_fallbacks")
+    huge = Loads(tip_force=(1e6, 0, 0))
+    *_, tips = ik._sample_tips(ROBOT, huge, "multi", "shooting", lo, hi, 0, False)
+    assert np.isnan(tips).all() and fallbacks == []
+    *_, tips = ik._sample_tips(ROBOT, LOADS, "multi", "shooting", lo, hi, 1, False)
+    *_, full = ik._sample_tips(ROBOT, LOADS, "multi", "shooting", lo, hi, 1, True)
+    np.testing.assert_array_equal(tips, full)
 
 
 def test_a_closest_point_near_the_target_is_polished_by_the_exact_nlp(monkeypatch):

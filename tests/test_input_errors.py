@@ -368,10 +368,11 @@ def test_failed_solve_text_output(tmp_path, capsys):
     assert not (tmp_path / "p.png").exists()
 
 
-#: `--stable` on two_tube under a 20 N lateral tip force: following the path from the
-#: aligned, unloaded robot, the branch folds at t = 0.5 with no stable equilibrium to snap
-#: to (as with 1000 N, where it ends at once): the path never reaches the requested q.
-STABLE_ENDS = ["solve", "two_tube", "--alpha=0,2", "--beta=0,0", "--tip-force=20,0,0",
+#: `--stable` on two_tube under a 1000 N lateral tip force: the path from the aligned,
+#: unloaded robot finds no equilibrium past its first step (t = 1/24 of the load) and none
+#: stable to snap to: it never reaches the requested q. (Under 20 N it reaches it, stable,
+#: as collocation finds too: its steps are refined in their loads.)
+STABLE_ENDS = ["solve", "two_tube", "--alpha=0,2", "--beta=0,0", "--tip-force=1000,0,0",
                "--stable"]
 
 
@@ -384,10 +385,11 @@ def test_stable_path_that_ends_before_q_is_not_converged_json(tmp_path, capsys):
     report = json.loads(out)
     assert set(report) == {"converged", "status", "model", "error", "snaps"}
     assert report["status"] == "not converged"
-    assert report["converged"] is False and "ended at t = 0.500" in report["error"]
+    assert report["converged"] is False and "ended at t = 0.042" in report["error"]
     last = report["snaps"][-1]
-    assert last["t"] == 0.5 and last["alpha"] == [0.0, 1.0] and "no stable" in last["message"]
-    assert "snap on the way at t = 0.500, alpha = 0.00, 57.30 deg: no stable" in err
+    assert last["t"] == pytest.approx(1 / 24) and last["alpha"] == pytest.approx([0, 2 / 24])
+    assert "no stable" in last["message"]
+    assert "snap on the way at t = 0.042, alpha = 0.00, 4.77 deg: no stable" in err
     assert "not converged" in err and "Traceback" not in err
     assert not plot.exists()
 
@@ -395,7 +397,7 @@ def test_stable_path_that_ends_before_q_is_not_converged_json(tmp_path, capsys):
 def test_stable_path_that_ends_before_q_is_not_converged_text(capsys):
     code, out, err = run_cli(STABLE_ENDS, capsys)
     assert code == 1 and out == "", out  # no tip position, no stability line
-    assert "snap on the way at t = 0.500" in err and "not converged" in err
+    assert "snap on the way at t = 0.042" in err and "not converged" in err
 
 
 def test_stable_path_that_reaches_q_unstable_is_not_converged(monkeypatch, capsys):

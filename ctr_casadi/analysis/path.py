@@ -101,7 +101,7 @@ def follow_path(robot, alphas, beta, loads: Loads | list, *, model: str = "multi
             isinstance(lo, Loads) for lo in loads)):
         raise InputError("loads", f"one Loads, or one per row: {len(alphas)} rows, "
                                   f"{len(loads)} loads")
-    sol, prev_a = guess, None
+    sol, prev_a, prev_lo = guess, None, None
 
     def attempt(a, lo, start):
         new = solve(robot, a, beta, lo, model=model, method=method, guess=start,
@@ -123,9 +123,9 @@ def follow_path(robot, alphas, beta, loads: Loads | list, *, model: str = "multi
         if (judge_first or j > 0) and not accepted(new, st, sol, da):
             refined = False
             if refine and sol is not None and prev_a is not None:
-                cur, refined = sol, True
-                for sub in np.linspace(prev_a, a, refine + 1)[1:]:
-                    cand, st = attempt(sub, lo, cur)
+                cur, refined = sol, True  # (the rotations and the loads in sub-steps)
+                for f in np.arange(1, refine + 1) / refine:
+                    cand, st = attempt(prev_a + f * da, prev_lo.toward(lo, f), cur)
                     if not accepted(cand, st, cur, da / refine):
                         refined = False
                         break
@@ -141,7 +141,7 @@ def follow_path(robot, alphas, beta, loads: Loads | list, *, model: str = "multi
                         new, st = found
         if new.converged:
             sol = new
-        prev_a = a
+        prev_a, prev_lo = a, lo
         yield PathStep(j, new, st, snapped)
 
 

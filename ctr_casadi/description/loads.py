@@ -88,6 +88,21 @@ class Loads:
         parts += [np.r_[p.s, p.force] for p in self.point_forces]
         return np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
 
+    def toward(self, other: "Loads", t: float) -> "Loads":
+        """The loads a fraction ``t`` of the way from these to ``other``, linear in every
+        component (the sub-steps of a path); ``other`` itself where the two cannot be mixed
+        (another tip frame or other point-force positions)."""
+        if other.tip_frame != self.tip_frame or \
+                [p.s for p in other.point_forces] != [p.s for p in self.point_forces]:
+            return other
+        mix = lambda a, b: tuple((1 - t) * x + t * y for x, y in zip(a, b))  # noqa: E731
+        return Loads(mix(self.tip_force, other.tip_force), mix(self.tip_moment, other.tip_moment),
+                     mix(self.distributed_force, other.distributed_force),
+                     mix(self.distributed_moment, other.distributed_moment),
+                     tuple(PointForce(p.s, mix(p.force, q.force))
+                           for p, q in zip(self.point_forces, other.point_forces)),
+                     self.tip_frame)
+
     def scaled(self, factor: float) -> "Loads":
         """These loads times ``factor`` (for load continuation)."""
         s = lambda v: tuple(factor * x for x in v)  # noqa: E731

@@ -46,8 +46,8 @@ from ..discretisation.strategies import make_method
 from ..model.lazy_casadi import ca
 from ..model.mechanics import check_model
 from .result import Solution, SolverStats, TipSolution
-from .solve import (TOLERANCE, fallbacks, prepare_solve, solve_tip, solver_stats, tip_solution,
-                    warm_start)
+from .solve import (TOLERANCE, fallbacks as solve_fallbacks, prepare_solve, solve_tip,
+                    solver_stats, tip_solution, warm_start)
 
 #: Fewest rows of a mapped call (a single row goes through ctypes, without casadi).
 MIN_MAPPED = 2
@@ -117,7 +117,8 @@ def _max_abs(g: np.ndarray) -> np.ndarray:
 
 def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None = None, *,
                model: str = "multi", method="shooting", threads: int | None = None,
-               path: bool = False, guess: TipSolution | None = None) -> list[TipSolution]:
+               path: bool = False, guess: TipSolution | None = None,
+               fallbacks: bool = True) -> list[TipSolution]:
     """Tip poses of the rows ``alpha[k], beta[k]`` ((N, n) each), solved together (module
     docstring), with ``converged=False`` where no equilibrium is found. ``loads``: one
     `Loads` for every row or one per row. Invalid rows raise `InputError` naming the row.
@@ -126,7 +127,10 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
     ``threads``: threads of the mapped evaluations (default: every core).
     ``path=True``: the rows follow each other, each warm-started from the last converged
     row's solution (the first from ``guess``, a previous solution, if given): the
-    equilibria of `solve_tip` calls made so, one compiled call for many rows."""
+    equilibria of `solve_tip` calls made so, one compiled call for many rows.
+    ``fallbacks=False`` (independent rows of a compiled family): a row the mapped Newton
+    leaves unconverged is returned so, without `solve_tip`'s fallbacks (seconds a row where
+    no equilibrium is found; starts for a search need not pay them)."""
     instance(robot, Robot, "robot")
     check_model(model)  # (here: no row may check them)
     make_method(method)
@@ -148,10 +152,13 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
     if loads is None or len(loads) != N or not all(isinstance(lo, Loads) for lo in loads):
         raise InputError("loads", f"needs one Loads for every row or one per row ({N})")
     flag(path, "path")
+    flag(fallbacks, "fallbacks")
     if threads is not None:
         integer(threads, "threads")
     if guess is not None and not isinstance(guess, (Solution, TipSolution)):
         raise InputError("guess", "must be a Solution or TipSolution of a previous solve")
+    if path and not fallbacks:
+        raise InputError("fallbacks", "False applies to independent rows (path=False)")
     if path:
         return _path(robot, alpha, beta, loads, model, method, guess)
     if guess is not None:
@@ -183,9 +190,10 @@ def solve_tips(robot: Robot, alpha, beta, loads: Loads | Sequence[Loads] | None 
                                       tip[j], inv[j], stats)
                 continue
             t1 = time.perf_counter()  # as `solve._equilibrium`: the fallbacks, row by row
-            best = (w[j], int(iters[j]), float(gmax[j]), "newton", None)
-            wf, its, res, how, _ = fallbacks(robot, alpha[k], beta[k], loads[k], graphs[k],
-                                             pars[k], w0[j], best)
+            wf, its, res, how, _ = best = (w[j], int(iters[j]), float(gmax[j]), "newton", None)
+            if fallbacks:
+                wf, its, res, how, _ = solve_fallbacks(robot, alpha[k], beta[k], loads[k],
+                                                       graphs[k], pars[k], w0[j], best)
             out[k] = tip_solution(robot, loads[k], graphs[k], alpha[k].copy(), beta[k].copy(),
                                   wf, *graphs[k].numeric.tip(wf, pars[k]),
                                   solver_stats(graphs[k], how, its, res, t1), None)

@@ -355,7 +355,9 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     def nearest():
         """The nearest random samples and their tips' distances (drawn once, when first
         needed)."""
-        return _nearest_samples(robot, target, loads, model, method, lo, hi, seed, starts - 1)
+        ref = tip_at_ref()
+        return _nearest_samples(robot, target, loads, model, method, lo, hi, seed, starts - 1,
+                                thorough=ref is None or ref.converged)
 
     def nearest_first() -> bool:
         """Whether the nearest sample is a better first start than q_ref: q_ref's tip is not
@@ -459,14 +461,16 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     return result
 
 
-def _nearest_samples(robot, target, loads, model, method, lo, hi, seed: int, count: int
-                     ) -> tuple[list, np.ndarray]:
+def _nearest_samples(robot, target, loads, model, method, lo, hi, seed: int, count: int, *,
+                     thorough: bool = True) -> tuple[list, np.ndarray]:
     """The ``count`` actuations among `SAMPLES` random ones (seeded) whose tips lie
     nearest ``target``, and their tips' distances from it: starts in the target's
-    neighbourhood, and so mostly in its event order, which one NLP cannot leave."""
+    neighbourhood, and so mostly in its event order, which one NLP cannot leave.
+    ``thorough`` (`_sample_tips`): False where q_ref's solve found no equilibrium."""
     if count == 0:
         return [], []
-    alphas, betas, tips = _sample_tips(robot, loads, model, method, tuple(lo), tuple(hi), seed)
+    alphas, betas, tips = _sample_tips(robot, loads, model, method, tuple(lo), tuple(hi), seed,
+                                       thorough)
     dist = np.linalg.norm(tips - target, axis=1)
     dist = np.where(np.isnan(dist), np.inf, dist)
     near = np.argsort(dist, kind="stable")[:count]
@@ -478,10 +482,14 @@ SAMPLES = 64
 
 
 @memoised(maxsize=16)
-def _sample_tips(robot, loads, model, method, lo, hi, seed):
+def _sample_tips(robot, loads, model, method, lo, hi, seed, thorough=True):
     """`SAMPLES` random actuations within the bounds (seeded: the same for every target)
     and their tips (NaN where no equilibrium is found), solved once per robot, loads and
-    bounds in a process: a batch of targets draws its starts from one set."""
+    bounds in a process: a batch of targets draws its starts from one set. Each is solved
+    by Newton from its cold start first; the samples it leaves take the forward solve's
+    fallbacks where one converged or (``thorough``) q_ref's solve did: where neither did,
+    the loads are beyond what the solver follows (1e6 N, say), and every sample would
+    spend seconds failing them."""
     rng = np.random.default_rng(seed)
     alphas = rng.uniform(-np.pi, np.pi, (SAMPLES, robot.n))
     betas = np.array([feasible_beta(robot, np.array(lo), np.array(hi),
@@ -493,7 +501,12 @@ def _sample_tips(robot, loads, model, method, lo, hi, seed):
     if bears.any():
         tips[bears] = [t.tip_position if t.converged else np.full(3, np.nan)
                        for t in solve_tips(robot, alphas[bears], betas[bears], loads,
-                                           model=model, method=method)]
+                                           model=model, method=method, fallbacks=False)]
+    left = bears & np.isnan(tips[:, 0])
+    if left.any() and (thorough or not np.all(np.isnan(tips[:, 0]))):
+        tips[left] = [t.tip_position if t.converged else np.full(3, np.nan)
+                      for t in solve_tips(robot, alphas[left], betas[left], loads,
+                                          model=model, method=method)]
     for a in (alphas, betas, tips):
         a.flags.writeable = False
     return alphas, betas, tips
