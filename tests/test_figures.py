@@ -199,4 +199,4 @@ def test_error_distributions_bin_every_error(tmp_path, saved):
     (step,) = fig.axes[1].patches  # (histtype="step": one outline of every bin)
     xy = step.get_xy()
     assert xy[xy[:, 0] >= 29, 1].max() == 50  # the 30 mm errors are in a bin
-    assert legend(fig.axes[0]) == ["model (mean 16.00 mm)"]
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["model (mean 16.00 mm)"]

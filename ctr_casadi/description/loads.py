@@ -92,7 +92,7 @@ class Loads:
         """The loads a fraction ``t`` of the way from these to ``other``, linear in every
         component (the sub-steps of a path); ``other`` itself where the two cannot be mixed
         (another tip frame or other point-force positions)."""
-        if other.tip_frame != self.tip_frame or \
+        if other == self or other.tip_frame != self.tip_frame or \
                 [p.s for p in other.point_forces] != [p.s for p in self.point_forces]:
             return other
         mix = lambda a, b: tuple((1 - t) * x + t * y for x, y in zip(a, b))  # noqa: E731

@@ -54,26 +54,27 @@ def plot_validation(result, path, *, title: str | None = None) -> Path:
 
 
 def plot_error_distributions(named_errors: dict, path, *, title: str = "") -> Path:
-    """Cumulative distributions of tip errors (m), one curve per name."""
+    """Cumulative distributions and histograms of tip errors (m), one colour per name; one
+    legend for both panels, below them (names of robot files are long)."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     errors = {name: np.sort(1e3 * np.asarray(err)[np.isfinite(err)])
               for name, err in named_errors.items()}
     largest = max((e[-1] for e in errors.values() if e.size), default=1.0)
     bins = np.linspace(0, largest * 1.0001, 65)  # (every error in a bin)
     for name, e in errors.items():
-        axes[0].plot(e, np.arange(1, e.size + 1) / e.size,
-                     label=f"{name} (mean {e.mean():.2f} mm)")
-        axes[1].hist(e, bins=bins, histtype="step", lw=1.5, label=name)
-    axes[0].set_xlabel("tip position error (mm)")
+        (line,) = axes[0].plot(e, np.arange(1, e.size + 1) / e.size,
+                               label=f"{name} (mean {e.mean():.2f} mm)")
+        axes[1].hist(e, bins=bins, histtype="step", lw=1.5, color=line.get_color())
     axes[0].set_ylabel("fraction of configurations")
     axes[0].grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    axes[1].set_xlabel("tip position error (mm)")
     axes[1].set_ylabel("configurations")
-    axes[1].legend(fontsize=8)
+    for ax in axes:
+        ax.set_xlabel("tip position error (mm)")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    fig.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), fontsize=8,
+               ncol=1 if max(map(len, errors), default=0) > 40 else 2)
     return save_figure(fig, path)
 
 
