@@ -292,6 +292,19 @@ def test_under_a_load_no_equilibrium_bears_the_samples_skip_the_fallbacks(monkey
     np.testing.assert_array_equal(tips, full)
 
 
+def test_ik_under_a_load_no_equilibrium_bears_says_so_before_any_nlp(monkeypatch):
+    """No equilibrium at q0 nor at any sample (1e6 N): each NLP start would spend seconds
+    failing the same (the CLI took over ten minutes to say 'not reached')."""
+    from ctr_casadi import ConvergenceError
+    from ctr_casadi.tasks import ik
+    from conftest import spy
+    nlps = spy(monkeypatch, ik, "_solve_from")
+    with pytest.raises(ConvergenceError, match="no equilibrium found under these loads at q0 "
+                                               "nor at any of 64 sampled actuations"):
+        inverse_kinematics(ROBOT, [0.02, 0.01, 0.13], loads=Loads(tip_force=(1e6, 0, 0)))
+    assert nlps == []
+
+
 def test_a_closest_point_near_the_target_is_polished_by_the_exact_nlp(monkeypatch):
     """A reachable target (the tip of a random actuation) that no start's NLP reaches: the
     closest-point search stops about 1e-6 m short (its objective is flat there); the exact
