@@ -276,6 +276,19 @@ def test_a_sweep_resumed_after_a_crash_evaluates_the_torn_row_again(tmp_path):
         assert err.value.field == "resume" and path.read_bytes() == damaged
 
 
+def test_a_sweep_point_without_an_equilibrium_fails_before_its_samples(tmp_path, monkeypatch):
+    """1e6 N: the nominal solve (the stiffness's) finds none, and fails the point at once;
+    the workspace samples were solved first, minutes a point, to the same end."""
+    from ctr_casadi.tasks import sweep as sweep_module
+    from conftest import spy
+    samples = spy(monkeypatch, sweep_module, "_workspace")
+    res = sweep(TWO, ["t1.curvature=6:10:2"], tmp_path, loads=Loads(tip_force=(1e6, 0, 0)),
+                workers=1, **SMALL)
+    assert res.failed == 2 and samples == []
+    assert all("no equilibrium found" in r["error"] for r in res.rows)
+    assert res.figure is None and not (tmp_path / "sweep.png").exists()
+
+
 @pytest.mark.parametrize("option, value, message", [
     ("--samples", "0", "integer >= 1"), ("--samples-beta", "0", "integer >= 1"),
     ("--snap-steps", "8", "integer >= 12"), ("--max-turns", "0", "> 0"),

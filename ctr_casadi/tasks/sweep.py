@@ -269,9 +269,11 @@ def evaluate_point(task) -> dict:
             check_actuation(point, np.zeros(point.n), beta)
             strains = [max_strain(t) for t in point.tubes if t.outer_diameter is not None]
             row["max_strain"] = max(strains) if strains else np.nan
+            # (the stiffness first: its solve at the nominal q fails the point, and where
+            # it finds no equilibrium the workspace's samples would spend minutes failing)
+            row.update(_stiffness(point, beta, opts))
             row.update(_workspace(point, opts))
             row.update(snap_sweeps(point, beta, opts))
-            row.update(_stiffness(point, beta, opts))
         row["ok"], row["error"] = True, ""
     except CTRError as exc:
         row["ok"], row["error"] = False, str(exc)
