@@ -25,9 +25,9 @@ TUBE_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", 
 
 def draw_robot(ax, sol: Solution, loads: Loads | None = None, *, label_tubes=True, alpha=1.0,
                box=None):
-    """Draw ``sol`` on a 3D axis; returns the points drawn (backbone and arrows: what the
-    axes must show). ``box`` = (centre, half width): only the backbone inside that cube (3D
-    axes do not clip)."""
+    """Draw ``sol`` on a 3D axis; returns the backbone's points and the arrows' ends (what
+    the axes must show). ``box`` = (centre, half width): only the backbone inside that cube
+    is drawn (3D axes do not clip)."""
     pts = sol.positions
     drawn = [pts]
 
