@@ -299,8 +299,9 @@ def test_ik_under_a_load_no_equilibrium_bears_says_so_before_any_nlp(monkeypatch
     from ctr_casadi.tasks import ik
     from conftest import spy
     nlps = spy(monkeypatch, ik, "_solve_from")
-    with pytest.raises(ConvergenceError, match="no equilibrium found under these loads at q0 "
-                                               "nor at any of 64 sampled actuations"):
+    with pytest.raises(ConvergenceError, match="no equilibrium found under these loads at "
+                                               "q0, nor by Newton from a cold start at any "
+                                               "of 64 sampled actuations"):
         inverse_kinematics(ROBOT, [0.02, 0.01, 0.13], loads=Loads(tip_force=(1e6, 0, 0)))
     assert nlps == []
 

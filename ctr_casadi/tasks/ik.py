@@ -416,9 +416,9 @@ def inverse_kinematics(robot: Robot, target, *, direction=None, loads: Loads | N
     ref = tip_at_ref() if starts > 1 else None
     if ref is not None and not ref.converged and not np.isfinite(nearest()[1]).any():
         raise ConvergenceError(  # (every NLP start would spend seconds failing the same)
-            f"no equilibrium found under these loads at q0 nor at any of {SAMPLES} sampled "
-            "actuations: the loads are beyond what the robot bears or the solver follows "
-            "(check their units)")
+            f"no equilibrium found under these loads at q0, nor by Newton from a cold start "
+            f"at any of {SAMPLES} sampled actuations: the loads are beyond what the robot "
+            "bears or the solver follows (check their units)")
     best, tried = None, 0
     unreached = 0  # NLP answers the robot does not reach (unstable or another branch)
     missed = []  # NLP answers whose tip misses the target: judged only if none reaches it
