@@ -190,7 +190,7 @@ def run_validate(args) -> int:
     summary = result.summary()
     summary["model"] = args.model
     summary["actuation_source"] = backlash_source
-    if args.plot and summary["failed"] < len(data):  # (a figure of the rows validated)
+    if args.plot and result.converged.any():  # (a figure of the rows validated)
         from ..io.validation_figures import plot_validation
         plot_validation(result, args.plot)
     if args.out:
@@ -263,7 +263,7 @@ def run_calibrate(args) -> int:
     measurement = MeasurementModel(result.backlash, result.sensor, result.loads)
     out.write_text(_header(args, robot, result) + robot_to_toml(result.robot, measurement)
                    + "\n")
-    if args.plot and result.test.summary()["failed"] < len(result.test.data):
+    if args.plot and result.test.converged.any():  # (a figure of the rows validated)
         from ..io.validation_figures import plot_validation
         plot_validation(result.test, args.plot, title=f"{name}: held-out rows")
     if args.json:
